@@ -1,0 +1,117 @@
+"""Per-pixel sample allocation: predicted densities -> integer sample counts under a budget.
+
+The adaptive renderer spends a total budget of radiance samples (``spp`` per pixel on average, or
+what a time budget or an error target allows) in proportion to the predicted density (paper eq. 23),
+with every pixel's count clamped to [min_samples, max_samples] ("water filling": the proportional
+share of the clamped pixels is handed to the others so the total stays on budget).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+BISECTION_STEPS = 64      # iterations of the bisection on the density scale (log domain)
+RELMSE_EPSILON = 1e-2     # the relMSE denominator's offset (DESIGN.md: (x-ref)^2 / (ref^2 + 1e-2))
+
+
+def allocate(density: np.ndarray, budget: float, min_samples: int, max_samples: int,
+             forced: np.ndarray | None = None) -> np.ndarray:
+    """Integer sample counts for P pixels.
+
+    density: (P,) float64, predicted samples per pixel at any common scale (>= 0; NaN or +inf is
+    treated as "needs the maximum", a conservative fallback). budget: total samples wanted.
+    forced: optional (P,) bool, pixels that get ``max_samples`` first (the confluence fallback).
+    Returns (P,) int64 counts in [min_samples, max_samples] summing to
+    clip(round(budget), P * min_samples, P * max_samples), proportional to density where no clamp
+    binds (forced pixels only give way when the budget cannot cover them at max_samples).
+    """
+    d = np.asarray(density, np.float64).ravel()
+    p = d.size
+    lo, hi = int(min_samples), int(max_samples)
+    if lo < 0 or hi < lo:
+        raise ValueError(f"need 0 <= min_samples <= max_samples, got {min_samples}, {max_samples}")
+    if p == 0:
+        return np.zeros(0, np.int64)
+    d = np.where(np.isfinite(d), np.maximum(d, 0.0), np.inf)
+    if forced is not None:
+        d = np.where(np.asarray(forced, bool).ravel(), np.inf, d)
+    total = int(np.clip(np.rint(budget), p * lo, p * hi))
+    x = _water_fill(d, float(total), lo, hi)
+    return _round_to_total(x, total, lo, hi)
+
+
+def _water_fill(d: np.ndarray, total: float, lo: int, hi: int) -> np.ndarray:
+    """Real-valued clip(s * d, lo, hi) with the scale s chosen so the sum is ``total``; +inf
+    densities sit at ``hi`` unless even ``lo`` elsewhere leaves too little for them."""
+    inf = np.isinf(d)
+    finite = ~inf
+    n_inf = int(inf.sum())
+    x = np.full(d.size, float(lo))
+    # forced / infinite pixels first, shared equally if the budget cannot give them all hi
+    rest_min = lo * (d.size - n_inf)
+    x[inf] = np.clip((total - rest_min) / max(n_inf, 1), lo, hi)
+    remaining = total - x[inf].sum()
+    df = d[finite]
+    if df.size == 0:
+        return x
+    positive = df[df > 0]
+    if remaining <= lo * df.size:
+        return x
+    if positive.size == 0:  # no information: spread evenly
+        x[finite] = np.clip(remaining / df.size, lo, hi)
+        return x
+    n_pos, n_zero = positive.size, df.size - positive.size
+    if remaining >= hi * n_pos + lo * n_zero:  # all that want samples are full: spread the rest
+        spare = (remaining - hi * n_pos) / max(n_zero, 1)
+        x[finite] = np.where(df > 0, hi, np.clip(spare, lo, hi))
+        return x
+    # f(s) = sum clip(s d, lo, hi) is continuous and non-decreasing: bisection on log s
+    a = np.log(max(lo, 1e-3) / positive.max()) - 1.0
+    b = np.log(hi / positive.min()) + 1.0
+    for _ in range(BISECTION_STEPS):
+        m = 0.5 * (a + b)
+        if np.clip(np.exp(m) * df, lo, hi).sum() < remaining:
+            a = m
+        else:
+            b = m
+    x[finite] = np.clip(np.exp(b) * df, lo, hi)
+    return x
+
+
+def _round_to_total(x: np.ndarray, total: int, lo: int, hi: int) -> np.ndarray:
+    """Floor ``x`` and hand the remainder to the largest fractional parts (largest-remainder
+    rounding), staying in [lo, hi] and summing exactly to ``total``."""
+    base = np.clip(np.floor(x), lo, hi).astype(np.int64)
+    short = total - int(base.sum())
+    if short > 0:
+        frac = np.where(base < hi, x - base, -1.0)
+        idx = np.argpartition(-frac, min(short, x.size) - 1)[:short]
+        base[idx] += 1
+    elif short < 0:
+        frac = np.where(base > lo, x - base, 2.0)
+        idx = np.argpartition(frac, min(-short, x.size) - 1)[:-short]
+        base[idx] -= 1
+    return np.clip(base, lo, hi)
+
+
+def budget_for_time(seconds_left: float, seconds_per_sample: float) -> float:
+    """Samples affordable in ``seconds_left`` at the measured cost per sample (0 if none left)."""
+    if not np.isfinite(seconds_per_sample) or seconds_per_sample <= 0:
+        raise ValueError(f"seconds_per_sample must be positive and finite, got {seconds_per_sample}")
+    return max(0.0, float(seconds_left) / float(seconds_per_sample))
+
+
+def estimated_relmse(mean: np.ndarray, var: np.ndarray, counts: np.ndarray) -> float:
+    """Estimated relMSE of per-pixel means: mean over pixels and channels of
+    (var / n) / (mean^2 + 1e-2). mean, var: (P, C) float64 (per-sample variance), counts (P,).
+    Pixels with no sample count as relMSE 1. Conservative for the filtered image."""
+    n = np.asarray(counts, np.float64)[:, None]
+    err = np.where(n > 0, var / np.maximum(n, 1.0), 1.0) / (np.square(mean) + RELMSE_EPSILON)
+    return float(np.mean(err)) if err.size else 0.0
+
+
+def budget_for_error(spent: float, current_error: float, target: float) -> float:
+    """Total samples predicted to bring ``current_error`` (relMSE, falls as 1 / samples) down to
+    ``target``, given ``spent`` samples so far."""
+    if target <= 0:
+        raise ValueError(f"error_target must be positive, got {target}")
+    return float(spent) * max(1.0, float(current_error) / float(target))
