@@ -1,0 +1,275 @@
+"""Transforms over the shutter and surface points at ray hits.
+
+Motion keys are interpolated as Cycles does (``transform_motion_array_interpolate``): each 4x4 key
+is decomposed as translation T, rotation R (a unit quaternion, polar decomposition) and the rest
+S = R^-1 L of its linear part L; between keys T and S are interpolated linearly and R by slerp
+(linear interpolation of the quaternion when the keys are within ~1.8 degrees), consecutive
+quaternions taken on the same hemisphere. Key k sits at shutter time k / (M - 1).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# relative size of the self-intersection offset: many float32 ulps (1.2e-7) of the magnitudes
+OFFSET_REL = 1e-5
+OFFSET_MIN = 1e-9  # metres, floor for points at the origin
+
+
+class MotionKeys:
+    """Decomposed motion keys of K transforms: ``keys`` (K, M, 4, 4) or (M, 4, 4) float64
+    (object-to-world per key). ``static`` (K,) bool: every key equals key 0."""
+
+    def __init__(self, keys):
+        keys = np.asarray(keys, np.float64)
+        if keys.ndim == 3:
+            keys = keys[None]
+        self.keys = keys
+        self.k, self.m = keys.shape[:2]
+        self.static = np.all(keys == keys[:, :1], axis=(1, 2, 3))
+        lin = keys[..., :3, :3]
+        self.trans = keys[..., :3, 3].copy()
+        rot = _polar_rotation(lin.reshape(-1, 3, 3)).reshape(lin.shape)
+        self.rest = np.swapaxes(rot, -1, -2) @ lin           # S = R^T L
+        q = _matrix_to_quat(rot.reshape(-1, 3, 3)).reshape(self.k, self.m, 4)
+        for j in range(1, self.m):  # loop over keys: keep consecutive quaternions on one hemisphere
+            flip = np.sum(q[:, j] * q[:, j - 1], axis=-1) < 0
+            q[flip, j] *= -1
+        self.quat = q
+        self.rest_static = np.all(self.rest == self.rest[:, :1], axis=(1, 2, 3))
+
+    def at(self, time, index=None):
+        """Interpolated transforms: time (N,) shutter time in [0, 1]; index (N,) int in [0, K)
+        (default 0). Returns (A (N, 3, 3), b (N, 3)) float64 with world = A @ x + b."""
+        time = np.asarray(time, np.float64).reshape(-1)
+        index = np.zeros(time.shape, np.int64) if index is None else np.asarray(index, np.int64).reshape(-1)
+        if self.m == 1 or (self.static[index].all() if index.size else True):
+            return self.keys[index, 0, :3, :3], self.keys[index, 0, :3, 3]
+        seg, f = _segment(time, self.m)
+        q = _slerp(self.quat[index, seg], self.quat[index, seg + 1], f)
+        s = self.rest[index, seg] + f[:, None, None] * (self.rest[index, seg + 1] - self.rest[index, seg])
+        b = self.trans[index, seg] + f[:, None] * (self.trans[index, seg + 1] - self.trans[index, seg])
+        return _quat_to_matrix(q) @ s, b
+
+    def inverse_at(self, time, index=None):
+        """Inverse of ``at``: (Ainv (N, 3, 3), binv (N, 3)) with local = Ainv @ x + binv."""
+        a, b = self.at(time, index)
+        ainv = _safe_inv(a)
+        return ainv, -np.einsum("nij,nj->ni", ainv, b)
+
+
+def apply(a, b, x) -> np.ndarray:
+    """Affine map of points: a (N, 3, 3) or (3, 3), b (N, 3) or (3,), x (N, 3) -> (N, 3)."""
+    return np.einsum("...ij,...j->...i", a, x) + b
+
+
+def ray_offset(p, extent=None) -> np.ndarray:
+    """(N,) distance in metres to push a ray start off the surface at ``p`` (N, 3) world space
+    against self-intersection: OFFSET_REL times the largest coordinate magnitude of ``p`` or of
+    ``extent`` (N,) (e.g. the hit triangle's largest vertex coordinate), at least OFFSET_MIN.
+    Relative, so it works from millimetre to kilometre scenes."""
+    mag = np.max(np.abs(np.asarray(p, np.float64)), axis=-1)
+    if extent is not None:
+        mag = np.maximum(mag, np.asarray(extent, np.float64))
+    return np.maximum(OFFSET_REL * mag, OFFSET_MIN)
+
+
+@dataclass
+class Surface:
+    """Surface points at N hits (world space, rows of misses are zero with valid False).
+
+    p (N, 3) position at the ray's time; ng (N, 3) unit geometric normal facing against the ray;
+    ns (N, 3) unit interpolated shading normal on ng's side; uv (N, 2); material (N,) int32
+    (-1 on misses); obj (N,) int32 (-1 on misses); tri (N,) int64 (-1 on misses);
+    velocity (N, 3) dp/dt in metres per shutter unit; front (N,) bool: the ray hit the side the
+    winding (counter-clockwise) faces; offset (N,) ray_offset for new rays leaving p (along ng);
+    t (N,) hit distance; valid (N,) bool."""
+
+    p: np.ndarray
+    ng: np.ndarray
+    ns: np.ndarray
+    uv: np.ndarray
+    material: np.ndarray
+    obj: np.ndarray
+    tri: np.ndarray
+    velocity: np.ndarray
+    front: np.ndarray
+    offset: np.ndarray
+    t: np.ndarray
+    valid: np.ndarray
+
+    def spawn(self, direction) -> np.ndarray:
+        """(N, 3) origins for rays leaving the surface towards ``direction`` (N, 3): p pushed by
+        ``offset`` along ng on the side ``direction`` points to."""
+        side = np.where(np.sum(self.ng * direction, axis=1) >= 0, 1.0, -1.0)
+        return self.p + (side * self.offset)[:, None] * self.ng
+
+
+def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surface:
+    """Surface points for ``hits`` (``accel.Hits``) of rays with directions ``dir`` (N, 3) at
+    shutter times ``time`` (N,). Positions, normals and velocities are evaluated at each ray's
+    time from the scene's keys (vertex keys interpolated linearly, transforms as ``MotionKeys``).
+    ``motion``: MotionKeys(scene.object_xform) if already built (``Accel.motion``)."""
+    n = hits.t.shape[0]
+    time = np.broadcast_to(np.asarray(time, np.float64), (n,))
+    dir = np.asarray(dir, np.float64)
+    valid = hits.tri >= 0
+    out = Surface(p=np.zeros((n, 3)), ng=np.zeros((n, 3)), ns=np.zeros((n, 3)), uv=np.zeros((n, 2)),
+                  material=np.full(n, -1, np.int32), obj=np.full(n, -1, np.int32),
+                  tri=np.full(n, -1, np.int64), velocity=np.zeros((n, 3)), front=np.zeros(n, bool),
+                  offset=np.zeros(n), t=np.where(valid, hits.t, np.inf), valid=valid)
+    idx = np.flatnonzero(valid)
+    if idx.size == 0:
+        return out
+    tri = hits.tri[idx]
+    t = time[idx]
+    u = hits.u[idx].astype(np.float64)
+    v = hits.v[idx].astype(np.float64)
+    w = np.stack([1.0 - u - v, u, v], axis=1)                        # (n, 3) corner weights
+    obj = scene.tri_object[tri]
+    motion = motion if motion is not None else MotionKeys(scene.object_xform)
+    corners = scene.tri_vertices[tri]                               # (n, 3)
+
+    seg_lo, seg_hi = _segment_bounds(t, scene.motion_keys)
+    dt = np.maximum(seg_hi - seg_lo, 1e-300)
+    h = np.minimum(1e-3, 0.5 * dt)
+    t_minus = np.clip(t - h, seg_lo, seg_hi)
+    t_plus = np.clip(t + h, seg_lo, seg_hi)
+
+    verts = _world_corners(scene, motion, corners, obj, t)          # (n, 3, 3)
+    p = np.einsum("nc,nci->ni", w, verts)
+    ng_raw = np.cross(verts[:, 1] - verts[:, 0], verts[:, 2] - verts[:, 0])
+    ng = _normalize(ng_raw)
+    d = dir[idx]
+    front = np.sum(ng * d, axis=1) < 0
+    ng = np.where(front[:, None], ng, -ng)
+
+    if scene.has_motion and t_plus.size:
+        p_plus = np.einsum("nc,nci->ni", w, _world_corners(scene, motion, corners, obj, t_plus))
+        p_minus = np.einsum("nc,nci->ni", w, _world_corners(scene, motion, corners, obj, t_minus))
+        span = t_plus - t_minus
+        vel = np.where((span > 0)[:, None], (p_plus - p_minus) / np.maximum(span, 1e-300)[:, None], 0.0)
+    else:
+        vel = np.zeros_like(p)
+
+    a, _ = motion.at(t, obj)
+    n_obj = np.einsum("nc,nci->ni", w, scene.corner_normals[tri].astype(np.float64))
+    ns = np.einsum("nji,nj->ni", _safe_inv(a), n_obj)               # inverse transpose
+    ns_len = np.linalg.norm(ns, axis=1)
+    ns = np.where((ns_len > 1e-12)[:, None], ns / np.maximum(ns_len, 1e-300)[:, None], ng)
+    ns = np.where((np.sum(ns * ng, axis=1) < 0)[:, None], -ns, ns)
+
+    uvs = np.einsum("nc,nci->ni", w, scene.corner_uvs[tri].astype(np.float64))
+    extent = np.max(np.abs(verts), axis=(1, 2))
+
+    out.p[idx], out.ng[idx], out.ns[idx], out.uv[idx] = p, ng, ns, uvs
+    out.material[idx] = scene.tri_material[tri]
+    out.obj[idx] = obj
+    out.tri[idx] = tri
+    out.velocity[idx] = vel
+    out.front[idx] = front
+    out.offset[idx] = ray_offset(p, extent)
+    return out
+
+
+def _world_corners(scene, motion, corners, obj, t) -> np.ndarray:
+    """(n, 3, 3) world-space corner positions of triangles with vertex ids ``corners`` (n, 3)."""
+    pos = scene.positions
+    if scene.motion_keys == 1:
+        local = pos[0][corners].astype(np.float64)
+    else:
+        seg, f = _segment(t, scene.motion_keys)
+        p0 = pos[seg[:, None], corners].astype(np.float64)
+        p1 = pos[seg[:, None] + 1, corners].astype(np.float64)
+        local = p0 + f[:, None, None] * (p1 - p0)
+    a, b = motion.at(t, obj)
+    return np.einsum("nij,ncj->nci", a, local) + b[:, None, :]
+
+
+def _segment(time, m):
+    """Key segment index (N,) in [0, m-2] and fraction (N,) in [0, 1] of shutter times."""
+    x = np.clip(np.asarray(time, np.float64), 0.0, 1.0) * (m - 1)
+    seg = np.minimum(np.floor(x).astype(np.int64), m - 2)
+    return seg, x - seg
+
+
+def _segment_bounds(time, m):
+    """Shutter times (N,), (N,) of the keys bounding each time's segment (0, 0 when m == 1)."""
+    if m == 1:
+        z = np.zeros_like(np.asarray(time, np.float64))
+        return z, z
+    seg, _ = _segment(time, m)
+    return seg / (m - 1), (seg + 1) / (m - 1)
+
+
+def _normalize(v) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(n, 1e-300)
+
+
+def _safe_inv(a) -> np.ndarray:
+    """Batched inverse of (N, 3, 3); singular matrices (zero scale) give the pseudo-inverse."""
+    det = np.linalg.det(a)
+    ok = np.abs(det) > 1e-300
+    if ok.all():
+        return np.linalg.inv(a)
+    out = np.linalg.pinv(a)
+    out[ok] = np.linalg.inv(a[ok])
+    return out
+
+
+def _polar_rotation(lin) -> np.ndarray:
+    """(N, 3, 3) rotation of the polar decomposition of (N, 3, 3) (negated for mirrors, as
+    Cycles does, so it stays a proper rotation)."""
+    u, _, vt = np.linalg.svd(lin)
+    r = u @ vt
+    neg = np.linalg.det(r) < 0
+    r[neg] *= -1.0
+    return r
+
+
+def _matrix_to_quat(r) -> np.ndarray:
+    """(N, 4) unit quaternions (w, x, y, z) of (N, 3, 3) rotations (Shepperd's method)."""
+    m = r
+    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    cand = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)
+    k = np.argmax(cand, axis=1)
+    q = np.empty((r.shape[0], 4))
+    s = np.sqrt(np.maximum(1.0 + 2.0 * cand[np.arange(len(k)), k] - tr, 1e-300)) * 2.0  # 4 * |q_k|
+    w_ = np.stack([0.25 * s,
+                   (m[:, 2, 1] - m[:, 1, 2]) / s, (m[:, 0, 2] - m[:, 2, 0]) / s, (m[:, 1, 0] - m[:, 0, 1]) / s], 1)
+    x_ = np.stack([(m[:, 2, 1] - m[:, 1, 2]) / s, 0.25 * s,
+                   (m[:, 0, 1] + m[:, 1, 0]) / s, (m[:, 0, 2] + m[:, 2, 0]) / s], 1)
+    y_ = np.stack([(m[:, 0, 2] - m[:, 2, 0]) / s, (m[:, 0, 1] + m[:, 1, 0]) / s,
+                   0.25 * s, (m[:, 1, 2] + m[:, 2, 1]) / s], 1)
+    z_ = np.stack([(m[:, 1, 0] - m[:, 0, 1]) / s, (m[:, 0, 2] + m[:, 2, 0]) / s,
+                   (m[:, 1, 2] + m[:, 2, 1]) / s, 0.25 * s], 1)
+    for j, cand_q in enumerate((w_, x_, y_, z_)):
+        q[k == j] = cand_q[k == j]
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _quat_to_matrix(q) -> np.ndarray:
+    """(N, 3, 3) rotations of (N, 4) quaternions (w, x, y, z), normalised first."""
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], axis=1)
+
+
+def _slerp(q0, q1, f) -> np.ndarray:
+    """(N, 4) slerp between (N, 4) quaternions on the same hemisphere, as Cycles'
+    quat_interpolate (normalised lerp when cos(theta) > 0.9995)."""
+    c = np.clip(np.sum(q0 * q1, axis=1), -1.0, 1.0)
+    lerp = (1.0 - f)[:, None] * q0 + f[:, None] * q1
+    lerp /= np.maximum(np.linalg.norm(lerp, axis=1, keepdims=True), 1e-300)
+    theta = np.arccos(c)
+    perp = q1 - q0 * c[:, None]
+    perp /= np.maximum(np.linalg.norm(perp, axis=1, keepdims=True), 1e-300)
+    th = (theta * f)[:, None]
+    slerp = q0 * np.cos(th) + perp * np.sin(th)
+    return np.where((c > 0.9995)[:, None], lerp, slerp)

@@ -1,0 +1,166 @@
+"""Stratified camera samples over pixel x lens x shutter time, with a per-pixel sample count.
+
+Each pixel with n samples gets a multi-jittered pattern (Chiu, Shirley and Wang 1994) over the
+pixel area and another over the lens square: an m x k grid of cells (m * k = n, m the largest
+divisor of n not above sqrt(n)) with one sample per cell, whose projections on each axis also
+fall one per 1/n stratum. Shutter time is Latin-hypercube stratified in n strata and mapped
+through the shutter curve's inverse CDF. The three patterns are paired by independent random
+permutations within the pixel. Dimensions a scene does not integrate over are fixed at 0.5.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Samples:
+    """N camera samples. px (N, 2) float64 image coordinates (x right, y down, pixel (i, j)
+    covers [i, i+1) x [j, j+1)); lens (N, 2) float64 in [0, 1)^2; time (N,) float64 shutter
+    time in [0, 1] (curve applied); pixel (N,) int64 flat pixel index y * width + x."""
+
+    px: np.ndarray
+    lens: np.ndarray
+    time: np.ndarray
+    pixel: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.pixel.shape[0])
+
+
+def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator, dims=None,
+                       curve=None) -> Samples:
+    """``counts[i]`` stratified samples for each listed pixel ``pixel_index[i]`` (flat y*W+x).
+
+    counts, pixel_index: (P,) ints (counts >= 0); dims: (5,) bool mask over (x, y, u, v, t)
+    (``Scene.active_dims()``, default all active): inactive lens/time dims get 0.5 and inactive
+    pixel dims the pixel centre. curve: (K,) shutter curve weights (``Scene.shutter_curve``) or
+    None for a box shutter. Samples are grouped by pixel in the order listed; the same
+    generator state gives the same samples."""
+    counts = np.asarray(counts, np.int64).reshape(-1)
+    pixel_index = np.asarray(pixel_index, np.int64).reshape(-1)
+    if counts.shape != pixel_index.shape:
+        raise ValueError(f"counts {counts.shape} and pixel_index {pixel_index.shape} differ in shape")
+    if counts.size and counts.min() < 0:
+        raise ValueError("sample counts must be non-negative")
+    if counts.size and counts.max() >= 2 ** 31:
+        raise ValueError("at most 2^31 - 1 samples per pixel")
+    dims = np.ones(5, bool) if dims is None else np.asarray(dims, bool)
+    group = np.repeat(np.arange(counts.size, dtype=np.int64), counts)
+    n_total = group.size
+    start = np.cumsum(counts) - counts
+    seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)[group]  # per pixel
+    n = counts[group].astype(np.uint32)     # samples in this sample's pixel
+    s = (np.arange(n_total, dtype=np.int64) - start[group]).astype(np.uint32)
+    m = _grid_columns(counts)[group].astype(np.uint32)
+    pixel = pixel_index[group]
+
+    px = np.full((n_total, 2), 0.5)
+    if dims[0] or dims[1]:
+        px = np.where(dims[:2], _multi_jitter(s, n, m, seeds[:, 0], rng), 0.5)
+    px[:, 0] += pixel % width
+    px[:, 1] += pixel // width
+
+    lens = np.full((n_total, 2), 0.5)
+    if dims[2] or dims[3]:
+        s_lens = _permute(s, n, seeds[:, 1])
+        lens = np.where(dims[2:4], _multi_jitter(s_lens, n, m, seeds[:, 1] * np.uint32(0x68E31DA4), rng), 0.5)
+
+    time = np.full(n_total, 0.5)
+    if dims[4]:
+        u = (_permute(s, n, seeds[:, 2]) + rng.random(n_total)) / np.maximum(n, 1)
+        time = u if curve is None else shutter_time(u, curve)
+    return Samples(px=px, lens=lens, time=time, pixel=pixel)
+
+
+def shutter_time(u, curve) -> np.ndarray:
+    """Map uniform ``u`` (N,) in [0, 1] to shutter time (N,) in [0, 1] distributed as the
+    piecewise-linear weight ``curve`` (K,) >= 0 sampled at K uniform points over [0, 1]
+    (exact inverse CDF of that piecewise-linear density)."""
+    u = np.clip(np.asarray(u, np.float64), 0.0, 1.0)
+    w = np.asarray(curve, np.float64).reshape(-1)
+    if w.size < 2 or not np.all(np.isfinite(w)) or w.min() < 0 or w.sum() <= 0:
+        raise ValueError("shutter curve needs at least 2 finite non-negative weights with a positive sum")
+    h = 1.0 / (w.size - 1)
+    area = 0.5 * h * (w[:-1] + w[1:])
+    cdf = np.concatenate([[0.0], np.cumsum(area)])
+    a = u * cdf[-1]
+    seg = np.clip(np.searchsorted(cdf[1:], a, side="right"), 0, w.size - 2)
+    # a zero-area segment can only be picked at the very end (a == total): step back to the last
+    # segment with area so the result lies where the density is positive
+    last = np.flatnonzero(area > 0)[-1]
+    seg = np.minimum(seg, last)
+    r = np.clip(a - cdf[seg], 0.0, area[seg])
+    w0, w1 = w[seg], w[seg + 1]
+    # solve w0 x + (w1 - w0) x^2 / (2 h) = r for x in [0, h], in the cancellation-free form
+    disc = np.sqrt(np.maximum(w0 * w0 + 2.0 * (w1 - w0) * r / h, 0.0))
+    denom = w0 + disc
+    x = np.divide(2.0 * r, denom, out=np.zeros_like(r), where=denom > 0)
+    return np.clip((seg + np.clip(x / h, 0.0, 1.0)) * h, 0.0, 1.0)
+
+
+def _grid_columns(counts: np.ndarray) -> np.ndarray:
+    """(P,) columns m of the multi-jitter grid: the largest divisor of n with m * m <= n."""
+    m = np.ones_like(counts)
+    top = int(np.sqrt(counts.max())) if counts.size else 0
+    for d in range(2, top + 1):  # loop over candidate divisors, not over pixels
+        m = np.where((counts % d == 0) & (d * d <= counts), d, m)
+    return m
+
+
+def _multi_jitter(s, n, m, seed, rng) -> np.ndarray:
+    """(N, 2) in [0, 1)^2: sample ``s`` (uint32) of ``n`` in an m x k multi-jittered pattern
+    (k = n / m), shuffled per pixel ``seed`` as Kensler's correlated multi-jittered sampling
+    (Pixar technical memo 13-01): one sample per grid cell and per 1/n stratum of each axis."""
+    k = n // np.maximum(m, 1)
+    i, j = s % m, s // m
+    sx = _permute(i, m, seed * np.uint32(0xA511E9B3))
+    sy = _permute(j, k, seed * np.uint32(0x63D83595))
+    r = rng.random((s.size, 2))
+    x = (i + (sy + r[:, 0]) / k) / m
+    y = (j + (sx + r[:, 1]) / m) / k
+    return np.minimum(np.stack([x, y], axis=1), np.nextafter(1.0, 0.0))
+
+
+def _permute(i, length, p) -> np.ndarray:
+    """(N,) uint32: element ``i`` of a pseudo-random permutation of [0, length) chosen by ``p``
+    (all uint32 arrays), by Kensler's hash with cycle walking; no sorting."""
+    i = np.asarray(i, np.uint32)
+    length = np.asarray(length, np.uint32)
+    p = np.asarray(p, np.uint32)
+    w = np.maximum(length, 1) - np.uint32(1)
+    for shift in (1, 2, 4, 8, 16):
+        w |= w >> np.uint32(shift)
+    x = _permute_round(i, w, p)
+    bad = np.flatnonzero(x >= length)
+    while bad.size:  # cycle walking: a few vectorised rounds on the few out-of-range values
+        xb = _permute_round(x[bad], w[bad], p[bad])
+        x[bad] = xb
+        bad = bad[xb >= length[bad]]
+    ln = np.maximum(length, 1)
+    x += p % ln
+    return np.where(x >= ln, x - ln, x)
+
+
+def _permute_round(i, w, p):
+    u = np.uint32
+    i = i ^ p
+    i = i * u(0xE170893D)
+    i ^= p >> u(16)
+    i ^= (i & w) >> u(4)
+    i ^= p >> u(8)
+    i = i * u(0x0929EB3F)
+    i ^= p >> u(23)
+    i ^= (i & w) >> u(1)
+    i = i * (u(1) | (p >> u(27)))
+    i = i * u(0x6935FA69)
+    i ^= (i & w) >> u(11)
+    i = i * u(0x74DCB303)
+    i ^= (i & w) >> u(2)
+    i = i * u(0x9E501CC3)
+    i ^= (i & w) >> u(2)
+    i = i * u(0xC860A3DF)
+    i &= w
+    i ^= i >> u(5)
+    return i

@@ -1,0 +1,95 @@
+import numpy as np
+import pytest
+
+from core.sampling import shutter_time, stratified_samples
+
+
+def _strata_ok(values, n):
+    """Every one of the n strata of [0, 1) holds exactly one value."""
+    return np.array_equal(np.sort(np.floor(values * n).astype(int)), np.arange(n))
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 6, 7, 9, 12, 16, 30])
+def test_each_dimension_is_stratified_per_pixel(n):
+    rng = np.random.default_rng(n)
+    s = stratified_samples([n, n], [5, 17], 8, rng)
+    assert len(s) == 2 * n
+    for k, pix in enumerate((5, 17)):
+        sl = slice(k * n, (k + 1) * n)
+        assert np.all(s.pixel[sl] == pix)
+        fx, fy = s.px[sl, 0] - pix % 8, s.px[sl, 1] - pix // 8
+        assert np.all((fx >= 0) & (fx < 1) & (fy >= 0) & (fy < 1))
+        for vals in (fx, fy, s.lens[sl, 0], s.lens[sl, 1], s.time[sl]):
+            assert _strata_ok(vals, n)
+
+
+def test_pixel_area_is_stratified_in_2d_cells():
+    s = stratified_samples([16], [0], 4, np.random.default_rng(3))
+    cells = np.floor(s.px * 4).astype(int)
+    assert len({(a, b) for a, b in cells}) == 16
+    lens_cells = np.floor(s.lens * 4).astype(int)
+    assert len({(a, b) for a, b in lens_cells}) == 16
+
+
+def test_variable_counts_grouped_in_order_and_reproducible():
+    counts = np.array([3, 0, 5, 1])
+    pix = np.array([10, 11, 2, 7])
+    a = stratified_samples(counts, pix, 4, np.random.default_rng(9))
+    b = stratified_samples(counts, pix, 4, np.random.default_rng(9))
+    c = stratified_samples(counts, pix, 4, np.random.default_rng(10))
+    assert a.pixel.tolist() == [10] * 3 + [2] * 5 + [7]
+    np.testing.assert_array_equal(a.px, b.px)
+    np.testing.assert_array_equal(a.time, b.time)
+    assert not np.array_equal(a.px, c.px)
+    assert np.all(np.floor(a.px[:, 0]) == a.pixel % 4) and np.all(np.floor(a.px[:, 1]) == a.pixel // 4)
+
+
+def test_inactive_dims_are_fixed_not_random():
+    dims = np.array([True, True, False, False, False])
+    s = stratified_samples([8, 8], [0, 1], 2, np.random.default_rng(0), dims)
+    assert np.all(s.lens == 0.5) and np.all(s.time == 0.5)
+    only_t = stratified_samples([8], [0], 2, np.random.default_rng(0), [True, True, False, False, True])
+    assert np.all(only_t.lens == 0.5) and _strata_ok(only_t.time, 8)
+
+
+def test_empty_request():
+    s = stratified_samples(np.zeros(0, int), np.zeros(0, int), 4, np.random.default_rng(0))
+    assert len(s) == 0 and s.px.shape == (0, 2)
+    with pytest.raises(ValueError):
+        stratified_samples([-1], [0], 4, np.random.default_rng(0))
+
+
+def test_stratified_estimate_beats_random_on_smooth_integrand():
+    # integral of x*y*u*t over the unit hypercube is 1/16; stratification lowers the variance
+    rng = np.random.default_rng(1)
+    n, pixels = 16, 400
+    s = stratified_samples(np.full(pixels, n), np.zeros(pixels, int), 1, rng)
+    f = s.px[:, 0] * s.px[:, 1] * s.lens[:, 0] * s.time
+    est = f.reshape(pixels, n).mean(axis=1)
+    r = rng.random((pixels * n, 4))
+    est_random = np.prod(r, axis=1).reshape(pixels, n).mean(axis=1)
+    assert abs(est.mean() - 1 / 16) < 3 * est.std() / np.sqrt(pixels)
+    assert est.var() < 0.5 * est_random.var()
+
+
+def test_shutter_time_box_is_identity_and_curve_is_its_inverse_cdf():
+    u = np.linspace(0, 1, 101)
+    np.testing.assert_allclose(shutter_time(u, [1.0, 1.0]), u, atol=1e-12)
+    np.testing.assert_allclose(shutter_time(u, [2.0, 2.0, 2.0]), u, atol=1e-12)
+    # triangle curve 0 -> 1 -> 0: CDF(t) = 2 t^2 for t < 1/2
+    t = shutter_time(u, [0.0, 1.0, 0.0])
+    lo = u <= 0.5
+    np.testing.assert_allclose(2 * t[lo] ** 2, u[lo], atol=1e-12)
+    np.testing.assert_allclose(1 - 2 * (1 - t[~lo]) ** 2, u[~lo], atol=1e-12)
+    # a histogram of mapped uniforms follows the (linear ramp) density
+    ramp = shutter_time(np.random.default_rng(0).random(200000), [0.0, 1.0])
+    hist, _ = np.histogram(ramp, bins=10, range=(0, 1), density=True)
+    np.testing.assert_allclose(hist, 2 * (np.arange(10) + 0.5) / 10, rtol=0.05)
+
+
+def test_shutter_time_skips_closed_parts_of_the_curve():
+    t = shutter_time(np.linspace(0, 1, 1001), [0.0, 0.0, 1.0, 1.0, 0.0, 0.0])
+    assert t.min() >= 0.2 - 1e-12 and t.max() <= 0.8 + 1e-12  # support of the ramps
+    assert np.all(np.isfinite(t)) and np.all(np.diff(t) >= -1e-15)
+    with pytest.raises(ValueError):
+        shutter_time([0.5], [0.0, 0.0])
