@@ -1,0 +1,495 @@
+"""Light sampling and evaluation for every light type, for next-event estimation with MIS.
+
+Light types (``Scene`` fields light_*; units in docs/units.md), each possibly moving (keys
+interpolated at the sample time: translation and scale linearly, rotation by slerp):
+- rect / disk area lights: one-sided, emitting along their local -Z, uniform area sampling
+  converted to solid angle; radiance ``light_color``.
+- point (radius 0: a delta light of intensity ``light_color`` W/sr; radius > 0: a sphere of radiance
+  I / (pi r^2), sampled uniformly in its cone of directions).
+- spot: a point or sphere light times Cycles' cone factor smoothstep((cos - cos_half) /
+  ((1 - cos_half) * blend)), cos measured from the light's -Z axis to the direction towards the point.
+- sun: a direction (+Z of the light, towards the sun) of irradiance E; with an angular diameter a
+  cone of half-angle angle/2 and radiance E / (pi sin^2(angle/2)) (Cycles' normalisation).
+- world: ``world_color`` times the equirectangular ``world_tex``; sampled uniformly on the sphere
+  (constant colour) or by luminance over texels (with a 3x3 max so bilinear tails keep a density).
+Selection: probability 0.5 * power_i / sum(power) + 0.5 / n_lit over the lights that emit (power
+estimates in ``LightTable``). Lights are invisible to camera rays and do not occlude anything
+(as in Cycles); BSDF rays see every area/sphere light and the world (see ``hit_emission``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import textures
+from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
+
+WORLD = -2  # light index used for the world in LightSample.light
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+_TINY = 1e-12
+_FAR = 1e30
+
+
+@dataclass
+class LightSample:
+    """One light sample per shading point (N rows).
+
+    wi (N, 3) unit direction towards the light; dist (N,) distance to the sampled point (inf for
+    sun/world); radiance (N, 3) emitted radiance along -wi (for delta lights: the irradiance at
+    normal incidence, I / d^2 or E); pdf (N,) solid-angle density including the selection
+    probability (for delta lights: the selection probability); delta (N,) bool; light (N,) int
+    (index into the scene's lights, WORLD for the world, -1 where nothing was sampled: pdf 0)."""
+
+    wi: np.ndarray
+    dist: np.ndarray
+    radiance: np.ndarray
+    pdf: np.ndarray
+    delta: np.ndarray
+    light: np.ndarray
+
+
+def _dot(a, b):
+    return np.einsum("ij,ij->i", a, b)
+
+
+def _norm(v):
+    return np.sqrt(_dot(v, v))
+
+
+def _unit(v):
+    n = _norm(v)
+    return v / np.where(n > _TINY, n, 1.0)[:, None]
+
+
+def _basis(w):
+    """Two unit vectors orthogonal to unit ``w`` (N, 3)."""
+    sign = np.where(w[:, 2] >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + w[:, 2])
+    c = w[:, 0] * w[:, 1] * a
+    t = np.stack([1.0 + sign * w[:, 0] * w[:, 0] * a, sign * c, -sign * w[:, 0]], axis=1)
+    b = np.stack([c, sign + w[:, 1] * w[:, 1] * a, -w[:, 1]], axis=1)
+    return t, b
+
+
+def _cone(axis, one_minus_cos, u):
+    """Uniform directions in cones about unit ``axis`` (N, 3) with 1 - cos(half angle) (N,)."""
+    cos_t = 1.0 - u[:, 0] * one_minus_cos
+    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t * cos_t))
+    phi = 2.0 * np.pi * u[:, 1]
+    t, b = _basis(axis)
+    return (sin_t * np.cos(phi))[:, None] * t + (sin_t * np.sin(phi))[:, None] * b + cos_t[:, None] * axis
+
+
+def _concentric(u):
+    a = 2.0 * u[:, 0] - 1.0
+    b = 2.0 * u[:, 1] - 1.0
+    first = np.abs(a) > np.abs(b)
+    big = np.where(first, a, b)
+    small = np.where(first, b, a)
+    ratio = np.where(big != 0, small / np.where(big != 0, big, 1.0), 0.0)
+    phi = np.where(first, np.pi / 4 * ratio, np.pi / 2 - np.pi / 4 * ratio)
+    return big * np.cos(phi), big * np.sin(phi)
+
+
+def smoothstep(x):
+    """Cycles' smoothstepf: 0 below 0, 1 above 1, 3x^2 - 2x^3 between."""
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+# ---- transforms ----------------------------------------------------------------------------------
+def _quat_from_matrix(r):
+    """Unit quaternions (..., 4) (w, x, y, z) of rotation matrices r (..., 3, 3)."""
+    m = r.reshape(-1, 3, 3)
+    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    cand = np.stack([
+        np.stack([1 + tr, m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], 1),
+        np.stack([m[:, 2, 1] - m[:, 1, 2], 1 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2], m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0]], 1),
+        np.stack([m[:, 0, 2] - m[:, 2, 0], m[:, 0, 1] + m[:, 1, 0], 1 - m[:, 0, 0] + m[:, 1, 1] - m[:, 2, 2], m[:, 1, 2] + m[:, 2, 1]], 1),
+        np.stack([m[:, 1, 0] - m[:, 0, 1], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1], 1 - m[:, 0, 0] - m[:, 1, 1] + m[:, 2, 2]], 1),
+    ], 1)
+    pick = np.argmax(np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], 1), axis=1)
+    q = cand[np.arange(len(m)), pick]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return q.reshape(r.shape[:-2] + (4,))
+
+
+def _matrix_from_quat(q):
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], 1)
+
+
+def _slerp(q0, q1, f):
+    d = np.einsum("ij,ij->i", q0, q1)
+    q1 = np.where((d < 0)[:, None], -q1, q1)
+    d = np.abs(d)
+    theta = np.arccos(np.clip(d, -1.0, 1.0))
+    s = np.sin(theta)
+    lin = s < 1e-6
+    s = np.where(lin, 1.0, s)
+    a = np.where(lin, 1.0 - f, np.sin((1.0 - f) * theta) / s)
+    b = np.where(lin, f, np.sin(f * theta) / s)
+    q = a[:, None] * q0 + b[:, None] * q1
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+class LightTable:
+    """Per-render light data: decomposed motion keys, selection probabilities and the world's
+    sampling distribution. Build once per render with ``LightTable(scene)``."""
+
+    def __init__(self, scene):
+        self.scene = scene
+        x = np.asarray(scene.light_xform, np.float64)
+        self.n = int(x.shape[0])
+        self.m = int(x.shape[1]) if self.n else 1
+        self.type = np.asarray(scene.light_type, np.int64)
+        self.color = np.asarray(scene.light_color, np.float64)
+        self.size = np.asarray(scene.light_size, np.float64)
+        self.spot = np.asarray(scene.light_spot, np.float64)
+        self.xform0 = x[:, 0] if self.n else np.zeros((0, 4, 4))
+        self.moving = np.zeros(self.n, bool)
+        if self.n:
+            self.moving = np.any(np.abs(x - x[:, :1]) > 0, axis=(1, 2, 3))
+            lin = x[:, :, :3, :3]
+            scl = np.linalg.norm(lin, axis=2)  # column norms (L, M, 3)
+            flip = np.linalg.det(lin) < 0
+            scl[..., 2] = np.where(flip, -scl[..., 2], scl[..., 2])
+            rot = lin / np.where(np.abs(scl) > _TINY, scl, 1.0)[:, :, None, :]
+            rot = np.where((np.abs(scl) > _TINY).all(-1)[..., None, None], rot, np.eye(3))
+            self.trans, self.scl, self.quat = x[:, :, :3, 3], scl, _quat_from_matrix(rot)
+        # world
+        self.world_color = np.asarray(scene.world_color, np.float64)
+        self.world_tex = int(scene.world_tex)
+        self.world_lit = bool(np.any(self.world_color > 0))
+        self._world_dist()
+        self.prob = self._selection()
+        self.cdf = np.cumsum(self.prob)
+
+    # ---- geometry of lights at sample times ----
+    def frames(self, idx: np.ndarray, time: np.ndarray):
+        """Light-to-world at the rows' times: (centre (N, 3), ax, ay, az (N, 3)) where a* are the
+        transformed local axes (scaled) of lights ``idx`` (N,) int at ``time`` (N,) in [0, 1]."""
+        idx = np.asarray(idx, np.int64)
+        if not np.any(self.moving[idx]) or self.m == 1:
+            m = self.xform0[idx]
+            return m[:, :3, 3], m[:, :3, 0], m[:, :3, 1], m[:, :3, 2]
+        k = np.clip(np.nan_to_num(np.asarray(time, np.float64)), 0.0, 1.0) * (self.m - 1)
+        k0 = np.minimum(np.floor(k).astype(np.int64), self.m - 2)
+        f = k - k0
+        c = self.trans[idx, k0] * (1 - f)[:, None] + self.trans[idx, k0 + 1] * f[:, None]
+        s = self.scl[idx, k0] * (1 - f)[:, None] + self.scl[idx, k0 + 1] * f[:, None]
+        r = _matrix_from_quat(_slerp(self.quat[idx, k0], self.quat[idx, k0 + 1], f))
+        return c, r[:, :, 0] * s[:, 0:1], r[:, :, 1] * s[:, 1:2], r[:, :, 2] * s[:, 2:3]
+
+    def _area0(self):
+        x = self.xform0
+        ex = x[:, :3, 0] * self.size[:, 0:1] * 0.5
+        ey = x[:, :3, 1] * self.size[:, 1:2] * 0.5
+        a = _norm(np.cross(ex, ey)) if self.n else np.zeros(0)
+        return np.where(self.type == LIGHT_RECT, 4.0 * a, np.pi * a)
+
+    def _scene_radius(self):
+        s = self.scene
+        if s.positions.shape[1] == 0 or s.object_xform.shape[0] == 0:
+            return 1.0
+        v = np.asarray(s.positions[0], np.float64)
+        vo = np.zeros(v.shape[0], np.int64)
+        tv = np.asarray(s.tri_vertices, np.int64).reshape(-1)
+        vo[tv] = np.repeat(np.asarray(s.tri_object, np.int64), 3)
+        x = np.asarray(s.object_xform[:, 0])[vo]
+        w = np.einsum("nij,nj->ni", x[:, :3, :3], v) + x[:, :3, 3]
+        w = w[np.all(np.isfinite(w), axis=1)]
+        if len(w) == 0:
+            return 1.0
+        r = 0.5 * float(np.linalg.norm(w.max(0) - w.min(0)))
+        return r if r > 0 else 1.0
+
+    def _selection(self):
+        """Selection probabilities (n + 1,): scene lights then the world (last)."""
+        lum = self.color @ LUMA if self.n else np.zeros(0)
+        t = self.type
+        radius = self._scene_radius()
+        area = self._area0() if self.n else np.zeros(0)
+        cos_h = np.cos(np.clip(self.spot[:, 0], 0.0, np.pi)) if self.n else np.zeros(0)
+        power = np.select(
+            [(t == LIGHT_RECT) | (t == LIGHT_DISK), t == LIGHT_POINT, t == LIGHT_SPOT, t == LIGHT_SUN],
+            [np.pi * area * lum, 4 * np.pi * lum, 2 * np.pi * (1 - cos_h) * lum, np.pi * radius ** 2 * lum],
+            0.0) if self.n else np.zeros(0)
+        world_power = 4 * np.pi ** 2 * radius ** 2 * self.world_mean_lum if self.world_lit else 0.0
+        power = np.append(power, world_power)
+        power = np.where(np.isfinite(power) & (power > 0), power, 0.0)
+        lit = power > 0
+        if not np.any(lit):
+            return np.zeros_like(power)
+        return np.where(lit, 0.5 * power / power.sum() + 0.5 / lit.sum(), 0.0)
+
+    def _world_dist(self):
+        self.world_mean_lum = float(self.world_color @ LUMA)
+        if self.world_tex < 0 or not self.world_lit:
+            self.env = None
+            return
+        img = self.scene.texture(self.world_tex).astype(np.float64)
+        h, w = img.shape[:2]
+        lum = np.maximum(img @ LUMA, 0.0) * max(float(self.world_color @ LUMA), 0.0)
+        big = lum.copy()  # 3x3 max: wrap in u, clamp in v (bilinear support)
+        for dy in (-1, 0, 1):
+            rows = np.clip(np.arange(h) + dy, 0, h - 1)
+            for dx in (-1, 0, 1):
+                big = np.maximum(big, np.roll(lum[rows], dx, axis=1))
+        cos_edges = np.cos(np.pi * np.arange(h + 1) / h)  # row j spans theta in [pi j/h, pi (j+1)/h]
+        omega_row = (2 * np.pi / w) * (cos_edges[:-1] - cos_edges[1:])
+        weight = big * omega_row[:, None]
+        total = weight.sum()
+        if not total > 0:
+            weight = np.broadcast_to(omega_row[:, None], (h, w)).copy()
+            total = weight.sum()
+        prob = (weight / total).reshape(-1)
+        self.env = dict(h=h, w=w, prob=prob, cdf=np.cumsum(prob), cos_edges=cos_edges,
+                        density=(prob.reshape(h, w) / omega_row[:, None]).reshape(-1))
+        lum_mean = float((np.maximum(img @ LUMA, 0) * omega_row[:, None]).sum() / (4 * np.pi))
+        self.world_mean_lum = lum_mean * float(self.world_color @ LUMA)
+
+    # ---- world ----
+    def world_radiance(self, d: np.ndarray) -> np.ndarray:
+        """World radiance (N, 3) arriving along -d for unit directions ``d`` (N, 3)."""
+        out = np.broadcast_to(self.world_color, (len(d), 3)).copy()
+        if self.world_tex >= 0 and len(d):
+            uv = textures.direction_to_equirect(d)
+            out *= textures.lookup(self.scene, np.full(len(d), self.world_tex), uv)
+        return out
+
+    def world_pdf(self, d: np.ndarray) -> np.ndarray:
+        """Solid-angle density (N,) of sampling direction ``d`` from the world (selection included)."""
+        p = self.prob[-1]
+        if p == 0 or self.env is None:
+            return np.full(len(d), p / (4 * np.pi))
+        e = self.env
+        uv = textures.direction_to_equirect(d)
+        i = np.clip((uv[:, 0] % 1.0 * e["w"]).astype(np.int64), 0, e["w"] - 1)
+        j = np.clip(((1.0 - uv[:, 1]) * e["h"]).astype(np.int64), 0, e["h"] - 1)
+        return p * e["density"][j * e["w"] + i]
+
+    def _sample_world(self, u):
+        n = len(u)
+        if self.env is None:
+            z = 1.0 - 2.0 * u[:, 0]
+            r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+            phi = 2 * np.pi * u[:, 1]
+            return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1), np.full(n, 1 / (4 * np.pi))
+        e = self.env
+        k = np.minimum(np.searchsorted(e["cdf"], u[:, 0] * e["cdf"][-1], side="right"), len(e["prob"]) - 1)
+        lo = e["cdf"][k] - e["prob"][k]
+        fr = np.clip((u[:, 0] * e["cdf"][-1] - lo) / np.maximum(e["prob"][k], 1e-300), 0.0, 1.0)
+        j, i = k // e["w"], k % e["w"]
+        c0, c1 = e["cos_edges"][j], e["cos_edges"][j + 1]
+        cos_t = c0 + (c1 - c0) * fr
+        su = (i + u[:, 1]) / e["w"]
+        phi = np.pi - 2.0 * np.pi * su
+        s = np.sqrt(np.maximum(0.0, 1 - cos_t * cos_t))
+        d = np.stack([s * np.cos(phi), s * np.sin(phi), cos_t], 1)
+        return d, e["density"][k]
+
+
+def _smooth_spot(lt, l, cos_axis):
+    half, blend = lt.spot[l, 0], lt.spot[l, 1]
+    cos_h = np.cos(half)
+    span = (1.0 - cos_h) * blend
+    soft = smoothstep((cos_axis - cos_h) / np.where(span > 0, span, 1.0))
+    return np.where(span > 0, soft, (cos_axis > cos_h).astype(np.float64))
+
+
+def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_light: np.ndarray) -> LightSample:
+    """Pick one light per row with ``u_light`` (N,) and sample a point/direction on it with ``u``
+    (N, 2), as seen from world points ``p`` (N, 3) at shutter times ``time`` (N,)."""
+    n = len(p)
+    wi = np.zeros((n, 3))
+    wi[:, 2] = 1.0
+    dist = np.zeros(n)
+    rad = np.zeros((n, 3))
+    pdf = np.zeros(n)
+    delta = np.zeros(n, bool)
+    light = np.full(n, -1, np.int64)
+    if lt.cdf.size == 0 or lt.cdf[-1] <= 0 or n == 0:
+        return LightSample(wi, dist, rad, pdf, delta, light)
+    pick = np.minimum(np.searchsorted(lt.cdf, u_light * lt.cdf[-1], side="right"), lt.n)
+    pick = np.where(lt.prob[pick] > 0, pick, np.argmax(lt.prob))
+    sel = lt.prob[pick]
+    world = pick == lt.n
+    if np.any(world):
+        r = np.flatnonzero(world)
+        d, dens = lt._sample_world(u[r])
+        wi[r], dist[r], rad[r], pdf[r] = d, np.inf, lt.world_radiance(d), sel[r] * dens
+        light[r] = WORLD
+    rows = np.flatnonzero(~world)
+    if rows.size == 0:
+        return LightSample(wi, dist, rad, pdf, delta, light)
+    l = pick[rows]
+    light[rows] = l
+    c, ax, ay, az = lt.frames(l, time[rows])
+    pr, ur, kind = p[rows], u[rows], lt.type[l]
+    w_r = np.zeros((len(rows), 3))
+    w_r[:, 2] = 1.0
+    d_r = np.zeros(len(rows))
+    L_r = np.zeros((len(rows), 3))
+    pdf_r = np.zeros(len(rows))
+    dl_r = np.zeros(len(rows), bool)
+
+    area = (kind == LIGHT_RECT) | (kind == LIGHT_DISK)
+    if np.any(area):
+        a = np.flatnonzero(area)
+        ex = ax[a] * (0.5 * lt.size[l[a], 0])[:, None]
+        ey = ay[a] * (0.5 * lt.size[l[a], 1])[:, None]
+        nrm = np.cross(ex, ey)
+        par = _norm(nrm)
+        zn = nrm / np.where(par > _TINY, par, 1.0)[:, None]
+        zn *= np.where(_dot(zn, az[a]) < 0, -1.0, 1.0)[:, None]
+        rect = kind[a] == LIGHT_RECT
+        dx, dy = _concentric(ur[a])
+        sx = np.where(rect, 2 * ur[a, 0] - 1, dx)
+        sy = np.where(rect, 2 * ur[a, 1] - 1, dy)
+        q = c[a] + sx[:, None] * ex + sy[:, None] * ey
+        A = np.where(rect, 4.0, np.pi) * par
+        v = q - pr[a]
+        dd = _norm(v)
+        wv = v / np.where(dd > 0, dd, 1.0)[:, None]
+        cos_l = _dot(wv, zn)  # > 0: the point is on the emitting side (light emits along -zn)
+        ok = (A > _TINY) & (dd > 0) & (cos_l > 1e-9) & np.isfinite(dd)
+        w_r[a], d_r[a] = np.where(ok[:, None], wv, w_r[a]), np.where(ok, dd, 0.0)
+        L_r[a] = np.where(ok[:, None], lt.color[l[a]], 0.0)
+        pdf_r[a] = np.where(ok, sel[rows[a]] * dd * dd / np.where(ok, A * cos_l, 1.0), 0.0)
+
+    pointlike = (kind == LIGHT_POINT) | (kind == LIGHT_SPOT)
+    if np.any(pointlike):
+        s = np.flatnonzero(pointlike)
+        radius = lt.size[l[s], 0]
+        v = c[s] - pr[s]
+        dc = _norm(v)
+        axis = v / np.where(dc > 0, dc, 1.0)[:, None]
+        sphere = radius > 0
+        inside = dc <= radius
+        sin2 = np.where(sphere & ~inside, (radius / np.where(dc > 0, dc, 1.0)) ** 2, 0.0)
+        cos_max = np.sqrt(np.maximum(0.0, 1.0 - sin2))
+        omc = sin2 / (1.0 + cos_max)  # 1 - cos_max without cancellation
+        dirs = np.where(sphere[:, None], _cone(axis, omc, ur[s]), axis)
+        cos_t = _dot(dirs, axis)
+        disc = radius ** 2 - dc ** 2 * np.maximum(0.0, 1.0 - cos_t ** 2)
+        t_hit = np.where(sphere, dc * cos_t - np.sqrt(np.maximum(disc, 0.0)), dc)
+        intensity = lt.color[l[s]]
+        spot = kind[s] == LIGHT_SPOT
+        # cone factor from the light's -Z axis to the shading point, as seen from the centre
+        emit_axis = _unit(-az[s])
+        att = np.where(spot, _smooth_spot(lt, l[s], _dot(-axis, emit_axis)), 1.0)
+        ok = (dc > 0) & np.isfinite(dc) & ~(sphere & inside) & (att > 0)
+        ok_sph = ok & sphere & (omc > 0)
+        ok_pt = ok & ~sphere
+        L_sph = intensity / (np.pi * np.where(sphere, radius, 1.0) ** 2)[:, None]
+        L_pt = intensity / np.where(dc > 0, dc * dc, 1.0)[:, None]
+        L_r[s] = np.where(ok_sph[:, None], L_sph, np.where(ok_pt[:, None], L_pt, 0.0)) * att[:, None]
+        w_r[s] = np.where((ok_sph | ok_pt)[:, None], dirs, w_r[s])
+        d_r[s] = np.where(ok_sph | ok_pt, t_hit, 0.0)
+        pdf_r[s] = np.where(ok_sph, sel[rows[s]] / (2 * np.pi * np.where(omc > 0, omc, 1.0)),
+                            np.where(ok_pt, sel[rows[s]], 0.0))
+        dl_r[s] = ok_pt
+
+    sun = kind == LIGHT_SUN
+    if np.any(sun):
+        s = np.flatnonzero(sun)
+        to_sun = _unit(az[s])
+        half = 0.5 * lt.size[l[s], 0]
+        cone = half > 0
+        omc = 2.0 * np.sin(0.5 * half) ** 2
+        w_r[s] = np.where(cone[:, None], _cone(to_sun, omc, ur[s]), to_sun)
+        d_r[s] = np.inf
+        sin2 = np.sin(half) ** 2
+        L_r[s] = lt.color[l[s]] * np.where(cone, 1.0 / (np.pi * np.where(cone, sin2, 1.0)), 1.0)[:, None]
+        pdf_r[s] = np.where(cone, sel[rows[s]] / (2 * np.pi * np.where(cone, omc, 1.0)), sel[rows[s]])
+        dl_r[s] = ~cone
+
+    wi[rows], dist[rows], rad[rows], pdf[rows], delta[rows] = w_r, d_r, L_r, pdf_r, dl_r
+    return LightSample(wi, dist, rad, pdf, delta, light)
+
+
+def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarray, tmax: np.ndarray):
+    """Radiance reaching ``org`` (N, 3) along -``d`` (N, 3 unit) from every area and sphere light
+    crossed before distance ``tmax`` (N,) (inf: the ray escaped, then suns with an angle and the
+    world count too). Lights do not occlude each other (Cycles). Returns a list with one
+    entry per light that some row crossed: (mask (N,) bool, radiance (N, 3), pdf (N,) the solid-angle
+    density with which ``sample`` would have produced that direction, selection included)."""
+    terms = []
+    n = len(org)
+    for l in range(lt.n):
+        if lt.prob[l] <= 0:
+            continue
+        kind = lt.type[l]
+        if kind == LIGHT_POINT or kind == LIGHT_SPOT:
+            if lt.size[l, 0] <= 0:
+                continue
+        elif kind == LIGHT_SUN:
+            if lt.size[l, 0] <= 0:
+                continue
+        idx = np.full(n, l)
+        c, ax, ay, az = lt.frames(idx, time)
+        if kind == LIGHT_RECT or kind == LIGHT_DISK:
+            ex = ax * (0.5 * lt.size[l, 0])
+            ey = ay * (0.5 * lt.size[l, 1])
+            nrm = np.cross(ex, ey)
+            par = _norm(nrm)
+            zn = nrm / np.where(par > _TINY, par, 1.0)[:, None]
+            zn *= np.where(_dot(zn, az) < 0, -1.0, 1.0)[:, None]
+            den = _dot(d, zn)  # > 0: travelling towards the emitting face
+            front = den > 1e-9
+            t = np.where(front, _dot(c - org, zn) / np.where(front, den, 1.0), -1.0)
+            q = org + t[:, None] * d - c
+            exx, eyy = _dot(ex, ex), _dot(ey, ey)
+            s1 = _dot(q, ex) / np.where(exx > 0, exx, 1.0)
+            s2 = _dot(q, ey) / np.where(eyy > 0, eyy, 1.0)
+            inside = (np.abs(s1) <= 1) & (np.abs(s2) <= 1) if kind == LIGHT_RECT else (s1 * s1 + s2 * s2 <= 1)
+            A = (4.0 if kind == LIGHT_RECT else np.pi) * par
+            hit = front & inside & (t > 0) & (t < tmax) & (A > _TINY)
+            if not np.any(hit):
+                continue
+            pdf = np.where(hit, lt.prob[l] * t * t / np.where(hit, A * den, 1.0), 0.0)
+            terms.append((hit, np.broadcast_to(lt.color[l], (n, 3)), pdf))
+        elif kind == LIGHT_POINT or kind == LIGHT_SPOT:
+            r = lt.size[l, 0]
+            oc = c - org
+            dc2 = _dot(oc, oc)
+            b = _dot(oc, d)
+            disc = b * b - (dc2 - r * r)
+            outside = dc2 > r * r
+            t = b - np.sqrt(np.maximum(disc, 0.0))
+            hit = outside & (disc >= 0) & (t > 0) & (t < tmax)
+            if not np.any(hit):
+                continue
+            Le = np.broadcast_to(lt.color[l] / (np.pi * r * r), (n, 3))
+            if kind == LIGHT_SPOT:
+                # cone factor of the direction from the light's centre to the ray origin
+                att = _smooth_spot(lt, np.full(n, l), _dot(_unit(-oc), _unit(-az)))
+                Le = Le * att[:, None]
+            sin2 = np.where(outside, r * r / np.where(dc2 > 0, dc2, 1.0), 0.0)
+            omc = sin2 / (1.0 + np.sqrt(np.maximum(0.0, 1.0 - sin2)))
+            pdf = np.where(hit & (omc > 0), lt.prob[l] / (2 * np.pi * np.where(omc > 0, omc, 1.0)), 0.0)
+            terms.append((hit, Le, pdf))
+        else:  # sun with an angle
+            half = 0.5 * lt.size[l, 0]
+            to_sun = _unit(az)
+            hit = ~np.isfinite(tmax) & (_dot(d, to_sun) >= np.cos(half))
+            if not np.any(hit):
+                continue
+            omc = 2.0 * np.sin(0.5 * half) ** 2
+            Le = np.broadcast_to(lt.color[l] / (np.pi * np.sin(half) ** 2), (n, 3))
+            terms.append((hit, Le, np.full(n, lt.prob[l] / (2 * np.pi * omc))))
+    if lt.world_lit:
+        esc = ~np.isfinite(tmax)
+        if np.any(esc):
+            Le = np.zeros((n, 3))
+            Le[esc] = lt.world_radiance(d[esc])
+            pdf = np.zeros(n)
+            pdf[esc] = lt.world_pdf(d[esc])
+            terms.append((esc, Le, pdf))
+    return terms

@@ -1,0 +1,62 @@
+"""Image texture lookups: bilinear filtering with repeat wrapping, Cycles' "Linear" interpolation.
+
+Texels are centred at ((i + 0.5) / W, (j + 0.5) / H) in UV space; UV v points up while texture
+row 0 is the top of the image (``Scene`` convention), so v = 1 is row 0's upper edge.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def lookup(scene, tex: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear lookup of textures ``tex`` (N,) int (-1: no texture, returns 1) at ``uv`` (N, 2)
+    (Blender UVs, u right, v up, repeat wrapping). Returns (N, 3) float64 linear RGB.
+    Non-finite UVs read texel (0, 0) rather than producing NaN."""
+    tex = np.asarray(tex, np.int64)
+    n = tex.shape[0]
+    out = np.ones((n, 3))
+    has = tex >= 0
+    if not np.any(has):
+        return out
+    t = tex[has]
+    uvs = np.asarray(uv, np.float64)[has]
+    uvs = np.where(np.isfinite(uvs), uvs, 0.0)
+    shape = scene.tex_shape[t]
+    h, w = shape[:, 0], shape[:, 1]
+    x = uvs[:, 0] * w - 0.5
+    y = (1.0 - uvs[:, 1]) * h - 0.5
+    x0 = np.floor(x)
+    y0 = np.floor(y)
+    fx = (x - x0)[:, None]
+    fy = (y - y0)[:, None]
+    x0 = x0.astype(np.int64) % w
+    y0 = y0.astype(np.int64) % h
+    x1 = (x0 + 1) % w
+    y1 = (y0 + 1) % h
+    base = scene.tex_offset[t]
+    pix = scene.tex_pixels
+    r0 = base + y0 * w
+    r1 = base + y1 * w
+    top = pix[r0 + x0] * (1.0 - fx) + pix[r0 + x1] * fx
+    bot = pix[r1 + x0] * (1.0 - fx) + pix[r1 + x1] * fx
+    out[has] = top * (1.0 - fy) + bot * fy
+    return out
+
+
+def direction_to_equirect(d: np.ndarray) -> np.ndarray:
+    """World directions (N, 3) -> equirectangular UV (N, 2) as Cycles' Environment Texture:
+    u = 0.5 - atan2(y, x) / (2 pi), v = 1 - acos(z) / pi (so +X is the image centre, +Z the top)."""
+    d = np.asarray(d, np.float64)
+    length = np.sqrt(np.einsum("ij,ij->i", d, d))
+    z = np.clip(d[:, 2] / np.maximum(length, 1e-300), -1.0, 1.0)
+    u = 0.5 - np.arctan2(d[:, 1], d[:, 0]) / (2.0 * np.pi)
+    v = 1.0 - np.arccos(z) / np.pi
+    return np.stack([u, v], axis=1)
+
+
+def equirect_to_direction(uv: np.ndarray) -> np.ndarray:
+    """Inverse of ``direction_to_equirect``: UV (N, 2) -> unit world directions (N, 3)."""
+    phi = np.pi - 2.0 * np.pi * uv[:, 0]
+    theta = np.pi * (1.0 - uv[:, 1])
+    s = np.sin(theta)
+    return np.stack([s * np.cos(phi), s * np.sin(phi), np.cos(theta)], axis=1)

@@ -1,0 +1,161 @@
+"""Light sampling: irradiance against closed forms, pdf agreement between light sampling and
+BSDF-ray hits (what MIS relies on), one-sidedness, spot cones, moving lights, the world map."""
+import numpy as np
+import pytest
+
+from core import lights, textures
+from core.build import SceneBuilder, rotate, translate
+from core.scene import LIGHT_DISK, LIGHT_RECT
+
+N = 200000
+
+
+def _table(setup, motion_keys=1):
+    b = SceneBuilder(4, 4, motion_keys)
+    setup(b)
+    return lights.LightTable(b.build())
+
+
+def _irradiance(lt, p, normal=(0, 0, 1), time=0.5, seed=0, n=N):
+    """Monte Carlo irradiance at point p on a surface with ``normal`` (light sampling only)."""
+    rng = np.random.default_rng(seed)
+    ls = lights.sample(lt, np.tile(p, (n, 1)).astype(float), np.full(n, time), rng.random((n, 2)), rng.random(n))
+    cos = np.maximum(ls.wi @ np.asarray(normal, float), 0)
+    ok = ls.pdf > 0
+    val = np.where(ok[:, None], ls.radiance * cos[:, None] / np.where(ok, ls.pdf, 1)[:, None], 0)
+    return val.mean(0), ls
+
+
+def _rect_quadrant(x, y):
+    """Irradiance / L below the corner of an x-by-y rectangle at unit height (form factor * pi)."""
+    return 0.5 * (x / np.hypot(1, x) * np.arctan(y / np.hypot(1, x)) + y / np.hypot(1, y) * np.arctan(x / np.hypot(1, y)))
+
+
+def test_rect_light_irradiance_matches_form_factor():
+    h = 2.0
+    lt = _table(lambda b: b.rect_light((3, 2, 1), 1.0, 0.6, translate(0, 0, h)))
+    e, _ = _irradiance(lt, (0, 0, 0))
+    want = 4 * _rect_quadrant(0.5 / h, 0.3 / h) * np.array([3, 2, 1])
+    np.testing.assert_allclose(e, want, rtol=0.01)
+
+
+def test_disk_light_irradiance_and_one_sidedness():
+    h, r = 1.5, 0.5
+    lt = _table(lambda b: b.disk_light((2, 2, 2), 2 * r, translate(0, 0, h)))
+    e, _ = _irradiance(lt, (0, 0, 0))
+    np.testing.assert_allclose(e, 2 * np.pi * r * r / (h * h + r * r), rtol=0.01)
+    above, ls = _irradiance(lt, (0, 0, 2 * h), normal=(0, 0, -1))  # behind the light: it emits along -Z
+    assert np.all(above == 0) and np.all(ls.pdf == 0)
+
+
+def test_point_sphere_sun_and_cone_sun_irradiance():
+    lt = _table(lambda b: b.point_light((10, 10, 10), (0, 0, 2)))
+    e, ls = _irradiance(lt, (0, 0, 0), n=10)
+    np.testing.assert_allclose(e, 10 / 4, rtol=1e-9)
+    assert ls.delta.all()
+    lt = _table(lambda b: b.point_light((10, 10, 10), (0, 0, 2), radius=0.5))
+    e, ls = _irradiance(lt, (0, 0, 0))  # a uniform sphere: I / d^2 on axis, exactly
+    np.testing.assert_allclose(e, 10 / 4, rtol=0.01)
+    assert not ls.delta.any() and np.all(ls.dist > 1.5 - 1e-9) and np.all(ls.dist < 2)
+    tilt = rotate((1, 0, 0), 0.3)
+    lt = _table(lambda b: b.sun_light((3, 3, 3), tilt, angle=0.0))
+    e, ls = _irradiance(lt, (0, 0, 0), n=10)
+    np.testing.assert_allclose(e, 3 * np.cos(0.3), rtol=1e-9)
+    assert np.all(np.isinf(ls.dist))
+    lt = _table(lambda b: b.sun_light((3, 3, 3), np.eye(4), angle=np.radians(20)))
+    e, _ = _irradiance(lt, (0, 0, 0))
+    np.testing.assert_allclose(e, 3.0, rtol=0.01)  # Cycles' normalisation: E facing the sun
+
+
+def test_spot_cone_and_blend():
+    half, blend = np.radians(30), 0.4
+    lt = _table(lambda b: b.spot_light((8, 8, 8), translate(0, 0, 1), half, blend))  # -Z points down
+    cos_h = np.cos(half)
+    for ang in (0.0, 0.2, 0.45, 0.6):
+        p = np.array([np.tan(ang), 0.0, 0.0])
+        e, _ = _irradiance(lt, p, n=4)
+        d2 = 1 + np.tan(ang) ** 2
+        x = np.clip((np.cos(ang) - cos_h) / ((1 - cos_h) * blend), 0, 1)
+        want = 8 / d2 * np.cos(ang) * x * x * (3 - 2 * x)
+        np.testing.assert_allclose(e[0], want, rtol=1e-5, atol=1e-9)
+    sharp = _table(lambda b: b.spot_light((8, 8, 8), translate(0, 0, 1), half, 0.0))
+    assert _irradiance(sharp, (np.tan(0.5), 0, 0), n=4)[0][0] > 0
+    assert _irradiance(sharp, (np.tan(0.53), 0, 0), n=4)[0][0] == 0
+
+
+def _world_scene(b):
+    img = np.full((16, 32, 3), 0.1)
+    img[5:7, 14:18] = 50.0  # a bright patch just above the horizon at +X
+    b.set_world((1.0, 0.5, 0.25), b.texture(img))
+
+
+@pytest.mark.parametrize("setup", [
+    lambda b: b.rect_light((1, 2, 3), 1.0, 0.5, translate(0.2, 0, 1.5) @ rotate((1, 0, 0), 0.4)),
+    lambda b: b.disk_light((1, 2, 3), 0.8, translate(0, 0.3, 1.2)),
+    lambda b: b.point_light((5, 5, 5), (0.3, 0, 1.5), radius=0.3),
+    lambda b: b.spot_light((5, 5, 5), translate(0, 0, 1.5), np.radians(40), 0.5, radius=0.2),
+    lambda b: b.sun_light((2, 2, 2), rotate((0, 1, 0), 0.5), angle=0.3),
+    lambda b: b.set_world((0.3, 0.3, 0.3)),
+    _world_scene,
+], ids=["rect", "disk", "sphere", "spot_sphere", "sun_cone", "world", "envmap"])
+def test_bsdf_rays_find_the_sampled_light_with_the_same_pdf(setup):
+    lt = _table(setup)
+    rng = np.random.default_rng(1)
+    n = 2000
+    p = np.zeros((n, 3))
+    ls = lights.sample(lt, p, np.full(n, 0.5), rng.random((n, 2)), rng.random(n))
+    ok = ls.pdf > 0
+    assert ok.mean() > 0.5
+    tmax = np.where(np.isinf(ls.dist), np.inf, ls.dist * (1 + 1e-6) + 1e-9)
+    terms = lights.hit_emission(lt, p[ok], ls.wi[ok], np.full(ok.sum(), 0.5), tmax[ok])
+    assert len(terms) == 1
+    mask, rad, pdf = terms[0]
+    assert mask.all()
+    np.testing.assert_allclose(pdf, ls.pdf[ok], rtol=1e-6)
+    np.testing.assert_allclose(rad, ls.radiance[ok], rtol=1e-6)
+
+
+def test_envmap_pdf_integrates_to_one_and_importance_sampling_is_unbiased():
+    lt = _table(_world_scene)
+    rng = np.random.default_rng(2)
+    d = rng.normal(size=(N, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    assert abs(lt.world_pdf(d).mean() * 4 * np.pi - 1) < 0.02
+    uniform = lt.world_radiance(d).mean(0) * 4 * np.pi  # total radiance over the sphere
+    ls = lights.sample(lt, np.zeros((N, 3)), np.zeros(N), rng.random((N, 2)), rng.random(N))
+    np.testing.assert_allclose((ls.radiance / ls.pdf[:, None]).mean(0), uniform, rtol=0.02)
+    # the bright patch sits at +X (Blender: +X is the centre of an equirect image), above the horizon
+    strong = ls.wi[ls.radiance[:, 0] > 10]
+    assert len(strong) > N / 4
+    assert np.all(strong[:, 0] > 0.7) and np.all(strong[:, 2] > 0.1)
+
+
+def test_selection_probabilities_and_zero_size_lights():
+    def setup(b):
+        b.rect_light((1, 1, 1), 0.0, 1.0, translate(0, 0, 1))  # zero area: emits nothing
+        b.rect_light((1, 1, 1), 1.0, 1.0, translate(0, 0, 1))
+        b.point_light((100, 100, 100), (0, 0, 1))
+        b.disk_light((5, 5, 5), 0.0, translate(0, 0, 1))
+    lt = _table(setup)
+    assert lt.prob[0] == 0 and lt.prob[3] == 0 and lt.prob[-1] == 0  # world black
+    np.testing.assert_allclose(lt.prob.sum(), 1.0)
+    assert lt.prob[2] > lt.prob[1] > 0
+    e, ls = _irradiance(lt, (0, 0, 0), n=20000)
+    assert np.all(np.isfinite(e)) and set(np.unique(ls.light)) <= {1, 2}
+    np.testing.assert_allclose(e, 4 * _rect_quadrant(0.5, 0.5) + 100, rtol=0.02)
+    empty = lights.LightTable(SceneBuilder(4, 4).build())
+    ls = lights.sample(empty, np.zeros((3, 3)), np.zeros(3), np.zeros((3, 2)), np.zeros(3))
+    assert np.all(ls.pdf == 0) and np.all(ls.radiance == 0)
+
+
+def test_moving_light_interpolates_translation_and_rotation():
+    keys = [translate(t, 0, 2) @ rotate((0, 0, 1), np.pi / 2 * t) for t in (0.0, 0.5, 1.0)]
+    lt = _table(lambda b: b.rect_light((1, 1, 1), 2.0, 1.0, keys), motion_keys=3)
+    c, ax, ay, az = lt.frames(np.zeros(3, int), np.array([0.0, 0.25, 1.0]))
+    np.testing.assert_allclose(c, [[0, 0, 2], [0.25, 0, 2], [1, 0, 2]], atol=1e-12)
+    np.testing.assert_allclose(ax[1], [np.cos(np.pi / 8), np.sin(np.pi / 8), 0], atol=1e-12)
+    np.testing.assert_allclose(az, np.tile([0, 0, 1], (3, 1)), atol=1e-12)
+    # the light is above (0, 0, 0) at t = 0 and has moved on at t = 1, as the irradiance shows
+    e0, _ = _irradiance(lt, (0, 0, 0), time=0.0, n=20000)
+    e1, _ = _irradiance(lt, (0, 0, 0), time=1.0, n=20000)
+    assert e0[0] > e1[0] * 1.05
