@@ -1,0 +1,251 @@
+"""Image-space reconstruction of the adaptive renderer (paper sections 6.3-6.4).
+
+Every pixel p has a 2D Gaussian filter with covariance F_p (pixels^2, image axes x right, y down).
+Its footprint is the ellipse d^T F_p^-1 d <= FOOTPRINT_SIGMAS^2 around the pixel centre. Both the
+max filter on determinants and the gather visit, for each integer offset d in a window, all pixels
+whose footprint reaches that far (pixels sorted by footprint radius, so each offset touches only a
+prefix): a Python loop over offsets, never over pixels or samples.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MIN_FILTER_STD = 0.4      # px: the narrowest filter (about a box pixel filter's std of 0.29)
+FOOTPRINT_SIGMAS = 2.0    # footprint ellipse and gather cut-off, in filter standard deviations
+
+
+def clamp_filter(cov: np.ndarray, window: float) -> np.ndarray:
+    """Filter covariances (..., 2, 2) px^2 with eigenvalues clamped to [MIN_FILTER_STD^2, window^2]
+    (``window`` = the filter_window setting, a std cap in px); non-finite input -> the narrowest
+    filter. Returns float64 (..., 2, 2)."""
+    c = np.asarray(cov, np.float64)
+    c = 0.5 * (c + np.swapaxes(c, -1, -2))
+    bad = ~np.all(np.isfinite(c), axis=(-1, -2))
+    c = np.where(bad[..., None, None], 0.0, c)
+    w, v = np.linalg.eigh(c)
+    lo = MIN_FILTER_STD ** 2
+    w = np.clip(w, lo, max(float(window), MIN_FILTER_STD) ** 2)
+    return np.einsum("...ik,...k,...jk->...ij", v, w, v)
+
+
+def filter_params(cov: np.ndarray) -> np.ndarray:
+    """(..., 3) float32: major std (px), minor std (px), angle of the major axis (rad, from +x
+    towards +y = down, in (-pi/2, pi/2]) of filter covariances (..., 2, 2)."""
+    w, v = np.linalg.eigh(np.asarray(cov, np.float64))
+    major = v[..., :, 1]
+    angle = np.arctan2(major[..., 1], major[..., 0])
+    angle = np.where(angle <= -np.pi / 2, angle + np.pi, np.where(angle > np.pi / 2, angle - np.pi, angle))
+    out = np.stack([np.sqrt(np.maximum(w[..., 1], 0)), np.sqrt(np.maximum(w[..., 0], 0)), angle], -1)
+    return out.astype(np.float32)
+
+
+def footprint_radius(cov: np.ndarray) -> np.ndarray:
+    """(...,) px: radius of the circle enclosing each footprint ellipse."""
+    w = np.linalg.eigvalsh(np.asarray(cov, np.float64))
+    return FOOTPRINT_SIGMAS * np.sqrt(np.maximum(w[..., 1], 0.0))
+
+
+def _inverse2(c: np.ndarray) -> np.ndarray:
+    """Inverse of (P, 2, 2) positive definite matrices as (P, 3): (a, b, d) of [[a, b], [b, d]]."""
+    det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
+    return np.stack([c[:, 1, 1], -c[:, 0, 1], c[:, 0, 0]], -1) / det[:, None]
+
+
+def _quad(inv: np.ndarray, dx, dy):
+    """d^T F^-1 d for inverse rows (..., 3) and offsets dx, dy (broadcast)."""
+    return inv[..., 0] * dx * dx + 2.0 * inv[..., 1] * dx * dy + inv[..., 2] * dy * dy
+
+
+class _Neighbours:
+    """Pairs (p, q = p + d) of pixels for each integer offset d, such that q lies in p's footprint
+    (and, with ``mutual``, p lies in q's footprint). Built once per filter image."""
+
+    def __init__(self, cov: np.ndarray, width: int, height: int):
+        self.w, self.h = int(width), int(height)
+        c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
+        self.inv = _inverse2(c)
+        radius = footprint_radius(c)
+        self.order = np.argsort(-radius, kind="stable")
+        self.sorted_radius = radius[self.order]
+        rmax = int(np.ceil(self.sorted_radius[0])) if radius.size else 0
+        r = np.arange(-rmax, rmax + 1)
+        dx, dy = (a.ravel() for a in np.meshgrid(r, r))
+        norm = np.hypot(dx, dy)
+        keep = norm <= rmax + 1e-9
+        by_norm = np.argsort(norm[keep], kind="stable")
+        self.offsets = np.stack([dx[keep][by_norm], dy[keep][by_norm]], -1)
+        self.norms = norm[keep][by_norm]
+
+    def pairs(self, mutual: bool):
+        """Yield (dx, dy, p (k,), q (k,), inv_p (k, 3)) flat pixel indices (and p's inverse
+        filters) for every offset."""
+        neg = -self.sorted_radius
+        xs, ys = self.order % self.w, self.order // self.w
+        inv_sorted = self.inv[self.order]
+        s2 = FOOTPRINT_SIGMAS ** 2
+        for (dx, dy), n in zip(self.offsets, self.norms):
+            k = int(np.searchsorted(neg, -n, side="right"))  # pixels with radius >= |d|
+            if k == 0:
+                continue
+            x = xs[:k] + dx
+            y = ys[:k] + dy
+            ok = (x >= 0) & (x < self.w) & (y >= 0) & (y < self.h)
+            inv_p = inv_sorted[:k]
+            if dx or dy:
+                ok &= (inv_p[:, 0] * (dx * dx) + inv_p[:, 1] * (2 * dx * dy) + inv_p[:, 2] * (dy * dy)) <= s2
+            idx = np.flatnonzero(ok)
+            q = y[idx] * self.w + x[idx]
+            if mutual and (dx or dy):
+                iq = self.inv[q]
+                both = (iq[:, 0] * (dx * dx) + iq[:, 1] * (2 * dx * dy) + iq[:, 2] * (dy * dy)) <= s2
+                idx, q = idx[both], q[both]
+            if idx.size:
+                yield int(dx), int(dy), self.order[idx], q, inv_p[idx]
+
+
+def max_filter(key: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Section 6.4's max filter. key: (H, W) float64 ordering of the pixels' covariances (the
+    determinant in the active subspace, or the density it gives); cov: (H, W, 2, 2) filters (px^2,
+    already clamped). Returns (H*W,) int64: for each pixel, the flat index of the pixel inside its
+    footprint with the largest key (ties keep the pixel itself)."""
+    h, w = key.shape
+    k = np.where(np.isfinite(key), key, np.inf).ravel()
+    best = k.copy()
+    src = np.arange(h * w)
+    for _, _, p, q, _ in _Neighbours(cov, w, h).pairs(mutual=False):
+        better = k[q] > best[p]
+        p, q = p[better], q[better]
+        best[p] = k[q]
+        src[p] = q
+    return src
+
+
+@dataclass
+class SampleGrid:
+    """Radiance samples stored by image position (CSR by pixel). px: (N, 2) float64 image
+    coordinates (y down); value: (N, C) float64; start: (P + 1,) int64 row offsets into the
+    pixel-sorted samples; width, height: image size."""
+
+    px: np.ndarray
+    value: np.ndarray
+    start: np.ndarray
+    width: int
+    height: int
+
+    @classmethod
+    def from_samples(cls, px: np.ndarray, value: np.ndarray, pixel: np.ndarray, width: int,
+                     height: int) -> "SampleGrid":
+        """Sort samples (px (N,2), value (N,C), pixel (N,) flat y*W+x) into the grid."""
+        order = np.argsort(pixel, kind="stable")
+        counts = np.bincount(pixel, minlength=width * height)
+        start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        return cls(np.asarray(px, np.float64)[order], np.asarray(value, np.float64)[order], start,
+                   int(width), int(height))
+
+    @property
+    def counts(self) -> np.ndarray:
+        """(P,) samples per pixel."""
+        return np.diff(self.start)
+
+    def box(self) -> np.ndarray:
+        """(H, W, C) plain per-pixel means (zero where a pixel has no sample)."""
+        pix = np.repeat(np.arange(self.width * self.height), self.counts)
+        n = np.maximum(self.counts, 1)[:, None]
+        sums = np.stack([np.bincount(pix, self.value[:, c], self.width * self.height)
+                         for c in range(self.value.shape[1])], -1)
+        return (sums / n).reshape(self.height, self.width, -1)
+
+
+def gather(grid: SampleGrid, cov: np.ndarray) -> np.ndarray:
+    """Gaussian gather (eq. 24 filters): pixel p = sum_s w_p(s) value_s / sum_s w_p(s), with
+    w_p(s) = exp(-0.5 (x_s - c_p)^T F_p^-1 (x_s - c_p)), c_p the pixel centre, over the samples
+    lying in p's footprint and coming from pixels whose own footprint reaches p (section 6.4).
+
+    Approximations that bound the cost to about pixels x 50 (not samples x footprint):
+    - footprint radius <= LEVEL0_RADIUS px: the pixel's own samples are weighted at their exact
+      positions, a neighbour's samples at the neighbour's centre (its stratified samples stand for
+      its box-filtered value; the filter becomes F_p convolved with the pixel box);
+    - wider filters gather from 2^k x 2^k blocks (k chosen so the footprint spans at most
+      LEVEL0_RADIUS blocks), each weighted at its samples' mean position; only pixels whose
+      footprint radius is at least the block size join a block, and a block counts when its
+      narrowest member's footprint reaches p (isotropic test).
+    cov: (H, W, 2, 2) clamped filters in px^2. Returns (H, W, C) float64; a pixel whose weights
+    vanish falls back to its own samples' mean (zero if it has none)."""
+    w, h = grid.width, grid.height
+    nc = grid.value.shape[1]
+    counts = grid.counts
+    c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
+    inv = _inverse2(c)
+    radius = footprint_radius(c)
+    level = np.where(radius <= LEVEL0_RADIUS, 0,
+                     np.ceil(np.log2(np.maximum(radius, 1e-9) / LEVEL0_RADIUS))).astype(np.int64)
+    pix = np.repeat(np.arange(w * h), counts)
+    sums = np.stack([np.bincount(pix, grid.value[:, k], w * h) for k in range(nc)], -1)
+    acc = np.zeros((w * h, nc))
+    wsum = np.zeros(w * h)
+    # level 0: own samples exactly, neighbours at their centres
+    own = level[pix] == 0
+    ddx = grid.px[own, 0] - (pix[own] % w + 0.5)
+    ddy = grid.px[own, 1] - (pix[own] // w + 0.5)
+    wt = np.exp(-0.5 * _quad(inv[pix[own]], ddx, ddy))
+    wsum += np.bincount(pix[own], wt, w * h)
+    acc += np.stack([np.bincount(pix[own], wt * grid.value[own, k], w * h) for k in range(nc)], -1)
+    small = np.where(level[:, None, None] == 0, c, MIN_FILTER_STD ** 2 * np.eye(2))
+    for dx, dy, p, q, inv_p in _Neighbours(small, w, h).pairs(mutual=False):
+        if (dx == 0 and dy == 0):
+            continue
+        keep = (level[p] == 0) & (_quad(inv[q], dx, dy) <= FOOTPRINT_SIGMAS ** 2)
+        p, q, inv_p = p[keep], q[keep], inv_p[keep]
+        wq = np.exp(-0.5 * _quad(inv_p, dx, dy))
+        wsum[p] += wq * counts[q]
+        acc[p] += wq[:, None] * sums[q]
+    for k in range(1, int(level.max(initial=0)) + 1):
+        p = np.flatnonzero(level == k)
+        if p.size:
+            _gather_blocks(grid, pix, sums, radius, inv, p, 2 ** k, acc, wsum)
+    out = acc / np.maximum(wsum, 1e-300)[:, None]
+    weak = wsum < 1e-12
+    if np.any(weak):
+        out[weak] = sums[weak] / np.maximum(counts[weak], 1)[:, None]
+    return out.reshape(h, w, nc)
+
+
+LEVEL0_RADIUS = 4.0   # px (blocks at coarser levels): widest footprint gathered pixel by pixel
+
+
+def _gather_blocks(grid, pix, sums, radius, inv, p, b, acc, wsum):
+    """Add to pixels ``p`` (flat) the Gaussian-weighted sums of the b x b blocks of samples in
+    their footprints (see ``gather``)."""
+    w, h = grid.width, grid.height
+    bw, bh = -(-w // b), -(-h // b)
+    px_, py_ = np.arange(w * h) % w, np.arange(w * h) // w
+    block_of_pixel = (py_ // b) * bw + px_ // b
+    nb = bw * bh
+    member = radius >= b  # narrower pixels keep their samples out of the blocks (section 6.4)
+    bsum = np.stack([np.bincount(block_of_pixel, sums[:, k] * member, nb) for k in range(sums.shape[1])], -1)
+    bcount = np.bincount(block_of_pixel, grid.counts * member, nb).astype(np.float64)
+    sblock = block_of_pixel[pix]
+    smember = member[pix]
+    cx = np.bincount(sblock, grid.px[:, 0] * smember, nb) / np.maximum(bcount, 1)
+    cy = np.bincount(sblock, grid.px[:, 1] * smember, nb) / np.maximum(bcount, 1)
+    reach = np.full(nb, np.inf)
+    np.minimum.at(reach, block_of_pixel[member], radius[member])
+    half_diag = b / np.sqrt(2.0)
+    x0, y0 = px_[p] // b, py_[p] // b
+    cpx, cpy = px_[p] + 0.5, py_[p] + 0.5
+    span = int(np.ceil(LEVEL0_RADIUS)) + 1
+    for oy in range(-span, span + 1):
+        for ox in range(-span, span + 1):
+            bx, by = x0 + ox, y0 + oy
+            ok = (bx >= 0) & (bx < bw) & (by >= 0) & (by < bh)
+            sel = np.flatnonzero(ok)
+            q = by[sel] * bw + bx[sel]
+            ex, ey = cx[q] - cpx[sel], cy[q] - cpy[sel]
+            quad = _quad(inv[p[sel]], ex, ey)
+            keep = (quad <= FOOTPRINT_SIGMAS ** 2) & (bcount[q] > 0) & (reach[q] + half_diag >= np.hypot(ex, ey))
+            sel, q, quad = sel[keep], q[keep], quad[keep]
+            wq = np.exp(-0.5 * quad)
+            wsum[p[sel]] += wq * bcount[q]
+            acc[p[sel]] += wq[:, None] * bsum[q]

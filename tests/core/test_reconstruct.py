@@ -1,0 +1,115 @@
+import numpy as np
+import pytest
+
+from core.reconstruct import (FOOTPRINT_SIGMAS, MIN_FILTER_STD, SampleGrid, clamp_filter, filter_params,
+                              gather, max_filter)
+
+
+def _random_filters(rng, h, w, smax=3.0):
+    ang = rng.uniform(0, np.pi, (h, w))
+    s1 = rng.uniform(MIN_FILTER_STD, smax, (h, w))
+    s2 = rng.uniform(MIN_FILTER_STD, smax, (h, w))
+    c, s = np.cos(ang), np.sin(ang)
+    rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    diag = np.zeros((h, w, 2, 2))
+    diag[..., 0, 0], diag[..., 1, 1] = s1 ** 2, s2 ** 2
+    return rot @ diag @ np.swapaxes(rot, -1, -2)
+
+
+def _random_grid(rng, h, w, max_count=5, channels=3):
+    counts = rng.integers(0, max_count + 1, h * w)
+    pixel = np.repeat(np.arange(h * w), counts)
+    px = np.stack([pixel % w + rng.random(pixel.size), pixel // w + rng.random(pixel.size)], -1)
+    value = rng.random((pixel.size, channels))
+    perm = rng.permutation(pixel.size)
+    return SampleGrid.from_samples(px[perm], value[perm], pixel[perm], w, h), px, value, pixel
+
+
+def _inside(cov, d):
+    return d @ np.linalg.solve(cov, d) <= FOOTPRINT_SIGMAS ** 2 + 1e-12
+
+
+def test_gather_matches_brute_force_with_mutual_footprints():
+    rng = np.random.default_rng(3)
+    h, w = 9, 12
+    grid, px, value, pixel = _random_grid(rng, h, w)
+    cov = _random_filters(rng, h, w, smax=1.9)  # footprints within LEVEL0_RADIUS
+    got = gather(grid, cov)
+    want = np.zeros((h, w, 3))
+    for y in range(h):
+        for x in range(w):
+            num, den = np.zeros(3), 0.0
+            for s in range(pixel.size):
+                qx, qy = pixel[s] % w, pixel[s] // w
+                d = np.array([qx - x, qy - y], float)
+                if (qx, qy) != (x, y) and not (_inside(cov[y, x], d) and _inside(cov[qy, qx], d)):
+                    continue
+                e = px[s] - (x + 0.5, y + 0.5) if (qx, qy) == (x, y) else d
+                wt = np.exp(-0.5 * e @ np.linalg.solve(cov[y, x], e))
+                num += wt * value[s]
+                den += wt
+            want[y, x] = num / den if den > 1e-12 else 0.0
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+
+
+def test_narrow_filters_give_the_box_mean_and_wide_filters_smooth():
+    rng = np.random.default_rng(4)
+    grid, px, value, pixel = _random_grid(rng, 16, 20, max_count=4)
+    narrow = clamp_filter(np.zeros((16, 20, 2, 2)), 8.0)
+    centred = SampleGrid.from_samples(np.floor(px) + 0.5, value, pixel, 20, 16)
+    np.testing.assert_allclose(gather(centred, narrow), centred.box(), atol=1e-12)
+    wide = clamp_filter(np.broadcast_to(np.eye(2) * 9.0, (16, 20, 2, 2)), 8.0)
+    smooth = gather(grid, wide)
+    has = grid.counts.reshape(16, 20) > 0
+    assert smooth.std() < 0.5 * grid.box()[has].std()
+
+
+def test_filter_clamps_and_parameters():
+    c = clamp_filter(np.array([[[np.nan, 0], [0, 1]], [[1e6, 0], [0, 1e-9]]]), 5.0)
+    np.testing.assert_allclose(c[0], np.eye(2) * MIN_FILTER_STD ** 2)
+    np.testing.assert_allclose(np.linalg.eigvalsh(c[1]), [MIN_FILTER_STD ** 2, 25.0])
+    a = np.pi / 6
+    r = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    p = filter_params(r @ np.diag([16.0, 1.0]) @ r.T)
+    np.testing.assert_allclose(p, [4.0, 1.0, a], rtol=1e-6)
+
+
+def test_max_filter_takes_the_largest_key_in_each_footprint():
+    rng = np.random.default_rng(5)
+    h, w = 10, 11
+    cov = _random_filters(rng, h, w, smax=2.0)
+    key = rng.random((h, w))
+    src = max_filter(key, cov)
+    for y in range(h):
+        for x in range(w):
+            best, arg = key[y, x], y * w + x
+            for qy in range(h):
+                for qx in range(w):
+                    if _inside(cov[y, x], np.array([qx - x, qy - y], float)) and key[qy, qx] > best:
+                        best, arg = key[qy, qx], qy * w + qx
+            assert src[y * w + x] == arg
+
+
+def test_wide_filters_gather_blocks_close_to_the_exact_gaussian():
+    rng = np.random.default_rng(6)
+    h, w = 40, 48
+    counts = rng.integers(1, 5, h * w)
+    pixel = np.repeat(np.arange(h * w), counts)
+    px = np.stack([pixel % w + rng.random(pixel.size), pixel // w + rng.random(pixel.size)], -1)
+    value = (np.sin(px[:, :1] / 6.0) + px[:, 1:] / h) + 0.1 * rng.standard_normal((pixel.size, 1))
+    grid = SampleGrid.from_samples(px, value, pixel, w, h)
+    cov = np.broadcast_to(np.diag([36.0, 9.0]), (h, w, 2, 2))
+    got = gather(grid, cov)[..., 0]
+    ys, xs = np.mgrid[0:h, 0:w] + 0.5
+    e = px[None, None, :, :] - np.stack([xs, ys], -1)[:, :, None, :]
+    quad = e[..., 0] ** 2 / 36.0 + e[..., 1] ** 2 / 9.0
+    wt = np.exp(-0.5 * quad) * (quad <= FOOTPRINT_SIGMAS ** 2)
+    want = (wt * value[:, 0]).sum(-1) / wt.sum(-1)
+    inner = (slice(8, -8), slice(14, -14))
+    assert np.abs(got - want)[inner].max() < 0.05
+    # a narrow-filter bright pixel does not leak into the wide filters around it
+    value2 = np.where(pixel[:, None] == 20 * w + 24, 100.0, 0.0)
+    cov2 = np.array(cov)
+    cov2[20, 24] = np.eye(2) * MIN_FILTER_STD ** 2
+    spot = gather(SampleGrid.from_samples(px, value2, pixel, w, h), cov2)[..., 0]
+    assert spot[20, 24] == pytest.approx(100.0) and spot.sum() == pytest.approx(100.0)
