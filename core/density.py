@@ -1,0 +1,127 @@
+"""Per-pixel sampling density (paper eq. 23) and 2D reconstruction filter (eq. 24).
+
+Input: spectrum covariances over the renderer's integration domain (px, py, u, v, t) as produced by
+core.covariance.lens (cycles per pixel, per aperture radius, per shutter unit), (N, 5, 5) float64,
+and the scene's active mask (5,) bool over (x, y, u, v, t) (Scene.active_dims()). Everything is
+computed in the active subspace only; inactive dimensions are never inverted.
+
+Windows. Integrating over a bounded domain multiplies the light field by the domain's window, which
+convolves the spectrum by the window's (paper Fig. 9 b-c). We add Gaussian equivalents of the
+windows to the active diagonal, which makes the active block positive definite for every PSD input:
+    image dims: the largest reconstruction filter, std `filter_window` pixels: 1/(2 pi W)^2
+    lens dims: unit disk, std 1/2 per axis: 1/pi^2;  shutter: [0, 1] box, std 1/sqrt(12): 12/(2 pi)^2
+Density N = max(4 k sqrt(det S_a), 4 sqrt(det S_img)) clamped to [min_samples, max_samples], k the
+domain volume (pixel 1, lens pi, shutter 1) and S_img the sliced image spectrum; the second term
+keeps at least the Nyquist rate of the final 2D image. Filter: S_img = ((S_a^-1)_xy)^-1 (the slice
+of the inverse = Schur complement); its primal Gaussian has covariance S_img^-1 / (2 pi)^2 pixels^2,
+eigenvalues clamped to [FILTER_STD_MIN^2, filter_window^2].
+Non-finite input rows fall back to max_samples and the smallest filter (documented, tested).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+PIXEL_AREA = 1.0                        # pixels^2
+LENS_AREA = np.pi                       # unit disk, lens coordinates in aperture radii
+SHUTTER_LENGTH = 1.0                    # shutter units
+LENS_WINDOW_VAR = 1.0 / np.pi ** 2      # spectrum variance of the unit-disk window (std 1/2)
+SHUTTER_WINDOW_VAR = 12.0 / (2.0 * np.pi) ** 2   # spectrum variance of the [0, 1] box (std 1/sqrt 12)
+FILTER_STD_MIN = 0.3                    # pixels: narrowest reconstruction filter
+DEFAULT_FILTER_WINDOW = 8.0             # pixels: widest filter std (RenderSettings.filter_window)
+NYQUIST_FACTOR = 4.0                    # eq. 23's 4 (2 per image dimension, half-overlap elsewhere)
+
+_DOMAIN = np.array([1.0, 1.0, np.sqrt(LENS_AREA), np.sqrt(LENS_AREA), SHUTTER_LENGTH])
+
+
+def active_mask(has_lens: bool, has_motion: bool) -> np.ndarray:
+    """(5,) bool over (x, y, u, v, t): image always, lens if the aperture is open, time if moving."""
+    return np.array([True, True, bool(has_lens), bool(has_lens), bool(has_motion)])
+
+
+def _mask(mask):
+    m = np.asarray(mask, bool).reshape(-1)
+    if m.shape != (5,) or not (m[0] and m[1]):
+        raise ValueError(f"active mask must be (5,) bool with x and y active, got {mask!r}")
+    return m
+
+
+def integration_volume(mask) -> float:
+    """k of eq. 23: volume of the active integration domain (pixel x lens disk x shutter)."""
+    m = _mask(mask)
+    return float(PIXEL_AREA * (LENS_AREA if m[2] else 1.0) * (SHUTTER_LENGTH if m[4] else 1.0))
+
+
+def window_variances(mask, filter_window=DEFAULT_FILTER_WINDOW) -> np.ndarray:
+    """Spectrum variances (n_active,) of the integration-domain windows on the active dims."""
+    m = _mask(mask)
+    if not filter_window > 0:
+        raise ValueError(f"filter_window must be positive, got {filter_window}")
+    w = np.array([1.0 / (2.0 * np.pi * filter_window) ** 2] * 2
+                 + [LENS_WINDOW_VAR] * 2 + [SHUTTER_WINDOW_VAR])
+    return w[m]
+
+
+def active_block(S, mask, filter_window=DEFAULT_FILTER_WINDOW):
+    """Windowed active block (N, n, n) and a (N,) bool of finite input rows (others set to 0)."""
+    m = _mask(mask)
+    S = np.asarray(S, np.float64)
+    if S.shape[-2:] != (5, 5):
+        raise ValueError(f"covariances must be (..., 5, 5), got {S.shape}")
+    S = S.reshape(-1, 5, 5)
+    ok = np.isfinite(S).all(axis=(1, 2))
+    idx = np.flatnonzero(m)
+    A = np.where(ok[:, None, None], S, 0.0)[:, idx[:, None], idx[None, :]]
+    ev, U = np.linalg.eigh(0.5 * (A + np.swapaxes(A, 1, 2)))
+    # round-off can leave eigenvalues of a PSD input slightly negative: clip them at 0
+    A = (U * np.maximum(ev, 0.0)[:, None, :]) @ np.swapaxes(U, 1, 2)
+    A = A + np.diag(window_variances(m, filter_window))
+    return A, ok
+
+
+def image_spectrum(A):
+    """Sliced image spectrum (N, 2, 2): Schur complement of the non-image block of A (N, n, n)."""
+    if A.shape[-1] == 2:
+        return A.copy()
+    Sxx, Sxr, Srr = A[:, :2, :2], A[:, :2, 2:], A[:, 2:, 2:]
+    X = np.linalg.solve(Srr, np.swapaxes(Sxr, 1, 2))
+    out = Sxx - Sxr @ X
+    return 0.5 * (out + np.swapaxes(out, 1, 2))
+
+
+def _det2(M):
+    return M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0]
+
+
+def density(S, mask, min_samples=1.0, max_samples=256.0, filter_window=DEFAULT_FILTER_WINDOW):
+    """Samples per pixel (N,) float64 in [min_samples, max_samples] from S (N, 5, 5) over
+    (px, py, u, v, t) (see module docstring)."""
+    if not 0 < min_samples <= max_samples:
+        raise ValueError(f"need 0 < min_samples <= max_samples, got {min_samples}, {max_samples}")
+    m = _mask(mask)
+    A, ok = active_block(S, m, filter_window)
+    sign, logdet = np.linalg.slogdet(A)
+    n5 = NYQUIST_FACTOR * integration_volume(m) * np.exp(0.5 * np.minimum(logdet, 1400.0))
+    n2 = NYQUIST_FACTOR * np.sqrt(np.maximum(_det2(image_spectrum(A)), 0.0))
+    n = np.clip(np.maximum(n5, n2), min_samples, max_samples)
+    return np.where(ok & (sign > 0), n, max_samples)
+
+
+def image_filter(S, mask, filter_window=DEFAULT_FILTER_WINDOW):
+    """Reconstruction filter (N, 2, 2): covariance in PIXELS^2 (x right, y down) of the primal
+    Gaussian filter, positive definite, eigenvalues in [FILTER_STD_MIN^2, filter_window^2]."""
+    m = _mask(mask)
+    A, ok = active_block(S, m, filter_window)
+    Si = image_spectrum(A)
+    ev, U = np.linalg.eigh(Si)
+    var = 1.0 / ((2.0 * np.pi) ** 2 * np.maximum(ev, 1e-300))
+    var = np.clip(var, FILTER_STD_MIN ** 2, float(filter_window) ** 2)
+    var = np.where(ok[:, None], var, FILTER_STD_MIN ** 2)
+    F = (U * var[:, None, :]) @ np.swapaxes(U, 1, 2)
+    return 0.5 * (F + np.swapaxes(F, 1, 2))
+
+
+def density_and_filter(S, mask, min_samples=1.0, max_samples=256.0,
+                       filter_window=DEFAULT_FILTER_WINDOW):
+    """Both outputs at once: (density (N,), filter (N, 2, 2)), as density() and image_filter()."""
+    return (density(S, mask, min_samples, max_samples, filter_window),
+            image_filter(S, mask, filter_window))
