@@ -133,7 +133,7 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
 
     seg_lo, seg_hi = _segment_bounds(t, scene.motion_keys)
     dt = np.maximum(seg_hi - seg_lo, 1e-300)
-    h = np.minimum(1e-3, 0.5 * dt)
+    h = np.minimum(1e-5, 0.5 * dt)  # small: one-sided at key boundaries, O(h) error there
     t_minus = np.clip(t - h, seg_lo, seg_hi)
     t_plus = np.clip(t + h, seg_lo, seg_hi)
 

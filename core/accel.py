@@ -1,0 +1,317 @@
+"""Ray casting with motion through embreex: closest-hit and any-hit queries with per-ray time.
+
+Geometry is split by how it moves over the shutter:
+- still objects (transform and vertices equal at every key): one BVH in world space;
+- rigidly moving objects (vertices still, transform varying): one BVH per object in object space;
+  each ray is moved into it by the inverse of the object's transform interpolated at the ray's
+  time (``geometry.MotionKeys``, as the camera and Cycles), which is exact for the interpolated
+  motion. The direction is not renormalised, so hit distances are world distances. Rays are first
+  culled against the object's bounding sphere at their time;
+- deforming objects (vertex keys varying): time-sliced BVHs in world space. Each key interval is
+  cut into enough slices that the geometry moves by at most ~2% of its size per slice (at most
+  ``max_slices`` slices per object); a slice holds the geometry at its centre time and answers the
+  rays whose time falls in it. This approximation (geometry frozen within a slice, error at most
+  half a slice of motion) is the only one in this module; ``geometry.surface`` then places the
+  hit point on the surface at the ray's exact time from the slice's barycentrics.
+Triangles with non-finite vertices, or zero area at every key, are dropped with a message in
+``Accel.warnings``. embreex releases the GIL, so each batch is split over a thread pool.
+"""
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+from embreex.mesh_construction import TriangleMesh
+from embreex.rtcore_scene import EmbreeScene
+
+from .geometry import MotionKeys, apply
+
+_T_MAX32 = np.float32(1e37)  # embree's "no limit"
+_MIN_CHUNK = 8192            # rays per thread below which a batch is not split
+_SLICE_MOTION = 0.02         # fraction of an object's size a deforming slice may move
+
+
+@dataclass
+class Hits:
+    """Closest hits of N rays: t (N,) float64 distance along the ray's direction (inf = miss),
+    tri (N,) int64 scene triangle index (-1 = miss), u, v (N,) float64 barycentrics with
+    p = (1 - u - v) p0 + u p1 + v p2 at the ray's time."""
+
+    t: np.ndarray
+    tri: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        return self.tri >= 0
+
+
+@dataclass
+class _Group:
+    """One or several BVHs answering a subset of rays."""
+
+    kind: str                       # "static", "rigid" or "deform"
+    bvhs: list                      # EmbreeScene per slice (one for static/rigid)
+    tri_map: np.ndarray             # (T_group,) local primitive -> scene triangle index
+    obj: int = -1                   # object index (rigid, deform)
+    slice_edges: np.ndarray | None = None  # (S+1,) shutter times bounding the slices (deform)
+    centre: np.ndarray | None = None       # bounding sphere centre, object space (rigid)
+    radius: float = 0.0                    # bounding sphere radius, world units (rigid)
+    n_slices: int = 1
+
+
+class Accel:
+    """BVHs over ``scene``'s triangles. threads: worker threads (0 = one per core); max_slices:
+    cap on time slices per deforming object. Attributes: warnings (list of str), motion
+    (MotionKeys of the object transforms, shared with ``geometry.surface``), groups."""
+
+    def __init__(self, scene, threads: int = 0, max_slices: int = 64):
+        self.threads = int(threads) if threads and threads > 0 else (os.cpu_count() or 1)
+        self.warnings: list[str] = []
+        self.groups: list[_Group] = []
+        self._pool = None
+        m = scene.motion_keys
+        n_obj = int(scene.object_xform.shape[0])
+        self.motion = MotionKeys(scene.object_xform) if n_obj else None
+        if scene.n_triangles == 0:
+            return
+        pos = scene.positions.astype(np.float64)            # (M, V, 3)
+        tv = scene.tri_vertices.astype(np.int64)
+        corners = pos[:, tv]                                 # (M, T, 3, 3) object space
+        finite = np.all(np.isfinite(corners), axis=(0, 2, 3))
+        tri_obj = scene.tri_object.astype(np.int64)
+        names = scene.object_names
+        n_bad = np.bincount(tri_obj[~finite], minlength=n_obj)
+        for o in np.flatnonzero(n_bad):
+            self.warnings.append(f"object '{names[o]}': dropped {n_bad[o]} triangle(s) with non-finite vertices")
+        safe = np.where(finite[None, :, None, None], corners, 0.0)
+
+        obj_xs = self.motion.static                                       # (O,) transform still
+        moving_verts = np.any(safe != safe[:1], axis=(0, 2, 3))           # (T,) vertex keys vary
+        obj_deform = np.bincount(tri_obj, weights=moving_verts, minlength=n_obj) > 0
+
+        first, last = _object_ranges(tri_obj, n_obj)
+        static_world = []
+        static_ids = []
+        for o in range(n_obj):  # loop over objects (BVH construction), not rays
+            ids = np.arange(first[o], last[o])
+            if ids.size == 0:
+                continue
+            ids = ids[finite[ids]]
+            if obj_deform[o] and m > 1:
+                self._add_deforming(o, ids, safe[:, ids], max_slices, names[o])
+                continue
+            local = safe[0, ids]                                          # (t, 3, 3)
+            if obj_xs[o]:
+                a, b = self.motion.keys[o, 0, :3, :3], self.motion.keys[o, 0, :3, 3]
+                world = (np.einsum("ij,tcj->tci", a, local) + b).astype(np.float32)
+                keep = _nonzero_area(world)
+                static_world.append(world[keep])
+                static_ids.append(ids[keep])
+                self._note_degenerate(names[o], int((~keep).sum()))
+            else:
+                local32 = local.astype(np.float32)
+                keep = _nonzero_area(local32)
+                self._note_degenerate(names[o], int((~keep).sum()))
+                if keep.any():
+                    self._add_rigid(o, ids[keep], local32[keep])
+        if static_ids and sum(len(i) for i in static_ids):
+            world = np.concatenate(static_world)
+            self.groups.insert(0, _Group("static", [_bvh(world)], np.concatenate(static_ids)))
+
+    # ---- construction -------------------------------------------------------------------
+    def _note_degenerate(self, name, count):
+        if count:
+            self.warnings.append(f"object '{name}': dropped {count} zero-area triangle(s)")
+
+    def _add_rigid(self, o, ids, local32):
+        lo, hi = local32.reshape(-1, 3).min(0).astype(np.float64), local32.reshape(-1, 3).max(0).astype(np.float64)
+        centre = 0.5 * (lo + hi)
+        r_local = 0.5 * np.linalg.norm(hi - lo)
+        smax = np.max(np.linalg.svd(self.motion.rest[o], compute_uv=False))  # largest scale over keys
+        self.groups.append(_Group("rigid", [_bvh(local32)], ids, obj=o, centre=centre,
+                                  radius=float(r_local * smax * (1 + 1e-6) + 1e-30)))
+
+    def _add_deforming(self, o, ids, local_keys, max_slices, name):
+        """local_keys (M, t, 3, 3) object-space corners per key of object o's triangles."""
+        m = local_keys.shape[0]
+        key_t = np.arange(m) / (m - 1)
+        world_keys = np.stack([self._world(o, local_keys[k], key_t[k]) for k in range(m)])
+        degenerate = np.all(~np.stack([_nonzero_area(w.astype(np.float32)) for w in world_keys]), axis=0)
+        self._note_degenerate(name, int(degenerate.sum()))
+        keep = ~degenerate
+        if not keep.any():
+            return
+        ids, local_keys, world_keys = ids[keep], local_keys[:, keep], world_keys[:, keep]
+        pts = world_keys.reshape(m, -1, 3)
+        size = max(float(np.max(np.ptp(pts.reshape(-1, 3), axis=0))), 1e-30)
+        per = max(1, max_slices // (m - 1))
+        edges = [0.0]
+        for k in range(m - 1):  # loop over key intervals
+            disp = float(np.max(np.linalg.norm(pts[k + 1] - pts[k], axis=1)))
+            n = int(np.clip(np.ceil(disp / (_SLICE_MOTION * size)), 1, per))
+            edges += list(key_t[k] + (key_t[k + 1] - key_t[k]) * np.arange(1, n + 1) / n)
+        edges = np.array(edges)
+        edges[-1] = 1.0
+        bvhs = []
+        for lo, hi in zip(edges[:-1], edges[1:]):  # loop over slices
+            c = 0.5 * (lo + hi)
+            seg = min(int(np.floor(c * (m - 1))), m - 2)
+            f = c * (m - 1) - seg
+            local = local_keys[seg] + f * (local_keys[seg + 1] - local_keys[seg])
+            bvhs.append(_bvh(self._world(o, local, c).astype(np.float32)))
+        self.groups.append(_Group("deform", bvhs, ids, obj=o, slice_edges=edges, n_slices=len(bvhs)))
+
+    def _world(self, o, local, t):
+        a, b = self.motion.at(np.array([t]), np.array([o]))
+        return np.einsum("ij,tcj->tci", a[0], local) + b[0]
+
+    # ---- queries ------------------------------------------------------------------------
+    def intersect(self, org, dir, time, tmax=None) -> Hits:
+        """Closest hits of rays org (N, 3), dir (N, 3) (world, any non-zero length; t is in
+        units of |dir|) at shutter times ``time`` (N,) (or a scalar), up to ``tmax`` (N,) or
+        scalar (None = unlimited). Rays with non-finite or zero components miss."""
+        org, dir, time, limit, valid = self._prepare(org, dir, time, tmax)
+        n = org.shape[0]
+        best = np.where(valid, limit, 0.0)
+        tri = np.full(n, -1, np.int64)
+        u = np.zeros(n)
+        v = np.zeros(n)
+        for g in self.groups:
+            for rays, o_l, d_l in self._rays_for(g, org, dir, time, best, valid):
+                res = self._run(g.bvhs[rays[0]], o_l, d_l, best[rays[1]], "INTERSECT")
+                prim = res["primID"]
+                hit = prim >= 0
+                idx = rays[1][hit]
+                best[idx] = res["tfar"][hit]
+                tri[idx] = g.tri_map[prim[hit]]
+                u[idx] = res["u"][hit]
+                v[idx] = res["v"][hit]
+        t = np.where(tri >= 0, best, np.inf)
+        return Hits(t=t, tri=tri, u=u, v=v)
+
+    def occluded(self, org, dir, time, tmax) -> np.ndarray:
+        """(N,) bool: any hit at distance in (0, tmax) (units of |dir|) for rays org (N, 3),
+        dir (N, 3) world space at shutter times ``time`` (N,). Shorten tmax by the offset at
+        the far end when the target is itself geometry."""
+        org, dir, time, limit, valid = self._prepare(org, dir, time, tmax)
+        blocked = np.zeros(org.shape[0], bool)
+        for g in self.groups:
+            active = valid & ~blocked
+            if not active.any():
+                break
+            for rays, o_l, d_l in self._rays_for(g, org, dir, time, limit, active):
+                res = self._run(g.bvhs[rays[0]], o_l, d_l, limit[rays[1]], "OCCLUDED")
+                blocked[rays[1][res >= 0]] = True
+        return blocked
+
+    def _prepare(self, org, dir, time, tmax):
+        org = np.asarray(org, np.float64).reshape(-1, 3)
+        dir = np.asarray(dir, np.float64).reshape(-1, 3)
+        n = org.shape[0]
+        time = np.clip(np.broadcast_to(np.asarray(time, np.float64), (n,)), 0.0, 1.0)
+        limit = np.full(n, np.inf) if tmax is None else np.broadcast_to(np.asarray(tmax, np.float64), (n,)).copy()
+        valid = (np.all(np.isfinite(org), axis=1) & np.all(np.isfinite(dir), axis=1)
+                 & np.any(dir != 0, axis=1) & ~np.isnan(limit) & (limit > 0) & np.isfinite(time))
+        limit = np.minimum(np.where(np.isnan(limit), 0.0, limit), float(_T_MAX32))
+        return org, dir, np.where(np.isfinite(time), time, 0.0), limit, valid
+
+    def _rays_for(self, g, org, dir, time, limit, active):
+        """Yield ((bvh index, ray ids), org32, dir32) batches of the rays group g must see."""
+        if g.kind == "static":
+            ids = np.flatnonzero(active)
+            if ids.size:
+                yield (0, ids), org[ids], dir[ids]
+            return
+        if g.kind == "deform":
+            ids = np.flatnonzero(active)
+            sl = np.clip(np.searchsorted(g.slice_edges, time[ids], side="right") - 1, 0, g.n_slices - 1)
+            order = np.argsort(sl, kind="stable")
+            ids, sl = ids[order], sl[order]
+            bounds = np.searchsorted(sl, np.arange(g.n_slices + 1))
+            for s in range(g.n_slices):  # loop over slices
+                part = ids[bounds[s]:bounds[s + 1]]
+                if part.size:
+                    yield (s, part), org[part], dir[part]
+            return
+        ids = np.flatnonzero(active)
+        if ids.size == 0:
+            return
+        obj = np.full(ids.size, g.obj)
+        a, b = self.motion.at(time[ids], obj)
+        c = apply(a, b, np.broadcast_to(g.centre, (ids.size, 3)))
+        ids_keep = _sphere_cull(org[ids], dir[ids], limit[ids], c, g.radius)
+        ids = ids[ids_keep]
+        if ids.size == 0:
+            return
+        ainv, binv = self.motion.inverse_at(time[ids], obj[ids_keep])
+        yield (0, ids), apply(ainv, binv, org[ids]), np.einsum("nij,nj->ni", ainv, dir[ids])
+
+    def _run(self, bvh, org, dir, tmax, query):
+        org32 = np.ascontiguousarray(org, np.float32)
+        dir32 = np.ascontiguousarray(dir, np.float32)
+        t32 = tmax.astype(np.float32)
+        t32 = np.where(t32.astype(np.float64) > tmax, np.nextafter(t32, np.float32(0)), t32)  # round down
+        n = org32.shape[0]
+        chunks = min(self.threads, max(1, n // _MIN_CHUNK))
+        output = 1 if query == "INTERSECT" else 0
+        if chunks == 1:
+            return bvh.run(org32, dir32, dists=t32, query=query, output=output)
+        edges = np.linspace(0, n, chunks + 1).astype(int)
+        parts = [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="covblur-accel")
+        res = list(self._pool.map(lambda s: bvh.run(org32[s], dir32[s], dists=t32[s], query=query,
+                                                     output=output), parts))
+        if output:
+            return {k: np.concatenate([r[k] for r in res]) for k in ("primID", "tfar", "u", "v")}
+        return np.concatenate(res)
+
+    def close(self):
+        """Stop the worker threads (the Accel stays usable; threads restart on demand)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def __del__(self):
+        pool = getattr(self, "_pool", None)
+        if pool is not None:
+            pool.shutdown(wait=False)
+
+
+def _bvh(tris32) -> EmbreeScene:
+    """An embree scene over a triangle soup (t, 3, 3) float32."""
+    scene = EmbreeScene()
+    TriangleMesh(scene, np.ascontiguousarray(tris32, np.float32))
+    return scene
+
+
+def _nonzero_area(tris) -> np.ndarray:
+    """(t,) bool: triangles (t, 3, 3) with a non-zero, finite area (relative to their edges)."""
+    t = np.asarray(tris, np.float64)
+    e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    cr = np.linalg.norm(np.cross(e1, e2), axis=1)
+    scale = np.sum(e1 * e1, axis=1) + np.sum(e2 * e2, axis=1)
+    return np.isfinite(cr) & (cr > 1e-12 * scale) & (cr > 0)
+
+
+def _object_ranges(tri_obj, n_obj):
+    """First and one-past-last triangle of each object (triangles are grouped by object)."""
+    first = np.searchsorted(tri_obj, np.arange(n_obj), side="left")
+    last = np.searchsorted(tri_obj, np.arange(n_obj), side="right")
+    return first, last
+
+
+def _sphere_cull(org, dir, tmax, centre, radius) -> np.ndarray:
+    """(n,) bool: the ray segments [0, tmax] pass within ``radius`` of ``centre`` (n, 3)."""
+    oc = centre - org
+    dd = np.maximum(np.sum(dir * dir, axis=1), 1e-300)
+    s = np.sum(oc * dir, axis=1) / dd
+    closest = oc - s[:, None] * dir
+    d2 = np.sum(closest * closest, axis=1)
+    r2 = radius * radius
+    half = np.sqrt(np.maximum(r2 - d2, 0.0) / dd)
+    return (d2 <= r2) & (s + half >= 0) & (s - half <= tmax)

@@ -1,0 +1,138 @@
+import numpy as np
+import pytest
+
+from core.accel import Accel
+from core.build import SceneBuilder, box_mesh, look_at, plane_mesh, rotate, scale, sphere_mesh, translate
+from core.scene import empty_scene
+
+
+def _down(n, x=0.0, y=0.0, z=10.0):
+    org = np.tile([x, y, z], (n, 1)).astype(float)
+    return org, np.tile([0.0, 0.0, -1.0], (n, 1))
+
+
+def _snapshot(xform, verts, faces):
+    b = SceneBuilder(4, 4)
+    b.mesh(verts, faces, b.material(), xform=xform)
+    return Accel(b.build())
+
+
+def test_static_hit_distance_triangle_and_barycentrics():
+    b = SceneBuilder(4, 4)
+    v, f, _ = plane_mesh(4, 4)
+    b.mesh(v, f, b.material(), xform=translate(0, 0, 1))
+    scene = b.build()
+    acc = Accel(scene)
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-1.9, 1.9, (100, 2))
+    org = np.column_stack([xy, np.full(100, 5.0)])
+    h = acc.intersect(org, np.tile([0, 0, -1.0], (100, 1)), 0.5)
+    np.testing.assert_allclose(h.t, 4.0, rtol=1e-6)
+    p = scene.positions[0][scene.tri_vertices[h.tri]].astype(float)
+    q = (1 - h.u - h.v)[:, None] * p[:, 0] + h.u[:, None] * p[:, 1] + h.v[:, None] * p[:, 2]
+    np.testing.assert_allclose(q[:, :2], xy, atol=1e-5)
+    miss = acc.intersect([[5.0, 5, 5]], [[0, 0, -1.0]], 0.0)
+    assert miss.tri[0] == -1 and np.isinf(miss.t[0])
+    short = acc.intersect(org[:3], np.tile([0, 0, -1.0], (3, 1)), 0.5, tmax=3.9)
+    assert np.all(short.tri == -1)
+
+
+@pytest.mark.parametrize("motion", ["translate", "rotate", "scale"])
+def test_rigid_motion_is_exact_against_still_snapshots(motion):
+    v, f, _ = box_mesh(1.0, 0.6, 0.3)
+    if motion == "translate":
+        keys = [translate(0.7 * k, 0.2 * k, 0) for k in range(3)]
+    elif motion == "rotate":
+        keys = [translate(0, 0, 0.1 * k) @ rotate((0.2, 0.3, 1.0), 1.1 * k) for k in range(3)]
+    else:
+        keys = [scale(1 + 0.5 * k, 1.0, 1 - 0.2 * k) @ rotate((0, 0, 1), 0.3 * k) for k in range(3)]
+    b = SceneBuilder(4, 4, 3)
+    b.mesh(v, f, b.material(), xform=keys)
+    acc = Accel(b.build())
+    assert [g.kind for g in acc.groups] == ["rigid"]
+    rng = np.random.default_rng(1)
+    n = 400
+    org = rng.uniform(-1.5, 1.5, (n, 3)) + [0.7, 0.2, 6.0]
+    target = rng.uniform(-0.8, 0.8, (n, 3)) + [0.7, 0.2, 0]
+    d = target - org
+    for t in (0.0, 0.3, 0.5, 0.85, 1.0):
+        h = acc.intersect(org, d, np.full(n, t))
+        a, b_ = acc.motion.at(np.array([t]))
+        xf = np.eye(4)
+        xf[:3, :3], xf[:3, 3] = a[0], b_[0]
+        ref = _snapshot(xf, v, f).intersect(org, d, 0.0)
+        assert h.hit.sum() > 50
+        np.testing.assert_array_equal(h.hit, ref.hit)
+        np.testing.assert_allclose(h.t[h.hit], ref.t[h.hit], rtol=1e-5, atol=1e-6)
+
+
+def test_deforming_mesh_uses_time_slices_within_the_documented_error():
+    v, f, _ = plane_mesh(2, 2)
+    keys = np.stack([v + [0, 0, z] for z in (0.0, 1.0, 1.5)])
+    b = SceneBuilder(4, 4, 3)
+    b.mesh(v, f, b.material(), vertex_keys=keys)
+    acc = Accel(b.build())
+    (g,) = acc.groups
+    assert g.kind == "deform" and g.n_slices > 2
+    t = np.linspace(0, 1, 41)
+    org, d = _down(41)
+    h = acc.intersect(org, d, t)
+    z_exact = np.interp(t, [0, 0.5, 1], [0, 1, 1.5])
+    widths = np.diff(g.slice_edges)
+    # within half a slice of motion: slope (2 or 1 per shutter unit) times half the widest slice
+    assert np.all(np.abs((10 - h.t) - z_exact) <= 2.0 * widths.max() / 2 + 1e-6)
+
+
+def test_occluded_respects_tmax_and_moving_blockers():
+    v, f, _ = plane_mesh(1, 1)
+    b = SceneBuilder(4, 4, 2)
+    b.mesh(v, f, b.material(), xform=[translate(0, 0, 2), translate(3, 0, 2)])
+    acc = Accel(b.build())
+    org, d = _down(4)
+    occ = acc.occluded(org, d, np.array([0.0, 0.0, 1.0, 0.5]), np.array([9.0, 7.0, 9.0, 9.0]))
+    assert occ.tolist() == [True, False, False, False]
+
+
+def test_bad_triangles_are_dropped_with_warnings_and_bad_rays_miss():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 2, 0], [np.nan, 0, 0]], float)
+    f = np.array([[0, 1, 2], [0, 1, 3 - 2], [0, 1, 4], [1, 3, 3]])
+    b = SceneBuilder(4, 4)
+    b.mesh(v, f, b.material(), name="bad")
+    acc = Accel(b.build())
+    text = " ".join(acc.warnings)
+    assert "1 triangle(s) with non-finite" in text and "2 zero-area" in text and "'bad'" in text
+    org = np.array([[0.2, 0.2, 1.0], [np.nan, 0, 1], [0.2, 0.2, 1.0], [0.2, 0.2, 1.0]])
+    d = np.array([[0, 0, -1.0], [0, 0, -1], [0, 0, 0], [0, 0, -1.0]])
+    h = acc.intersect(org, d, np.array([0, 0, 0, np.nan]))
+    assert h.tri[0] == 0 and h.tri[1] == -1 and h.tri[2] == -1
+    assert np.all(np.isfinite(h.u)) and np.all(np.isfinite(h.v))
+
+
+def test_empty_scene_misses_everything():
+    for scene in (empty_scene(), SceneBuilder(4, 4, 3).build()):
+        acc = Accel(scene)
+        org, d = _down(5)
+        h = acc.intersect(org, d, 0.5)
+        assert np.all(h.tri == -1) and np.all(np.isinf(h.t))
+        assert not acc.occluded(org, d, 0.5, 100.0).any()
+
+
+def test_threaded_batches_equal_single_thread():
+    v, f, _ = sphere_mesh(1.0, 32, 16)
+    b = SceneBuilder(4, 4, 2)
+    m = b.material()
+    b.mesh(v, f, m)
+    b.mesh(v, f, m, xform=[translate(2, 0, 0), translate(2, 1, 0)])
+    scene = b.build()
+    rng = np.random.default_rng(2)
+    n = 40000
+    org = np.tile([1.0, 0.5, 6.0], (n, 1))
+    d = np.column_stack([rng.uniform(-0.4, 0.4, (n, 2)), -np.ones(n)])
+    t = rng.random(n)
+    one = Accel(scene, threads=1).intersect(org, d, t)
+    two_acc = Accel(scene, threads=2)
+    two = two_acc.intersect(org, d, t)
+    two_acc.close()
+    np.testing.assert_array_equal(one.tri, two.tri)
+    np.testing.assert_array_equal(one.t, two.t)
+    assert 0.2 < one.hit.mean() < 0.95

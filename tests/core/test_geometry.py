@@ -1,0 +1,141 @@
+import numpy as np
+import pytest
+
+from core.accel import Accel
+from core.build import SceneBuilder, box_mesh, look_at, plane_mesh, rotate, scale, sphere_mesh, translate
+from core.camera import Camera
+from core.geometry import MotionKeys, ray_offset, surface
+from core.sampling import stratified_samples
+
+
+def _trace(scene, org, d, t):
+    acc = Accel(scene)
+    h = acc.intersect(org, d, t)
+    return acc, h, surface(scene, h, t, d, acc.motion)
+
+
+def test_motion_keys_reproduce_keys_and_interpolate():
+    keys = np.stack([translate(1, 2, 3) @ rotate((1, 1, 0), 0.4) @ scale(2, 1, 0.5),
+                     translate(-1, 0, 3) @ rotate((1, 1, 0), 2.0) @ scale(2, 1, 0.5)])
+    mk = MotionKeys(keys)
+    a, b = mk.at(np.array([0.0, 1.0]))
+    np.testing.assert_allclose(a, keys[:, :3, :3], atol=1e-12)
+    np.testing.assert_allclose(b, keys[:, :3, 3], atol=1e-12)
+    a, b = mk.at(np.array([0.5]))
+    np.testing.assert_allclose(a[0], (rotate((1, 1, 0), 1.2) @ scale(2, 1, 0.5))[:3, :3], atol=1e-12)
+    ainv, binv = mk.inverse_at(np.array([0.3]))
+    a, b = mk.at(np.array([0.3]))
+    np.testing.assert_allclose(ainv[0] @ a[0], np.eye(3), atol=1e-12)
+
+
+def test_normals_uv_material_under_nonuniform_scale():
+    v, f, uv = sphere_mesh(1.0, 64, 32)
+    b = SceneBuilder(4, 4)
+    m0, m1 = b.material(), b.material(diffuse=(1, 0, 0))
+    b.mesh(v, f, m1, xform=scale(2.0, 1.0, 0.5), uvs=uv, normals=v)
+    scene = b.build()
+    rng = np.random.default_rng(0)
+    d = -rng.normal(size=(300, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    org = -6 * d
+    _, h, s = _trace(scene, org, d, np.zeros(300))
+    assert s.valid.all() and np.all(s.material == m1) and np.all(s.obj == 0) and s.front.all()
+    # the ellipsoid x^2/4 + y^2 + z^2/0.25 = 1: normal along its gradient
+    grad = s.p * [1 / 4, 1, 4]
+    grad /= np.linalg.norm(grad, axis=1, keepdims=True)
+    assert np.min(np.sum(s.ns * grad, axis=1)) > 0.999
+    assert np.min(np.sum(s.ng * grad, axis=1)) > 0.97  # facets
+    assert np.all(np.sum(s.ng * d, axis=1) < 0)
+    np.testing.assert_allclose(np.linalg.norm(s.ns, axis=1), 1, atol=1e-12)
+    np.testing.assert_allclose(np.sum((s.p * [0.5, 1, 2]) ** 2, axis=1), 1, atol=0.01)
+    # UVs: u follows the longitude of the object-space point
+    lon = np.mod(np.arctan2(s.p[:, 1], s.p[:, 0] / 2), 2 * np.pi) / (2 * np.pi)
+    dist = np.abs(((s.uv[:, 0] - lon) + 0.5) % 1 - 0.5)
+    assert np.median(dist) < 0.01
+
+
+def test_backface_hits_flip_normals_towards_the_ray():
+    v, f, _ = plane_mesh(2, 2)
+    b = SceneBuilder(4, 4)
+    b.mesh(v, f, b.material())
+    scene = b.build()
+    org = np.array([[0.1, 0.2, 1.0], [0.1, 0.2, -1.0]])
+    d = np.array([[0, 0, -1.0], [0, 0, 1.0]])
+    _, _, s = _trace(scene, org, d, np.zeros(2))
+    assert s.front.tolist() == [True, False]
+    np.testing.assert_allclose(s.ng, [[0, 0, 1], [0, 0, -1]])
+    np.testing.assert_allclose(s.ns, s.ng)
+
+
+def test_velocity_of_translating_rotating_and_deforming_objects():
+    v, f, _ = box_mesh(1, 1, 1)
+    b = SceneBuilder(4, 4, 3)
+    m = b.material()
+    b.mesh(v, f, m, xform=[translate(0.25 * k, 0, 0) for k in range(3)])  # 0.5 m per shutter
+    w = 0.6
+    b.mesh(v, f, m, xform=[translate(5, 0, 0) @ rotate((0, 0, 1), w * k / 2) for k in range(3)])
+    pv, pf, _ = plane_mesh(1, 1)
+    keys = np.stack([pv + [10, 0, 0.4 * k] for k in range(3)])                               # 0.8 m/shutter
+    b.mesh(pv, pf, m, vertex_keys=keys)
+    scene = b.build()
+    org = np.array([[0.3, 0.2, 5.0], [5.2, 0.1, 5.0], [10.1, 0.1, 5.0]])
+    d = np.tile([0, 0, -1.0], (3, 1))
+    for t in (0.0, 0.4, 0.5, 1.0):
+        _, h, s = _trace(scene, org, d, np.full(3, t))
+        assert s.valid.all()
+        np.testing.assert_allclose(s.velocity[0], [0.5, 0, 0], atol=1e-9)
+        r = s.p[1] - [5, 0, 0]
+        np.testing.assert_allclose(s.velocity[1], np.cross([0, 0, w], r), atol=1e-6)
+        np.testing.assert_allclose(s.velocity[2], [0, 0, 0.8], atol=1e-9)
+        assert s.p[2, 2] == pytest.approx(0.8 * t, abs=1e-6)  # exact time, not the slice's
+
+
+@pytest.mark.parametrize("size", [1e-3, 1.0, 1e3, 1e4])
+def test_spawned_rays_do_not_self_intersect_at_any_scale(size):
+    v, f, _ = sphere_mesh(size, 48, 24)
+    pv, pf, _ = plane_mesh(8 * size, 8 * size)
+    b = SceneBuilder(4, 4, 2)
+    m = b.material()
+    b.mesh(v, f, m, xform=[translate(3 * size, 0, 2 * size), translate(3.2 * size, 0, 2 * size)])
+    b.mesh(pv, pf, m, xform=translate(3 * size, 0, 0))
+    scene = b.build()
+    rng = np.random.default_rng(1)
+    n = 2000
+    eye = np.array([3 * size, -6 * size, 3 * size])
+    target = np.array([3 * size, 0, size]) + rng.uniform(-3, 3, (n, 3)) * size
+    d = target - eye
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t = rng.random(n)
+    acc, h, s = _trace(scene, np.tile(eye, (n, 1)), d, t)
+    assert s.valid.mean() > 0.5
+    sel = s.valid
+    # rays leaving into the hemisphere of ng must not hit the surface they start on
+    out = rng.normal(size=(n, 3))
+    out = np.where((np.sum(out * s.ng, axis=1) < 0)[:, None], -out, out)
+    out = np.where(sel[:, None], out, [0, 0, 1])
+    origin = s.spawn(out)
+    h2 = acc.intersect(origin[sel], out[sel], t[sel])
+    same = (h2.tri == s.tri[sel]) & (h2.t < 1e-3 * size)
+    assert same.sum() == 0
+    # and reach points just in front of them without being blocked by their own surface
+    near = origin[sel] + 1e-2 * size * s.ng[sel]
+    blocked = acc.occluded(origin[sel], near - origin[sel], t[sel], np.full(sel.sum(), 1 - 1e-6))
+    assert blocked.mean() < 0.01
+    assert np.all(ray_offset(s.p[sel]) > 0)
+
+
+def test_camera_inside_closed_geometry_sees_only_its_inside():
+    v, f, _ = sphere_mesh(2.0, 32, 16)
+    b = SceneBuilder(32, 18)
+    b.mesh(v, f, b.material())
+    b.set_camera(look_at((0.3, -0.2, 0.1), (1, 1, 0.5)), fstop=2.0, focus_distance=1.0)
+    scene = b.build()
+    cam = Camera(scene)
+    smp = stratified_samples(np.full(32 * 18, 4), np.arange(32 * 18), 32, np.random.default_rng(0),
+                             scene.active_dims())
+    org, d = cam.rays(smp.px, smp.lens, smp.time)
+    acc, h, s = _trace(scene, org, d, smp.time)
+    assert s.valid.all() and not s.front.any()
+    assert np.all(np.linalg.norm(s.p, axis=1) <= 2.0 + 1e-6) and np.all(np.linalg.norm(s.p, axis=1) > 1.9)
+    assert np.all(np.sum(s.ng * d, axis=1) < 0)
+    assert np.all(np.isfinite(s.ng)) and np.all(np.isfinite(s.velocity))
