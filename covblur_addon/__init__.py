@@ -1,16 +1,16 @@
 """Everything that imports bpy: the render engine, scene export, properties, UI and passes."""
 import bpy
 
-from . import engine
-
-_classes = (engine.CovblurRenderEngine,)
+from . import engine, properties, ui
 
 
 def register():
-    for cls in _classes:
-        bpy.utils.register_class(cls)
+    properties.register()
+    bpy.utils.register_class(engine.CovblurRenderEngine)
+    ui.register()
 
 
 def unregister():
-    for cls in reversed(_classes):
-        bpy.utils.unregister_class(cls)
+    ui.unregister()
+    bpy.utils.unregister_class(engine.CovblurRenderEngine)
+    properties.unregister()
