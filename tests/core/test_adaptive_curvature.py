@@ -1,0 +1,44 @@
+import numpy as np
+
+from core.build import SceneBuilder, plane_mesh, scale, sphere_mesh
+from core.curvature import shape_operators, to_world
+
+
+def test_sphere_curvature_is_one_over_radius_and_flat_is_zero():
+    b = SceneBuilder(4, 4)
+    m = b.material()
+    v, f, uv = sphere_mesh(2.0, 64, 32)
+    b.mesh(v, f, m, normals=v / 2.0)
+    pv, pf, _ = plane_mesh()
+    b.mesh(pv, pf, m)
+    s = b.build()
+    K = shape_operators(s)
+    nt = len(f)
+    ev = np.linalg.eigvalsh(K[:nt])
+    # two principal curvatures ~ 1/R, one ~ 0 (the normal direction)
+    np.testing.assert_allclose(np.median(ev[:, 1:], axis=0), [0.5, 0.5], rtol=0.05)
+    assert np.median(np.abs(ev[:, 0])) < 0.02
+    np.testing.assert_allclose(K[nt:], 0.0, atol=1e-12)
+    # scaling the object by 3 divides the curvature by 3
+    Kw = to_world(K[:nt], np.broadcast_to(scale(3.0)[:3, :3], (nt, 3, 3)))
+    np.testing.assert_allclose(np.median(np.linalg.eigvalsh(Kw)[:, 2]), 0.5 / 3, rtol=0.05)
+
+
+def test_cylinder_curvature_is_anisotropic_and_degenerates_are_zero():
+    a = np.linspace(0, 2 * np.pi, 33)[:-1]
+    ring = np.stack([np.cos(a), np.sin(a)], 1)
+    v = np.concatenate([np.c_[ring, np.zeros(32)], np.c_[ring, np.ones(32)]])
+    i = np.arange(32)
+    j = (i + 1) % 32
+    f = np.concatenate([np.stack([i, j, i + 32], 1), np.stack([j, j + 32, i + 32], 1)])
+    b = SceneBuilder(4, 4)
+    m = b.material()
+    n = np.c_[v[:, :2], np.zeros(64)]
+    b.mesh(v, f, m, normals=n)
+    b.mesh(np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0.0]]), np.array([[0, 1, 2]]), m)
+    K = shape_operators(b.build())
+    w, vec = np.linalg.eigh(K[:-1])
+    np.testing.assert_allclose(w[:, 2], 1.0, rtol=0.02)        # around the axis: 1 / radius
+    np.testing.assert_allclose(w[:, :2], 0.0, atol=0.02)
+    assert np.all(np.abs(vec[:, 2, 2]) < 0.05)                   # not along the axis (z)
+    np.testing.assert_allclose(K[-1], 0.0)
