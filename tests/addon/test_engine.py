@@ -1,0 +1,161 @@
+"""The engine through ``bpy.ops.render.render()``: a finite image and the passes, equal to what
+``core`` computes for the exported scene; border renders, animation, error reports, and a render
+leaves the frame and the .blend unchanged."""
+import hashlib
+import importlib
+import math
+
+import bpy
+import numpy as np
+import OpenEXR
+import pytest
+
+import core
+from scripts.blender_dev import MODULE
+
+W, H = 32, 18
+
+
+def read_exr(path):
+    """{'<Pass>.<channel>': (H, W) float32} of a Blender multilayer EXR (any number of parts);
+    OpenEXR groups RGB(A) channels: 'Combined' (H, W, 4), colour passes '<Pass>' (H, W, 3)."""
+    out = {}
+    with OpenEXR.File(str(path)) as f:
+        for part in f.parts:
+            for name, ch in part.channels.items():
+                out[name.split(".", 1)[1] if name.count(".") >= 1 else name] = np.array(ch.pixels)
+    return out
+
+
+def setup_render(scene, tmp_path, name="out", mode="UNIFORM"):
+    scene.render.engine = "COVBLUR"
+    scene.render.resolution_x, scene.render.resolution_y = W, H
+    scene.render.resolution_percentage = 100
+    scene.covblur.mode = mode
+    scene.covblur.samples = 4
+    scene.covblur.seed = 3
+    vl = scene.view_layers[0]
+    vl.use_pass_z = vl.use_pass_vector = vl.use_pass_normal = vl.use_pass_diffuse_color = True
+    settings = scene.render.image_settings
+    settings.media_type = "MULTI_LAYER_IMAGE"
+    settings.file_format = "OPEN_EXR_MULTILAYER"
+    settings.color_depth = "32"
+    scene.render.filepath = str(tmp_path / name)
+    scene.render.use_file_extension = True
+    return tmp_path / f"{name}.exr"
+
+
+def core_reference(scene, region=None):
+    """What core renders for the exported current scene, with the settings the engine uses."""
+    addon = importlib.import_module(MODULE + ".covblur_addon")
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    depsgraph.update()
+    exported, _ = addon.export.export_scene(depsgraph)
+    s = addon.properties.render_settings(scene, region)
+    settings = core.RenderSettings(**{f: getattr(s, f) for f in s.__dataclass_fields__})
+    return core.render(exported, settings)
+
+
+def test_f12_render_gives_the_core_image_and_passes(factory_scene, tmp_path):
+    scene = factory_scene
+    path = setup_render(scene, tmp_path)
+    bpy.ops.render.render(write_still=True)
+    exr = read_exr(path)
+    image = exr["Combined"]
+    assert image.shape == (H, W, 4) and np.all(np.isfinite(image))
+    assert 0.01 < float(image[..., :3].mean()) < 10.0           # lit cube on black: plausible
+    ref = core_reference(scene)
+    np.testing.assert_allclose(image, ref.image, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(exr["Depth.Z"], ref.passes["Depth"][..., 0], rtol=1e-5)
+    for letter, c in zip("XYZW", range(4)):
+        np.testing.assert_allclose(exr[f"Vector.{letter}"], ref.passes["Vector"][..., c], atol=1e-5)
+    for letter, c in zip("XYZ", range(3)):
+        np.testing.assert_allclose(exr[f"Normal.{letter}"], ref.passes["Normal"][..., c], atol=1e-5)
+    np.testing.assert_allclose(exr["DiffCol"], ref.passes["Albedo"], atol=1e-5)  # RGB: one array
+    assert exr["Depth.Z"].min() < 20 < exr["Depth.Z"].max()       # the cube, and misses
+
+
+def test_border_render_fills_only_the_region(factory_scene, tmp_path):
+    scene = factory_scene
+    path = setup_render(scene, tmp_path)
+    r = scene.render
+    r.use_border, r.use_crop_to_border = True, False
+    r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y = 0.25, 0.75, 0.5, 1.0
+    bpy.ops.render.render(write_still=True)
+    image = read_exr(path)["Combined"]
+    x0, x1, y0, y1 = 8, 24, 0, 9                  # rows from the top: the upper half
+    ref = core_reference(scene, region=(x0, y0, x1, y1))
+    np.testing.assert_allclose(image[y0:y1, x0:x1], ref.image[y0:y1, x0:x1], rtol=1e-5, atol=1e-6)
+    outside = np.ones((H, W), bool)
+    outside[y0:y1, x0:x1] = False
+    assert np.all(image[outside] == 0)
+    assert image[y0:y1, x0:x1, 3].min() > 0
+
+
+def test_animation_render_writes_every_frame(factory_scene, tmp_path):
+    scene = factory_scene
+    setup_render(scene, tmp_path, name="frame_####")
+    scene.frame_start, scene.frame_end = 1, 2
+    cube = bpy.data.objects["Cube"]
+    cube.keyframe_insert("location", frame=1)
+    cube.location.x += 1.0
+    cube.keyframe_insert("location", frame=2)
+    bpy.ops.render.render(animation=True)
+    frames = [read_exr(tmp_path / f"frame_{i:04d}.exr")["Combined"] for i in (1, 2)]
+    assert all(np.all(np.isfinite(f)) for f in frames)
+    assert not np.allclose(frames[0], frames[1])                  # the cube moved
+
+
+def test_render_leaves_frame_and_blend_unchanged(factory_scene, tmp_path):
+    scene = factory_scene
+    setup_render(scene, tmp_path)
+    cube = bpy.data.objects["Cube"]
+    cube.keyframe_insert("location", frame=1)
+    cube.location.x += 1.0
+    cube.keyframe_insert("location", frame=3)
+    scene.render.use_motion_blur = True
+    scene.frame_set(2, subframe=0.25)
+    bpy.ops.render.render()                 # the first render creates the 'Render Result' image
+    before, after = tmp_path / "before.blend", tmp_path / "after.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(before), copy=True, compress=False)
+    bpy.ops.render.render()
+    bpy.ops.wm.save_as_mainfile(filepath=str(after), copy=True, compress=False)
+    assert (scene.frame_current, scene.frame_subframe) == (2, pytest.approx(0.25))
+    assert hashlib.sha256(before.read_bytes()).digest() == hashlib.sha256(after.read_bytes()).digest()
+
+
+def test_errors_fail_the_render_visibly(factory_scene, tmp_path, monkeypatch):
+    scene = factory_scene
+    setup_render(scene, tmp_path)
+    engine = importlib.import_module(MODULE + ".covblur_addon.engine")
+
+    def broken_export(*args, **kwargs):
+        raise ValueError("exporter exploded")
+
+    monkeypatch.setattr(engine, "export_scene", broken_export)
+    with pytest.raises(RuntimeError, match="covblur: ValueError: exporter exploded"):
+        bpy.ops.render.render(write_still=True)
+    assert not (tmp_path / "out.exr").exists()          # no blank image passed off as a render
+
+
+def test_motion_blur_render_is_finite_and_blurred(factory_scene, tmp_path):
+    scene = factory_scene
+    path = setup_render(scene, tmp_path)
+    scene.world = None                                  # black background
+    cube = bpy.data.objects["Cube"]
+    cube.keyframe_insert("location", frame=1)
+    cube.location.x += 2.0
+    cube.keyframe_insert("location", frame=2)
+    bpy.ops.render.render(write_still=True)
+    sharp = read_exr(path)["Combined"]
+    scene.render.use_motion_blur = True
+    scene.render.motion_blur_shutter = 1.0
+    bpy.ops.render.render(write_still=True)
+    blurred = read_exr(path)["Combined"]
+    assert np.all(np.isfinite(blurred))
+    ref = core_reference(scene)
+    np.testing.assert_allclose(blurred, ref.image, rtol=1e-5, atol=1e-6)
+    # motion smears the cube over more pixels, each dimmer
+    lit = lambda img: int(np.sum(img[..., :3].sum(axis=-1) > 1e-3))  # noqa: E731
+    assert lit(blurred) > lit(sharp) * 1.2
+    assert math.isclose(scene.frame_subframe, 0.0)
