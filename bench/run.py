@@ -435,6 +435,13 @@ def _speed(x):
     return f"{x:.2f}x" if math.isfinite(x) else "n/a"
 
 
+def reference_floor(rows, scene, renderer, ref_spp) -> float:
+    """Estimated relMSE of a reference itself: the unbiased ladder's error at its largest budget n,
+    times n / ref_spp (variance falls as 1 / spp). Measured errors near it are reference noise."""
+    _, _, pts = _curve(rows, scene, renderer)
+    return pts[-1].relmse * pts[-1].budget / ref_spp if pts else math.nan
+
+
 def write_markdown(path, rows, eq, ttq, facts, args, command) -> None:
     """results.md: set-up, every render, equal-time ratios and time to quality."""
     lines = ["# covblur speed against error", "",
@@ -446,6 +453,18 @@ def write_markdown(path, rows, eq, ttq, facts, args, command) -> None:
              "are against the covblur reference, errors of Cycles (with or without OIDN) against the "
              "Cycles reference. covblur seconds include the export (once per scene). A ratio below 1 "
              "means covblur adaptive has the lower error at the same wall time.", ""]
+    scenes = [f["scene"] for f in facts]
+    lines += ["Estimated relMSE of the references themselves (errors near these are reference noise), and "
+              "the two references against each other:", ""]
+    lines.append(_table(["scene", "resolution", "covblur reference", "Cycles reference",
+                         "relMSE(covblur ref, Cycles ref)"],
+                        [(f["scene"], f["resolution"],
+                          reference_floor(rows, f["scene"], "covblur-uniform", args.ref_spp),
+                          reference_floor(rows, f["scene"], "cycles", args.cycles_ref_spp),
+                          f.get("cross_relmse", math.nan)) for f in facts]))
+    lines += ["", "The last column compares the two converged images (exporter and shading agreement "
+              "with Cycles, not noise).", ""]
+    lines += ["", "Plots: " + ", ".join(f"`{s}.png`" for s in scenes) + ".", ""]
     lines += ["## Every render", ""]
     lines.append(_table(["scene", "renderer", "budget spp", "mean spp used", "seconds", "relMSE", "RMSE",
                          "SSIM", "against", "error"],
@@ -537,6 +556,9 @@ def main(argv=None) -> int:
         for name in args.scenes:
             scene_rows, scene_facts = bench_scene(name, args, work)
             rows += scene_rows
+            if "covblur_reference" in scene_facts and "cycles_reference" in scene_facts:
+                scene_facts["cross_relmse"] = rel_mse(scene_facts["covblur_reference"],
+                                                      scene_facts["cycles_reference"])
             for key in ("covblur_reference", "cycles_reference"):
                 if key in scene_facts:
                     _save_preview(out / f"{name}_{key.split('_')[0]}_ref.png", scene_facts.pop(key))
