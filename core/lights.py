@@ -1,7 +1,7 @@
 """Light sampling and evaluation for every light type, for next-event estimation with MIS.
 
 Light types (``Scene`` fields light_*; units in docs/units.md), each possibly moving (keys
-interpolated at the sample time: translation and scale linearly, rotation by slerp):
+interpolated at the sample time as Cycles, with ``geometry.MotionKeys``):
 - rect / disk area lights: one-sided, emitting along their local -Z, uniform area sampling
   converted to solid angle; radiance ``light_color``.
 - point (radius 0: a delta light of intensity ``light_color`` W/sr; radius > 0: a sphere of radiance
@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import textures
+from .geometry import MotionKeys
 from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
 
 WORLD = -2  # light index used for the world in LightSample.light
@@ -98,46 +99,6 @@ def smoothstep(x):
     return x * x * (3.0 - 2.0 * x)
 
 
-# ---- transforms ----------------------------------------------------------------------------------
-def _quat_from_matrix(r):
-    """Unit quaternions (..., 4) (w, x, y, z) of rotation matrices r (..., 3, 3)."""
-    m = r.reshape(-1, 3, 3)
-    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
-    cand = np.stack([
-        np.stack([1 + tr, m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], 1),
-        np.stack([m[:, 2, 1] - m[:, 1, 2], 1 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2], m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0]], 1),
-        np.stack([m[:, 0, 2] - m[:, 2, 0], m[:, 0, 1] + m[:, 1, 0], 1 - m[:, 0, 0] + m[:, 1, 1] - m[:, 2, 2], m[:, 1, 2] + m[:, 2, 1]], 1),
-        np.stack([m[:, 1, 0] - m[:, 0, 1], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1], 1 - m[:, 0, 0] - m[:, 1, 1] + m[:, 2, 2]], 1),
-    ], 1)
-    pick = np.argmax(np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], 1), axis=1)
-    q = cand[np.arange(len(m)), pick]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    return q.reshape(r.shape[:-2] + (4,))
-
-
-def _matrix_from_quat(q):
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], 1)
-
-
-def _slerp(q0, q1, f):
-    d = np.einsum("ij,ij->i", q0, q1)
-    q1 = np.where((d < 0)[:, None], -q1, q1)
-    d = np.abs(d)
-    theta = np.arccos(np.clip(d, -1.0, 1.0))
-    s = np.sin(theta)
-    lin = s < 1e-6
-    s = np.where(lin, 1.0, s)
-    a = np.where(lin, 1.0 - f, np.sin((1.0 - f) * theta) / s)
-    b = np.where(lin, f, np.sin(f * theta) / s)
-    q = a[:, None] * q0 + b[:, None] * q1
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
 class LightTable:
     """Per-render light data: decomposed motion keys, selection probabilities and the world's
     sampling distribution. Build once per render with ``LightTable(scene)``."""
@@ -146,22 +107,12 @@ class LightTable:
         self.scene = scene
         x = np.asarray(scene.light_xform, np.float64)
         self.n = int(x.shape[0])
-        self.m = int(x.shape[1]) if self.n else 1
         self.type = np.asarray(scene.light_type, np.int64)
         self.color = np.asarray(scene.light_color, np.float64)
         self.size = np.asarray(scene.light_size, np.float64)
         self.spot = np.asarray(scene.light_spot, np.float64)
         self.xform0 = x[:, 0] if self.n else np.zeros((0, 4, 4))
-        self.moving = np.zeros(self.n, bool)
-        if self.n:
-            self.moving = np.any(np.abs(x - x[:, :1]) > 0, axis=(1, 2, 3))
-            lin = x[:, :, :3, :3]
-            scl = np.linalg.norm(lin, axis=2)  # column norms (L, M, 3)
-            flip = np.linalg.det(lin) < 0
-            scl[..., 2] = np.where(flip, -scl[..., 2], scl[..., 2])
-            rot = lin / np.where(np.abs(scl) > _TINY, scl, 1.0)[:, :, None, :]
-            rot = np.where((np.abs(scl) > _TINY).all(-1)[..., None, None], rot, np.eye(3))
-            self.trans, self.scl, self.quat = x[:, :, :3, 3], scl, _quat_from_matrix(rot)
+        self.motion = MotionKeys(x) if self.n else None
         # world
         self.world_color = np.asarray(scene.world_color, np.float64)
         self.world_tex = int(scene.world_tex)
@@ -175,16 +126,8 @@ class LightTable:
         """Light-to-world at the rows' times: (centre (N, 3), ax, ay, az (N, 3)) where a* are the
         transformed local axes (scaled) of lights ``idx`` (N,) int at ``time`` (N,) in [0, 1]."""
         idx = np.asarray(idx, np.int64)
-        if not np.any(self.moving[idx]) or self.m == 1:
-            m = self.xform0[idx]
-            return m[:, :3, 3], m[:, :3, 0], m[:, :3, 1], m[:, :3, 2]
-        k = np.clip(np.nan_to_num(np.asarray(time, np.float64)), 0.0, 1.0) * (self.m - 1)
-        k0 = np.minimum(np.floor(k).astype(np.int64), self.m - 2)
-        f = k - k0
-        c = self.trans[idx, k0] * (1 - f)[:, None] + self.trans[idx, k0 + 1] * f[:, None]
-        s = self.scl[idx, k0] * (1 - f)[:, None] + self.scl[idx, k0 + 1] * f[:, None]
-        r = _matrix_from_quat(_slerp(self.quat[idx, k0], self.quat[idx, k0 + 1], f))
-        return c, r[:, :, 0] * s[:, 0:1], r[:, :, 1] * s[:, 1:2], r[:, :, 2] * s[:, 2:3]
+        a, c = self.motion.at(np.clip(np.nan_to_num(np.asarray(time, np.float64)), 0.0, 1.0), idx)
+        return c, a[:, :, 0], a[:, :, 1], a[:, :, 2]
 
     def _area0(self):
         x = self.xform0

@@ -1,0 +1,252 @@
+"""The uniform reference renderer: stratified camera samples, direct lighting with MIS.
+
+Each camera sample follows lens -> first surface -> light (the paper's single-bounce setting, and
+Cycles with max_bounces = 0): emission and the world seen by the camera ray, plus at the first hit
+``light_samples`` light samples and one BSDF sample combined by the power heuristic. Lights are
+invisible to camera rays but seen by BSDF rays (Cycles' defaults); emissive meshes are seen by both
+and reached by BSDF sampling only (no light-sampling of emissive triangles, weight 1). Delta lights
+are reached by light sampling only and mirrors see lights by BSDF sampling only.
+
+Passes (per pixel, over the samples that fall in it): Depth (H, W, 1) minimum camera-space depth in
+metres (1e10 where every sample missed); Vector (H, W, 4) Blender's layout (x, y towards the
+shutter's open end, x, y towards its close end), screen motion in pixels with y up, over the open
+shutter: (c - p(0), p(1) - c) with c = p(0.5); Albedo (H, W, 3) mean BSDF colour (kd + ks);
+Normal (H, W, 3) mean world shading normal. Misses contribute zero to Vector, Albedo and Normal.
+"""
+from __future__ import annotations
+
+import time as _time
+
+import numpy as np
+
+from . import geometry, lights, materials
+from .accel import Accel
+from .camera import Camera
+from .result import Result
+from .sampling import stratified_samples
+
+SAMPLES_PER_CHUNK = 32768  # camera samples per chunk (fixed: chunks are the unit of seeding)
+MISS_DEPTH = 1e10
+_FAR = 1e30
+
+
+class TraceContext:
+    """Everything built once per render: camera, acceleration structure, light tables.
+
+    scene: core.scene.Scene; settings: core.settings.RenderSettings (threads, light_samples)."""
+
+    def __init__(self, scene, settings):
+        self.scene = scene
+        self.settings = settings
+        self.camera = Camera(scene)
+        self.accel = Accel(scene, threads=int(getattr(settings, "threads", 0)))
+        self.motion = getattr(self.accel, "motion", None)
+        self.lights = lights.LightTable(scene)
+        self.light_samples = max(1, int(getattr(settings, "light_samples", 1)))
+        self.has_emission = bool(np.any(scene.mat_emission > 0))
+        self.warnings = list(getattr(self.accel, "warnings", []))
+
+
+def _finite(x):
+    return np.where(np.isfinite(x), x, 0.0)
+
+
+def _trace(ctx: TraceContext, px, lens, time, rng):
+    """Radiance (N, 3) of camera samples and the first-hit Surface and camera ray directions."""
+    scene, lt = ctx.scene, ctx.lights
+    n = px.shape[0]
+    time = np.broadcast_to(np.asarray(time, np.float64), (n,))
+    org, d = ctx.camera.rays(px, lens, time)
+    hits = ctx.accel.intersect(org, d, time, ctx.camera.clip_tmax(px))
+    surf = geometry.surface(scene, hits, time, d, ctx.motion)
+    out = np.zeros((n, 3))
+    miss = ~surf.valid
+    if lt.world_lit and np.any(miss):
+        out[miss] = lt.world_radiance(d[miss])
+    h = np.flatnonzero(surf.valid)
+    if h.size == 0:
+        return out, surf, d
+    if ctx.has_emission:
+        out[h] += materials.emission(scene, surf.material[h])
+    s = _rows(surf, h)
+    sh = materials.prepare(scene, s, -d[h])
+    lit = np.flatnonzero(np.any(sh.kd > 0, axis=1) | np.any(sh.ks > 0, axis=1))
+    if lit.size and lt.cdf.size and lt.cdf[-1] > 0 or (lit.size and ctx.has_emission):
+        rows = h[lit]
+        out[rows] += _direct(ctx, _rows(s, lit), _sub(sh, lit), time[rows], rng)
+    return out, surf, d
+
+
+def _direct(ctx, s, sh, t, rng):
+    """Direct lighting (N, 3) at shading points ``s`` with shading state ``sh`` (light samples and
+    one BSDF sample, power-heuristic MIS)."""
+    lt = ctx.lights
+    n = t.shape[0]
+    k = ctx.light_samples
+    acc = np.zeros((n, 3))
+    if lt.cdf.size and lt.cdf[-1] > 0:
+        for _ in range(k):
+            ls = lights.sample(lt, s.p, t, rng.random((n, 2)), rng.random(n))
+            f, pb = materials.eval_shading(sh, ls.wi)
+            contrib = f * ls.radiance
+            use = (ls.pdf > 0) & np.any(contrib > 0, axis=1)
+            if not np.any(use):
+                continue
+            r = np.flatnonzero(use)
+            wi = ls.wi[r]
+            dist = ls.dist[r]
+            org = s.spawn_rows(r, wi)
+            tmax = np.where(np.isfinite(dist), dist * (1.0 - 1e-6) - s.offset[r], _FAR)
+            blocked = ctx.accel.occluded(org, wi, t[r], np.maximum(tmax, 0.0))
+            pl = ls.pdf[r]
+            kpl2 = (k * pl) ** 2
+            w = np.where(ls.delta[r], 1.0, kpl2 / np.maximum(kpl2 + pb[r] ** 2, 1e-300))
+            acc[r] += np.where(blocked[:, None], 0.0, contrib[r] * (w / (k * pl))[:, None])
+    # BSDF sample
+    wi, weight, pb, delta = materials.sample_shading(sh, rng.random((n, 2)), rng.random(n))
+    use = np.any(weight > 0, axis=1)
+    if np.any(use):
+        r = np.flatnonzero(use)
+        wi, weight, pb, delta, tr = wi[r], weight[r], pb[r], delta[r], t[r]
+        org = s.spawn_rows(r, wi)
+        hits = ctx.accel.intersect(org, wi, tr)
+        tmax = np.where(hits.tri >= 0, hits.t, np.inf)
+        if ctx.has_emission:
+            got = hits.tri >= 0
+            if np.any(got):
+                mat = ctx.scene.tri_material[hits.tri[got]]
+                acc[r[got]] += weight[got] * materials.emission(ctx.scene, mat)
+        for mask, le, pl in lights.hit_emission(lt, org, wi, tr, tmax):
+            kpl2 = (k * pl) ** 2
+            w = np.where(delta, 1.0, pb ** 2 / np.maximum(pb ** 2 + kpl2, 1e-300))
+            acc[r] += np.where(mask[:, None], weight * le * w[:, None], 0.0)
+    return acc
+
+
+class _Rows:
+    """A row subset of a Surface with the fields shading needs (p, ng, ns, uv, material, offset)."""
+
+    def __init__(self, surf, idx):
+        self.p, self.ng, self.ns = surf.p[idx], surf.ng[idx], surf.ns[idx]
+        self.uv, self.material, self.offset = surf.uv[idx], surf.material[idx], surf.offset[idx]
+
+    def spawn_rows(self, r, direction):
+        """Origins (len(r), 3) for rays leaving rows ``r`` towards ``direction``."""
+        ng = self.ng[r]
+        side = np.where(np.einsum("ij,ij->i", ng, direction) >= 0, 1.0, -1.0)
+        return self.p[r] + (side * self.offset[r])[:, None] * ng
+
+
+def _rows(surf, idx):
+    return _Rows(surf, idx)
+
+
+def _sub(sh, idx):
+    return materials.Shading(**{f: getattr(sh, f)[idx] for f in sh.__dataclass_fields__})
+
+
+def radiance(ctx: TraceContext, px, lens, time, rng) -> np.ndarray:
+    """Radiance estimates (N, 3) float64 of camera samples: px (N, 2) image coordinates (x right,
+    y down), lens (N, 2) in [0, 1)^2, time (N,) shutter time; rng: numpy Generator for the light
+    and BSDF dimensions. Non-finite estimates (never expected) are replaced by 0."""
+    out, _, _ = _trace(ctx, np.asarray(px, np.float64), np.asarray(lens, np.float64), time, rng)
+    return _finite(out)
+
+
+def _region(scene, region):
+    w, h = (int(v) for v in scene.resolution)
+    if region is None:
+        return 0, 0, w, h
+    x0, y0, x1, y1 = (int(v) for v in region)
+    x0, x1 = max(0, min(x0, w)), max(0, min(x1, w))
+    y0, y1 = max(0, min(y0, h)), max(0, min(y1, h))
+    if x1 <= x0 or y1 <= y0:
+        raise ValueError(f"settings.region {tuple(region)} holds no pixel of the {w}x{h} image")
+    return x0, y0, x1, y1
+
+
+def render_uniform(scene, settings, progress, cancel) -> Result:
+    """Render ``scene`` with ``settings.spp`` stratified samples per pixel (box filter: a sample
+    counts for the pixel it falls in) over ``settings.region`` (other pixels stay zero).
+    ``progress(stage, fraction)`` is called per chunk, ``cancel()`` before each chunk; a
+    cancelled render returns the pixels done so far with ``Result.cancelled`` set."""
+    t_start = _time.perf_counter()
+    progress = progress or (lambda stage, fraction: None)
+    cancel = cancel or (lambda: False)
+    w, h = (int(v) for v in scene.resolution)
+    x0, y0, x1, y1 = _region(scene, settings.region)
+    progress("setup", 0.0)
+    ctx = TraceContext(scene, settings)
+    t_setup = _time.perf_counter() - t_start
+    xs, ys = np.meshgrid(np.arange(x0, x1), np.arange(y0, y1))
+    pixels = (ys * w + xs).reshape(-1).astype(np.int64)
+    spp = int(settings.spp)
+    per_chunk = max(1, SAMPLES_PER_CHUNK // spp)
+    chunks = [pixels[i:i + per_chunk] for i in range(0, len(pixels), per_chunk)]
+    dims = scene.active_dims()
+    moving = bool(scene.has_motion)
+    npx = w * h
+    rgb = np.zeros((npx, 3))
+    count = np.zeros(npx)
+    depth = np.full(npx, MISS_DEPTH)
+    albedo = np.zeros((npx, 3))
+    normal = np.zeros((npx, 3))
+    vector = np.zeros((npx, 4))
+    done = np.zeros(npx, bool)
+    cancelled = False
+    samples = 0
+    bad = 0
+    for ci, chunk in enumerate(chunks):
+        if cancel():
+            cancelled = True
+            break
+        rng = np.random.default_rng(np.random.SeedSequence([int(settings.seed), ci]))
+        smp = stratified_samples(np.full(len(chunk), spp), chunk, w, rng, dims, scene.shutter_curve)
+        est, surf, _ = _trace(ctx, smp.px, smp.lens, smp.time, rng)
+        bad += int(np.count_nonzero(~np.isfinite(est)))
+        est = _finite(est)
+        pix = smp.pixel
+        for c in range(3):
+            rgb[:, c] += np.bincount(pix, est[:, c], npx)
+        count += np.bincount(pix, None, npx)
+        hit = np.flatnonzero(surf.valid)
+        if hit.size:
+            hp = pix[hit]
+            s = _rows(surf, hit)
+            cam = ctx.camera
+            th = smp.time[hit]
+            _, dep = cam.project(surf.p[hit], th)
+            np.minimum.at(depth, hp, np.where(dep > 0, dep, MISS_DEPTH))
+            alb = materials.albedo(scene, s)
+            for c in range(3):
+                albedo[:, c] += np.bincount(hp, alb[:, c], npx)
+                normal[:, c] += np.bincount(hp, surf.ns[hit, c], npx)
+            if moving:
+                v = surf.velocity[hit]
+                p = surf.p[hit]
+                q0, _ = cam.project(p - v * th[:, None], np.zeros(hit.size))
+                qc, _ = cam.project(p + v * (0.5 - th)[:, None], np.full(hit.size, 0.5))
+                q1, _ = cam.project(p + v * (1.0 - th)[:, None], np.ones(hit.size))
+                mv = np.concatenate([qc - q0, q1 - qc], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
+                for c in range(4):
+                    vector[:, c] += np.bincount(hp, _finite(mv[:, c]), npx)
+        done[chunk] = True
+        samples += len(smp)
+        progress("render", (ci + 1) / len(chunks))
+    inv = np.where(count > 0, 1.0 / np.maximum(count, 1), 0.0)
+    image = np.zeros((h, w, 4), np.float32)
+    image[..., :3] = (rgb * inv[:, None]).reshape(h, w, 3)
+    image[..., 3] = done.reshape(h, w)
+    depth = np.where(done, depth, 0.0)
+    passes = {
+        "Depth": depth.reshape(h, w, 1).astype(np.float32),
+        "Vector": (vector * inv[:, None]).reshape(h, w, 4).astype(np.float32),
+        "Albedo": (albedo * inv[:, None]).reshape(h, w, 3).astype(np.float32),
+        "Normal": (normal * inv[:, None]).reshape(h, w, 3).astype(np.float32),
+    }
+    stats = {"setup": t_setup, "render": _time.perf_counter() - t_start - t_setup, "samples": samples,
+             "nonfinite_samples": bad}
+    warnings = list(ctx.warnings)
+    if bad:
+        warnings.append(f"{bad} non-finite radiance values were replaced by 0")
+    return Result(image=image, passes=passes, stats=stats, cancelled=cancelled, warnings=warnings)

@@ -1,0 +1,193 @@
+"""The uniform direct-lighting renderer: closed-form scenes, convergence, passes, region,
+cancellation, and the hard cases that must never produce NaN."""
+import time
+
+import numpy as np
+import pytest
+
+from core import uniform
+from core.build import SceneBuilder, box_mesh, look_at, plane_mesh, rotate, sphere_mesh, translate
+from core.settings import RenderSettings
+
+
+def _render(scene, spp=4, **kw):
+    return uniform.render_uniform(scene, RenderSettings(mode="uniform", spp=spp, **kw), None, None)
+
+
+def _relmse(x, ref):
+    return float(np.mean((x - ref) ** 2 / (ref ** 2 + 1e-2)))
+
+
+def _top_down(b, height=4.0, lens=50.0):
+    b.set_camera(look_at((0, 0, height), (0, 0, 0), up=(0, 1, 0)), lens_mm=lens)
+
+
+def test_white_world_over_a_lambert_plane_is_albedo_times_world():
+    b = SceneBuilder(16, 12)
+    m = b.material(diffuse=(0.5, 0.25, 0.75))
+    v, f, uv = plane_mesh(100, 100)
+    b.mesh(v, f, m)
+    b.set_world((2.0, 2.0, 2.0))
+    _top_down(b)
+    img = _render(b.build(), spp=64).image
+    np.testing.assert_allclose(img[..., :3].mean(axis=(0, 1)), [1.0, 0.5, 1.5], rtol=0.01)
+    assert np.all(img[..., 3] == 1)
+
+
+def test_point_light_over_a_plane_matches_the_closed_form():
+    b = SceneBuilder(24, 16)
+    m = b.material(diffuse=(0.8, 0.8, 0.8))
+    v, f, uv = plane_mesh(100, 100)
+    b.mesh(v, f, m)
+    b.point_light((10, 10, 10), (0.3, 0.2, 1.5))
+    _top_down(b)
+    scene = b.build()
+    img = _render(scene, spp=16).image[..., 0]
+    # pixel centres -> plane points (pinhole straight down from z = 4, 36 mm sensor width)
+    w, h = 24, 16
+    q = 36.0 / (50.0 * w)
+    x = (np.arange(w) + 0.5 - w / 2) * q * 4.0
+    y = (h / 2 - np.arange(h) - 0.5) * q * 4.0
+    X, Y = np.meshgrid(x, y)
+    d2 = (X - 0.3) ** 2 + (Y - 0.2) ** 2 + 1.5 ** 2
+    want = 0.8 / np.pi * 10 * (1.5 / np.sqrt(d2)) / d2
+    np.testing.assert_allclose(img, want, rtol=0.03)  # pixel footprint averaging only
+
+
+def _convergence_scene():
+    b = SceneBuilder(16, 12)
+    m = b.material(diffuse=(0.7, 0.7, 0.7))
+    g = b.material(diffuse=(0.2, 0.3, 0.6), specular=(1, 1, 1), roughness=0.4, specular_weight=0.5)
+    v, f, uv = plane_mesh(10, 10)
+    b.mesh(v, f, m)
+    v, f, uv = sphere_mesh(0.8, 24, 12)
+    b.mesh(v, f, g, xform=translate(0, 0, 0.8), normals=v)
+    b.rect_light((8, 8, 8), 1.5, 1.5, translate(1, -1, 3) @ rotate((1, 0, 0), 0.3))
+    b.set_camera(look_at((0, -5, 2.5), (0, 0, 0.6)))
+    return b.build()
+
+
+def test_error_falls_as_one_over_spp():
+    scene = _convergence_scene()
+    ref = _render(scene, spp=2048, seed=99).image[..., :3]
+    spps = np.array([4, 16, 64])
+    err = np.array([_relmse(_render(scene, spp=int(s), seed=1).image[..., :3], ref) for s in spps])
+    slope = np.polyfit(np.log(spps), np.log(err), 1)[0]
+    assert -1.25 < slope < -0.8, (err, slope)  # relMSE ~ 1/spp, i.e. RMSE ~ 1/sqrt(spp)
+
+
+def test_same_seed_same_image_and_region_renders_only_its_window():
+    scene = _convergence_scene()
+    a = _render(scene, spp=2, seed=5).image
+    b = _render(scene, spp=2, seed=5).image
+    np.testing.assert_array_equal(a, b)
+    r = _render(scene, spp=2, seed=5, region=(3, 2, 10, 7)).image
+    inside = np.zeros((12, 16), bool)
+    inside[2:7, 3:10] = True
+    assert np.all(r[~inside] == 0) and np.all(r[inside][:, 3] == 1) and r[inside][:, :3].mean() > 0
+    with pytest.raises(ValueError, match="region"):
+        _render(scene, region=(20, 20, 30, 30))
+
+
+def test_cancel_returns_quickly_with_the_image_so_far_and_progress_is_reported(monkeypatch):
+    scene = _convergence_scene().replace(resolution=np.array([64, 48]))
+    monkeypatch.setattr(uniform, "SAMPLES_PER_CHUNK", 4096)
+    calls, stamps = [], []
+
+    def cancel():
+        stamps.append(time.perf_counter())
+        return len(calls) >= 2
+
+    res = uniform.render_uniform(scene, RenderSettings(mode="uniform", spp=16), lambda s, f: calls.append((s, f)), cancel)
+    assert res.cancelled
+    assert time.perf_counter() - stamps[-1] < 1.0
+    alpha = res.image[..., 3]
+    assert 0 < alpha.mean() < 1 and np.all(res.image[alpha == 0] == 0)
+    assert calls[-1][0] == "render" and 0 < calls[-1][1] < 1
+    full_calls = []
+    full = uniform.render_uniform(scene, RenderSettings(mode="uniform", spp=1), lambda s, f: full_calls.append(f), None)
+    assert not full.cancelled and full_calls[-1] == 1.0 and np.all(np.diff(full_calls) >= 0)
+
+
+def test_passes_depth_normal_albedo_and_vector():
+    m_keys = 3
+    b = SceneBuilder(20, 20, m_keys)
+    m = b.material(diffuse=(0.6, 0.4, 0.2))
+    v, f, uv = plane_mesh(0.5, 0.5)
+    shift = [translate(0.2 * k / (m_keys - 1), 0, 0) for k in range(m_keys)]  # moves +x over the shutter
+    b.mesh(v, f, m, xform=shift)
+    v, f, uv = plane_mesh(50, 50)
+    b.mesh(v, f, b.material(diffuse=(0.1, 0.1, 0.1)), xform=translate(0, 0, -1))
+    b.set_world((1, 1, 1))
+    _top_down(b, height=3.0)
+    res = _render(b.build(), spp=16)
+    depth, normal, albedo, vec = (res.passes[k] for k in ("Depth", "Normal", "Albedo", "Vector"))
+    assert depth.shape == (20, 20, 1) and vec.shape == (20, 20, 4)
+    c = (slice(9, 11), slice(10, 12))  # pixels the small plane covers during the whole shutter
+    np.testing.assert_allclose(depth[c], 3.0, rtol=1e-4)
+    np.testing.assert_allclose(depth[0, 0], 4.0, rtol=1e-3)
+    np.testing.assert_allclose(normal[c], np.broadcast_to([0, 0, 1], normal[c].shape), atol=1e-6)
+    np.testing.assert_allclose(albedo[c], np.broadcast_to([0.6, 0.4, 0.2], albedo[c].shape), rtol=1e-5)
+    px_per_m = 1.0 / (36.0 / (50.0 * 20) * 3.0)  # pixels per metre at depth 3
+    half = 0.1 * px_per_m  # half the shutter's motion, in pixels, towards +x; y is up and still
+    np.testing.assert_allclose(vec[c], np.broadcast_to([half, 0, half, 0], vec[c].shape), rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(vec[0, 0], 0, atol=1e-9)
+
+
+def _assert_clean(res):
+    assert np.all(np.isfinite(res.image))
+    for p in res.passes.values():
+        assert np.all(np.isfinite(p))
+    assert res.stats["nonfinite_samples"] == 0
+
+
+def test_hard_cases_never_give_nan():
+    b = SceneBuilder(16, 12)
+    m = b.material(diffuse=(0.7, 0.7, 0.7), specular=(1, 1, 1), roughness=0.0, specular_weight=0.3)
+    v, f, uv = plane_mesh(4, 4)
+    b.mesh(v, f, m, uvs=uv)
+    bad = np.array([[0, 0, 1], [np.nan, 0, 1], [1, 1, np.inf], [0.5, 0.5, 1], [0.5, 0.5, 1], [0.5, 0.5, 1],
+                    [0, 0, 2], [1, 0, 2], [2, 0, 2]], float)  # NaN/inf vertices, zero-area, collinear
+    b.mesh(bad, [[0, 1, 2], [3, 4, 5], [6, 7, 8]], m, normals=np.tile([0.0, 0.0, 1.0], (9, 1)))
+    b.rect_light((5, 5, 5), 0.0, 1.0, translate(0, 0, 3))  # zero-size lights
+    b.disk_light((5, 5, 5), 0.0, translate(0, 0, 3))
+    b.point_light((5, 5, 5), (0, 0, 0))  # a point light on the surface
+    b.point_light((5, 5, 5), (0, 0, 1), radius=0.3)
+    b.spot_light((5, 5, 5), translate(0, 0, 2), 0.5, 0.0, radius=0.0)
+    b.sun_light((1, 1, 1), np.eye(4), angle=0.2)
+    b.set_world((0.1, 0.1, 0.1))
+    b.set_camera(look_at((0, -4, 2), (0, 0, 0)), fstop=1.0, focus_distance=4)
+    _assert_clean(_render(b.build(), spp=4))
+    inside = SceneBuilder(8, 8)  # camera inside a closed box, lit from inside and outside
+    mi = inside.material(diffuse=(0.5, 0.5, 0.5))
+    v, f, uv = box_mesh(2, 2, 2)
+    inside.mesh(v, f, mi)
+    inside.point_light((1, 1, 1), (0.3, 0.3, 0.3))
+    inside.rect_light((1, 1, 1), 1, 1, translate(0, 0, 5))
+    inside.set_camera(look_at((0, 0, 0), (1, 0.2, 0)))
+    res = _render(inside.build(), spp=4)
+    _assert_clean(res)
+    assert res.image[..., :3].mean() > 0
+    empty = _render(SceneBuilder(8, 8).build(), spp=2)
+    _assert_clean(empty)
+    assert np.all(empty.image[..., :3] == 0)
+
+
+def test_lights_are_invisible_to_the_camera_but_seen_in_a_mirror_and_emitters_are_visible():
+    b = SceneBuilder(24, 16)
+    mirror = b.material(diffuse=(0, 0, 0), specular=(1, 1, 1), roughness=0.0, specular_weight=1.0)
+    v, f, uv = plane_mesh(20, 20)
+    b.mesh(v, f, mirror)
+    b.rect_light((3, 3, 3), 30, 30, translate(0, 0, 4) @ rotate((1, 0, 0), np.pi))  # faces up: seen only from above
+    b.rect_light((7, 7, 7), 30, 30, translate(0, 0, 5))  # faces down onto the mirror
+    b.point_light((100, 100, 100), (0, 0, 2))  # a delta light: never in a mirror
+    b.set_camera(look_at((0, -3, 1), (0, 0, 0)), lens_mm=20)
+    img = _render(b.build(), spp=4).image[..., :3]
+    lower = img[10:]  # rows that see the mirror: the facing light's radiance only
+    np.testing.assert_allclose(lower, 7.0, rtol=1e-6)
+    upper = img[:3]  # rows looking above the horizon see the sky side of the lights: black
+    assert np.all(upper == 0)
+    e = SceneBuilder(8, 8)
+    e.mesh(*plane_mesh(50, 50)[:2], e.material(diffuse=(0, 0, 0), emission=(2, 1, 0.5)))
+    _top_down(e)
+    np.testing.assert_allclose(_render(e.build(), spp=1).image[..., :3], np.broadcast_to([2, 1, 0.5], (8, 8, 3)))
