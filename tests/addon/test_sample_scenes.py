@@ -176,3 +176,19 @@ def test_camera_and_motion_settings_as_claimed(name):
     for n in claims["moving"]:
         for data_path, _, extrapolation, keys in _keyframes(bpy.data.objects[n]):
             assert extrapolation == "LINEAR" and all(interp == "LINEAR" for _, interp in keys), (n, data_path)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_exports_without_warnings_with_the_claimed_dimensions(name, covblur_enabled):
+    import importlib
+    export = importlib.import_module(f"{covblur_enabled}.covblur_addon.export")
+    _open(SAMPLES / f"{name}.blend")
+    claims = make_samples.CLAIMS[name]
+    cameras = [bpy.context.scene.camera.name] + ([claims["alt_camera"][0]] if claims.get("alt_camera") else [])
+    for cam in cameras:
+        bpy.context.scene.camera = bpy.data.objects[cam]
+        scene, warnings_ = export.export_scene(bpy.context.evaluated_depsgraph_get())
+        assert warnings_ == []
+        assert scene.has_lens == claims["dof"] and scene.has_motion == bool(claims["moving"])
+        assert tuple(scene.resolution) == make_samples.RESOLUTION
+        assert scene.n_triangles > 0 and len(scene.light_type) + int(claims["world"]) >= 1
