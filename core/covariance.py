@@ -340,10 +340,11 @@ def brdf_mirror(shape=()):
 
 
 def brdf_ggx(roughness):
-    """GGX of Blender roughness r (alpha = r^2) as a Gaussian lobe of reflected-direction std
-    sigma = sqrt(2) alpha (rad): B = I / (2 pi sigma)^2; r < ROUGHNESS_MIN is a mirror."""
+    """GGX of Blender roughness r (alpha = r^2): the lobe over reflected directions (half-vector
+    slopes doubled), (1 + |w|^2 / (4 alpha^2))^-2, has an amplitude spectrum of covariance
+    exactly I / (2 pi alpha)^2 (docs/math.md): B = that; r < ROUGHNESS_MIN is a mirror."""
     r = _f(roughness)
-    sigma = np.sqrt(2.0) * np.maximum(r, ROUGHNESS_MIN) ** 2
+    sigma = np.maximum(r, ROUGHNESS_MIN) ** 2
     b = np.where(r < ROUGHNESS_MIN, np.inf, 1.0 / (2.0 * np.pi * sigma) ** 2)
     return b[..., None, None] * np.eye(2) if b.ndim else b * np.eye(2)
 
