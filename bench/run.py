@@ -16,7 +16,8 @@ relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels, RMSE, and 
 Gaussian window sigma 1.5 px on display luminance).
 
 Writes to ``--out``: results.csv (every render), equal_time.csv, time_to_quality.csv,
-results.md (all tables) and <scene>.png (log-log relMSE against seconds).
+results.md (all tables), <scene>.png (log-log relMSE against seconds), summary.png (all of
+them) and <scene>_{covblur,cycles}_ref.png (the references, clipped sRGB).
 """
 from __future__ import annotations
 
@@ -291,6 +292,7 @@ def bench_scene(name, args, work: pathlib.Path) -> tuple[list[Row], dict]:
             rows.append(Row(name, "covblur-reference", args.ref_spp, args.ref_spp, export_s + ref_s,
                             math.nan, math.nan, math.nan, "(is the reference)"))
             facts["covblur_reference"] = ref
+            facts[f"covblur reference {args.ref_spp} spp"] = ref
             print(f"  covblur reference {args.ref_spp} spp: {ref_s:.1f} s (export {export_s:.2f} s)",
                   file=sys.stderr)
         except Exception as exc:  # the whole covblur side is unavailable: say so in the table
@@ -307,6 +309,8 @@ def bench_scene(name, args, work: pathlib.Path) -> tuple[list[Row], dict]:
                         img, s, used = covblur_render(scene, mode, budget, 0)
                         row = _measure(name, renderer, budget, used, export_s + s, img, ref, ref_name)
                         rows.append(row)
+                        if budget == args.preview_budget:
+                            facts[f"{renderer} {budget} spp, {row.seconds:.2g} s"] = img
                         print(f"  {renderer} {budget}: {row.seconds:.2f} s relMSE {row.relmse:.3g}",
                               file=sys.stderr)
                     except Exception as exc:
@@ -319,6 +323,7 @@ def bench_scene(name, args, work: pathlib.Path) -> tuple[list[Row], dict]:
         rows.append(Row(name, "cycles-reference", args.cycles_ref_spp, args.cycles_ref_spp, cref_s,
                         math.nan, math.nan, math.nan, "(is the reference)"))
         facts["cycles_reference"] = cref
+        facts[f"Cycles reference {args.cycles_ref_spp} spp"] = cref
         print(f"  cycles reference {args.cycles_ref_spp} spp: {cref_s:.1f} s", file=sys.stderr)
         for budget in args.cycles_budgets:
             for renderer, denoise in (("cycles", False), ("cycles-oidn", True)):
@@ -372,14 +377,10 @@ def time_to_quality(rows, scene) -> list[dict]:
 
 
 # ---- outputs --------------------------------------------------------------------------------------
-def plot_scene(rows, scene, path) -> None:
-    """Log-log relMSE against wall seconds for every renderer of ``scene``."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import matplotlib.ticker  # noqa: F401  (matplotlib.ticker below)
+def _plot_curves(ax, rows, scene, legend_size=6) -> None:
+    """Draw every renderer's log-log relMSE against wall seconds for ``scene`` into ``ax``."""
+    import matplotlib.ticker
 
-    fig, ax = plt.subplots(figsize=(5.2, 3.6))
     styles = {"covblur-adaptive": ("C3", "o", "-"), "covblur-uniform": ("C0", "s", "-"),
               "cycles": ("C2", "^", "--"), "cycles-oidn": ("C4", "v", ":")}
     for k in RENDERERS:
@@ -398,9 +399,37 @@ def plot_scene(rows, scene, path) -> None:
     ax.set_ylabel("relMSE")
     ax.set_title(scene)
     ax.grid(True, which="both", lw=0.3)
-    ax.legend(fontsize=6)
+    ax.legend(fontsize=legend_size)
+
+
+def plot_scene(rows, scene, path) -> None:
+    """Log-log relMSE against wall seconds for every renderer of ``scene``, as a PNG."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.2, 3.6))
+    _plot_curves(ax, rows, scene)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def plot_summary(rows, scenes, path) -> None:
+    """All scenes' curves in one grid (two columns), as a PNG."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(scenes)
+    rows_n = (n + 1) // 2
+    fig, axes = plt.subplots(rows_n, 2, figsize=(10, 3.2 * rows_n), squeeze=False)
+    for ax, scene in zip(axes.ravel(), scenes):
+        _plot_curves(ax, rows, scene, legend_size=5)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=72)
     plt.close(fig)
 
 
@@ -525,6 +554,25 @@ def _save_preview(path, rgb) -> None:
     mpimg.imsave(path, (x * 255 + 0.5).astype(np.uint8))
 
 
+def _save_strip(path, panels: dict) -> None:
+    """A row of titled previews {title: (H, W, 3) linear image}, as one PNG."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(panels)
+    h, w = next(iter(panels.values())).shape[:2]
+    fig, axes = plt.subplots(1, n, figsize=(2.6 * n, 2.6 * h / w + 0.4), squeeze=False)
+    for ax, (title, rgb) in zip(axes[0], panels.items()):
+        x = np.clip(rgb, 0.0, 1.0)
+        ax.imshow(np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055), interpolation="nearest")
+        ax.set_title(title, fontsize=7)
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="covblur speed-against-error benchmark")
     ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
@@ -534,6 +582,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cycles-budgets", nargs="+", type=int, default=[1, 2, 4, 8, 16, 32, 64, 128, 256])
     ap.add_argument("--ref-spp", type=int, default=512)
     ap.add_argument("--cycles-ref-spp", type=int, default=2048)
+    ap.add_argument("--preview-budget", type=int, default=8,
+                    help="covblur budget whose images go into <scene>_strip.png")
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 2, help="Cycles threads")
     ap.add_argument("--out", default=str(ROOT / "bench" / "out"))
     args = ap.parse_args(argv)
@@ -562,6 +612,9 @@ def main(argv=None) -> int:
             for key in ("covblur_reference", "cycles_reference"):
                 if key in scene_facts:
                     _save_preview(out / f"{name}_{key.split('_')[0]}_ref.png", scene_facts.pop(key))
+            panels = {k: scene_facts.pop(k) for k in list(scene_facts) if "spp" in k}
+            if panels:
+                _save_strip(out / f"{name}_strip.png", panels)
             facts.append(scene_facts)
             eq += equal_time(rows, name)
             ttq += time_to_quality(rows, name)
@@ -571,6 +624,7 @@ def main(argv=None) -> int:
             _write_csv(out / "equal_time.csv", eq)
             _write_csv(out / "time_to_quality.csv", ttq)
             write_markdown(out / "results.md", rows, eq, ttq, facts, args, command)
+        plot_summary(rows, args.scenes, out / "summary.png")
     print(f"wrote {out / 'results.md'}", file=sys.stderr)
     return 0
 
