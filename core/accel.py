@@ -6,7 +6,7 @@ Geometry is split by how it moves over the shutter:
   each ray is moved into it by the inverse of the object's transform interpolated at the ray's
   time (``geometry.MotionKeys``, as the camera and Cycles), which is exact for the interpolated
   motion. The direction is not renormalised, so hit distances are world distances. Rays are first
-  culled against the object's bounding sphere at their time;
+  culled against a sphere holding the object over the whole shutter;
 - deforming objects (vertex keys varying): time-sliced BVHs in world space. Each key interval is
   cut into enough slices that the geometry moves by at most ~2% of its size per slice (at most
   ``max_slices`` slices per object); a slice holds the geometry at its centre time and answers the
@@ -58,8 +58,8 @@ class _Group:
     tri_map: np.ndarray             # (T_group,) local primitive -> scene triangle index
     obj: int = -1                   # object index (rigid, deform)
     slice_edges: np.ndarray | None = None  # (S+1,) shutter times bounding the slices (deform)
-    centre: np.ndarray | None = None       # bounding sphere centre, object space (rigid)
-    radius: float = 0.0                    # bounding sphere radius, world units (rigid)
+    centre: np.ndarray | None = None       # world sphere holding the object over the shutter
+    radius: float = 0.0
     n_slices: int = 1
 
 
@@ -132,8 +132,15 @@ class Accel:
         centre = 0.5 * (lo + hi)
         r_local = 0.5 * np.linalg.norm(hi - lo)
         smax = np.max(np.linalg.svd(self.motion.rest[o], compute_uv=False))  # largest scale over keys
-        self.groups.append(_Group("rigid", [_bvh(local32)], ids, obj=o, centre=centre,
-                                  radius=float(r_local * smax * (1 + 1e-6) + 1e-30)))
+        # a sphere holding the object over the whole shutter: the centre's path sampled finely,
+        # padded by the largest step between samples
+        ts = np.linspace(0.0, 1.0, 64 * (self.motion.m - 1) + 1)
+        a, b = self.motion.at(ts, np.full(ts.size, o))
+        path = apply(a, b, np.broadcast_to(centre, (ts.size, 3)))
+        mid = 0.5 * (path.min(0) + path.max(0))
+        step = np.max(np.linalg.norm(np.diff(path, axis=0), axis=1))
+        radius = (np.max(np.linalg.norm(path - mid, axis=1)) + step + r_local * smax) * (1 + 1e-6) + 1e-30
+        self.groups.append(_Group("rigid", [_bvh(local32)], ids, obj=o, centre=mid, radius=float(radius)))
 
     def _add_deforming(self, o, ids, local_keys, max_slices, name):
         """local_keys (M, t, 3, 3) object-space corners per key of object o's triangles."""
@@ -156,14 +163,20 @@ class Accel:
             edges += list(key_t[k] + (key_t[k + 1] - key_t[k]) * np.arange(1, n + 1) / n)
         edges = np.array(edges)
         edges[-1] = 1.0
-        bvhs = []
+        bvhs, lo_all, hi_all = [], np.full(3, np.inf), np.full(3, -np.inf)
         for lo, hi in zip(edges[:-1], edges[1:]):  # loop over slices
             c = 0.5 * (lo + hi)
             seg = min(int(np.floor(c * (m - 1))), m - 2)
             f = c * (m - 1) - seg
             local = local_keys[seg] + f * (local_keys[seg + 1] - local_keys[seg])
-            bvhs.append(_bvh(self._world(o, local, c).astype(np.float32)))
-        self.groups.append(_Group("deform", bvhs, ids, obj=o, slice_edges=edges, n_slices=len(bvhs)))
+            world32 = self._world(o, local, c).astype(np.float32)
+            bvhs.append(_bvh(world32))
+            lo_all = np.minimum(lo_all, world32.reshape(-1, 3).min(0))
+            hi_all = np.maximum(hi_all, world32.reshape(-1, 3).max(0))
+        centre = 0.5 * (lo_all + hi_all)
+        radius = float(0.5 * np.linalg.norm(hi_all - lo_all) * (1 + 1e-6) + 1e-30)
+        self.groups.append(_Group("deform", bvhs, ids, obj=o, slice_edges=edges, n_slices=len(bvhs),
+                                  centre=centre, radius=radius))
 
     def _world(self, o, local, t):
         a, b = self.motion.at(np.array([t]), np.array([o]))
@@ -214,20 +227,27 @@ class Accel:
         n = org.shape[0]
         time = np.clip(np.broadcast_to(np.asarray(time, np.float64), (n,)), 0.0, 1.0)
         limit = np.full(n, np.inf) if tmax is None else np.broadcast_to(np.asarray(tmax, np.float64), (n,)).copy()
-        valid = (np.all(np.isfinite(org), axis=1) & np.all(np.isfinite(dir), axis=1)
-                 & np.any(dir != 0, axis=1) & ~np.isnan(limit) & (limit > 0) & np.isfinite(time))
+        dd = _dot(dir, dir)
+        valid = (np.isfinite(org[:, 0] + org[:, 1] + org[:, 2]) & np.isfinite(dd) & (dd > 0)
+                 & ~np.isnan(limit) & (limit > 0) & np.isfinite(time))
         limit = np.minimum(np.where(np.isnan(limit), 0.0, limit), float(_T_MAX32))
         return org, dir, np.where(np.isfinite(time), time, 0.0), limit, valid
 
     def _rays_for(self, g, org, dir, time, limit, active):
         """Yield ((bvh index, ray ids), org32, dir32) batches of the rays group g must see."""
         if g.kind == "static":
+            if active.all():
+                yield (0, np.arange(active.size)), org, dir
+                return
             ids = np.flatnonzero(active)
             if ids.size:
                 yield (0, ids), org[ids], dir[ids]
             return
+        ids = np.flatnonzero(active)
+        ids = ids[_sphere_cull(org[ids], dir[ids], limit[ids], g.centre, g.radius)]
+        if ids.size == 0:
+            return
         if g.kind == "deform":
-            ids = np.flatnonzero(active)
             sl = np.clip(np.searchsorted(g.slice_edges, time[ids], side="right") - 1, 0, g.n_slices - 1)
             order = np.argsort(sl, kind="stable")
             ids, sl = ids[order], sl[order]
@@ -237,18 +257,8 @@ class Accel:
                 if part.size:
                     yield (s, part), org[part], dir[part]
             return
-        ids = np.flatnonzero(active)
-        if ids.size == 0:
-            return
-        obj = np.full(ids.size, g.obj)
-        a, b = self.motion.at(time[ids], obj)
-        c = apply(a, b, np.broadcast_to(g.centre, (ids.size, 3)))
-        ids_keep = _sphere_cull(org[ids], dir[ids], limit[ids], c, g.radius)
-        ids = ids[ids_keep]
-        if ids.size == 0:
-            return
-        ainv, binv = self.motion.inverse_at(time[ids], obj[ids_keep])
-        yield (0, ids), apply(ainv, binv, org[ids]), np.einsum("nij,nj->ni", ainv, dir[ids])
+        o_l, d_l = self.motion.to_local(time[ids], g.obj, org[ids], dir[ids])
+        yield (0, ids), o_l, d_l
 
     def _run(self, bvh, org, dir, tmax, query):
         org32 = np.ascontiguousarray(org, np.float32)
@@ -306,12 +316,16 @@ def _object_ranges(tri_obj, n_obj):
 
 
 def _sphere_cull(org, dir, tmax, centre, radius) -> np.ndarray:
-    """(n,) bool: the ray segments [0, tmax] pass within ``radius`` of ``centre`` (n, 3)."""
+    """(n,) bool: the ray segments [0, tmax] pass within ``radius`` of ``centre`` (3,)."""
     oc = centre - org
-    dd = np.maximum(np.sum(dir * dir, axis=1), 1e-300)
-    s = np.sum(oc * dir, axis=1) / dd
-    closest = oc - s[:, None] * dir
-    d2 = np.sum(closest * closest, axis=1)
+    dd = np.maximum(_dot(dir, dir), 1e-300)
+    s = _dot(oc, dir) / dd
+    d2 = np.maximum(_dot(oc, oc) - s * s * dd, 0.0)
     r2 = radius * radius
     half = np.sqrt(np.maximum(r2 - d2, 0.0) / dd)
     return (d2 <= r2) & (s + half >= 0) & (s - half <= tmax)
+
+
+def _dot(a, b) -> np.ndarray:
+    """Row-wise dot products of (n, 3) arrays."""
+    return np.einsum("ij,ij->i", a, b)

@@ -37,25 +37,94 @@ class MotionKeys:
             flip = np.sum(q[:, j] * q[:, j - 1], axis=-1) < 0
             q[flip, j] *= -1
         self.quat = q
-        self.rest_static = np.all(self.rest == self.rest[:, :1], axis=(1, 2, 3))
+        # S equal at every key up to rounding of the polar decomposition
+        self.rest_static = np.all(np.abs(self.rest - self.rest[:, :1]) <= 1e-12 * (1 + np.abs(self.rest[:, :1])),
+                                  axis=(1, 2, 3))
+        self.rest_inv = _safe_inv(self.rest.reshape(-1, 3, 3)).reshape(self.rest.shape)
+        self.lin0 = keys[:, 0, :3, :3].copy()
+        self.inv0 = _safe_inv(self.lin0)
+        if self.m > 1:  # per key segment: slerp angle and the unit quaternion orthogonal to q0
+            q0, q1 = q[:, :-1], q[:, 1:]
+            c = np.clip(np.sum(q0 * q1, axis=-1), -1.0, 1.0)
+            self.seg_theta = np.arccos(c)
+            perp = q1 - q0 * c[..., None]
+            self.seg_perp = perp / np.maximum(np.linalg.norm(perp, axis=-1, keepdims=True), 1e-300)
+            self.seg_lerp = c > 0.9995
+
+    def _prepare(self, time, index):
+        time = np.asarray(time, np.float64).reshape(-1)
+        if index is None:
+            index = np.zeros(time.shape, np.int64)
+        else:
+            index = np.broadcast_to(np.asarray(index, np.int64).reshape(-1), time.shape)
+        moving = np.flatnonzero(~self.static[index]) if self.m > 1 else np.zeros(0, np.int64)
+        return time, index, moving
+
+    def _quat(self, seg, f, index):
+        """(n, 4) interpolated unit quaternions, as Cycles' quat_interpolate."""
+        q0 = self.quat[index, seg]
+        th = self.seg_theta[index, seg] * f
+        q = q0 * np.cos(th)[:, None] + self.seg_perp[index, seg] * np.sin(th)[:, None]
+        lerp = np.flatnonzero(self.seg_lerp[index, seg])
+        if lerp.size:
+            fl = f[lerp, None]
+            ql = (1.0 - fl) * q0[lerp] + fl * self.quat[index[lerp], seg[lerp] + 1]
+            q[lerp] = ql / np.linalg.norm(ql, axis=1, keepdims=True)
+        return q
+
+    def _interp(self, time, index):
+        """Rotation (n, 3, 3), key segment (n,), fraction (n,) and translation (n, 3) of moving rows."""
+        seg, f = _segment(time, self.m)
+        rot = _quat_to_matrix(self._quat(seg, f, index))
+        b = self.trans[index, seg] + f[:, None] * (self.trans[index, seg + 1] - self.trans[index, seg])
+        return rot, seg, f, b
+
+    def to_local(self, time, index: int, points, vectors):
+        """Points (n, 3) and vectors (n, 3) from world into the local space of transform
+        ``index`` at times ``time`` (n,): x_local = A(t)^-1 (x - b(t)). Uses the quaternion
+        directly (no per-row matrices) when S is the same at every key."""
+        time = np.asarray(time, np.float64).reshape(-1)
+        if self.m == 1 or self.static[index] or not self.rest_static[index]:
+            ainv, binv = self.inverse_at(time, np.full(time.size, index))
+            return apply(ainv, binv, points), np.einsum("nij,nj->ni", ainv, vectors)
+        seg, f = _segment(time, self.m)
+        ii = np.full(time.size, index)
+        q = self._quat(seg, f, ii)
+        b = self.trans[index, seg] + f[:, None] * (self.trans[index, seg + 1] - self.trans[index, seg])
+        sinv_t = self.rest_inv[index, 0].T
+        return _rotate_inv(q, points - b) @ sinv_t, _rotate_inv(q, vectors) @ sinv_t
 
     def at(self, time, index=None):
         """Interpolated transforms: time (N,) shutter time in [0, 1]; index (N,) int in [0, K)
-        (default 0). Returns (A (N, 3, 3), b (N, 3)) float64 with world = A @ x + b."""
-        time = np.asarray(time, np.float64).reshape(-1)
-        index = np.zeros(time.shape, np.int64) if index is None else np.asarray(index, np.int64).reshape(-1)
-        if self.m == 1 or (self.static[index].all() if index.size else True):
-            return self.keys[index, 0, :3, :3], self.keys[index, 0, :3, 3]
-        seg, f = _segment(time, self.m)
-        q = _slerp(self.quat[index, seg], self.quat[index, seg + 1], f)
-        s = self.rest[index, seg] + f[:, None, None] * (self.rest[index, seg + 1] - self.rest[index, seg])
-        b = self.trans[index, seg] + f[:, None] * (self.trans[index, seg + 1] - self.trans[index, seg])
-        return _quat_to_matrix(q) @ s, b
+        (default 0). Returns (A (N, 3, 3), b (N, 3)) float64 with world = A @ x + b. Only rows
+        of moving transforms are interpolated."""
+        time, index, moving = self._prepare(time, index)
+        a = self.lin0[index]
+        b = self.trans[index, 0]
+        if moving.size:
+            i = index[moving]
+            rot, seg, f, b[moving] = self._interp(time[moving], i)
+            rest = self.rest[i, seg] + f[:, None, None] * (self.rest[i, seg + 1] - self.rest[i, seg])
+            a[moving] = rot @ rest
+        return a, b
 
     def inverse_at(self, time, index=None):
-        """Inverse of ``at``: (Ainv (N, 3, 3), binv (N, 3)) with local = Ainv @ x + binv."""
-        a, b = self.at(time, index)
-        ainv = _safe_inv(a)
+        """Inverse of ``at``: (Ainv (N, 3, 3), binv (N, 3)) with local = Ainv @ x + binv
+        (A^-1 = S^-1 R^T, with S^-1 precomputed when S is the same at every key)."""
+        time, index, moving = self._prepare(time, index)
+        ainv = self.inv0[index]
+        b = self.trans[index, 0]
+        if moving.size:
+            i = index[moving]
+            rot, seg, f, b[moving] = self._interp(time[moving], i)
+            fixed = self.rest_static[i]
+            sinv = self.rest_inv[i, 0]
+            if not fixed.all():
+                v = np.flatnonzero(~fixed)
+                iv, sv, fv = i[v], seg[v], f[v]
+                rest = self.rest[iv, sv] + fv[:, None, None] * (self.rest[iv, sv + 1] - self.rest[iv, sv])
+                sinv[v] = _safe_inv(rest)
+            ainv[moving] = sinv @ np.swapaxes(rot, -1, -2)
         return ainv, -np.einsum("nij,nj->ni", ainv, b)
 
 
@@ -131,31 +200,34 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
     motion = motion if motion is not None else MotionKeys(scene.object_xform)
     corners = scene.tri_vertices[tri]                               # (n, 3)
 
-    seg_lo, seg_hi = _segment_bounds(t, scene.motion_keys)
-    dt = np.maximum(seg_hi - seg_lo, 1e-300)
-    h = np.minimum(1e-5, 0.5 * dt)  # small: one-sided at key boundaries, O(h) error there
-    t_minus = np.clip(t - h, seg_lo, seg_hi)
-    t_plus = np.clip(t + h, seg_lo, seg_hi)
-
     verts = _world_corners(scene, motion, corners, obj, t)          # (n, 3, 3)
     p = np.einsum("nc,nci->ni", w, verts)
-    ng_raw = np.cross(verts[:, 1] - verts[:, 0], verts[:, 2] - verts[:, 0])
+    ng_raw = _cross(verts[:, 1] - verts[:, 0], verts[:, 2] - verts[:, 0])
     ng = _normalize(ng_raw)
     d = dir[idx]
     front = np.sum(ng * d, axis=1) < 0
     ng = np.where(front[:, None], ng, -ng)
 
-    if scene.has_motion and t_plus.size:
-        p_plus = np.einsum("nc,nci->ni", w, _world_corners(scene, motion, corners, obj, t_plus))
-        p_minus = np.einsum("nc,nci->ni", w, _world_corners(scene, motion, corners, obj, t_minus))
-        span = t_plus - t_minus
-        vel = np.where((span > 0)[:, None], (p_plus - p_minus) / np.maximum(span, 1e-300)[:, None], 0.0)
-    else:
-        vel = np.zeros_like(p)
+    vel = np.zeros_like(p)
+    if scene.motion_keys > 1:
+        pos = scene.positions
+        vary = ~motion.static[obj] | np.any(pos[:, corners] != pos[:1, corners], axis=(0, 2, 3))
+        r = np.flatnonzero(vary)
+        if r.size:  # velocity by a central difference inside the key segment (one-sided at keys)
+            tr = t[r]
+            seg_lo, seg_hi = _segment_bounds(tr, scene.motion_keys)
+            h = np.minimum(1e-5, 0.5 * (seg_hi - seg_lo))
+            t_minus = np.clip(tr - h, seg_lo, seg_hi)
+            t_plus = np.clip(tr + h, seg_lo, seg_hi)
+            cr, orr, wr = corners[r], obj[r], w[r]
+            p_plus = np.einsum("nc,nci->ni", wr, _world_corners(scene, motion, cr, orr, t_plus))
+            p_minus = np.einsum("nc,nci->ni", wr, _world_corners(scene, motion, cr, orr, t_minus))
+            span = t_plus - t_minus
+            vel[r] = np.where((span > 0)[:, None], (p_plus - p_minus) / np.maximum(span, 1e-300)[:, None], 0.0)
 
-    a, _ = motion.at(t, obj)
+    ainv, _ = motion.inverse_at(t, obj)
     n_obj = np.einsum("nc,nci->ni", w, scene.corner_normals[tri].astype(np.float64))
-    ns = np.einsum("nji,nj->ni", _safe_inv(a), n_obj)               # inverse transpose
+    ns = np.einsum("nji,nj->ni", ainv, n_obj)                       # inverse transpose
     ns_len = np.linalg.norm(ns, axis=1)
     ns = np.where((ns_len > 1e-12)[:, None], ns / np.maximum(ns_len, 1e-300)[:, None], ng)
     ns = np.where((np.sum(ns * ng, axis=1) < 0)[:, None], -ns, ns)
@@ -261,15 +333,17 @@ def _quat_to_matrix(q) -> np.ndarray:
     ], axis=1)
 
 
-def _slerp(q0, q1, f) -> np.ndarray:
-    """(N, 4) slerp between (N, 4) quaternions on the same hemisphere, as Cycles'
-    quat_interpolate (normalised lerp when cos(theta) > 0.9995)."""
-    c = np.clip(np.sum(q0 * q1, axis=1), -1.0, 1.0)
-    lerp = (1.0 - f)[:, None] * q0 + f[:, None] * q1
-    lerp /= np.maximum(np.linalg.norm(lerp, axis=1, keepdims=True), 1e-300)
-    theta = np.arccos(c)
-    perp = q1 - q0 * c[:, None]
-    perp /= np.maximum(np.linalg.norm(perp, axis=1, keepdims=True), 1e-300)
-    th = (theta * f)[:, None]
-    slerp = q0 * np.cos(th) + perp * np.sin(th)
-    return np.where((c > 0.9995)[:, None], lerp, slerp)
+def _rotate_inv(q, v) -> np.ndarray:
+    """(n, 3): vectors v (n, 3) rotated by the inverse of unit quaternions q (n, 4) (w, x, y, z)."""
+    w = q[:, :1]
+    u = -q[:, 1:]
+    return v + 2.0 * _cross(u, _cross(u, v) + w * v)
+
+
+def _cross(a, b) -> np.ndarray:
+    """Row-wise cross products of (n, 3) arrays (faster than np.cross for long arrays)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
