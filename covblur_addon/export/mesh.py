@@ -58,41 +58,67 @@ def cycles_flag(ob, name: str, default):
     return getattr(settings, name, default) if settings is not None else default
 
 
+def _get(collection, attr: str, n: int, dtype) -> np.ndarray:
+    out = np.empty(n, dtype)
+    collection.foreach_get(attr, out)
+    return out
+
+
+def positions_of(me) -> np.ndarray:
+    """(V, 3) float32 vertex positions of a mesh (the raw "position" attribute: fast path)."""
+    return _get(me.attributes["position"].data, "vector", len(me.vertices) * 3, np.float32).reshape(-1, 3)
+
+
+def triangle_loops(me, tri_poly: np.ndarray) -> np.ndarray:
+    """(T, 3) int32 corner (loop) indices of the mesh's loop triangles. Triangles and quads are
+    split as Blender does ((0, 1, 2), (0, 2, 3): a fan), computed from the polygons' loop starts;
+    meshes with n-gons read Blender's triangulation (slower per-item access)."""
+    n_poly = len(me.polygons)
+    per_poly = np.bincount(tri_poly, minlength=n_poly)
+    if per_poly.size and per_poly.max() > 2:
+        return _get(me.loop_triangles, "loops", len(tri_poly) * 3, np.int32).reshape(-1, 3)
+    starts = _get(me.polygons, "loop_start", n_poly, np.int32)
+    first = np.concatenate([[0], np.cumsum(per_poly)[:-1]])
+    j = np.arange(len(tri_poly)) - first[tri_poly]
+    s = starts[tri_poly]
+    return np.stack([s, s + j + 1, s + j + 2], axis=1).astype(np.int32)
+
+
 def read_mesh(me):
     """Arrays of an evaluated ``bpy.types.Mesh``: (co (V,3) f32, tri (T,3) i32, loops (T,3) i32,
-    material (T,) i32, corner normals (T,3,3) f32, corner uvs (T,3,2) f32)."""
+    material (T,) i32, corner normals (T,3,3) f32, corner uvs (T,3,2) f32). Only raw-array
+    ``foreach_get`` paths (attributes) are used where Blender offers them."""
     me.calc_loop_triangles()
-    nv, nt, nl = len(me.vertices), len(me.loop_triangles), len(me.loops)
-    co = np.empty(nv * 3, np.float32)
-    me.vertices.foreach_get("co", co)
-    tri = np.empty(nt * 3, np.int32)
-    me.loop_triangles.foreach_get("vertices", tri)
-    loops = np.empty(nt * 3, np.int32)
-    me.loop_triangles.foreach_get("loops", loops)
-    mat = np.empty(nt, np.int32)
-    me.loop_triangles.foreach_get("material_index", mat)
-    normals = np.empty(nl * 3, np.float32)
-    me.corner_normals.foreach_get("vector", normals)
-    corner_n = normals.reshape(-1, 3)[loops].reshape(nt, 3, 3)
+    nt, nl = len(me.loop_triangles), len(me.loops)
+    co = positions_of(me)
+    tri_poly = _get(me.loop_triangle_polygons, "value", nt, np.int32)
+    loops = triangle_loops(me, tri_poly)
+    corner_vert = me.attributes.get(".corner_vert")
+    if corner_vert is not None:
+        corner_vert = _get(corner_vert.data, "value", nl, np.int32)
+    else:
+        corner_vert = _get(me.loops, "vertex_index", nl, np.int32)
+    tri = corner_vert[loops]
+    material = me.attributes.get("material_index")
+    if material is not None and material.domain == "FACE":
+        mat = _get(material.data, "value", len(me.polygons), np.int32)[tri_poly]
+    else:
+        mat = np.zeros(nt, np.int32)
+    normals = _get(me.corner_normals, "vector", nl * 3, np.float32).reshape(-1, 3)
+    corner_n = normals[loops]
     uv_layer = me.uv_layers.active
     if uv_layer is not None and nl:
-        uv = np.empty(nl * 2, np.float32)
-        uv_layer.uv.foreach_get("vector", uv)
-        corner_uv = uv.reshape(-1, 2)[loops].reshape(nt, 3, 2)
+        corner_uv = _get(uv_layer.uv, "vector", nl * 2, np.float32).reshape(-1, 2)[loops]
     else:
         corner_uv = np.zeros((nt, 3, 2), np.float32)
-    return co.reshape(nv, 3), tri.reshape(nt, 3), loops.reshape(nt, 3), mat, corner_n, corner_uv
+    return co, tri, loops, mat, corner_n, corner_uv
 
 
 def read_positions(ob_eval) -> np.ndarray | None:
     """Vertex positions (V, 3) float32 of an evaluated object's mesh, or None if it has none."""
     me = ob_eval.to_mesh()
     try:
-        if me is None:
-            return None
-        co = np.empty(len(me.vertices) * 3, np.float32)
-        me.vertices.foreach_get("co", co)
-        return co.reshape(-1, 3)
+        return None if me is None else positions_of(me)
     finally:
         ob_eval.to_mesh_clear()
 

@@ -374,3 +374,27 @@ def test_materials_from_node_trees(factory_scene):
     # Blender's checker at uv (u, v): Color1 when floor(4u) and floor(4v) differ in parity
     assert np.allclose(c[n - 1, 0], [0, 0, 1]) and np.allclose(c[n - 1, n // 4 + 1], [1, 0, 0])
     assert {tuple(v) for v in c.reshape(-1, 3)} == {(1.0, 0.0, 0.0), (0.0, 0.0, 1.0)}
+
+
+def test_triangulation_and_material_slots_match_blender(factory_scene):
+    cube = bpy.data.objects["Cube"]
+    red, blue = bpy.data.materials.new("Red"), bpy.data.materials.new("Blue")
+    cube.data.materials.clear()
+    cube.data.materials.append(red)
+    cube.data.materials.append(blue)
+    for poly in cube.data.polygons:
+        poly.material_index = poly.index % 2
+    bpy.ops.mesh.primitive_circle_add(vertices=7, fill_type="NGON", location=(3, 0, 0))
+    ngon = bpy.context.active_object
+    s, _ = export()
+    names = list(s.object_names)
+    for ob in (cube, ngon):
+        me = ob.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh()
+        me.calc_loop_triangles()
+        want = np.array([lt.vertices[:] for lt in me.loop_triangles])
+        rows = s.tri_object == names.index(ob.name)
+        got = s.tri_vertices[rows]
+        np.testing.assert_array_equal(got - got.min(), want)
+        if ob is cube:
+            want_mat = [(red, blue)[lt.material_index].name for lt in me.loop_triangles]
+            assert [str(s.mat_names[m]) for m in s.tri_material[rows]] == want_mat

@@ -101,3 +101,52 @@ def test_source_manifest_has_no_wheels_and_four_platforms():
     assert manifest["platforms"] == ["linux-x64", "windows-x64", "macos-arm64", "macos-x64"]
     assert manifest["blender_version_min"] == "4.2.0" and manifest["id"] == "covblur"
     assert bpy.app.version >= (4, 2, 0)
+
+
+class RecordingLayout:
+    """Stands in for ``UILayout`` (no UI in background mode): every ``prop`` must name a real
+    property of its data; everything else returns another recording layout."""
+
+    def __init__(self, seen):
+        self.seen = seen
+
+    def prop(self, data, name, **kwargs):
+        assert name in data.bl_rna.properties, f"{type(data).__name__} has no property {name!r}"
+        self.seen.append(name)
+
+    def template_curve_mapping(self, data, name, **kwargs):
+        assert name in data.bl_rna.properties
+        self.seen.append(name)
+
+    def __getattr__(self, attr):
+        return lambda *args, **kwargs: RecordingLayout(self.seen)
+
+    def __setattr__(self, attr, value):
+        object.__setattr__(self, attr, value)
+
+
+def test_panels_poll_for_the_engine_and_draw_real_properties(factory_scene):
+    import importlib
+    from types import SimpleNamespace
+
+    from scripts.blender_dev import MODULE
+    ui = importlib.import_module(MODULE + ".covblur_addon.ui")
+    scene = factory_scene
+    context = SimpleNamespace(engine="COVBLUR", scene=scene, view_layer=scene.view_layers[0])
+    seen = []
+    for cls in ui.classes:
+        assert cls.poll(context)
+        assert not cls.poll(SimpleNamespace(engine="CYCLES"))
+        panel = SimpleNamespace(layout=RecordingLayout(seen))
+        panel.split_layout = lambda panel=panel: ui.CovblurPanel.split_layout(panel)
+        for method in ("draw_header", "draw"):
+            if hasattr(cls, method):
+                getattr(cls, method)(panel, context)
+    for name in ("mode", "samples", "covariance_paths", "min_samples", "max_samples", "time_budget",
+                 "seed", "light_samples", "grid_resolution", "filter_window", "debug_show_filters",
+                 "motion_blur_shutter", "motion_blur_shutter_curve", "use_pass_sample_density"):
+        assert name in seen, name
+    reused = {p.__name__ for p in ui.reused_panels()}
+    assert {"DATA_PT_lens", "DATA_PT_camera_dof", "DATA_PT_camera_dof_aperture", "DATA_PT_EEVEE_light",
+            "EEVEE_WORLD_PT_surface", "EEVEE_MATERIAL_PT_surface"} <= reused
+    assert all("COVBLUR" in p.COMPAT_ENGINES for p in ui.reused_panels())
