@@ -215,7 +215,7 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
             s = _rows(surf, hit)
             cam = ctx.camera
             th = smp.time[hit]
-            _, dep = cam.project(surf.p[hit], th)
+            dep = np.einsum("ni,ni->n", surf.p[hit] - cam.position(th), cam.forward(th))
             np.minimum.at(depth, hp, np.where(dep > 0, dep, MISS_DEPTH))
             alb = materials.albedo(scene, s)
             for c in range(3):
