@@ -136,3 +136,23 @@ def test_threaded_batches_equal_single_thread():
     np.testing.assert_array_equal(one.tri, two.tri)
     np.testing.assert_array_equal(one.t, two.t)
     assert 0.2 < one.hit.mean() < 0.95
+
+
+def test_very_fast_motion_stays_exact_and_identical_keys_are_still():
+    v, f, _ = box_mesh(0.1, 0.1, 0.1)
+    b = SceneBuilder(4, 4, 2)
+    m = b.material()
+    b.mesh(v, f, m, xform=[translate(-500, 0, 0), translate(500, 0, 0)])   # 10^4 sizes per shutter
+    b.mesh(v, f, m, xform=[translate(0, 3, 0)] * 2)                        # keys equal: still
+    scene = b.build()
+    acc = Accel(scene)
+    assert sorted(g.kind for g in acc.groups) == ["rigid", "static"]
+    t = np.array([0.5, 0.5 + 1e-5, 0.25, 0.5005])
+    xs = -500 + 1000 * t[:3]
+    org = np.column_stack([np.r_[xs, 0.0], [0, 0, 0, 3], np.full(4, 5.0)])
+    h = acc.intersect(org, np.tile([0, 0, -1.0], (4, 1)), t)
+    np.testing.assert_allclose(h.t, 4.95, rtol=1e-6)
+    assert h.hit.all() and np.all(scene.tri_object[h.tri] == [0, 0, 0, 1])
+    # a ray 1e-4 of the shutter late has moved by 0.1 m: it misses the box's centre column
+    late = acc.intersect([[0.0, 0, 5]], [[0, 0, -1.0]], [0.5 + 1e-4])
+    assert not late.hit[0]
