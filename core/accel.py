@@ -78,19 +78,18 @@ class Accel:
         self.motion = MotionKeys(scene.object_xform) if n_obj else None
         if scene.n_triangles == 0:
             return
-        pos = scene.positions.astype(np.float64)            # (M, V, 3)
+        pos = scene.positions                                # (M, V, 3) float32 object space
         tv = scene.tri_vertices.astype(np.int64)
-        corners = pos[:, tv]                                 # (M, T, 3, 3) object space
-        finite = np.all(np.isfinite(corners), axis=(0, 2, 3))
+        finite_v = np.isfinite(pos).all(axis=(0, 2))                      # (V,)
+        finite = finite_v[tv].all(axis=1)                                 # (T,)
         tri_obj = scene.tri_object.astype(np.int64)
         names = scene.object_names
         n_bad = np.bincount(tri_obj[~finite], minlength=n_obj)
         for o in np.flatnonzero(n_bad):
             self.warnings.append(f"object '{names[o]}': dropped {n_bad[o]} triangle(s) with non-finite vertices")
-        safe = np.where(finite[None, :, None, None], corners, 0.0)
-
         obj_xs = self.motion.static                                       # (O,) transform still
-        moving_verts = np.any(safe != safe[:1], axis=(0, 2, 3))           # (T,) vertex keys vary
+        moving_v = (pos != pos[:1]).any(axis=(0, 2)) & finite_v           # (V,) vertex keys vary
+        moving_verts = moving_v[tv].any(axis=1) & finite                  # (T,)
         obj_deform = np.bincount(tri_obj, weights=moving_verts, minlength=n_obj) > 0
 
         first, last = _object_ranges(tri_obj, n_obj)
@@ -102,9 +101,9 @@ class Accel:
                 continue
             ids = ids[finite[ids]]
             if obj_deform[o] and m > 1:
-                self._add_deforming(o, ids, safe[:, ids], max_slices, names[o])
+                self._add_deforming(o, ids, pos[:, tv[ids]].astype(np.float64), max_slices, names[o])
                 continue
-            local = safe[0, ids]                                          # (t, 3, 3)
+            local = pos[0][tv[ids]].astype(np.float64)                    # (t, 3, 3)
             if obj_xs[o]:
                 a, b = self.motion.keys[o, 0, :3, :3], self.motion.keys[o, 0, :3, 3]
                 world = (np.einsum("ij,tcj->tci", a, local) + b).astype(np.float32)
@@ -293,9 +292,11 @@ class Accel:
 
 
 def _bvh(tris32) -> EmbreeScene:
-    """An embree scene over a triangle soup (t, 3, 3) float32."""
+    """An embree scene over a triangle soup (t, 3, 3) float32, committed (embreex commits on the
+    first query, which must not happen in several threads at once)."""
     scene = EmbreeScene()
     TriangleMesh(scene, np.ascontiguousarray(tris32, np.float32))
+    scene.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32), dists=np.zeros(1, np.float32))
     return scene
 
 
