@@ -200,18 +200,21 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
     motion = motion if motion is not None else MotionKeys(scene.object_xform)
     corners = scene.tri_vertices[tri]                               # (n, 3)
 
-    verts = _world_corners(scene, motion, corners, obj, t)          # (n, 3, 3)
-    p = np.einsum("nc,nci->ni", w, verts)
-    ng_raw = _cross(verts[:, 1] - verts[:, 0], verts[:, 2] - verts[:, 0])
-    ng = _normalize(ng_raw)
+    local = _local_corners(scene, corners, t)                       # (n, 3, 3) object space
+    a, b = motion.at(t, obj)
+    p = apply(a, b, np.einsum("nc,nci->ni", w, local))
+    e1 = np.einsum("nij,nj->ni", a, local[:, 1] - local[:, 0])
+    e2 = np.einsum("nij,nj->ni", a, local[:, 2] - local[:, 0])
+    ng = _normalize(_cross(e1, e2))
     d = dir[idx]
-    front = np.sum(ng * d, axis=1) < 0
+    front = np.einsum("ni,ni->n", ng, d) < 0
     ng = np.where(front[:, None], ng, -ng)
 
     vel = np.zeros_like(p)
     if scene.motion_keys > 1:
         pos = scene.positions
-        vary = ~motion.static[obj] | np.any(pos[:, corners] != pos[:1, corners], axis=(0, 2, 3))
+        vary_v = np.any(pos != pos[:1], axis=(0, 2))                  # (V,) vertex keys differ
+        vary = ~motion.static[obj] | vary_v[corners].any(axis=1)
         r = np.flatnonzero(vary)
         if r.size:  # velocity by a central difference inside the key segment (one-sided at keys)
             tr = t[r]
@@ -220,8 +223,8 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
             t_minus = np.clip(tr - h, seg_lo, seg_hi)
             t_plus = np.clip(tr + h, seg_lo, seg_hi)
             cr, orr, wr = corners[r], obj[r], w[r]
-            p_plus = np.einsum("nc,nci->ni", wr, _world_corners(scene, motion, cr, orr, t_plus))
-            p_minus = np.einsum("nc,nci->ni", wr, _world_corners(scene, motion, cr, orr, t_minus))
+            p_plus = _world_point(scene, motion, cr, orr, wr, t_plus)
+            p_minus = _world_point(scene, motion, cr, orr, wr, t_minus)
             span = t_plus - t_minus
             vel[r] = np.where((span > 0)[:, None], (p_plus - p_minus) / np.maximum(span, 1e-300)[:, None], 0.0)
 
@@ -230,10 +233,12 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
     ns = np.einsum("nji,nj->ni", ainv, n_obj)                       # inverse transpose
     ns_len = np.linalg.norm(ns, axis=1)
     ns = np.where((ns_len > 1e-12)[:, None], ns / np.maximum(ns_len, 1e-300)[:, None], ng)
-    ns = np.where((np.sum(ns * ng, axis=1) < 0)[:, None], -ns, ns)
+    ns = np.where((np.einsum("ni,ni->n", ns, ng) < 0)[:, None], -ns, ns)
 
     uvs = np.einsum("nc,nci->ni", w, scene.corner_uvs[tri].astype(np.float64))
-    extent = np.max(np.abs(verts), axis=(1, 2))
+    # bound of the world vertex coordinates: |b| + |A|_inf * max |local|
+    extent = (np.max(np.abs(b), axis=1)
+              + np.max(np.sum(np.abs(a), axis=2), axis=1) * np.max(np.abs(local), axis=(1, 2)))
 
     out.p[idx], out.ng[idx], out.ns[idx], out.uv[idx] = p, ng, ns, uvs
     out.material[idx] = scene.tri_material[tri]
@@ -245,18 +250,21 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
     return out
 
 
-def _world_corners(scene, motion, corners, obj, t) -> np.ndarray:
-    """(n, 3, 3) world-space corner positions of triangles with vertex ids ``corners`` (n, 3)."""
+def _local_corners(scene, corners, t) -> np.ndarray:
+    """(n, 3, 3) object-space corners of triangles with vertex ids ``corners`` (n, 3) at times t."""
     pos = scene.positions
     if scene.motion_keys == 1:
-        local = pos[0][corners].astype(np.float64)
-    else:
-        seg, f = _segment(t, scene.motion_keys)
-        p0 = pos[seg[:, None], corners].astype(np.float64)
-        p1 = pos[seg[:, None] + 1, corners].astype(np.float64)
-        local = p0 + f[:, None, None] * (p1 - p0)
+        return pos[0][corners].astype(np.float64)
+    seg, f = _segment(t, scene.motion_keys)
+    p0 = pos[seg[:, None], corners].astype(np.float64)
+    p1 = pos[seg[:, None] + 1, corners].astype(np.float64)
+    return p0 + f[:, None, None] * (p1 - p0)
+
+
+def _world_point(scene, motion, corners, obj, w, t) -> np.ndarray:
+    """(n, 3) world position of barycentric point ``w`` (n, 3) of triangles ``corners`` at t."""
     a, b = motion.at(t, obj)
-    return np.einsum("nij,ncj->nci", a, local) + b[:, None, :]
+    return apply(a, b, np.einsum("nc,nci->ni", w, _local_corners(scene, corners, t)))
 
 
 def _segment(time, m):
