@@ -1,11 +1,12 @@
 """Stratified camera samples over pixel x lens x shutter time, with a per-pixel sample count.
 
-Each pixel with n samples gets a multi-jittered pattern (Chiu, Shirley and Wang 1994) over the
-pixel area and another over the lens square: an m x k grid of cells (m * k = n, m the largest
-divisor of n not above sqrt(n)) with one sample per cell, whose projections on each axis also
-fall one per 1/n stratum. Shutter time is Latin-hypercube stratified in n strata and mapped
-through the shutter curve's inverse CDF. The three patterns are paired by independent random
-permutations within the pixel. Dimensions a scene does not integrate over are fixed at 0.5.
+Each pixel with n samples gets a correlated multi-jittered pattern (Chiu, Shirley and Wang 1994;
+Kensler 2013) over the pixel area and another over the lens square: an m x k grid of cells
+(m * k = n, m the largest divisor of n not above sqrt(n)) with one sample per cell, whose
+projections on each axis also fall one per 1/n stratum. Shutter time is Latin-hypercube
+stratified in n strata and mapped through the shutter curve's inverse CDF. The three patterns
+are paired by per-pixel pseudo-random permutations (Kensler's hashed permutation, no sorting).
+Dimensions a scene does not integrate over are fixed at 0.5.
 """
 from __future__ import annotations
 
