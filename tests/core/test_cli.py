@@ -109,3 +109,32 @@ def test_module_entry_point(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "core", "render", str(tmp_path / "none.npz"), "-o", "x.exr"],
                          capture_output=True, text=True, env=env, timeout=120)
     assert bad.returncode == 2 and bad.stderr.startswith("error:")
+
+
+def test_ctrl_c_on_a_real_render_writes_the_partial_image(tmp_path):
+    b = SceneBuilder(160, 90, 2)
+    v, f, _ = plane_mesh(6, 6)
+    b.mesh(v, f, b.material())
+    b.rect_light((20, 20, 20), 1, 1, translate(0, 0, 3))
+    b.set_camera(look_at((0, -5, 2), (0, 0, 0.3)), fstop=2.8, focus_distance=5)
+    b.build().save(tmp_path / "s.npz")
+    env = dict(os.environ, PYTHONPATH=os.getcwd())
+    proc = subprocess.Popen([sys.executable, "-m", "core", "render", str(tmp_path / "s.npz"), "-o",
+                             str(tmp_path / "o.exr"), "--mode", "uniform", "--spp", "4096"],
+                            stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        seen = ""
+        while "%" not in seen:                      # the progress bar is up: rendering started
+            ch = proc.stderr.read(1)
+            assert ch, "render exited before showing progress"
+            seen += ch
+        proc.send_signal(signal.SIGINT)
+        rest = proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, rest
+    assert "cancel" in rest
+    img, _ = exr.read(tmp_path / "o.exr")
+    assert img.shape == (90, 160, 4) and np.all(np.isfinite(img))
