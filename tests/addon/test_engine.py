@@ -159,3 +159,38 @@ def test_motion_blur_render_is_finite_and_blurred(factory_scene, tmp_path):
     lit = lambda img: int(np.sum(img[..., :3].sum(axis=-1) > 1e-3))  # noqa: E731
     assert lit(blurred) > lit(sharp) * 1.2
     assert math.isclose(scene.frame_subframe, 0.0)
+
+
+def test_adaptive_render_writes_the_covariance_passes(factory_scene, tmp_path):
+    scene = factory_scene
+    path = setup_render(scene, tmp_path, mode="ADAPTIVE")
+    scene.camera.data.dof.use_dof = True
+    scene.camera.data.dof.aperture_fstop = 0.5
+    scene.view_layers[0].covblur.use_pass_covariance = True
+    bpy.ops.render.render(write_still=True)
+    exr = read_exr(path)
+    ref = core_reference(scene)
+    np.testing.assert_allclose(exr["Combined"], ref.image, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(exr["SampleDensity.X"], ref.passes["SampleDensity"][..., 0], rtol=1e-6)
+    for letter, c in zip("XYZ", range(3)):
+        np.testing.assert_allclose(exr[f"Filter.{letter}"], ref.passes["Filter"][..., c], rtol=1e-5)
+    cov = np.stack([exr[f"Covariance{i // 4}.{'ABCDEFGHIJKLMNO'[i]}"] for i in range(15)], axis=-1)
+    np.testing.assert_allclose(cov, ref.passes["Covariance"], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(exr["Confluence.X"], ref.passes["Confluence"][..., 0])
+    assert np.all(np.isfinite(exr["Combined"])) and exr["SampleDensity.X"].min() >= 1
+
+    scene.covblur.debug_show_filters = True          # Debug: the image shows the filters
+    bpy.ops.render.render(write_still=True)
+    shown = read_exr(path)["Combined"]
+    window = scene.covblur.filter_window
+    np.testing.assert_allclose(shown[..., 0], np.clip(ref.passes["Filter"][..., 0] / window, 0, 1), atol=1e-6)
+    np.testing.assert_allclose(shown[..., 1], np.clip(ref.passes["Filter"][..., 1] / window, 0, 1), atol=1e-6)
+
+
+def test_uniform_mode_registers_no_adaptive_passes(factory_scene, tmp_path):
+    scene = factory_scene
+    path = setup_render(scene, tmp_path, mode="UNIFORM")
+    bpy.ops.render.render(write_still=True)
+    names = {k.split(".")[0] for k in read_exr(path)}
+    assert {"Combined", "Depth", "Vector", "Normal", "DiffCol"} <= names
+    assert not names & {"SampleDensity", "Filter", "Confluence", "Covariance0"}

@@ -16,14 +16,15 @@ def test_there_are_sample_scenes():
     assert len(NAMES) >= 5, NAMES
 
 
+@pytest.mark.parametrize("mode", ["UNIFORM", "ADAPTIVE"])
 @pytest.mark.parametrize("name", NAMES)
-def test_sample_scene_renders_like_core(name, covblur_enabled, tmp_path):
+def test_sample_scene_renders_like_core(name, mode, covblur_enabled, tmp_path):
     bpy.ops.wm.open_mainfile(filepath=str(ROOT / "sample_blends" / f"{name}.blend"), load_ui=False)
     enable_from_source()
     scene = bpy.context.scene
     scene.render.engine = "COVBLUR"
     scene.render.resolution_percentage = 10
-    scene.covblur.mode, scene.covblur.samples = "UNIFORM", 2
+    scene.covblur.mode, scene.covblur.samples = mode, 2
     vl = bpy.context.view_layer
     vl.use_pass_z = vl.use_pass_vector = True
     settings = scene.render.image_settings
@@ -44,3 +45,6 @@ def test_sample_scene_renders_like_core(name, covblur_enabled, tmp_path):
     np.testing.assert_allclose(image, ref.image, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(exr["Depth.Z"], ref.passes["Depth"][..., 0], rtol=1e-5)
     np.testing.assert_allclose(exr["Vector.X"], ref.passes["Vector"][..., 0], atol=1e-4)
+    if mode == "ADAPTIVE":
+        np.testing.assert_allclose(exr["SampleDensity.X"], ref.passes["SampleDensity"][..., 0])
+        assert exr["SampleDensity.X"].min() >= 1 and {"Filter.X", "Confluence.X"} <= set(exr)
