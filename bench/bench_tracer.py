@@ -20,7 +20,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from core.accel import Accel, _bvh  # noqa: E402
-from core.build import (SceneBuilder, box_mesh, look_at, plane_mesh, rotate, sphere_mesh,  # noqa: E402
+from core.build import (SceneBuilder, box_mesh, look_at, rotate, sphere_mesh,  # noqa: E402
                         translate)
 from core.camera import Camera  # noqa: E402
 from core.geometry import MotionKeys, surface  # noqa: E402

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from core.accel import Accel
-from core.build import SceneBuilder, box_mesh, look_at, plane_mesh, rotate, scale, sphere_mesh, translate
+from core.build import SceneBuilder, box_mesh, plane_mesh, rotate, scale, sphere_mesh, translate
 from core.scene import empty_scene
 
 

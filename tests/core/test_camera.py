@@ -3,7 +3,7 @@ import pytest
 
 from core.build import SceneBuilder, look_at, rotate, translate
 from core.camera import Camera
-from core.scene import FIT_AUTO, FIT_HORIZONTAL, FIT_VERTICAL
+from core.scene import FIT_HORIZONTAL, FIT_VERTICAL
 
 
 def _scene(w=64, h=36, keys=1, xform=None, **cam):
