@@ -45,7 +45,7 @@ def bench_scene(width=320, height=180):
     red = b.material(diffuse=(0.8, 0.2, 0.1), specular_weight=0.3, roughness=0.3)
     gv, gf = grid_mesh(20.0, 100)                                   # 20k
     b.mesh(gv, gf, grey, name="ground")
-    sv, sf, suv = sphere_mesh(0.6, 96, 48)                          # ~9.1k each
+    sv, sf, suv = sphere_mesh(0.6, 112, 56)                         # ~12.3k each
     for k in range(5):
         b.mesh(sv, sf, grey, xform=translate(-3 + 1.5 * k, 1.5, 0.6), uvs=suv, normals=sv, name=f"still{k}")
     mv, mf, muv = sphere_mesh(0.7, 128, 64)                         # ~16k, rigid motion
