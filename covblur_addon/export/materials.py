@@ -77,7 +77,7 @@ class MaterialTable:
 
     def index(self, mat) -> int:
         """Row of ``mat`` (a ``bpy.types.Material`` or None for Blender's default grey)."""
-        key = None if mat is None else mat.name
+        key = None if mat is None else mat.name_full   # name_full: linked libraries may repeat names
         if key not in self._index:
             lobes = diffuse_lobes(DEFAULT) if mat is None else material_lobes(self.ctx, mat)
             self.rows.append(lobes.row())
@@ -287,11 +287,14 @@ def image_texture(ctx, mat_name: str, node, what: str = "material") -> int:
     if image is None:
         ctx.warn(f"{owner}: image node '{node.name}' has no image, grey used")
         return -1
-    key = ("image", image.name)
+    key = ("image", image.name_full)
     if key in ctx.texture_cache:
         return ctx.texture_cache[key]
     if node.inputs.get("Vector") is not None:
         _warn_vector(ctx, mat_name, node)
+    if image.source in ("TILED", "MOVIE", "SEQUENCE"):
+        ctx.warn(f"{owner}: image '{image.name}' is a {image.source.lower()} image, only its first "
+                 "tile or frame is used")
     pixels = image_pixels(image)
     if pixels is None:
         ctx.warn(f"{owner}: image '{image.name}' ({image.filepath}) could not be loaded, grey used")

@@ -194,3 +194,33 @@ def test_uniform_mode_registers_no_adaptive_passes(factory_scene, tmp_path):
     names = {k.split(".")[0] for k in read_exr(path)}
     assert {"Combined", "Depth", "Vector", "Normal", "DiffCol"} <= names
     assert not names & {"SampleDensity", "Filter", "Confluence", "Covariance0"}
+
+
+HEADLESS = """
+import os, sys, tempfile
+os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp()
+sys.path.insert(0, sys.argv[1])
+import bpy
+from scripts.blender_dev import enable_from_source
+enable_from_source()
+bpy.ops.wm.open_mainfile(filepath=sys.argv[2], load_ui=False)
+enable_from_source()
+bpy.context.scene.render.filepath = sys.argv[3]
+bpy.ops.render.render(write_still=True)
+"""
+
+
+def test_a_python_script_in_another_process_renders_the_same_image(factory_scene, tmp_path):
+    import subprocess
+    import sys
+
+    from scripts.blender_dev import ROOT
+    scene = factory_scene
+    path = setup_render(scene, tmp_path, name="here")
+    blend = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+    bpy.ops.render.render(write_still=True)
+    run = subprocess.run([sys.executable, "-c", HEADLESS, str(ROOT), str(blend), str(tmp_path / "there")],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    np.testing.assert_array_equal(read_exr(tmp_path / "there.exr")["Combined"], read_exr(path)["Combined"])
