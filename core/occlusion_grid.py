@@ -5,8 +5,9 @@ inside it; moving objects are sampled at random shutter times, so a voxel holds 
 it during the shutter (the paper's conservative fill). Covariance paths march the grid along their
 two travel segments; the blocker's spectrum is then ``covariance.occlusion_matrix`` of the summed
 normal covariance, projected on the ray's frame (silhouette normals lie across the ray, normals
-facing the ray project to nothing). Voxels within END_SKIP voxels of a segment's ends are skipped:
-the surfaces a path starts or ends on never occlude it.
+facing the ray project to nothing). Near a segment end lying on a surface, that surface's normal is
+projected out of the voxels met (see ``march``): the surfaces a path starts or ends on never occlude
+it, even at grazing angles, while other geometry in those voxels still does.
 """
 from __future__ import annotations
 
@@ -17,8 +18,8 @@ from .geometry import MotionKeys
 SAMPLES_PER_CELL_AREA = 8.0   # surface samples per voxel face area of surface (density of the fill)
 MAX_SURFACE_SAMPLES = 2_000_000
 MIN_SURFACE_SAMPLES = 4096
-END_SKIP = 1                  # voxels (Chebyshev distance) around each segment end left out
-STEP = 0.5                    # march step in voxel sizes
+NEAR_END = 2.0                # voxels from a surface end within which its own normal is projected out
+STEP = 1.0                    # march step in voxel sizes
 POINTS_PER_CHUNK = 4_000_000  # march points processed at once (memory bound)
 
 
@@ -89,16 +90,14 @@ class OcclusionGrid:
         index[cells] = np.arange(cells.size, dtype=np.int32)
         return cls(lo, cell, shape, index.reshape(tuple(shape)), cov, hits)
 
-    def voxel(self, p: np.ndarray) -> np.ndarray:
-        """(N, 3) int64 voxel coordinates of world points p (N, 3) (may lie outside the grid)."""
-        q = np.floor((np.asarray(p, np.float64) - self.origin) / self.cell)
-        return np.clip(np.nan_to_num(q, nan=-2, posinf=2**40, neginf=-2**40), -2**40, 2**40).astype(np.int64)
-
-    def march(self, a: np.ndarray, b: np.ndarray):
+    def march(self, a: np.ndarray, b: np.ndarray, n_a=None, n_b=None):
         """Sum the normal covariances met along segments a -> b (N, 3) world, sampled every STEP
-        voxels, skipping voxels within END_SKIP (Chebyshev) of either end's voxel.
-        Returns (N_cov (N, 3, 3) float64 sum of E[n n^T] over the voxel samples, s (N,) float64 in
-        [0, 1]: the mean position along the segment of those samples, 0.5 where none)."""
+        voxels. n_a, n_b: optional (N, 3) unit normals of the surfaces the segments start / end
+        on: within NEAR_END voxels of that end the component along that normal is projected out
+        of the voxels' covariances (the receiver never occludes itself, contact occluders still
+        count). Returns (N_cov (N, 3, 3) float64: the sum of E[n n^T] over the samples times STEP,
+        i.e. per voxel crossed; s (N,) float64 in [0, 1]: their mean position along the segment,
+        weighted by trace, 0.5 where none)."""
         a = np.asarray(a, np.float64)
         b = np.asarray(b, np.float64)
         n = a.shape[0]
@@ -110,42 +109,42 @@ class OcclusionGrid:
         bad = ~(np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1))
         a = np.where(bad[:, None], 0.0, a)
         b = np.where(bad[:, None], a, b)      # non-finite segments meet nothing
-        va, vb = self.voxel(a), self.voxel(b)
-        a, b, tmin, tmax = self._clip_to_grid(a, b)
         length = np.linalg.norm(b - a, axis=1)
-        steps = np.where(np.isfinite(length), np.ceil(length / (STEP * self.cell)), 0).astype(np.int64)
+        f0, f1 = self._clip_to_grid(a, b)
+        span = np.maximum(f1 - f0, 0.0) * length
+        steps = np.where(np.isfinite(span), np.ceil(span / (STEP * self.cell)), 0).astype(np.int64)
         steps = np.minimum(steps, int(4 * self.shape.sum() / STEP))
+        q0 = (a - self.origin) / self.cell
+        dq = (b - a) / self.cell
+        near = NEAR_END * self.cell / np.maximum(length, 1e-300)   # as a fraction of the segment
+        ends = [(None if e is None else np.asarray(e, np.float64)) for e in (n_a, n_b)]
         cum = np.cumsum(steps)
         start = 0
         while start < n:
             base = cum[start - 1] if start else 0
-            stop = int(np.searchsorted(cum, base + POINTS_PER_CHUNK, side="right"))
-            stop = max(stop, start + 1)
-            self._march_chunk(np.arange(start, min(stop, n)), a, b, tmin, tmax, steps, va, vb, total, pos, weight)
+            stop = max(int(np.searchsorted(cum, base + POINTS_PER_CHUNK, side="right")), start + 1)
+            rows = np.arange(start, min(stop, n))
+            self._march_chunk(rows, q0, dq, f0, f1, steps, near, ends, total, pos, weight)
             start = stop
         s = np.where(weight > 0, pos / np.maximum(weight, 1e-300), 0.5)
-        return total.reshape(n, 3, 3), s
+        return (total * STEP).reshape(n, 3, 3), s
 
     def _clip_to_grid(self, a, b):
-        """Clip segments to the grid's box (slab test): (a', b', tmin, tmax) with a' = a + tmin (b - a)
-        and b' = a + tmax (b - a); segments missing the box collapse onto a (tmin = tmax = 0)."""
+        """Parameters (tmin, tmax) (N,) of the part of segments a + t (b - a), t in [0, 1], inside
+        the grid's box (slab test); tmin >= tmax where the segment misses the box."""
         lo = self.origin
         hi = self.origin + self.shape * self.cell
         d = b - a
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = np.where(d != 0, 1.0 / d, np.inf)
-            t0 = (lo - a) * inv
-            t1 = (hi - a) * inv
-        tmin = np.nanmax(np.where(d != 0, np.minimum(t0, t1), -np.inf), axis=1)
-        tmax = np.nanmin(np.where(d != 0, np.maximum(t0, t1), np.inf), axis=1)
-        tmin = np.clip(tmin, 0.0, 1.0)
-        tmax = np.clip(tmax, 0.0, 1.0)
-        miss = (tmax < tmin) | ~np.isfinite(tmin) | ~np.isfinite(tmax)
-        tmin = np.where(miss, 0.0, tmin)
-        tmax = np.where(miss, 0.0, tmax)
-        return a + tmin[:, None] * d, a + tmax[:, None] * d, tmin, tmax
+        moving = d != 0
+        safe = np.where(moving, d, 1.0)
+        t0 = (lo - a) / safe
+        t1 = (hi - a) / safe
+        inside = (a >= lo) & (a <= hi)
+        tmin = np.where(moving, np.minimum(t0, t1), np.where(inside, -np.inf, np.inf)).max(axis=1)
+        tmax = np.where(moving, np.maximum(t0, t1), np.where(inside, np.inf, -np.inf)).min(axis=1)
+        return np.clip(tmin, 0.0, 1.0), np.clip(tmax, 0.0, 1.0)
 
-    def _march_chunk(self, rows, a, b, tmin, tmax, steps, va, vb, total, pos, weight):
+    def _march_chunk(self, rows, q0, dq, f0, f1, steps, near, ends, total, pos, weight):
         cnt = steps[rows]
         k = int(cnt.sum())
         if k == 0:
@@ -153,23 +152,29 @@ class OcclusionGrid:
         rep = np.repeat(rows, cnt)
         first = np.cumsum(cnt) - cnt
         local = np.arange(k) - np.repeat(first, cnt)
-        f = (local + 0.5) / np.repeat(cnt, cnt)
-        p = a[rep] + f[:, None] * (b[rep] - a[rep])
-        v = self.voxel(p)
-        inside = np.all((v >= 0) & (v < self.shape), axis=1)
-        near = (np.abs(v - va[rep]).max(1) <= END_SKIP) | (np.abs(v - vb[rep]).max(1) <= END_SKIP)
-        keep = inside & ~near
-        v, rep, f = v[keep], rep[keep], f[keep]
-        row = self.index[v[:, 0], v[:, 1], v[:, 2]]
-        hit = row >= 0
-        row, rep, f = row[hit], rep[hit], f[hit]
+        g = f0[rep] + (local + 0.5) / np.repeat(cnt, cnt) * (f1[rep] - f0[rep])
+        nx, ny, nz = (int(v) for v in self.shape)
+        v = np.floor(q0[rep] + g[:, None] * dq[rep]).astype(np.int64)
+        inside = np.all((v >= 0) & (v < (nx, ny, nz)), axis=1)
+        flat = (v[:, 0] * ny + v[:, 1]) * nz + v[:, 2]
+        row = self.index.reshape(-1)[np.where(inside, flat, 0)]
+        hit = inside & (row >= 0)
+        row, rep, g = row[hit], rep[hit], g[hit]
         if row.size == 0:
             return
-        c = self.cov[row].reshape(-1, 9)
+        c = self.cov[row]
+        for normal, dist in ((ends[0], g), (ends[1], 1.0 - g)):
+            if normal is None:
+                continue
+            close = np.flatnonzero(dist < near[rep])
+            if close.size:
+                nn = normal[rep[close]]
+                P = np.eye(3) - nn[:, :, None] * nn[:, None, :]
+                c[close] = P @ c[close] @ P
+        c = c.reshape(-1, 9)
         n = total.shape[0]
         for j in range(9):
             total[:, j] += np.bincount(rep, c[:, j], n)
-        g = tmin[rep] + f * (tmax[rep] - tmin[rep])   # position on the original segment
         wgt = c[:, 0] + c[:, 4] + c[:, 8]
         pos += np.bincount(rep, wgt * g, n)
         weight += np.bincount(rep, wgt, n)

@@ -43,8 +43,14 @@ def test_march_sees_silhouettes_not_facing_surfaces_and_skips_ends():
     assert through_wall < 1e-6 * along_wall
     assert N[3].trace() > 0.5                              # it did meet the wall voxels
     assert abs(s[3] - 0.5) < 0.1                           # wall at the middle of that segment
-    # leaving the floor straight up: the floor's own voxels are skipped
-    np.testing.assert_allclose(N[2], 0.0)
+    # leaving the floor: its own normal is projected out near the start, even at grazing angles
+    a2 = np.array([[1.0, 0.5, 0.0], [1.0, -1.5, 0.0]])
+    b2 = np.array([[1.0, 0.5, 1.5], [1.9, -1.0, 0.6]])
+    up = np.array([[0.0, 0.0, 1.0]] * 2)
+    Nf, _ = g.march(a2, b2, n_a=up)
+    np.testing.assert_allclose(Nf, 0.0, atol=1e-12)
+    Nr, _ = g.march(a2, b2)
+    assert _project(Nr[1:], b2[1] - a2[1])[0] > 0.1             # without it: self-occlusion
 
 
 def test_moving_occluder_fills_its_sweep_and_mean_position():

@@ -1,0 +1,312 @@
+"""The adaptive renderer (paper Fig. 1): predict, sample, reconstruct.
+
+Stages (names passed to ``progress``):
+  "setup"          camera, BVHs, lights (uniform.TraceContext), occlusion voxel grid
+  "covariance"     K covariance paths per pixel (covariance_pass), eq. 21 averages
+  "density"        eq. 23 densities and eq. 24 filters in the scene's active subspace, the max
+                   filter on determinants over each footprint (section 6.4), the confluence mask
+  "sampling"       stratified radiance samples per pixel (counts from allocate), in rounds when a
+                   time budget or an error target decides the total
+  "reconstruction" Gaussian gather with each pixel's filter (reconstruct.gather)
+Confluence pixels (occlusion, defocus and motion all present) get plain stratified sampling at
+the per-pixel maximum and the narrowest filter (paper section 8). A cancel request is honoured
+between chunks (well under a second each); the partial image then uses box-filtered samples.
+"""
+from __future__ import annotations
+
+import time as _time
+
+import numpy as np
+
+from . import density as dn
+from . import materials
+from .allocate import allocate, budget_for_error, budget_for_time, estimated_relmse
+from .covariance_pass import CovarianceTracer
+from .occlusion_grid import OcclusionGrid
+from .reconstruct import MIN_FILTER_STD, SampleGrid, clamp_filter, filter_params, gather, max_filter
+from .result import Result
+from .sampling import stratified_samples
+from .uniform import MISS_DEPTH, TraceContext, _rows, _trace
+
+SAMPLES_PER_CHUNK = 32768      # radiance samples per chunk (cancel / progress / deadline granularity)
+CONFLUENCE_PIXELS = 1.0        # px: defocus radius and motion length that count as "present"
+CONFLUENCE_OCCLUDED = 0.25     # fraction of a pixel's covariance paths that met an occluder
+TIME_RESERVE = 0.1             # share of a time budget kept for reconstruction and bookkeeping
+DENSITY_FLOOR = 1e-6           # unclamped density floor (relative allocation needs positives)
+DENSITY_CEIL = 1e12
+FLOAT32_MAX = 3.0e38
+STAGE_SPAN = {"setup": (0.0, 0.05), "covariance": (0.05, 0.25), "density": (0.25, 0.3),
+              "sampling": (0.3, 0.95), "reconstruction": (0.95, 1.0)}
+
+
+def render_adaptive(scene, settings, progress, cancel) -> Result:
+    """Render ``scene`` adaptively (module docstring). progress(stage, fraction of the whole render),
+    cancel() -> bool. Returns a Result with the image (H, W, 4) and the passes SampleDensity,
+    Filter, Covariance, Confluence, Depth, Vector, Albedo, Normal; stats hold seconds per stage
+    and counters."""
+    t0 = _time.perf_counter()
+    progress = progress or (lambda stage, fraction: None)
+    cancel = cancel or (lambda: False)
+    deadline = None if settings.time_budget is None else t0 + float(settings.time_budget)
+    stats: dict = {}
+    w, h = (int(v) for v in scene.resolution)
+    npx = w * h
+    pixels = _region_pixels(scene, settings.region)
+    rng = np.random.default_rng(np.random.SeedSequence([int(settings.seed), 0xC0B]))
+
+    def report(stage, f):
+        a, b = STAGE_SPAN[stage]
+        progress(stage, a + (b - a) * float(np.clip(f, 0.0, 1.0)))
+
+    report("setup", 0.0)
+    ctx = TraceContext(scene, settings)
+    grid = OcclusionGrid.build(scene, settings.grid_resolution, rng)
+    tracer = CovarianceTracer(ctx, grid)
+    stats["setup"] = _time.perf_counter() - t0
+    warnings = list(ctx.warnings)
+
+    # ---- 1. covariance pass -------------------------------------------------------------------
+    t = _time.perf_counter()
+    field = tracer.trace(pixels, int(settings.covariance_paths), rng,
+                         progress=lambda f: report("covariance", f), cancel=cancel)
+    stats["covariance"] = _time.perf_counter() - t
+    stats["covariance_paths"] = field.paths
+    if not field.done.all():
+        return _cancelled_empty(w, h, stats, warnings)
+
+    # ---- 2. density, filters, max filter, confluence ----------------------------------------------
+    t = _time.perf_counter()
+    report("density", 0.0)
+    mask = scene.active_dims()
+    S = np.zeros((npx, 5, 5))
+    S[pixels] = field.S
+    window = float(settings.filter_window)
+    key = dn.density(S, mask, DENSITY_FLOOR, DENSITY_CEIL, window)
+    F = clamp_filter(dn.image_filter(S, mask, window), window).reshape(h, w, 2, 2)
+    src = max_filter(key.reshape(h, w), F)
+    S = S[src]
+    dens = dn.density(S, mask, DENSITY_FLOOR, DENSITY_CEIL, window)
+    F = clamp_filter(dn.image_filter(S, mask, window), window)
+    conf = np.zeros(npx, bool)
+    if mask[2] and mask[4]:
+        c = ((field.occluded >= CONFLUENCE_OCCLUDED) & (field.defocus >= CONFLUENCE_PIXELS)
+             & (field.motion >= CONFLUENCE_PIXELS))
+        conf[pixels] = c
+    F[conf] = np.eye(2) * MIN_FILTER_STD ** 2
+    stats["density"] = _time.perf_counter() - t
+
+    # ---- 3. adaptive sampling -----------------------------------------------------------------
+    t = _time.perf_counter()
+    lo, hi = int(settings.min_samples), int(settings.max_samples)
+    p = pixels.size
+    budget_spp = float(settings.spp) * p
+    pilot = (settings.time_budget is not None)
+    total = float(max(lo, 1) * p) if pilot else budget_spp
+    acc = _SampleStore(npx)
+    passes = _PassAccumulator(scene, ctx, npx)
+    spent = np.zeros(p, np.int64)
+    want = spent
+    rounds = 0
+    cancelled = False
+    seconds_per_sample = None
+    while True:
+        want = allocate(dens[pixels], total, lo, hi, conf[pixels])
+        extra = np.maximum(want - spent, 0)
+        t_round = _time.perf_counter()
+        got, cancelled = _sample_round(ctx, scene, settings, pixels, extra, rng, acc, passes,
+                                       cancel, deadline, rounds,
+                                       lambda f: report("sampling", _sampling_fraction(f, rounds, deadline, t0, settings)))
+        spent += got
+        rounds += 1
+        if got.sum() > 0:
+            seconds_per_sample = (_time.perf_counter() - t_round) / got.sum()
+        if cancelled or got.sum() < extra.sum():
+            break
+        nxt = None
+        if deadline is not None and seconds_per_sample:
+            left = deadline - _time.perf_counter() - TIME_RESERVE * float(settings.time_budget)
+            nxt = spent.sum() + budget_for_time(left, seconds_per_sample)
+        if settings.error_target is not None:
+            mean, var = acc.moments(pixels)
+            err = estimated_relmse(mean, var, spent)
+            stats["estimated_relmse"] = err
+            if err <= settings.error_target:
+                break
+            by_err = budget_for_error(spent.sum(), err, settings.error_target)
+            nxt = by_err if nxt is None else min(nxt, by_err)
+        if nxt is None or nxt <= 1.02 * spent.sum() or spent.sum() >= hi * p:
+            break
+        total = min(nxt, float(hi * p))
+    stats["sampling"] = _time.perf_counter() - t
+    stats["samples"] = int(spent.sum())
+    stats["rounds"] = rounds
+
+    # ---- 4. reconstruction -----------------------------------------------------------------------
+    t = _time.perf_counter()
+    report("reconstruction", 0.0)
+    sgrid = acc.grid(w, h)
+    if cancelled or cancel():
+        cancelled = True
+        rgb = sgrid.box()
+    else:
+        rgb = gather(sgrid, F.reshape(h, w, 2, 2))
+    stats["reconstruction"] = _time.perf_counter() - t
+    report("reconstruction", 1.0)
+
+    done = np.zeros(npx, bool)
+    done[pixels] = spent > 0
+    image = np.zeros((h, w, 4), np.float32)
+    image[..., :3] = np.where(done.reshape(h, w, 1), _finite32(rgb), 0.0)
+    image[..., 3] = done.reshape(h, w)
+    counts = np.zeros(npx)
+    counts[pixels] = want
+    out = passes.result(w, h, done)
+    out["SampleDensity"] = counts.reshape(h, w, 1).astype(np.float32)
+    out["Filter"] = filter_params(F).reshape(h, w, 3)
+    iu = np.triu_indices(5)
+    out["Covariance"] = _finite32(S[:, iu[0], iu[1]]).reshape(h, w, 15)
+    out["Confluence"] = conf.reshape(h, w, 1).astype(np.float32)
+    stats["total"] = _time.perf_counter() - t0
+    stats["confluence_pixels"] = int(conf.sum())
+    return Result(image=image, passes=out, stats=stats, cancelled=cancelled, warnings=warnings)
+
+
+def _sampling_fraction(f, rounds, deadline, t0, settings):
+    """Progress within the sampling stage: by time under a time budget, else by round share."""
+    if deadline is not None:
+        return (_time.perf_counter() - t0) / float(settings.time_budget)
+    return f if rounds == 0 else 1.0 - 0.5 ** rounds * (1.0 - f)
+
+
+def _sample_round(ctx, scene, settings, pixels, extra, rng, acc, passes, cancel, deadline, rnd, tick):
+    """Trace ``extra`` (P,) more samples for ``pixels`` (P,) in chunks of whole pixels. Returns
+    (samples done per pixel (P,), cancelled)."""
+    w = int(scene.resolution[0])
+    dims = scene.active_dims()
+    got = np.zeros(pixels.size, np.int64)
+    todo = np.flatnonzero(extra > 0)
+    if todo.size == 0:
+        return got, False
+    cum = np.cumsum(extra[todo])
+    bounds = np.searchsorted(cum, np.arange(SAMPLES_PER_CHUNK, cum[-1] + SAMPLES_PER_CHUNK, SAMPLES_PER_CHUNK),
+                             side="right")
+    bounds = np.unique(np.concatenate([[0], np.minimum(np.maximum(bounds, 1), todo.size), [todo.size]]))
+    n_chunks = len(bounds) - 1
+    for ci in range(n_chunks):
+        if cancel():
+            return got, True
+        if deadline is not None and _time.perf_counter() >= deadline:
+            return got, False
+        sel = todo[bounds[ci]:bounds[ci + 1]]
+        crng = np.random.default_rng(np.random.SeedSequence([int(settings.seed), 1 + rnd, ci]))
+        smp = stratified_samples(extra[sel], pixels[sel], w, crng, dims, scene.shutter_curve)
+        est, surf, _ = _trace(ctx, smp.px, smp.lens, smp.time, crng)
+        est = np.where(np.isfinite(est), est, 0.0)
+        acc.add(smp.px, est, smp.pixel)
+        passes.add(smp, surf)
+        got[sel] = extra[sel]
+        tick((ci + 1) / n_chunks)
+    return got, False
+
+
+class _SampleStore:
+    """Radiance samples of all rounds (px, rgb, pixel) and per-pixel moments for the error estimate."""
+
+    def __init__(self, npx):
+        self.npx = npx
+        self.px, self.rgb, self.pixel = [], [], []
+        self.sum = np.zeros((npx, 3))
+        self.sq = np.zeros((npx, 3))
+        self.n = np.zeros(npx)
+
+    def add(self, px, rgb, pixel):
+        self.px.append(px)
+        self.rgb.append(rgb)
+        self.pixel.append(pixel)
+        for c in range(3):
+            self.sum[:, c] += np.bincount(pixel, rgb[:, c], self.npx)
+            self.sq[:, c] += np.bincount(pixel, rgb[:, c] ** 2, self.npx)
+        self.n += np.bincount(pixel, None, self.npx)
+
+    def moments(self, pixels):
+        """Per-pixel mean and per-sample variance (P, 3) of the listed pixels."""
+        n = np.maximum(self.n[pixels], 1.0)[:, None]
+        mean = self.sum[pixels] / n
+        var = np.maximum(self.sq[pixels] / n - mean ** 2, 0.0) * (n / np.maximum(n - 1.0, 1.0))
+        return mean, var
+
+    def grid(self, w, h) -> SampleGrid:
+        if not self.px:
+            return SampleGrid.from_samples(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, np.int64), w, h)
+        return SampleGrid.from_samples(np.concatenate(self.px), np.concatenate(self.rgb),
+                                       np.concatenate(self.pixel), w, h)
+
+
+class _PassAccumulator:
+    """Depth, Vector, Albedo and Normal passes over the radiance samples, with the conventions of
+    core.uniform (box filter per pixel; see its module docstring)."""
+
+    def __init__(self, scene, ctx, npx):
+        self.scene, self.cam, self.npx = scene, ctx.camera, npx
+        self.count = np.zeros(npx)
+        self.depth = np.full(npx, MISS_DEPTH)
+        self.albedo = np.zeros((npx, 3))
+        self.normal = np.zeros((npx, 3))
+        self.vector = np.zeros((npx, 4))
+
+    def add(self, smp, surf):
+        npx = self.npx
+        self.count += np.bincount(smp.pixel, None, npx)
+        hit = np.flatnonzero(surf.valid)
+        if hit.size == 0:
+            return
+        hp = smp.pixel[hit]
+        th = smp.time[hit]
+        _, dep = self.cam.project(surf.p[hit], th)
+        np.minimum.at(self.depth, hp, np.where(dep > 0, dep, MISS_DEPTH))
+        alb = materials.albedo(self.scene, _rows(surf, hit))
+        for c in range(3):
+            self.albedo[:, c] += np.bincount(hp, alb[:, c], npx)
+            self.normal[:, c] += np.bincount(hp, surf.ns[hit, c], npx)
+        if self.scene.has_motion:
+            v, p = surf.velocity[hit], surf.p[hit]
+            q0, _ = self.cam.project(p - v * th[:, None], np.zeros(hit.size))
+            qc, _ = self.cam.project(p + v * (0.5 - th)[:, None], np.full(hit.size, 0.5))
+            q1, _ = self.cam.project(p + v * (1.0 - th)[:, None], np.ones(hit.size))
+            mv = np.concatenate([qc - q0, q1 - qc], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
+            for c in range(4):
+                self.vector[:, c] += np.bincount(hp, np.where(np.isfinite(mv[:, c]), mv[:, c], 0.0), npx)
+
+    def result(self, w, h, done):
+        inv = np.where(self.count > 0, 1.0 / np.maximum(self.count, 1), 0.0)[:, None]
+        depth = np.where(done, self.depth, 0.0)
+        return {
+            "Depth": depth.reshape(h, w, 1).astype(np.float32),
+            "Vector": _finite32(self.vector * inv).reshape(h, w, 4),
+            "Albedo": _finite32(self.albedo * inv).reshape(h, w, 3),
+            "Normal": _finite32(self.normal * inv).reshape(h, w, 3),
+        }
+
+
+def _finite32(x):
+    """float32 copy with NaN -> 0 and magnitudes clipped to the float32 range."""
+    x = np.nan_to_num(np.asarray(x, np.float64), nan=0.0, posinf=FLOAT32_MAX, neginf=-FLOAT32_MAX)
+    return np.clip(x, -FLOAT32_MAX, FLOAT32_MAX).astype(np.float32)
+
+
+def _region_pixels(scene, region) -> np.ndarray:
+    """(P,) int64 flat indices of the pixels to render (settings.region or the whole image)."""
+    w, h = (int(v) for v in scene.resolution)
+    x0, y0, x1, y1 = (0, 0, w, h) if region is None else (int(v) for v in region)
+    x0, x1 = max(0, min(x0, w)), max(0, min(x1, w))
+    y0, y1 = max(0, min(y0, h)), max(0, min(y1, h))
+    if x1 <= x0 or y1 <= y0:
+        raise ValueError(f"settings.region {tuple(region)} holds no pixel of the {w}x{h} image")
+    ys, xs = np.mgrid[y0:y1, x0:x1]
+    return (ys * w + xs).reshape(-1).astype(np.int64)
+
+
+def _cancelled_empty(w, h, stats, warnings) -> Result:
+    """Result of a render cancelled before any radiance sample: black, transparent, no passes."""
+    return Result(image=np.zeros((h, w, 4), np.float32), passes={}, stats=stats, cancelled=True,
+                  warnings=warnings)

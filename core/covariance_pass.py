@@ -1,0 +1,444 @@
+"""Covariance pass (paper section 5, Fig. 1 step 1): K light paths per pixel, light -> surface -> lens.
+
+Each path starts at a random pixel, lens and shutter position (stratified per pixel), finds the
+first surface, samples a light there, and carries a 5x5 spectrum covariance from the light to the
+sensor: light initialisation (rect, disk, point, spot, sun; the world counts as a flat source),
+the light's motion frame, travel with the occlusion grid's blocker added where the segment meets
+occluders, reflection (foreshortening, curvature from the shading normals, texture spectrum, cosine,
+BRDF lobe, the receiver's motion frame with translation and spin), travel to the lens with its
+occluders, the camera's motion frame and the thin lens. Per pixel the covariances are averaged with
+the radiance weights of eq. 21 (luminance of the unshadowed light sample; pixels whose paths carry
+no radiance, e.g. mirrors lit only through reflection, fall back to the plain mean).
+
+Confluence (issue 5, item 6): per path we also record whether it met an occluder, the circle of
+confusion and the projected motion over the shutter, both in pixels.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import covariance as cv
+from . import covariance_chain as ch
+from . import curvature, geometry, lights, materials
+from .sampling import stratified_samples
+from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
+
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+PATHS_PER_CHUNK = 32768          # covariance paths traced at once (cancel / progress granularity)
+GLOSSY_SHARE_MIN = 0.1           # specular share of the albedo above which the GGX lobe band-limits
+TEXTURE_TILE = 8                 # texels per side of the tiles whose spectrum covariance is tabulated
+OCCLUSION_MIN = 0.25             # projected normal moment (voxels) for a path to count as occluded
+EDGE_MIN_REL = 1e-3              # blocker edge width floor, relative to the voxel size
+POINT_RADIUS_REL = 1e-4          # point-light size floor relative to the scene size
+MOTION_H = 1e-3                  # shutter units: half step of the finite differences for velocities
+
+
+@dataclass
+class CovarianceField:
+    """Per-pixel result of the pass over P pixels (flat y * W + x of the listed pixels).
+
+    S (P, 5, 5) float64 eq. 21 average over (px, py, u, v, t) (cycles per pixel, per aperture radius,
+    per shutter unit); weight (P,) summed path luminance; occluded (P,) fraction of paths that met an
+    occluder; defocus (P,) mean circle-of-confusion radius (px); motion (P,) mean projected motion over
+    the shutter (px); paths (int) traced; done (P,) bool pixels whose paths were all traced."""
+
+    S: np.ndarray
+    weight: np.ndarray
+    occluded: np.ndarray
+    defocus: np.ndarray
+    motion: np.ndarray
+    paths: int
+    done: np.ndarray
+
+
+class CovarianceTracer:
+    """Tables built once per render for covariance paths: shape operators, texture tiles, the
+    occlusion grid, light sizes. ctx: uniform.TraceContext; grid: occlusion_grid.OcclusionGrid."""
+
+    def __init__(self, ctx, grid):
+        self.ctx = ctx
+        self.scene = scene = ctx.scene
+        self.grid = grid
+        self.K_obj = curvature.shape_operators(scene) if scene.n_triangles else np.zeros((0, 3, 3))
+        self.tex_tiles = [_texture_tiles(scene.texture(i)) for i in range(scene.tex_shape.shape[0])]
+        size = grid.cell * float(max(grid.shape.max(), 1))
+        self.scene_size = size if np.isfinite(size) and size > 0 else 1.0
+        self.dims = scene.active_dims()
+
+    # ---- the pass ---------------------------------------------------------------------------
+    def trace(self, pixels, k: int, rng, progress=None, cancel=None) -> CovarianceField:
+        """K paths for each listed flat pixel index (P,), in chunks; ``progress(fraction)`` after
+        each chunk, ``cancel()`` before each (then the rest stays undone)."""
+        cam = self.ctx.camera
+        w = cam.width
+        pixels = np.asarray(pixels, np.int64)
+        p = pixels.size
+        per_chunk = max(1, PATHS_PER_CHUNK // max(int(k), 1))
+        acc_w = np.zeros((p, 25))
+        acc_1 = np.zeros((p, 25))
+        tot_w = np.zeros(p)
+        tot_1 = np.zeros(p)
+        occ = np.zeros(p)
+        coc = np.zeros(p)
+        mot = np.zeros(p)
+        done = np.zeros(p, bool)
+        paths = 0
+        n_chunks = -(-p // per_chunk)
+        for c in range(n_chunks):
+            if cancel is not None and cancel():
+                break
+            rows = np.arange(c * per_chunk, min(p, (c + 1) * per_chunk))
+            smp = stratified_samples(np.full(rows.size, int(k)), pixels[rows], w, rng, self.dims,
+                                     self.scene.shutter_curve)
+            local = np.repeat(rows, int(k))
+            S, e, o, d, m = self.paths(smp.px, smp.lens, smp.time, rng)
+            flat = S.reshape(-1, 25)
+            ok = np.all(np.isfinite(flat), axis=1)
+            e = np.where(ok & np.isfinite(e), np.maximum(e, 0.0), 0.0)
+            one = ok.astype(np.float64)
+            flat = np.where(ok[:, None], flat, 0.0)
+            for j in range(25):
+                acc_w[:, j] += np.bincount(local, e * flat[:, j], p)
+                acc_1[:, j] += np.bincount(local, one * flat[:, j], p)
+            tot_w += np.bincount(local, e, p)
+            tot_1 += np.bincount(local, one, p)
+            occ += np.bincount(local, o, p)
+            coc += np.bincount(local, d, p)
+            mot += np.bincount(local, m, p)
+            done[rows] = True
+            paths += len(smp)
+            if progress is not None:
+                progress((c + 1) / n_chunks)
+        weighted = tot_w > 0
+        S = np.where(weighted[:, None], acc_w / np.where(weighted, tot_w, 1.0)[:, None],
+                     acc_1 / np.maximum(tot_1, 1.0)[:, None])
+        S = S.reshape(p, 5, 5)
+        S = 0.5 * (S + np.swapaxes(S, 1, 2))
+        n = np.maximum(np.where(done, float(k), 1.0), 1.0)
+        return CovarianceField(S=S, weight=tot_w, occluded=occ / n, defocus=coc / n, motion=mot / n,
+                               paths=paths, done=done)
+
+    def paths(self, px, lens, time, rng):
+        """Covariances of N camera samples: px (N, 2), lens (N, 2), time (N,). Returns (S (N, 5, 5)
+        over (px, py, u, v, t), weight (N,) luminance, occluded (N,) 0/1, coc (N,) px, motion (N,)
+        px). Misses carry a zero covariance weighted by the world's luminance."""
+        ctx, scene, cam = self.ctx, self.scene, self.ctx.camera
+        n = px.shape[0]
+        time = np.broadcast_to(np.asarray(time, np.float64), (n,))
+        org, d = cam.rays(px, lens, time)
+        hits = ctx.accel.intersect(org, d, time, cam.clip_tmax(px))
+        surf = geometry.surface(scene, hits, time, d, ctx.motion)
+        S = np.zeros((n, 5, 5))
+        weight = np.zeros(n)
+        occluded = np.zeros(n)
+        coc = np.zeros(n)
+        motion = np.zeros(n)
+        miss = ~surf.valid
+        if ctx.lights.world_lit and np.any(miss):
+            weight[miss] = ctx.lights.world_radiance(d[miss]) @ LUMA
+        h = np.flatnonzero(surf.valid)
+        if h.size == 0:
+            return S, weight, occluded, coc, motion
+        t = time[h]
+        rows = _Rows(surf, h)
+        wo = -d[h]
+        sh = materials.prepare(scene, rows, wo)
+        ls = lights.sample(ctx.lights, rows.p, t, rng.random((h.size, 2)), rng.random(h.size))
+        f, _ = materials.eval_shading(sh, ls.wi)
+        inv_pdf = np.where(ls.pdf > 0, 1.0 / np.where(ls.pdf > 0, ls.pdf, 1.0), 0.0)
+        e = (f * ls.radiance * inv_pdf[:, None]) @ LUMA
+        if ctx.has_emission:
+            e = e + materials.emission(scene, rows.material) @ LUMA
+        weight[h] = np.where(np.isfinite(e), e, 0.0)
+
+        Sl, ex, ey, seg_a, seg_len = self._light(ls, rows.p, t)
+        Sl = self._light_motion(Sl, ex, ey, ls, rows.p, t)
+        _, depth = cam.project(rows.p, t)
+        px_size = np.maximum(depth, 0.0) / cam.pixels_per_tan       # m per pixel at the receiver
+        N1, s1 = self.grid.march(seg_a, rows.p, n_b=rows.ng)
+        Sl, o1 = self._travel_occluded(Sl, ex, ey, N1, s1, seg_len, px_size)
+        Sr, ex, ey = ch.reflect(Sl, ex, ey, rows.ns, wo, self._lobes(sh), shape_op=self._shape(rows, t),
+                                texture=self._texture(rows, t), velocity=self._velocity(rows),
+                                spin=self._spin(rows, t))
+        lens_pt = self._lens_points(lens[h], t)
+        dist = np.linalg.norm(lens_pt - rows.p, axis=1)
+        N2, s2 = self.grid.march(rows.p, lens_pt, n_a=rows.ng)
+        Sr, o2 = self._travel_occluded(Sr, ex, ey, N2, s2, dist, px_size * (1.0 - s2))
+        Sr = self._camera_motion(Sr, ex, ey, t)
+        A, _ = cam.to_world(t)
+        Sc = ch.camera_lens(Sr, ex, ey, A, cam.focus_distance, cam.aperture_radius,
+                            np.array([cam.pixels_per_tan, cam.pixels_per_tan * cam.pixel_aspect]))
+        S[h] = Sc
+        occluded[h] = (o1 | o2).astype(np.float64)
+        coc[h] = self._coc(depth)
+        motion[h] = self._screen_motion(rows.p, surf.velocity[h], t)
+        return S, weight, occluded, coc, motion
+
+    # ---- pieces of a path -------------------------------------------------------------------
+    def _light(self, ls, p, t):
+        """Light covariance in the leaving ray's frame and the light end of the first segment:
+        (S (n, 5, 5), ex, ey (n, 3), segment start (n, 3), travel length (n,))."""
+        lt = self.ctx.lights
+        n = p.shape[0]
+        d = -ls.wi                                   # light -> surface
+        S = np.zeros((n, 5, 5))
+        ex, ey = ch.any_frame(d)
+        far = 2.0 * self.scene_size
+        length = np.where(np.isfinite(ls.dist) & (ls.dist > 0), ls.dist, far)
+        start = p + ls.wi * length[:, None]
+        travel = np.linalg.norm(start - p, axis=1)
+        idx = ls.light
+        real = idx >= 0
+        if not np.any(real):
+            return S, ex, ey, start, travel
+        r = np.flatnonzero(real)
+        li = idx[r]
+        kind = lt.type[li]
+        size = lt.size[li]
+        _, ax, ay, az = lt.frames(li, t[r])
+        area = (kind == LIGHT_RECT) | (kind == LIGHT_DISK)
+        if np.any(area):
+            a = r[area]
+            la = np.linalg.norm(ax[area], axis=1)
+            lb = np.linalg.norm(ay[area], axis=1)
+            sx = np.maximum(size[area, 0] * la, 1e-9 * self.scene_size)
+            sy = np.maximum(size[area, 1] * lb, 1e-9 * self.scene_size)
+            S0 = np.where((kind[area] == LIGHT_RECT)[:, None, None], cv.light_rect(sx, sy), cv.light_disk(sx, sy))
+            S[a], ex[a], ey[a] = ch.light_leave(S0, ax[area] / la[:, None], ay[area] / lb[:, None],
+                                                _unit(-az[area]), d[a])
+        point = (kind == LIGHT_POINT) | (kind == LIGHT_SPOT)
+        if np.any(point):
+            q = r[point]
+            floor = POINT_RADIUS_REL * self.scene_size
+            spot = kind[point] == LIGHT_SPOT
+            Sp = np.where(spot[:, None, None],
+                          cv.light_spot(size[point, 0], lt.spot[li[point], 0], lt.spot[li[point], 1], floor),
+                          cv.light_point(size[point, 0], floor))
+            S[q], ex[q], ey[q] = ch.point_leave(Sp, d[q])
+        sun = kind == LIGHT_SUN
+        if np.any(sun):
+            q = r[sun]
+            S[q], ex[q], ey[q] = ch.point_leave(cv.light_sun(size[sun, 0]), d[q])  # angular only
+        return S, ex, ey, start, travel
+
+    def _light_motion(self, S, ex, ey, ls, p, t):
+        """Moving lights: the emitted field leaves the light's moving frame (eq. 5)."""
+        lt = self.ctx.lights
+        if lt.motion is None or np.all(lt.motion.static):
+            return S
+        r = np.flatnonzero((ls.light >= 0) & np.isfinite(ls.dist))
+        r = r[~lt.motion.static[ls.light[r]]]
+        if r.size == 0:
+            return S
+        li = ls.light[r]
+        q = p[r] + ls.wi[r] * ls.dist[r][:, None]
+        tm, tp = np.clip(t[r] - MOTION_H, 0, 1), np.clip(t[r] + MOTION_H, 0, 1)
+        c, ax, ay, az = lt.frames(li, t[r])
+        A = np.stack([ax, ay, az], -1)
+        local = np.linalg.solve(A, (q - c)[:, :, None])[:, :, 0]
+        c0, a0, b0, z0 = lt.frames(li, tm)
+        c1, a1, b1, z1 = lt.frames(li, tp)
+        q0 = c0 + np.einsum("nij,nj->ni", np.stack([a0, b0, z0], -1), local)
+        q1 = c1 + np.einsum("nij,nj->ni", np.stack([a1, b1, z1], -1), local)
+        v = (q1 - q0) / np.maximum(tp - tm, 1e-12)[:, None]
+        out = S.copy()
+        out[r] = cv.from_moving_frame(S[r], np.stack([_dot(v, ex[r]), _dot(v, ey[r])], -1), np.zeros((r.size, 2)))
+        return out
+
+    def _travel_occluded(self, S, ex, ey, N, s, length, edge):
+        """Travel ``length`` (n,) with the blocker of summed normal moments N (n, 3, 3) added at the
+        fraction s of the way, its edges sharp down to ``edge`` (n,) metres (the pixel footprint
+        there) or the voxel size, whichever is smaller: a coarse grid then marks more of the image
+        as occluded (oversampling, as the paper notes) rather than blurring shadows.
+        Returns (S, occluded (n,) bool)."""
+        cell = self.grid.cell
+        width = np.clip(np.where(np.isfinite(edge), edge, cell), EDGE_MIN_REL * cell, cell)
+        occ = np.trace(N, axis1=1, axis2=2) - _dot(np.cross(ex, ey), np.einsum("nij,nj->ni", N, np.cross(ex, ey)))
+        occ = occ > OCCLUSION_MIN
+        C = cv.occlusion_matrix(N, ex, ey, width)
+        S = cv.travel(S, s * length)
+        S = cv.add_spatial(S, np.where(occ[:, None, None], C, 0.0))
+        return cv.travel(S, (1.0 - s) * length), occ
+
+    def _lobes(self, sh):
+        """Angular lobe spectra (n, 2, 2): GGX (or mirror) where the specular share of the albedo
+        exceeds GLOSSY_SHARE_MIN (the sharper lobe bounds the bandwidth), Lambert otherwise."""
+        ld, ls_ = sh.kd @ LUMA, sh.ks @ LUMA
+        glossy = ls_ > GLOSSY_SHARE_MIN * np.maximum(ld + ls_, 1e-300)
+        rough = np.sqrt(np.maximum(sh.alpha, 0.0))
+        B = np.where(glossy[:, None, None], cv.brdf_ggx(rough), cv.brdf_diffuse(rough.shape[0]))
+        return np.where(sh.mirror[:, None, None] & glossy[:, None, None], cv.brdf_mirror(rough.shape[0]), B)
+
+    def _object_linear(self, rows, t):
+        if self.ctx.motion is None:
+            return np.broadcast_to(np.eye(3), (t.size, 3, 3))
+        a, _ = self.ctx.motion.at(t, rows.obj)
+        return a
+
+    def _shape(self, rows, t):
+        K = self.K_obj[rows.tri]
+        if not np.any(K):
+            return None
+        return curvature.to_world(K, self._object_linear(rows, t))
+
+    def _texture(self, rows, t):
+        """World tangent-plane texture spectrum (n, 3, 3) or None when nothing is textured."""
+        scene = self.scene
+        tex = scene.mat_diffuse_tex[rows.material]
+        has = tex >= 0
+        if not np.any(has):
+            return None
+        out = np.zeros((t.size, 3, 3))
+        r = np.flatnonzero(has)
+        C = np.zeros((r.size, 2, 2))
+        for i in np.unique(tex[r]):  # loop over textures, not paths
+            sel = tex[r] == i
+            C[sel] = _tile_lookup(self.tex_tiles[i], rows.uv[r[sel]])
+        dpdu, dpdv = self._uv_derivatives(rows, r, t[r])
+        out[r] = ch.texture_world(C, dpdu, dpdv)
+        return np.where(np.isfinite(out), out, 0.0)
+
+    def _uv_derivatives(self, rows, r, t):
+        scene = self.scene
+        tri = rows.tri[r]
+        verts = _corners(scene, self.ctx.motion, tri, t)
+        uv = scene.corner_uvs[tri].astype(np.float64)
+        e1, e2 = verts[:, 1] - verts[:, 0], verts[:, 2] - verts[:, 0]
+        du1, dv1 = uv[:, 1, 0] - uv[:, 0, 0], uv[:, 1, 1] - uv[:, 0, 1]
+        du2, dv2 = uv[:, 2, 0] - uv[:, 0, 0], uv[:, 2, 1] - uv[:, 0, 1]
+        det = du1 * dv2 - du2 * dv1
+        ok = np.abs(det) > 1e-20
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)[:, None]
+        dpdu = (dv2[:, None] * e1 - dv1[:, None] * e2) * inv
+        dpdv = (du1[:, None] * e2 - du2[:, None] * e1) * inv
+        return dpdu, dpdv
+
+    def _velocity(self, rows):
+        return rows.velocity if self.scene.has_motion else None
+
+    def _spin(self, rows, t):
+        """Angular velocity (n, 3) rad per shutter unit of the hit objects (None if still)."""
+        m = self.ctx.motion
+        if m is None or not self.scene.has_motion or np.all(m.static[rows.obj]):
+            return None
+        tm, tp = np.clip(t - MOTION_H, 0, 1), np.clip(t + MOTION_H, 0, 1)
+        a0, _ = m.at(tm, rows.obj)
+        a1, _ = m.at(tp, rows.obj)
+        return _angular_velocity(a0, a1, tp - tm)
+
+    def _lens_points(self, lens, t):
+        """(n, 3) world positions of the lens samples at times t."""
+        cam = self.ctx.camera
+        org = np.zeros((t.size, 3))
+        if cam.aperture_radius > 0:
+            org[:, :2] = cam.lens_point(lens)
+        a, b = cam.to_world(t)
+        return geometry.apply(a, b, org)
+
+    def _camera_motion(self, S, ex, ey, t):
+        """A moving camera: into its frame (translation of the lens and turn of its axes)."""
+        cam = self.ctx.camera
+        if not cam.moving:
+            return S
+        tm, tp = np.clip(t - MOTION_H, 0, 1), np.clip(t + MOTION_H, 0, 1)
+        a0, b0 = cam.to_world(tm)
+        a1, b1 = cam.to_world(tp)
+        span = np.maximum(tp - tm, 1e-12)[:, None]
+        v = (b1 - b0) / span
+        w = _angular_velocity(a0, a1, tp - tm)
+        d = np.cross(ex, ey)
+        r = np.cross(w, d)
+        return cv.to_moving_frame(S, np.stack([_dot(v, ex), _dot(v, ey)], -1),
+                                  np.stack([_dot(r, ex), _dot(r, ey)], -1))
+
+    def _coc(self, depth):
+        """Circle-of-confusion radius (px) of points at camera-space depth (n,)."""
+        cam = self.ctx.camera
+        if cam.aperture_radius <= 0:
+            return np.zeros(depth.shape)
+        z = np.maximum(depth, 1e-9)
+        return cam.pixels_per_tan * cam.aperture_radius * np.abs(1.0 / z - 1.0 / cam.focus_distance)
+
+    def _screen_motion(self, p, v, t):
+        """Length (px) of the image path of points p (n, 3) moving with v over the open shutter,
+        camera motion included."""
+        if not self.scene.has_motion:
+            return np.zeros(t.shape)
+        cam = self.ctx.camera
+        q0, d0 = cam.project(p - v * t[:, None], np.zeros(t.size))
+        q1, d1 = cam.project(p + v * (1.0 - t)[:, None], np.ones(t.size))
+        m = np.linalg.norm(q1 - q0, axis=1)
+        return np.where((d0 > 0) & (d1 > 0) & np.isfinite(m), m, 0.0)
+
+
+class _Rows:
+    """Row subset of a geometry.Surface (the fields shading and the chain need)."""
+
+    def __init__(self, surf, idx):
+        for name in ("p", "ng", "ns", "uv", "material", "obj", "tri", "velocity", "offset"):
+            setattr(self, name, getattr(surf, name)[idx])
+
+
+def _dot(a, b):
+    return np.einsum("ij,ij->i", a, b)
+
+
+def _unit(a):
+    return a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-300)
+
+
+def _angular_velocity(a0, a1, dt):
+    """(n, 3) angular velocity (rad per unit time) turning the rotations of linear maps a0 into a1
+    (n, 3, 3) over dt (n,): the axial vector of the skew part of a1 a0^-1."""
+    rel = a1 @ np.linalg.pinv(a0)
+    k = 0.5 * (rel - np.swapaxes(rel, 1, 2))
+    w = np.stack([k[:, 2, 1], k[:, 0, 2], k[:, 1, 0]], -1)
+    return w / np.maximum(dt, 1e-12)[:, None]
+
+
+def _corners(scene, motion, tri, t):
+    """(n, 3, 3) world corners of triangles ``tri`` at times t (vertex keys linear, transforms
+    as geometry.MotionKeys)."""
+    m = scene.motion_keys
+    vid = scene.tri_vertices[tri].astype(np.int64)
+    pos = scene.positions
+    if m == 1:
+        local = pos[0][vid].astype(np.float64)
+    else:
+        x = np.clip(t, 0, 1) * (m - 1)
+        seg = np.minimum(np.floor(x).astype(np.int64), m - 2)
+        fr = (x - seg)[:, None, None]
+        local = pos[seg[:, None], vid].astype(np.float64) * (1 - fr) + pos[seg[:, None] + 1, vid] * fr
+    if motion is None:
+        return local
+    a, b = motion.at(t, scene.tri_object[tri])
+    return np.einsum("nij,ncj->nci", a, local) + b[:, None, :]
+
+
+def _texture_tiles(img):
+    """Spectrum covariance (cycles per uv unit, (wu, wv) order, v up) of TEXTURE_TILE-texel tiles of
+    an (H, W, 3) texture's luminance: (th, tw, 2, 2) with tile row 0 at the image top."""
+    h, w = img.shape[:2]
+    ts = TEXTURE_TILE
+    if h < 2 or w < 2:
+        return np.zeros((1, 1, 2, 2))
+    sy, sx = min(ts, h), min(ts, w)
+    th, tw = h // sy, w // sx
+    lum = np.asarray(img, np.float64)[: th * sy, : tw * sx] @ LUMA
+    win = lum.reshape(th, sy, tw, sx).transpose(0, 2, 1, 3)
+    C = cv.texture_covariance(win, (1.0 / h, 1.0 / w))     # rows along image y (down = -v)
+    C[..., 0, 1] *= -1.0
+    C[..., 1, 0] *= -1.0
+    return C
+
+
+def _tile_lookup(tiles, uv):
+    """(n, 2, 2) tile covariances at uv (n, 2) (repeat wrapping, v up)."""
+    th, tw = tiles.shape[:2]
+    u = np.where(np.isfinite(uv[:, 0]), uv[:, 0], 0.0) % 1.0
+    v = np.where(np.isfinite(uv[:, 1]), uv[:, 1], 0.0) % 1.0
+    i = np.minimum((u * tw).astype(np.int64), tw - 1)
+    j = np.minimum(((1.0 - v) * th).astype(np.int64), th - 1)
+    return tiles[j, i]
