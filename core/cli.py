@@ -13,6 +13,8 @@ import signal
 import sys
 import time
 
+import numpy as np
+
 from .render import render
 from .scene import Scene, SceneError
 from .settings import MODES, RenderSettings
@@ -21,25 +23,32 @@ EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_CANCELLED = 0, 1, 2, 130
 
 
 class ProgressBar:
-    """A one-line progress bar on ``stream``, used as the render's ``progress(stage, fraction)``
-    callback; redraws at most every ``interval`` seconds unless the stage changes."""
+    """A progress bar on ``stream``, used as the render's ``progress(stage, fraction)`` callback.
+    On a terminal one line is redrawn (at most every ``interval`` seconds unless the stage
+    changes); otherwise (logs, pipes) a line is printed per stage and per tenth of the render."""
 
     def __init__(self, stream=None, width: int = 30, interval: float = 0.1):
         self.stream = stream or sys.stderr
         self.width, self.interval = width, interval
-        self.stage, self.last, self.start, self.shown = None, 0.0, time.monotonic(), False
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.stage, self.last, self.start, self.shown, self.tenth = None, 0.0, time.monotonic(), False, -1
 
     def __call__(self, stage: str, fraction: float) -> None:
         now = time.monotonic()
-        fraction = min(max(float(fraction), 0.0), 1.0) if fraction == fraction else 0.0
-        if stage == self.stage and now - self.last < self.interval and fraction < 1.0:
+        fraction = min(max(float(fraction), 0.0), 1.0) if np.isfinite(fraction) else 0.0
+        tenth = int(fraction * 10)
+        if self.tty:
+            if stage == self.stage and now - self.last < self.interval and fraction < 1.0:
+                return
+        elif stage == self.stage and tenth == self.tenth:
             return
-        self.stage, self.last = stage, now
+        self.stage, self.last, self.tenth = stage, now, tenth
         filled = int(round(fraction * self.width))
         bar = "#" * filled + "-" * (self.width - filled)
-        self.stream.write(f"\r{stage[:16]:<16} [{bar}] {100 * fraction:5.1f}%  {now - self.start:6.1f}s")
+        line = f"{stage[:16]:<16} [{bar}] {100 * fraction:5.1f}%  {now - self.start:6.1f}s"
+        self.stream.write(f"\r{line}" if self.tty else f"{line}\n")
         self.stream.flush()
-        self.shown = True
+        self.shown = self.tty
 
     def close(self) -> None:
         if self.shown:

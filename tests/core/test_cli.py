@@ -138,3 +138,22 @@ def test_ctrl_c_on_a_real_render_writes_the_partial_image(tmp_path):
     assert "cancel" in rest
     img, _ = exr.read(tmp_path / "o.exr")
     assert img.shape == (90, 160, 4) and np.all(np.isfinite(img))
+
+
+def test_progress_bar_redraws_on_a_terminal_and_prints_lines_otherwise():
+    import io
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty, log = Tty(), io.StringIO()
+    for stream in (tty, log):
+        bar = cli.ProgressBar(stream, interval=0.0)
+        for k in range(101):
+            bar("render", k / 100)
+        bar("render", float("nan"))
+        bar.close()
+    assert tty.getvalue().count("\r") == 102 and tty.getvalue().endswith("\n")
+    lines = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue() and len(lines) == 12 and lines[-2].endswith("s") and "100.0%" in lines[-2]
