@@ -398,3 +398,47 @@ def test_triangulation_and_material_slots_match_blender(factory_scene):
         if ob is cube:
             want_mat = [(red, blue)[lt.material_index].name for lt in me.loop_triangles]
             assert [str(s.mat_names[m]) for m in s.tri_material[rows]] == want_mat
+
+
+def test_camera_and_light_motion_match_blender(factory_scene):
+    scene = factory_scene
+    cam, light = scene.camera, bpy.data.objects["Light"]
+    for ob, dx in ((cam, 1.0), (light, -2.0)):
+        ob.keyframe_insert("location", frame=1)
+        ob.location.x += dx
+        ob.keyframe_insert("location", frame=2)
+        make_linear(ob)
+    scene.render.use_motion_blur = True
+    scene.render.motion_blur_shutter = 1.0
+    scene.frame_set(1)
+    s, _ = export()
+    frames = [0.5, 1.0, 1.5]                       # CENTER, shutter 1 frame
+    cam_mats = []
+    for t in frames:
+        scene.frame_set(int(math.floor(t)), subframe=t - math.floor(t))
+        cam_mats.append((ortho(cam.matrix_world), ortho(light.matrix_world)))
+    scene.frame_set(1)
+    np.testing.assert_allclose(s.cam_xform, [c for c, _ in cam_mats], atol=1e-6)
+    np.testing.assert_allclose(s.light_xform[0], [lt for _, lt in cam_mats], atol=1e-6)
+    assert s.cam_xform[0, 0, 3] != s.cam_xform[2, 0, 3]
+
+
+def test_world_colour_and_environment_texture(factory_scene):
+    world = factory_scene.world
+    tree = world.node_tree
+    background = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeBackground")
+    background.inputs["Color"].default_value = (0.1, 0.2, 0.3, 1)
+    background.inputs["Strength"].default_value = 2.0
+    s, _ = export()
+    np.testing.assert_allclose(s.world_color, [0.2, 0.4, 0.6], rtol=1e-6)
+    assert s.world_tex == -1
+    image = bpy.data.images.new("Env", 8, 4, float_buffer=True)
+    texels = np.random.default_rng(2).random((4, 8, 4)).astype(np.float32)
+    image.pixels.foreach_set(texels.ravel())
+    env = tree.nodes.new("ShaderNodeTexEnvironment")
+    env.image = image
+    tree.links.new(env.outputs["Color"], background.inputs["Color"])
+    s, warnings = export()
+    assert warnings == []
+    np.testing.assert_allclose(s.world_color, 2.0)
+    np.testing.assert_allclose(s.texture(s.world_tex), texels[::-1, :, :3], rtol=1e-6)  # float: linear
