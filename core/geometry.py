@@ -152,7 +152,7 @@ class Surface:
     ns (N, 3) unit interpolated shading normal on ng's side; uv (N, 2); material (N,) int32
     (-1 on misses); obj (N,) int32 (-1 on misses); tri (N,) int64 (-1 on misses);
     velocity (N, 3) dp/dt in metres per shutter unit; front (N,) bool: the ray hit the side the
-    winding (counter-clockwise) faces; offset (N,) ray_offset for new rays leaving p (along ng);
+    object-space winding (counter-clockwise) faces, also under mirroring transforms; offset (N,) ray_offset for new rays leaving p (along ng);
     t (N,) hit distance; valid (N,) bool."""
 
     p: np.ndarray
@@ -205,7 +205,8 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
     p = apply(a, b, np.einsum("nc,nci->ni", w, local))
     e1 = np.einsum("nij,nj->ni", a, local[:, 1] - local[:, 0])
     e2 = np.einsum("nij,nj->ni", a, local[:, 2] - local[:, 0])
-    ng = _normalize(_cross(e1, e2))
+    det = np.einsum("ni,ni->n", a[:, :, 0], _cross(a[:, :, 1], a[:, :, 2]))
+    ng = _normalize(_cross(e1, e2) * np.where(det < 0, -1.0, 1.0)[:, None])  # mirrors keep the outside
     d = dir[idx]
     front = np.einsum("ni,ni->n", ng, d) < 0
     ng = np.where(front[:, None], ng, -ng)

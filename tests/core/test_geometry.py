@@ -139,3 +139,17 @@ def test_camera_inside_closed_geometry_sees_only_its_inside():
     assert np.all(np.linalg.norm(s.p, axis=1) <= 2.0 + 1e-6) and np.all(np.linalg.norm(s.p, axis=1) > 1.9)
     assert np.all(np.sum(s.ng * d, axis=1) < 0)
     assert np.all(np.isfinite(s.ng)) and np.all(np.isfinite(s.velocity))
+
+
+def test_front_follows_object_space_winding_under_mirroring():
+    v, f, _ = plane_mesh(2, 2)
+    b = SceneBuilder(4, 4)
+    m = b.material()
+    b.mesh(v, f, m, xform=scale(-1.0, 1.0, 1.0))                    # mirrored in x
+    b.mesh(v, f, m, xform=translate(5, 0, 0) @ scale(1.0, 1.0, -1.0))  # mirrored in z: faces -Z
+    scene = b.build()
+    org = np.array([[0.1, 0.2, 1.0], [5.1, 0.2, 1.0], [5.1, 0.2, -1.0]])
+    d = np.array([[0, 0, -1.0], [0, 0, -1.0], [0, 0, 1.0]])
+    _, _, s = _trace(scene, org, d, np.zeros(3))
+    assert s.front.tolist() == [True, False, True]
+    np.testing.assert_allclose(s.ng, [[0, 0, 1], [0, 0, 1], [0, 0, -1]], atol=1e-12)
