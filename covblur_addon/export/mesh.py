@@ -18,6 +18,13 @@ SKIPPED_TYPES = {"VOLUME": "volume", "CURVES": "hair curves", "POINTCLOUD": "poi
                  "GREASEPENCIL": "grease pencil", "GPENCIL": "grease pencil"}
 
 
+def geometry_key(ob) -> tuple:
+    """Names the geometry of an evaluated object: instances of one object share it, while
+    geometry-nodes instances (temporary objects named after their owner) differ by their data."""
+    data = ob.data
+    return (ob.name, data.session_uid if data is not None else 0)
+
+
 def instance_key(inst) -> tuple:
     """A key naming one object instance that stays the same across sub-frames."""
     if inst.is_instance:
@@ -30,7 +37,6 @@ def instance_key(inst) -> tuple:
 class ObjectRecord:
     """What motion sampling needs to know about one exported object instance."""
     key: tuple
-    name: str           # evaluated object's name (to re-read deforming vertices)
     start: int          # first vertex in the Scene's vertex array
     count: int          # number of vertices
     moves: bool         # honour object motion (Cycles' per-object "use_motion_blur")
@@ -153,20 +159,23 @@ def export_geometry(ctx) -> Geometry:
             _warn_unsupported(ctx, ob)
         if ob.type not in MESH_TYPES or not inst.show_self:
             continue
-        data = cache.get(ob.name)
-        if data is None:
-            data = _object_arrays(ctx, ob)
-            cache[ob.name] = data
+        key = geometry_key(ob)
+        if key not in cache:
+            cache[key] = _object_arrays(ctx, ob)
+        data = cache[key]
         if data is None:
             continue
         co, tri, mat, corner_n, corner_uv = data
         parts.append((co, tri + v_start, mat, corner_n, corner_uv))
-        records.append(ObjectRecord(key=instance_key(inst), name=ob.name, start=v_start,
-                                    count=len(co), moves=bool(cycles_flag(ob, "use_motion_blur", True)),
+        records.append(ObjectRecord(key=instance_key(inst), start=v_start, count=len(co),
+                                    moves=bool(cycles_flag(ob, "use_motion_blur", True)),
                                     deforms=bool(cycles_flag(ob, "use_deform_motion", True))
-                                    and _may_deform(ob)))
-        names.append(ob.name if not inst.is_instance else f"{ob.name}@{inst.parent.name if inst.parent else ''}"
-                     f"#{len(names)}")
+                                    and _may_deform(ob.original)))
+        if inst.is_instance:
+            parent = inst.parent.name if inst.parent else ""
+            names.append(f"{ob.name}@{parent}#{len(names)}")
+        else:
+            names.append(ob.name)
         xforms.append(np.array(inst.matrix_world, np.float64))
         v_start += len(co)
     if not parts:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import camera_xform, orthonormal
-from .mesh import MESH_TYPES, cycles_flag, instance_key, read_positions
+from .mesh import MESH_TYPES, cycles_flag, geometry_key, instance_key, read_positions
 
 CURVE_POINTS = 33
 MAX_STEPS = 7  # Cycles' upper limit of motion_steps: 129 keys
@@ -124,16 +124,13 @@ def sample_keys(ctx, motion_plan: MotionPlan, engine, geo, light_rows) -> Tracks
     cam_moves = bool(cycles_flag(cam_ob, "use_motion_blur", True))
     cam_xform = np.repeat(camera_xform(ctx, cam_ob)[None], m, axis=0)
     obj_slot = {r.key: i for i, r in enumerate(geo.records) if r.moves}
-    deform = {}
-    for i, r in enumerate(geo.records):
-        if r.moves and r.deforms:
-            deform.setdefault(r.name, []).append(i)
+    deform = {r.key: i for i, r in enumerate(geo.records) if r.moves and r.deforms}
     light_slot = {k: i for i, (k, mv) in enumerate(zip(light_rows.keys, light_rows.moves)) if mv}
     stepper = FrameStepper(ctx.scene, engine)
     try:
         for k, frame_time in enumerate(motion_plan.frames):
             stepper.set(float(frame_time))
-            read = set()
+            read: dict = {}     # geometry_key -> positions at this key (instances share them)
             for inst in ctx.depsgraph.object_instances:
                 ob = inst.object
                 if ob.type == "LIGHT":
@@ -146,13 +143,13 @@ def sample_keys(ctx, motion_plan: MotionPlan, engine, geo, light_rows) -> Tracks
                 key = instance_key(inst)
                 if key in obj_slot:
                     object_xform[obj_slot[key], k] = np.array(inst.matrix_world, np.float64)
-                if ob.name in deform and ob.name not in read:
-                    read.add(ob.name)
-                    co = read_positions(ob)
-                    for i in deform[ob.name]:
-                        rec = geo.records[i]
-                        if co is not None and len(co) == rec.count:
-                            positions[k, rec.start:rec.start + rec.count] = co
+                if key in deform:
+                    gkey = geometry_key(ob)
+                    if gkey not in read:
+                        read[gkey] = read_positions(ob)
+                    co, rec = read[gkey], geo.records[deform[key]]
+                    if co is not None and len(co) == rec.count:   # topology kept: deformation
+                        positions[k, rec.start:rec.start + rec.count] = co
             if cam_moves:
                 cam_xform[k] = camera_xform(ctx, cam_ob)
     finally:
