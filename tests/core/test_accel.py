@@ -156,3 +156,23 @@ def test_very_fast_motion_stays_exact_and_identical_keys_are_still():
     # a ray 1e-4 of the shutter late has moved by 0.1 m: it misses the box's centre column
     late = acc.intersect([[0.0, 0, 5]], [[0, 0, -1.0]], [0.5 + 1e-4])
     assert not late.hit[0]
+
+
+def test_deforming_and_moving_object_combines_both_motions():
+    from core.geometry import surface
+    v, f, _ = plane_mesh(2, 2)
+    keys = np.stack([v + [0, 0, 0.1 * k] for k in range(3)])          # rises 0.2 over the shutter
+    b = SceneBuilder(4, 4, 3)
+    b.mesh(v, f, b.material(), vertex_keys=keys, xform=[translate(0.3 * k, 0, 0) for k in range(3)])
+    scene = b.build()
+    acc = Accel(scene)
+    assert [g.kind for g in acc.groups] == ["deform"]
+    t = np.array([0.0, 0.3, 0.7, 1.0])
+    org = np.column_stack([0.6 * t, np.zeros(4), np.full(4, 5.0)])
+    d = np.tile([0, 0, -1.0], (4, 1))
+    h = acc.intersect(org, d, t)
+    s = surface(scene, h, t, d, acc.motion)
+    assert h.hit.all()
+    np.testing.assert_allclose(s.p[:, 2], 0.2 * t, atol=1e-6)
+    np.testing.assert_allclose(s.velocity, np.tile([0.6, 0, 0.2], (4, 1)), atol=1e-6)
+    assert np.all(np.abs((5 - h.t) - 0.2 * t) <= 0.2 * np.diff(acc.groups[0].slice_edges).max())
