@@ -224,3 +224,25 @@ def test_a_python_script_in_another_process_renders_the_same_image(factory_scene
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr[-2000:]
     np.testing.assert_array_equal(read_exr(tmp_path / "there.exr")["Combined"], read_exr(path)["Combined"])
+
+
+def test_progress_cancel_and_a_cancelled_result_reach_blender(factory_scene, tmp_path, monkeypatch):
+    from types import SimpleNamespace
+    scene = factory_scene
+    path = setup_render(scene, tmp_path)
+    engine = importlib.import_module(MODULE + ".covblur_addon.engine")
+    seen = {}
+
+    def fake_render(exported, settings, progress, cancel):
+        progress("sampling", 0.5)                        # update_progress / update_stats accept it
+        seen["cancel"] = cancel()                        # test_break (False in background mode)
+        image = np.zeros((H, W, 4), np.float32)
+        image[: H // 2] = (1.0, 0.5, 0.25, 1.0)          # the half done before the stop
+        return core.Result(image=image, passes={}, cancelled=True, warnings=["stopped early"])
+
+    monkeypatch.setattr(engine, "core", SimpleNamespace(render=fake_render))
+    bpy.ops.render.render(write_still=True)
+    assert seen["cancel"] is False
+    out = read_exr(path)["Combined"]
+    np.testing.assert_array_equal(out[: H // 2], np.broadcast_to([1.0, 0.5, 0.25, 1.0], (H // 2, W, 4)))
+    assert np.all(out[H // 2:] == 0)
