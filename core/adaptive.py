@@ -9,7 +9,7 @@ Stages (names passed to ``progress``):
                    time budget or an error target decides the total
   "reconstruction" Gaussian gather with each pixel's filter (reconstruct.gather)
 Confluence pixels (occlusion, defocus and motion all present) get plain stratified sampling at
-the per-pixel maximum and the narrowest filter (paper section 8). A cancel request is honoured
+the mean per-pixel budget and the narrowest filter (paper section 8). A cancel request is honoured
 between chunks (well under a second each); the partial image then uses box-filtered samples.
 """
 from __future__ import annotations
@@ -102,6 +102,8 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     budget_spp = float(settings.spp) * p
     pilot = (settings.time_budget is not None)
     total = float(max(lo, 1) * p) if pilot else budget_spp
+    # confluence pixels: plain stratified sampling at the mean budget (scaled with the rounds)
+    fixed = np.full(p, -1, np.int64)
     acc = _SampleStore(npx)
     passes = _PassAccumulator(scene, ctx, npx)
     spent = np.zeros(p, np.int64)
@@ -110,7 +112,8 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     cancelled = False
     seconds_per_sample = None
     while True:
-        want = allocate(dens[pixels], total, lo, hi, conf[pixels])
+        fixed[conf[pixels]] = int(round(total / p))
+        want = allocate(dens[pixels], total, lo, hi, fixed)
         extra = np.maximum(want - spent, 0)
         t_round = _time.perf_counter()
         got, cancelled = _sample_round(ctx, scene, settings, pixels, extra, rng, acc, passes,

@@ -14,15 +14,16 @@ RELMSE_EPSILON = 1e-2     # the relMSE denominator's offset (DESIGN.md: (x-ref)^
 
 
 def allocate(density: np.ndarray, budget: float, min_samples: int, max_samples: int,
-             forced: np.ndarray | None = None) -> np.ndarray:
+             fixed: np.ndarray | None = None) -> np.ndarray:
     """Integer sample counts for P pixels.
 
     density: (P,) float64, predicted samples per pixel at any common scale (>= 0; NaN or +inf is
     treated as "needs the maximum", a conservative fallback). budget: total samples wanted.
-    forced: optional (P,) bool, pixels that get ``max_samples`` first (the confluence fallback).
+    fixed: optional (P,) int, a count imposed on a pixel (clipped to the clamps), -1 where the
+    density decides (the confluence fallback: plain stratified sampling at the mean budget).
     Returns (P,) int64 counts in [min_samples, max_samples] summing to
-    clip(round(budget), P * min_samples, P * max_samples), proportional to density where no clamp
-    binds (forced pixels only give way when the budget cannot cover them at max_samples).
+    clip(round(budget), P * min_samples, P * max_samples) when the fixed pixels leave room,
+    proportional to density where no clamp binds.
     """
     d = np.asarray(density, np.float64).ravel()
     p = d.size
@@ -32,11 +33,18 @@ def allocate(density: np.ndarray, budget: float, min_samples: int, max_samples: 
     if p == 0:
         return np.zeros(0, np.int64)
     d = np.where(np.isfinite(d), np.maximum(d, 0.0), np.inf)
-    if forced is not None:
-        d = np.where(np.asarray(forced, bool).ravel(), np.inf, d)
     total = int(np.clip(np.rint(budget), p * lo, p * hi))
-    x = _water_fill(d, float(total), lo, hi)
-    return _round_to_total(x, total, lo, hi)
+    out = np.zeros(p, np.int64)
+    free = np.ones(p, bool)
+    if fixed is not None:
+        fx = np.asarray(fixed, np.int64).ravel()
+        free = fx < 0
+        out[~free] = np.clip(fx[~free], lo, hi)
+        total = int(np.clip(total - out[~free].sum(), free.sum() * lo, free.sum() * hi))
+    if free.any():
+        x = _water_fill(d[free], float(total), lo, hi)
+        out[free] = _round_to_total(x, total, lo, hi)
+    return out
 
 
 def _water_fill(d: np.ndarray, total: float, lo: int, hi: int) -> np.ndarray:

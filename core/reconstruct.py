@@ -107,14 +107,16 @@ class _Neighbours:
 
 def max_filter(key: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """Section 6.4's max filter. key: (H, W) float64 ordering of the pixels' covariances (the
-    determinant in the active subspace, or the density it gives); cov: (H, W, 2, 2) filters (px^2,
-    already clamped). Returns (H*W,) int64: for each pixel, the flat index of the pixel inside its
-    footprint with the largest key (ties keep the pixel itself)."""
+    density their determinant gives in the active subspace); cov: (H, W, 2, 2) filters (px^2,
+    already clamped). Returns (H*W,) int64: for each pixel p, the flat index of the pixel with the
+    largest key among those the gather mixes into p (q inside p's footprint and p inside q's;
+    ties keep p). Restricting it to mutual footprints, as the gather does, keeps a sharp feature's
+    frequencies from spreading over every wide filter around it (the paper's Fig. 20 caveat)."""
     h, w = key.shape
     k = np.where(np.isfinite(key), key, np.inf).ravel()
     best = k.copy()
     src = np.arange(h * w)
-    for _, _, p, q, _ in _Neighbours(cov, w, h).pairs(mutual=False):
+    for _, _, p, q, _ in _Neighbours(cov, w, h).pairs(mutual=True):
         better = k[q] > best[p]
         p, q = p[better], q[better]
         best[p] = k[q]

@@ -25,12 +25,13 @@ def test_clamps_hand_budget_to_others():
     assert allocate(d, 1e6, 2, 16).tolist() == [16, 16, 16, 16]    # above the ceiling
 
 
-def test_forced_pixels_get_the_maximum_first():
-    d = np.ones(10)
-    forced = np.zeros(10, bool)
-    forced[:2] = True
-    c = allocate(d, 60, 1, 20, forced)
-    assert c[:2].tolist() == [20, 20] and c.sum() == 60 and np.all(c[2:] == 2 + (c[2:] > 2))
+def test_fixed_pixels_keep_their_count_and_the_rest_shares_the_budget():
+    d = np.arange(10, dtype=float) + 1.0
+    fixed = np.full(10, -1)
+    fixed[:2] = 30                          # clipped to max_samples = 20
+    c = allocate(d, 60, 1, 20, fixed)
+    assert c[:2].tolist() == [20, 20] and c.sum() == 60
+    assert np.all(np.diff(c[2:]) >= 0)      # the others still follow their density
 
 
 def test_bad_densities_are_conservative_and_zero_density_spread():

@@ -74,7 +74,7 @@ def test_filter_clamps_and_parameters():
     np.testing.assert_allclose(p, [4.0, 1.0, a], rtol=1e-6)
 
 
-def test_max_filter_takes_the_largest_key_in_each_footprint():
+def test_max_filter_takes_the_largest_key_in_each_mutual_footprint():
     rng = np.random.default_rng(5)
     h, w = 10, 11
     cov = _random_filters(rng, h, w, smax=2.0)
@@ -85,7 +85,8 @@ def test_max_filter_takes_the_largest_key_in_each_footprint():
             best, arg = key[y, x], y * w + x
             for qy in range(h):
                 for qx in range(w):
-                    if _inside(cov[y, x], np.array([qx - x, qy - y], float)) and key[qy, qx] > best:
+                    d = np.array([qx - x, qy - y], float)
+                    if _inside(cov[y, x], d) and _inside(cov[qy, qx], d) and key[qy, qx] > best:
                         best, arg = key[qy, qx], qy * w + qx
             assert src[y * w + x] == arg
 
