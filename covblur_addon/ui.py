@@ -1,7 +1,8 @@
 """covblur's panels (drawing only) and the Blender panels it reuses.
 
 covblur's own panels live in Render Properties (Sampling, Light Paths, Occlusion, Filter, Motion
-Blur, Debug) and View Layer Properties (Passes). Blender's camera (lens, depth of field), light,
+Blur, Debug), Object Properties (Cycles' per-object motion settings) and View Layer Properties
+(Passes). Blender's camera (lens, depth of field), light,
 world, material and colour-management panels are reused by adding "COVBLUR" to their
 ``COMPAT_ENGINES``; unregister takes it out again.
 """
@@ -15,7 +16,7 @@ ENGINE = "COVBLUR"
 # are skipped).
 REUSED_PANELS = (
     "RENDER_PT_color_management", "RENDER_PT_color_management_curves",
-    "RENDER_PT_color_management_display_settings", "RENDER_PT_color_management_working_space",
+    "RENDER_PT_color_management_working_space", "RENDER_PT_color_management_advanced",
     "RENDER_PT_color_management_white_balance",
     "DATA_PT_context_camera", "DATA_PT_lens", "DATA_PT_camera", "DATA_PT_camera_dof",
     "DATA_PT_camera_dof_aperture", "DATA_PT_camera_display", "DATA_PT_camera_safe_areas",
@@ -137,6 +138,32 @@ class COVBLUR_RENDER_PT_debug(CovblurPanel, bpy.types.Panel):
         col.prop(s, "debug_show_filters")
 
 
+class COVBLUR_OBJECT_PT_motion_blur(CovblurPanel, bpy.types.Panel):
+    """Cycles' per-object motion settings, which covblur honours (shown when Cycles is enabled)."""
+    bl_label = "Motion Blur"
+    bl_context = "object"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        ob = context.object
+        return (context.engine in cls.COMPAT_ENGINES and ob is not None and hasattr(ob, "cycles")
+                and (ob.type in {"MESH", "CURVE", "SURFACE", "FONT", "META", "CAMERA", "LIGHT"}
+                     or (ob.instance_type == "COLLECTION" and ob.instance_collection is not None)))
+
+    def draw_header(self, context):
+        self.layout.active = context.scene.render.use_motion_blur
+        self.layout.prop(context.object.cycles, "use_motion_blur", text="")
+
+    def draw(self, context):
+        ob = context.object
+        col = self.split_layout().column()
+        col.active = context.scene.render.use_motion_blur and ob.cycles.use_motion_blur
+        col.prop(ob.cycles, "motion_steps", text="Steps")
+        if ob.type != "CAMERA":
+            col.prop(ob.cycles, "use_deform_motion", text="Deformation")
+
+
 class COVBLUR_VIEWLAYER_PT_passes(CovblurPanel, bpy.types.Panel):
     bl_label = "covblur Passes"
     bl_context = "view_layer"
@@ -158,15 +185,16 @@ class COVBLUR_VIEWLAYER_PT_passes(CovblurPanel, bpy.types.Panel):
 classes = (COVBLUR_RENDER_PT_sampling, COVBLUR_RENDER_PT_light_paths, COVBLUR_RENDER_PT_occlusion,
            COVBLUR_RENDER_PT_filter, COVBLUR_RENDER_PT_motion_blur,
            COVBLUR_RENDER_PT_motion_blur_curve, COVBLUR_RENDER_PT_debug,
-           COVBLUR_VIEWLAYER_PT_passes)
+           COVBLUR_OBJECT_PT_motion_blur, COVBLUR_VIEWLAYER_PT_passes)
 
 _marked: list[str] = []  # reused panels we added ENGINE to (and must remove it from again)
 
 
 def reused_panels():
-    """The reused Blender panel classes present in this Blender."""
+    """The reused Blender panel classes present in this Blender that own their COMPAT_ENGINES
+    (a set inherited from a base class is shared with its siblings: never extend that one)."""
     return [p for p in (getattr(bpy.types, name, None) for name in REUSED_PANELS)
-            if p is not None and hasattr(p, "COMPAT_ENGINES")]
+            if p is not None and isinstance(p.__dict__.get("COMPAT_ENGINES"), set)]
 
 
 def register():

@@ -132,11 +132,12 @@ def test_panels_poll_for_the_engine_and_draw_real_properties(factory_scene):
     from scripts.blender_dev import MODULE
     ui = importlib.import_module(MODULE + ".covblur_addon.ui")
     scene = factory_scene
-    context = SimpleNamespace(engine="COVBLUR", scene=scene, view_layer=scene.view_layers[0])
+    context = SimpleNamespace(engine="COVBLUR", scene=scene, view_layer=scene.view_layers[0],
+                              object=scene.objects["Cube"])
     seen = []
     for cls in ui.classes:
         assert cls.poll(context)
-        assert not cls.poll(SimpleNamespace(engine="CYCLES"))
+        assert not cls.poll(SimpleNamespace(engine="CYCLES", object=context.object))
         panel = SimpleNamespace(layout=RecordingLayout(seen))
         panel.split_layout = lambda panel=panel: ui.CovblurPanel.split_layout(panel)
         for method in ("draw_header", "draw"):
@@ -144,9 +145,14 @@ def test_panels_poll_for_the_engine_and_draw_real_properties(factory_scene):
                 getattr(cls, method)(panel, context)
     for name in ("mode", "samples", "covariance_paths", "min_samples", "max_samples", "time_budget",
                  "seed", "light_samples", "grid_resolution", "filter_window", "debug_show_filters",
-                 "motion_blur_shutter", "motion_blur_shutter_curve", "use_pass_sample_density"):
+                 "motion_blur_shutter", "motion_blur_shutter_curve", "use_pass_sample_density",
+                 "motion_steps", "use_deform_motion"):
         assert name in seen, name
     reused = {p.__name__ for p in ui.reused_panels()}
     assert {"DATA_PT_lens", "DATA_PT_camera_dof", "DATA_PT_camera_dof_aperture", "DATA_PT_EEVEE_light",
             "EEVEE_WORLD_PT_surface", "EEVEE_MATERIAL_PT_surface"} <= reused
     assert all("COVBLUR" in p.COMPAT_ENGINES for p in ui.reused_panels())
+    # shared base-class sets are never extended (they would pull in every sibling panel)
+    assert "COVBLUR" not in bpy.types.Panel.__dict__.get("COMPAT_ENGINES", set())
+    cycles_base = getattr(bpy.types, "CYCLES_RENDER_PT_sampling", None)
+    assert cycles_base is None or "COVBLUR" not in cycles_base.COMPAT_ENGINES
