@@ -75,16 +75,20 @@ def test_f12_render_gives_the_core_image_and_passes(factory_scene, tmp_path):
     assert exr["Depth.Z"].min() < 20 < exr["Depth.Z"].max()       # the cube, and misses
 
 
-def test_border_render_fills_only_the_region(factory_scene, tmp_path):
+@pytest.mark.parametrize("crop", [False, True])
+def test_border_render_fills_only_the_region(factory_scene, tmp_path, crop):
     scene = factory_scene
     path = setup_render(scene, tmp_path)
     r = scene.render
-    r.use_border, r.use_crop_to_border = True, False
+    r.use_border, r.use_crop_to_border = True, crop
     r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y = 0.25, 0.75, 0.5, 1.0
     bpy.ops.render.render(write_still=True)
     image = read_exr(path)["Combined"]
     x0, x1, y0, y1 = 8, 24, 0, 9                  # rows from the top: the upper half
     ref = core_reference(scene, region=(x0, y0, x1, y1))
+    if crop:
+        np.testing.assert_allclose(image, ref.image[y0:y1, x0:x1], rtol=1e-5, atol=1e-6)
+        return
     np.testing.assert_allclose(image[y0:y1, x0:x1], ref.image[y0:y1, x0:x1], rtol=1e-5, atol=1e-6)
     outside = np.ones((H, W), bool)
     outside[y0:y1, x0:x1] = False
