@@ -1,0 +1,178 @@
+"""End-to-end adaptive renders: error at equal sample budget, DESIGN.md's hard cases, stages,
+cancel, budgets and the active subspace."""
+import numpy as np
+import pytest
+
+import core
+from core.build import (SceneBuilder, box_mesh, look_at, plane_mesh, rotate, scale, sphere_mesh,
+                        translate)
+from core.scene import LIGHT_SPOT
+from core.settings import RenderSettings
+
+PASSES = ("SampleDensity", "Filter", "Covariance", "Confluence", "Depth", "Vector", "Albedo", "Normal")
+
+
+def _checker(n=64, cell=8):
+    yy, xx = np.mgrid[0:n, 0:n]
+    return (((xx // cell) + (yy // cell)) % 2)[..., None] * np.ones(3) * 0.7 + 0.15
+
+
+def defocus_motion_scene(w=48, h=32):
+    """A textured wall far out of focus, an in-focus glossy sphere, a box moving fast."""
+    b = SceneBuilder(w, h, motion_keys=2)
+    wall = b.material(diffuse=(0.8, 0.8, 0.8), diffuse_tex=b.texture(_checker()))
+    v, f, uv = plane_mesh(16, 10)
+    b.mesh(v, f, wall, uvs=uv * 4, xform=translate(0, 6, 2) @ rotate((1, 0, 0), np.pi / 2))
+    b.mesh(*plane_mesh(16, 16)[:2], b.material(diffuse=(0.6, 0.6, 0.6)), xform=translate(0, 0, -1))
+    red = b.material(diffuse=(0.8, 0.2, 0.1), specular_weight=0.2, roughness=0.3)
+    v, f, uv = sphere_mesh(0.5, 32, 16)
+    b.mesh(v, f, red, normals=v / 0.5, xform=translate(-0.6, -2, 0))
+    blue = b.material(diffuse=(0.1, 0.3, 0.8))
+    b.mesh(*box_mesh(0.5, 0.5, 0.5)[:2], blue,
+           xform=[translate(0.3, -1.5, 0.2) @ rotate((0, 0, 1), 0.3), translate(1.5, -1.5, 0.2) @ rotate((0, 0, 1), 0.9)])
+    b.rect_light((30, 30, 30), 2, 2, translate(0, -3, 5))
+    b.set_world((0.1, 0.1, 0.12))
+    b.set_camera(look_at((0, -6, 0.5), (0, 0, 0.3)), aperture_radius=0.12, focus_distance=4.0)
+    return b.build()
+
+
+def relmse(x, ref):
+    return float(np.mean((x - ref) ** 2 / (ref ** 2 + 1e-2)))
+
+
+def test_adaptive_beats_uniform_at_equal_sample_budget():
+    scene = defocus_motion_scene()
+    assert scene.active_dims().all()
+    ref = core.render(scene, RenderSettings(mode="uniform", spp=256, seed=7)).image[..., :3]
+    uni = core.render(scene, RenderSettings(mode="uniform", spp=16, seed=1))
+    ada = core.render(scene, RenderSettings(spp=16, covariance_paths=8, seed=1))
+    assert ada.stats["samples"] == uni.stats["samples"] == 16 * 48 * 32
+    e_uni, e_ada = relmse(uni.image[..., :3], ref), relmse(ada.image[..., :3], ref)
+    assert e_ada < 0.75 * e_uni
+    # the defocused wall and the moving box got wider filters than the in-focus sphere
+    F = ada.passes["Filter"][..., 0]
+    depth = ada.passes["Depth"][..., 0]
+    assert F[depth > 6.5].mean() > 1.5 * F[(depth > 3.5) & (depth < 4.5)].mean()
+
+
+def _hard_cases():
+    cases = {}
+
+    def base(w=24, h=16, m=1, **cam):
+        b = SceneBuilder(w, h, m)
+        return b
+
+    # grazing incidence, point light, mirror
+    b = base()
+    mirror = b.material(specular=(1, 1, 1), specular_weight=1.0, roughness=0.0)
+    b.mesh(*plane_mesh(50, 50)[:2], mirror)
+    b.point_light((50, 50, 50), (0, 0, 1))
+    b.set_camera(look_at((0, -20, 0.01), (0, 0, 0)), aperture_radius=0.0)
+    cases["grazing_mirror_point"] = b.build()
+    # huge aperture, focus at infinity, spot light, zero-area and degenerate triangles
+    b = base()
+    m = b.material(diffuse=(0.5, 0.5, 0.5))
+    b.mesh(*plane_mesh(4, 4)[:2], m)
+    b.mesh(np.array([[0, 0, 1], [1, 0, 1], [2, 0, 1.0]]), np.array([[0, 1, 2], [0, 0, 0]]), m)
+    b.spot_light((100, 100, 100), translate(0, 0, 3), 0.4, 0.0)
+    b.set_camera(look_at((0, -4, 3), (0, 0, 0)), aperture_radius=10.0, focus_distance=1e12)
+    cases["huge_aperture_infinity_spot_degenerate"] = b.build()
+    # very fast motion, a still second key elsewhere (zero shutter motion), sun light
+    b = base(m=2)
+    m = b.material(diffuse=(0.5, 0.5, 0.5))
+    b.mesh(*plane_mesh(4, 4)[:2], m)
+    b.mesh(*box_mesh()[:2], m, xform=[translate(-500, 0, 0.5), translate(500, 0, 0.5)])
+    b.mesh(*box_mesh(0.3, 0.3, 0.3)[:2], m, xform=[translate(1, 1, 0.3)] * 2)
+    b.sun_light((3, 3, 3), rotate((1, 0, 0), 0.3), angle=0.0)
+    b.set_camera(look_at((0, -5, 3), (0, 0, 0)), aperture_radius=0.05, focus_distance=5)
+    cases["fast_motion_sun"] = b.build()
+    # millimetre and kilometre scenes, a texture far above the pixel rate, a textured world
+    for name, s in (("millimetre", 1e-3), ("kilometre", 1e3)):
+        b = base(m=2)
+        noise = np.random.default_rng(0).random((256, 256, 3))
+        m = b.material(diffuse=(1, 1, 1), diffuse_tex=b.texture(noise))
+        v, f, uv = plane_mesh(4 * s, 4 * s)
+        b.mesh(v, f, m, uvs=uv * 50)
+        v, f, uv = sphere_mesh(0.5 * s, 16, 8)
+        b.mesh(v, f, m, normals=v / (0.5 * s), uvs=uv, xform=[translate(0, 0, 0.6 * s), translate(0.2 * s, 0, 0.6 * s)])
+        b.rect_light((20, 20, 20), s, s, translate(0, 0, 3 * s))
+        b.set_world((0.2, 0.2, 0.2), texture=b.texture(np.random.default_rng(1).random((16, 32, 3))))
+        b.set_camera(look_at((0, -4 * s, 2 * s), (0, 0, 0)), aperture_radius=0.02 * s, focus_distance=4 * s,
+                     clip=(1e-3 * s, 1e4 * s))
+        cases[name] = b.build()
+    # nothing at all
+    cases["empty"] = SceneBuilder(8, 6).build()
+    return cases
+
+
+@pytest.mark.parametrize("name", list(_hard_cases()))
+def test_hard_cases_render_finite_in_every_pass(name):
+    scene = _hard_cases()[name]
+    r = core.render(scene, RenderSettings(spp=2, covariance_paths=4, max_samples=8, grid_resolution=16))
+    assert np.all(np.isfinite(r.image)), name
+    for p in PASSES:
+        assert p in r.passes, p
+        assert np.all(np.isfinite(r.passes[p])), (name, p)
+    assert r.passes["SampleDensity"].min() >= 1 and r.passes["SampleDensity"].max() <= 8
+    assert np.all(r.passes["Filter"][..., :2] > 0)
+
+
+def test_stages_progress_cancel_and_region():
+    scene = defocus_motion_scene(24, 16)
+    seen = []
+    r = core.render(scene, RenderSettings(spp=2, covariance_paths=2), progress=lambda s, f: seen.append((s, f)))
+    stages = [s for s, _ in seen]
+    for stage in ("setup", "covariance", "density", "sampling", "reconstruction"):
+        assert stage in stages
+    fr = [f for _, f in seen]
+    assert fr == sorted(fr) and fr[-1] == pytest.approx(1.0) and not r.cancelled
+    for k in ("setup", "covariance", "density", "sampling", "reconstruction"):
+        assert r.stats[k] >= 0
+    # cancel during sampling: partial image, flagged, quick
+    calls = []
+
+    def cancel_in_sampling():
+        calls.append(1)
+        return any(s == "sampling" for s, _ in seen2)
+
+    seen2 = []
+    r2 = core.render(scene, RenderSettings(spp=256, covariance_paths=2),  # 3 chunks of samples
+                     progress=lambda s, f: seen2.append((s, f)), cancel=cancel_in_sampling)
+    assert r2.cancelled and r2.stats["samples"] < 256 * 24 * 16
+    assert np.all(np.isfinite(r2.image))
+    # cancel at once: an empty, flagged result
+    r3 = core.render(scene, RenderSettings(), cancel=lambda: True)
+    assert r3.cancelled and r3.image.shape == (16, 24, 4) and not r3.image.any()
+    # region: pixels outside stay empty
+    r4 = core.render(scene, RenderSettings(spp=2, covariance_paths=2, region=(4, 2, 12, 10)))
+    alpha = r4.image[..., 3]
+    assert alpha[2:10, 4:12].all() and alpha.sum() == 64
+
+
+def test_time_budget_and_error_target_decide_the_sample_total():
+    scene = defocus_motion_scene(24, 16)
+    loose = core.render(scene, RenderSettings(spp=4, covariance_paths=2, error_target=0.5))
+    tight = core.render(scene, RenderSettings(spp=4, covariance_paths=2, error_target=0.002, max_samples=64))
+    assert tight.stats["samples"] > 2 * loose.stats["samples"]
+    assert tight.stats["estimated_relmse"] < loose.stats["estimated_relmse"]
+    short = core.render(scene, RenderSettings(covariance_paths=2, time_budget=1.0))
+    long = core.render(scene, RenderSettings(covariance_paths=2, time_budget=3.0))
+    assert long.stats["samples"] > 1.5 * short.stats["samples"]
+    assert long.stats["total"] < 3.0 * 1.5
+
+
+def test_pinhole_still_scene_models_only_the_image_dims():
+    b = SceneBuilder(24, 16)
+    m = b.material(diffuse_tex=b.texture(_checker()))
+    v, f, uv = plane_mesh(4, 4)
+    b.mesh(v, f, m, uvs=uv)
+    b.rect_light((10, 10, 10), 1, 1, translate(0, 0, 3))
+    b.set_camera(look_at((0, -4, 3), (0, 0, 0)))
+    scene = b.build()
+    assert scene.active_dims().tolist() == [True, True, False, False, False]
+    r = core.render(scene, RenderSettings(spp=4, covariance_paths=4))
+    iu = np.triu_indices(5)
+    inactive = (iu[0] >= 2) | (iu[1] >= 2)
+    cov = r.passes["Covariance"]
+    assert np.abs(cov[..., ~inactive]).max() > 0
+    assert np.abs(cov[..., inactive]).max() <= 1e-6 * np.abs(cov[..., ~inactive]).max()
