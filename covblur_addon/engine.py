@@ -19,15 +19,13 @@ from .groups import peek
 
 def border_region(render, width: int, height: int):
     """The render border as a core region (x0, y0, x1, y1), row 0 = top, exclusive ends, or None
-    for the full frame. Blender's border is in [0, 1] fractions with y from the bottom."""
+    for the full frame. Blender's border is in [0, 1] fractions with y from the bottom; its pixel
+    window truncates fraction * size (as Blender's own render does)."""
     if not render.use_border:
         return None
-    x0 = int(round(render.border_min_x * width))
-    x1 = int(round(render.border_max_x * width))
-    yb0 = int(round(render.border_min_y * height))
-    yb1 = int(round(render.border_max_y * height))
-    x0, x1 = sorted((min(max(x0, 0), width), min(max(x1, 0), width)))
-    yb0, yb1 = sorted((min(max(yb0, 0), height), min(max(yb1, 0), height)))
+    x0, x1 = sorted(min(max(int(f * width), 0), width) for f in (render.border_min_x, render.border_max_x))
+    yb0, yb1 = sorted(min(max(int(f * height), 0), height)
+                      for f in (render.border_min_y, render.border_max_y))
     if x1 - x0 < 1 or yb1 - yb0 < 1 or (x0, yb0, x1, yb1) == (0, 0, width, height):
         return None
     return (x0, height - yb1, x1, height - yb0)
@@ -102,6 +100,9 @@ class CovblurRenderEngine(bpy.types.RenderEngine):
         # with a border, Blender's result covers only the border and begin_result's origin is
         # the border's bottom-left corner
         bresult = self.begin_result(0, 0, w, h, layer=view_layer.name)
+        if bresult is None or len(bresult.layers[0].passes["Combined"].rect) != w * h:
+            raise RuntimeError(f"Blender's render result does not match the {w}x{h} image "
+                               f"(border {region})")
         try:
             passes.write_layer(bresult.layers[0], image, region_passes, specs,
                                lambda m: self.report({"WARNING"}, f"covblur: {m}"))

@@ -81,10 +81,11 @@ def test_border_render_fills_only_the_region(factory_scene, tmp_path, crop):
     path = setup_render(scene, tmp_path)
     r = scene.render
     r.use_border, r.use_crop_to_border = True, crop
-    r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y = 0.25, 0.75, 0.5, 1.0
+    # Blender truncates fraction * size: x 0.5 .. 24.6 -> 0 .. 24, y (from the bottom) 9.9 .. 17.8 -> 9 .. 17
+    r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y = 0.016, 0.77, 0.55, 0.99
     bpy.ops.render.render(write_still=True)
     image = read_exr(path)["Combined"]
-    x0, x1, y0, y1 = 8, 24, 0, 9                  # rows from the top: the upper half
+    x0, x1, y0, y1 = 0, 24, 1, 9                  # rows from the top
     ref = core_reference(scene, region=(x0, y0, x1, y1))
     if crop:
         np.testing.assert_allclose(image, ref.image[y0:y1, x0:x1], rtol=1e-5, atol=1e-6)
