@@ -100,10 +100,12 @@ class CovblurRenderEngine(bpy.types.RenderEngine):
         # with a border, Blender's result covers only the border and begin_result's origin is
         # the border's bottom-left corner
         bresult = self.begin_result(0, 0, w, h, layer=view_layer.name)
-        if bresult is None or len(bresult.layers[0].passes["Combined"].rect) != w * h:
-            raise RuntimeError(f"Blender's render result does not match the {w}x{h} image "
-                               f"(border {region})")
+        if bresult is None:
+            raise RuntimeError(f"Blender gave no render result for the {w}x{h} image (border {region})")
         try:
+            if len(bresult.layers[0].passes["Combined"].rect) != w * h:
+                raise RuntimeError(f"Blender's render result does not match the {w}x{h} image "
+                                   f"(border {region})")
             passes.write_layer(bresult.layers[0], image, region_passes, specs,
                                lambda m: self.report({"WARNING"}, f"covblur: {m}"))
         finally:
