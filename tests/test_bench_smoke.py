@@ -1,0 +1,88 @@
+"""The benchmark command at smoke size (one scene at 32x18, two budgets) writes its tables and plot
+with finite numbers, and its metrics and log-log helpers behave as documented."""
+import csv
+import importlib.util
+import math
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("bench_run", ROOT / "bench" / "run.py")
+bench = importlib.util.module_from_spec(_spec)
+sys.modules["bench_run"] = bench  # dataclasses look their module up by name
+_spec.loader.exec_module(bench)
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    cmd = [sys.executable, str(ROOT / "bench" / "run.py"), "--scenes", "snooker", "--scale", "0.1",
+           "--budgets", "1", "4", "--cycles-budgets", "1", "4", "--ref-spp", "16", "--cycles-ref-spp", "32",
+           "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_every_renderer_and_budget_has_finite_errors(smoke_run):
+    rows = _rows(smoke_run / "results.csv")
+    measured = [r for r in rows if not r["renderer"].endswith("reference")]
+    assert sorted((r["renderer"], int(r["budget"])) for r in measured) == sorted(
+        (k, b) for k in bench.RENDERERS for b in (1, 4))
+    for r in measured:
+        assert r["error"] == "", r
+        seconds, relmse, rmse, ssim = (float(r[k]) for k in ("seconds", "relmse", "rmse", "ssim"))
+        assert math.isfinite(seconds) and seconds > 0
+        assert math.isfinite(relmse) and relmse > 0 and math.isfinite(rmse) and rmse > 0
+        assert -1.0 <= ssim <= 1.0
+        against = "covblur uniform 16 spp" if r["renderer"].startswith("covblur") else "cycles 32 spp"
+        assert r["reference"] == against
+    refs = {r["renderer"] for r in rows if r["renderer"].endswith("reference")}
+    assert refs == {"covblur-reference", "cycles-reference"}
+
+
+def test_comparison_tables_markdown_and_plot_are_written(smoke_run):
+    eq = _rows(smoke_run / "equal_time.csv")
+    assert [int(e["budget"]) for e in eq] == [1, 4]
+    assert all(math.isfinite(float(e["relmse_adaptive"])) for e in eq)
+    ttq = _rows(smoke_run / "time_to_quality.csv")
+    assert [float(q["relmse"]) for q in ttq] == list(bench.THRESHOLDS)
+    md = (smoke_run / "results.md").read_text()
+    for heading in ("## Every render", "## Equal time", "## Time to reach"):
+        assert heading in md
+    for renderer in bench.RENDERERS:
+        assert f"| snooker | {renderer} |" in md
+    png = (smoke_run / "snooker.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+
+
+def test_metrics():
+    rng = np.random.default_rng(3)
+    ref = rng.random((24, 30, 3))
+    assert bench.rel_mse(ref, ref) == 0.0 and bench.rmse(ref, ref) == 0.0
+    assert bench.ssim(ref, ref) == pytest.approx(1.0)
+    x = ref + 0.1
+    assert bench.rel_mse(x, ref) == pytest.approx(np.mean(0.01 / (ref ** 2 + 1e-2)))
+    assert bench.rmse(x, ref) == pytest.approx(0.1)
+    noisy = ref + rng.normal(0, 0.2, ref.shape)
+    noisier = ref + rng.normal(0, 0.4, ref.shape)
+    assert bench.ssim(noisier, ref) < bench.ssim(noisy, ref) < 0.99
+
+
+def test_loglog_interpolation_and_time_to_error():
+    t = np.array([1.0, 2.0, 4.0, 8.0])
+    e = 0.1 / t  # a power law is a straight line in log-log
+    assert bench.interp_loglog(3.0, t, e) == pytest.approx(0.1 / 3.0)
+    assert math.isnan(bench.interp_loglog(10.0, t, e))
+    assert bench.time_to_error(0.03, t, e) == pytest.approx(0.1 / 0.03)
+    assert bench.time_to_error(0.5, t, e) == 1.0
+    assert math.isnan(bench.time_to_error(1e-3, t, e))
