@@ -251,3 +251,21 @@ def test_progress_cancel_and_a_cancelled_result_reach_blender(factory_scene, tmp
     out = read_exr(path)["Combined"]
     np.testing.assert_array_equal(out[: H // 2], np.broadcast_to([1.0, 0.5, 0.25, 1.0], (H // 2, W, 4)))
     assert np.all(out[H // 2:] == 0)
+
+
+def test_every_view_layer_is_rendered(factory_scene, tmp_path):
+    scene = factory_scene
+    path = setup_render(scene, tmp_path)
+    second = scene.view_layers.new("Second")
+    second.use_pass_z = True
+    second.layer_collection.children["Collection"].exclude = True   # no cube on this layer
+    bpy.ops.render.render(write_still=True)
+    layers = {}
+    with OpenEXR.File(str(path)) as f:
+        for part in f.parts:
+            for name, ch in part.channels.items():
+                layers[name] = np.array(ch.pixels)
+    first, other = layers["ViewLayer.Combined"], layers["Second.Combined"]
+    assert np.all(np.isfinite(other)) and "Second.Depth.Z" in layers
+    assert first[..., :3].max() > 0.1 and not np.allclose(first, other)
+    assert layers["Second.Depth.Z"].min() > 20            # nothing hit on the second layer
