@@ -12,6 +12,8 @@ interpolated at the sample time as Cycles, with ``geometry.MotionKeys``):
   cone of half-angle angle/2 and radiance E / (pi sin^2(angle/2)) (Cycles' normalisation).
 - world: ``world_color`` times the equirectangular ``world_tex``; sampled uniformly on the sphere
   (constant colour) or by luminance over texels (with a 3x3 max so bilinear tails keep a density).
+- emissive triangles (materials with emission, two-sided, as Cycles' mesh lights): one selection
+  entry; a triangle is picked by area x luminance (key 0), then a point uniformly on it.
 Selection: probability 0.5 * power_i / sum(power) + 0.5 / n_lit over the lights that emit (power
 estimates in ``LightTable``). Lights are invisible to camera rays and do not occlude anything
 (as in Cycles); BSDF rays see every area/sphere light and the world (see ``hit_emission``).
@@ -27,6 +29,7 @@ from .geometry import MotionKeys
 from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
 
 WORLD = -2  # light index used for the world in LightSample.light
+EMITTERS = -3  # light index used for emissive triangles in LightSample.light
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 _TINY = 1e-12
 _FAR = 1e30
@@ -118,6 +121,7 @@ class LightTable:
         self.world_tex = int(scene.world_tex)
         self.world_lit = bool(np.any(self.world_color > 0))
         self._world_dist()
+        self._emitters()
         self.prob = self._selection()
         self.cdf = np.cumsum(self.prob)
 
@@ -153,7 +157,8 @@ class LightTable:
         return r if r > 0 else 1.0
 
     def _selection(self):
-        """Selection probabilities (n + 1,): scene lights then the world (last)."""
+        """Selection probabilities (n + 2,): scene lights, the world (index n), the emissive
+        triangles as one entry (index n + 1)."""
         lum = self.color @ LUMA if self.n else np.zeros(0)
         t = self.type
         radius = self._scene_radius()
@@ -164,7 +169,7 @@ class LightTable:
             [np.pi * area * lum, 4 * np.pi * lum, 2 * np.pi * (1 - cos_h) * lum, np.pi * radius ** 2 * lum],
             0.0) if self.n else np.zeros(0)
         world_power = 4 * np.pi ** 2 * radius ** 2 * self.world_mean_lum if self.world_lit else 0.0
-        power = np.append(power, world_power)
+        power = np.append(power, [world_power, np.pi * self.emit_power])
         power = np.where(np.isfinite(power) & (power > 0), power, 0.0)
         lit = power > 0
         if not np.any(lit):
@@ -197,6 +202,88 @@ class LightTable:
         lum_mean = float((np.maximum(img @ LUMA, 0) * omega_row[:, None]).sum() / (4 * np.pi))
         self.world_mean_lum = lum_mean * float(self.world_color @ LUMA)
 
+    # ---- emissive triangles ----
+    def _emitters(self):
+        """Emissive triangles (materials with emission), picked by area x luminance at key 0."""
+        s = self.scene
+        self.emit_index = np.full(s.n_triangles, -1, np.int64)
+        self.emit_power = 0.0
+        lum = np.asarray(s.mat_emission, np.float64) @ LUMA
+        tri = np.flatnonzero(lum[s.tri_material] > 0) if s.n_triangles else np.zeros(0, np.int64)
+        self.obj_motion = MotionKeys(s.object_xform) if s.object_xform.shape[0] else None
+        if tri.size == 0:
+            self.emit_tri = tri
+            return
+        corners = self.tri_corners(tri, np.zeros(tri.size))
+        area = 0.5 * _norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
+        weight = np.where(np.isfinite(area), area, 0.0) * lum[s.tri_material[tri]]
+        keep = weight > 0
+        tri, weight = tri[keep], weight[keep]
+        self.emit_tri = tri
+        if tri.size == 0:
+            return
+        self.emit_power = float(weight.sum())
+        self.emit_p = weight / weight.sum()
+        self.emit_cdf = np.cumsum(self.emit_p)
+        self.emit_index[tri] = np.arange(tri.size)
+
+    def tri_corners(self, tri: np.ndarray, time: np.ndarray) -> np.ndarray:
+        """World corners (N, 3, 3) of triangles ``tri`` (N,) at shutter times ``time`` (N,)."""
+        s = self.scene
+        v = s.tri_vertices[tri]
+        m = s.motion_keys
+        if m == 1:
+            local = s.positions[0][v].astype(np.float64)
+        else:
+            x = np.clip(np.asarray(time, np.float64), 0.0, 1.0) * (m - 1)
+            k = np.minimum(np.floor(x).astype(np.int64), m - 2)
+            f = (x - k)[:, None, None]
+            local = s.positions[k[:, None], v] * (1 - f) + s.positions[k[:, None] + 1, v] * f
+        a, b = self.obj_motion.at(time, s.tri_object[tri])
+        return np.einsum("nij,ncj->nci", a, local) + b[:, None, :]
+
+    def emitter_pdf(self, tri: np.ndarray, d: np.ndarray, t_hit: np.ndarray, time: np.ndarray) -> np.ndarray:
+        """Solid-angle density (N,) with which ``sample`` picks the hit point of a ray with unit
+        direction ``d`` (N, 3) hitting triangle ``tri`` (N,) at distance ``t_hit`` (0 for
+        triangles that do not emit)."""
+        out = np.zeros(len(tri))
+        k = self.emit_index[tri] if self.emit_tri.size else np.full(len(tri), -1)
+        e = np.flatnonzero(k >= 0)
+        if e.size == 0 or self.prob[self.n + 1] <= 0:
+            return out
+        c = self.tri_corners(tri[e], time[e])
+        nrm = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
+        area2 = _norm(nrm)
+        cos = np.abs(_dot(d[e], nrm)) / np.where(area2 > 0, area2, 1.0)
+        ok = (area2 > 0) & (cos > 1e-9) & np.isfinite(area2)
+        den = np.where(ok, 0.5 * area2 * cos, 1.0)
+        out[e] = np.where(ok, self.prob[self.n + 1] * self.emit_p[k[e]] * t_hit[e] ** 2 / den, 0.0)
+        return out
+
+    def _sample_emitters(self, u, u_tri, p, time):
+        """Points on emissive triangles seen from ``p``: (wi, dist, radiance, solid-angle pdf
+        without the selection probability)."""
+        n = len(u)
+        k = np.minimum(np.searchsorted(self.emit_cdf, u_tri * self.emit_cdf[-1], side="right"),
+                       self.emit_tri.size - 1)
+        tri = self.emit_tri[k]
+        c = self.tri_corners(tri, time)
+        su = np.sqrt(u[:, 0])
+        b0 = 1.0 - su
+        b1 = u[:, 1] * su
+        q = c[:, 0] * b0[:, None] + c[:, 1] * b1[:, None] + c[:, 2] * (1.0 - b0 - b1)[:, None]
+        nrm = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
+        area2 = _norm(nrm)
+        v = q - p
+        dd = _norm(v)
+        wi = v / np.where(dd > 0, dd, 1.0)[:, None]
+        cos = np.abs(_dot(wi, nrm)) / np.where(area2 > 0, area2, 1.0)
+        ok = (area2 > 0) & (dd > 0) & (cos > 1e-9) & np.isfinite(dd) & np.isfinite(area2)
+        pdf = np.where(ok, self.emit_p[k] * dd * dd / np.where(ok, 0.5 * area2 * cos, 1.0), 0.0)
+        rad = np.where(ok[:, None], self.scene.mat_emission[self.scene.tri_material[tri]].astype(np.float64), 0.0)
+        wi = np.where(ok[:, None], wi, np.array([0.0, 0.0, 1.0]))
+        return wi, np.where(ok, dd, 0.0), rad, pdf
+
     # ---- world ----
     def world_radiance(self, d: np.ndarray) -> np.ndarray:
         """World radiance (N, 3) arriving along -d for unit directions ``d`` (N, 3)."""
@@ -208,7 +295,7 @@ class LightTable:
 
     def world_pdf(self, d: np.ndarray) -> np.ndarray:
         """Solid-angle density (N,) of sampling direction ``d`` from the world (selection included)."""
-        p = self.prob[-1]
+        p = self.prob[self.n]
         if p == 0 or self.env is None:
             return np.full(len(d), p / (4 * np.pi))
         e = self.env
@@ -259,7 +346,8 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
     light = np.full(n, -1, np.int64)
     if lt.cdf.size == 0 or lt.cdf[-1] <= 0 or n == 0:
         return LightSample(wi, dist, rad, pdf, delta, light)
-    pick = np.minimum(np.searchsorted(lt.cdf, u_light * lt.cdf[-1], side="right"), lt.n)
+    x = u_light * lt.cdf[-1]
+    pick = np.minimum(np.searchsorted(lt.cdf, x, side="right"), lt.n + 1)
     pick = np.where(lt.prob[pick] > 0, pick, np.argmax(lt.prob))
     sel = lt.prob[pick]
     world = pick == lt.n
@@ -268,7 +356,14 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
         d, dens = lt._sample_world(u[r])
         wi[r], dist[r], rad[r], pdf[r] = d, np.inf, lt.world_radiance(d), sel[r] * dens
         light[r] = WORLD
-    rows = np.flatnonzero(~world)
+    emit = pick == lt.n + 1
+    if np.any(emit):
+        r = np.flatnonzero(emit)
+        frac = np.clip((x[r] - (lt.cdf[pick[r]] - sel[r])) / sel[r], 0.0, 1.0 - 1e-12)
+        wi[r], dist[r], rad[r], dens = lt._sample_emitters(u[r], frac, p[r], time[r])
+        pdf[r] = sel[r] * dens
+        light[r] = EMITTERS
+    rows = np.flatnonzero(~world & ~emit)
     if rows.size == 0:
         return LightSample(wi, dist, rad, pdf, delta, light)
     l = pick[rows]

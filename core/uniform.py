@@ -4,8 +4,8 @@ Each camera sample follows lens -> first surface -> light (the paper's single-bo
 Cycles with max_bounces = 0): emission and the world seen by the camera ray, plus at the first hit
 ``light_samples`` light samples and one BSDF sample combined by the power heuristic. Lights are
 invisible to camera rays but seen by BSDF rays (Cycles' defaults); emissive meshes are seen by both
-and reached by BSDF sampling only (no light-sampling of emissive triangles, weight 1). Delta lights
-are reached by light sampling only and mirrors see lights by BSDF sampling only.
+and are light-sampled too (lights.LightTable's emitter entry), MIS-weighted like area lights. Delta
+lights are reached by light sampling only and mirrors see lights by BSDF sampling only.
 
 Passes (per pixel, over the samples that fall in it): Depth (H, W, 1) minimum camera-space depth in
 metres (1e10 where every sample missed); Vector (H, W, 4) Blender's layout (x, y towards the
@@ -71,7 +71,7 @@ def _trace(ctx: TraceContext, px, lens, time, rng):
     s = _rows(surf, h)
     sh = materials.prepare(scene, s, -d[h])
     lit = np.flatnonzero(np.any(sh.kd > 0, axis=1) | np.any(sh.ks > 0, axis=1))
-    if lit.size and lt.cdf.size and lt.cdf[-1] > 0 or (lit.size and ctx.has_emission):
+    if lit.size:
         rows = h[lit]
         out[rows] += _direct(ctx, _rows(s, lit), _sub(sh, lit), time[rows], rng)
     return out, surf, d
@@ -96,8 +96,14 @@ def _direct(ctx, s, sh, t, rng):
             wi = ls.wi[r]
             dist = ls.dist[r]
             org = s.spawn_rows(r, wi)
-            tmax = np.where(np.isfinite(dist), dist * (1.0 - 1e-6) - s.offset[r], _FAR)
-            blocked = ctx.accel.occluded(org, wi, t[r], np.maximum(tmax, 0.0))
+            # shadow rays aim from the offset origin at the sampled point and stop short of it
+            fin = np.isfinite(dist)
+            target = s.p[r] + wi * np.where(fin, dist, 0.0)[:, None]
+            seg = np.where(fin[:, None], target - org, wi)
+            seg_len = np.sqrt(np.einsum("ij,ij->i", seg, seg))
+            sdir = seg / np.where(seg_len > 0, seg_len, 1.0)[:, None]
+            tmax = np.where(fin, seg_len - 2.0 * geometry.ray_offset(target), _FAR)
+            blocked = ctx.accel.occluded(org, sdir, t[r], np.maximum(tmax, 0.0))
             pl = ls.pdf[r]
             kpl2 = (k * pl) ** 2
             w = np.where(ls.delta[r], 1.0, kpl2 / np.maximum(kpl2 + pb[r] ** 2, 1e-300))
@@ -112,10 +118,14 @@ def _direct(ctx, s, sh, t, rng):
         hits = ctx.accel.intersect(org, wi, tr)
         tmax = np.where(hits.tri >= 0, hits.t, np.inf)
         if ctx.has_emission:
-            got = hits.tri >= 0
-            if np.any(got):
-                mat = ctx.scene.tri_material[hits.tri[got]]
-                acc[r[got]] += weight[got] * materials.emission(ctx.scene, mat)
+            got = np.flatnonzero(hits.tri >= 0)
+            if got.size:
+                tri = hits.tri[got]
+                le = materials.emission(ctx.scene, ctx.scene.tri_material[tri])
+                pl = lt.emitter_pdf(tri, wi[got], hits.t[got], tr[got])
+                kpl2 = (k * pl) ** 2
+                w = np.where(delta[got], 1.0, pb[got] ** 2 / np.maximum(pb[got] ** 2 + kpl2, 1e-300))
+                acc[r[got]] += weight[got] * le * w[:, None]
         for mask, le, pl in lights.hit_emission(lt, org, wi, tr, tmax):
             kpl2 = (k * pl) ** 2
             w = np.where(delta, 1.0, pb ** 2 / np.maximum(pb ** 2 + kpl2, 1e-300))

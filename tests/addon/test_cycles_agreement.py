@@ -267,6 +267,7 @@ SCENES = {
     "world_envmap": (scene_world_envmap, 1024, 256),
     "dof": (scene_dof, 1024, 256),
     "motion": (scene_motion, 1024, 256),
+    "emission_mesh": (scene_emission_mesh, 1024, 256),
 }
 
 

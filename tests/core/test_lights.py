@@ -137,7 +137,7 @@ def test_selection_probabilities_and_zero_size_lights():
         b.point_light((100, 100, 100), (0, 0, 1))
         b.disk_light((5, 5, 5), 0.0, translate(0, 0, 1))
     lt = _table(setup)
-    assert lt.prob[0] == 0 and lt.prob[3] == 0 and lt.prob[-1] == 0  # world black
+    assert lt.prob[0] == 0 and lt.prob[3] == 0 and lt.prob[lt.n] == 0  # world black
     np.testing.assert_allclose(lt.prob.sum(), 1.0)
     assert lt.prob[2] > lt.prob[1] > 0
     e, ls = _irradiance(lt, (0, 0, 0), n=20000)
@@ -159,3 +159,38 @@ def test_moving_light_interpolates_translation_and_rotation():
     e0, _ = _irradiance(lt, (0, 0, 0), time=0.0, n=20000)
     e1, _ = _irradiance(lt, (0, 0, 0), time=1.0, n=20000)
     assert e0[0] > e1[0] * 1.05
+
+
+def _emitter_scene(b):
+    from core.build import plane_mesh
+    v, f, uv = plane_mesh(1.0, 0.6)
+    b.mesh(v, f, b.material(diffuse=(0, 0, 0), emission=(3, 2, 1)), xform=translate(0, 0, 2))
+    v, f, uv = plane_mesh(0.2, 0.2)
+    b.mesh(v, f, b.material(diffuse=(0.5, 0.5, 0.5)), xform=translate(5, 5, 0))  # not an emitter
+
+
+def test_emissive_triangles_are_two_sided_lights_with_matching_bsdf_pdf():
+    lt = _table(_emitter_scene)
+    assert lt.emit_tri.tolist() == [0, 1] and lt.prob[lt.n + 1] == 1.0
+    want = 4 * _rect_quadrant(0.5 / 2, 0.3 / 2) * np.array([3, 2, 1])
+    below, ls = _irradiance(lt, (0, 0, 0))
+    np.testing.assert_allclose(below, want, rtol=0.01)
+    above, _ = _irradiance(lt, (0, 0, 4), normal=(0, 0, -1))
+    np.testing.assert_allclose(above, want, rtol=0.01)
+    assert np.all(ls.light == lights.EMITTERS)
+    ok = ls.pdf > 0
+    # a BSDF ray along the sampled direction hits the triangle at ls.dist: same density
+    c = lt.tri_corners(np.array([0, 1]), np.zeros(2))
+    # find which triangle each direction crosses (point-in-triangle on the z = 2 plane)
+    q = ls.wi[ok] * ls.dist[ok, None]
+    a, b_, cc = c[0]
+    v0, v1, v2 = b_ - a, cc - a, q - a
+    d00, d01, d11 = v0 @ v0, v0 @ v1, v1 @ v1
+    d20, d21 = v2 @ v0, v2 @ v1
+    den = d00 * d11 - d01 * d01
+    bv = (d11 * d20 - d01 * d21) / den
+    bw = (d00 * d21 - d01 * d20) / den
+    tri = np.where((bv >= -1e-9) & (bw >= -1e-9) & (bv + bw <= 1 + 1e-9), 0, 1)
+    pdf = lt.emitter_pdf(tri, ls.wi[ok], ls.dist[ok], np.zeros(ok.sum()))
+    np.testing.assert_allclose(pdf, ls.pdf[ok], rtol=1e-6)
+    assert np.all(lt.emitter_pdf(np.array([2, 3]), ls.wi[:2], ls.dist[:2], np.zeros(2)) == 0)

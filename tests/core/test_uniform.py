@@ -191,3 +191,31 @@ def test_lights_are_invisible_to_the_camera_but_seen_in_a_mirror_and_emitters_ar
     e.mesh(*plane_mesh(50, 50)[:2], e.material(diffuse=(0, 0, 0), emission=(2, 1, 0.5)))
     _top_down(e)
     np.testing.assert_allclose(_render(e.build(), spp=1).image[..., :3], np.broadcast_to([2, 1, 0.5], (8, 8, 3)))
+
+
+def test_emissive_panel_lights_like_the_equal_area_light():
+    """A tilted emissive quad (two-sided) lights a floor as two back-to-back rect lights of the same
+    radiance do (light-sampled emitters, MIS with BSDF hits, shadow rays that must not hit the
+    emitter itself)."""
+    tilt = translate(0.3, 0.5, 1.2) @ rotate((1, 0, 0), 1.2)  # emits along -Z: down, steeply tilted
+
+    def scene(emitter):
+        b = SceneBuilder(24, 16)
+        v, f, uv = plane_mesh(10, 10)
+        b.mesh(v, f, b.material(diffuse=(0.8, 0.8, 0.8)))
+        if emitter:
+            v, f, uv = plane_mesh(1.0, 0.6)
+            b.mesh(v, f, b.material(diffuse=(0, 0, 0), emission=(4, 4, 4)), xform=tilt)
+        else:
+            b.rect_light((4, 4, 4), 1.0, 0.6, tilt)
+            b.rect_light((4, 4, 4), 1.0, 0.6, tilt @ rotate((1, 0, 0), np.pi))
+        b.set_camera(look_at((0, -3, 5), (0, 0.5, 0)), lens_mm=30)
+        return b.build()
+
+    area = _render(scene(False), spp=256, seed=1).image[..., :3]
+    res = _render(scene(True), spp=256, seed=2)
+    mesh = res.image[..., :3]
+    seen = res.passes["Albedo"][..., 0] > 0.8 - 1e-6  # pixels that see only the floor (not the panel)
+    assert seen.mean() > 0.8
+    np.testing.assert_allclose(mesh[seen].mean(), area[seen].mean(), rtol=0.01)
+    assert _relmse(mesh[seen], area[seen]) < 2e-3
