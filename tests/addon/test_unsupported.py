@@ -104,3 +104,16 @@ def test_linked_inputs_from_other_nodes_warn(factory_scene, node_type, socket):
     depsgraph.update()
     _, warnings = exp.export_scene(depsgraph)
     assert any(f"material 'Linked': node 'Driver' ({node_type})" in w and socket in w for w in warnings)
+
+
+@pytest.mark.parametrize("mode", ["UNIFORM", "ADAPTIVE"])
+def test_a_scene_with_nothing_but_a_camera_renders_the_world(factory_scene, tmp_path, mode):
+    scene = factory_scene
+    for name in ("Cube", "Light"):
+        bpy.data.objects.remove(bpy.data.objects[name])
+    path = setup_render(scene, tmp_path, mode=mode)
+    scene.render.use_motion_blur = True
+    bpy.ops.render.render(write_still=True)
+    image = read_exr(path)["Combined"]
+    world = np.array(scene.world.node_tree.nodes["Background"].inputs["Color"].default_value[:3])
+    np.testing.assert_allclose(image[..., :3], np.broadcast_to(world, image[..., :3].shape), rtol=1e-4)
