@@ -173,9 +173,18 @@ def brdf(S, B):
     U = S[..., :, 2:4]                                   # S P^T, (..., 5, 2)
     Minv = _pinv2(S[..., 2:4, 2:4] + Bf)
     Minv = np.where(mirror[..., None, None], 0.0, Minv)
-    W = U[..., :, 0:1] * Minv[..., None, 0, :] + U[..., :, 1:2] * Minv[..., None, 1, :]
-    out = S - (W[..., :, 0:1] * U[..., None, :, 0] + W[..., :, 1:2] * U[..., None, :, 1])
-    return 0.5 * (out + np.swapaxes(out, -1, -2))
+    K = U[..., :, 0:1] * Minv[..., None, 0, :] + U[..., :, 1:2] * Minv[..., None, 1, :]
+    # Joseph form (I - K P) S (I - K P)^T + K B K^T: equal to S - K P S for this K, but PSD by
+    # construction and insensitive to first order to round-off in K (long travels, huge S)
+    T = S - (K[..., :, 0:1] * S[..., None, 2, :] + K[..., :, 1:2] * S[..., None, 3, :])
+    T = T - (T[..., :, 2:3] * K[..., None, :, 0] + T[..., :, 3:4] * K[..., None, :, 1])
+    KB = K[..., :, 0:1] * Bf[..., None, 0, :] + K[..., :, 1:2] * Bf[..., None, 1, :]
+    out = T + (KB[..., :, 0:1] * K[..., None, :, 0] + KB[..., :, 1:2] * K[..., None, :, 1])
+    # angular rows and columns in the cancellation-free form S M^+ B (exactly 0 when diffuse)
+    out[..., :, 2:4] = KB
+    out[..., 2:4, :] = np.swapaxes(KB, -1, -2)
+    out = 0.5 * (out + np.swapaxes(out, -1, -2))
+    return np.where(mirror[..., None, None], S, out)
 
 
 def add_spatial(S, C):
@@ -339,37 +348,45 @@ def brdf_mirror(shape=()):
     return np.full(_shape(shape) + (2, 2), np.inf)
 
 
+def _iso2(b):
+    out = np.zeros(np.shape(b) + (2, 2))
+    out[..., 0, 0] = out[..., 1, 1] = b
+    return out
+
+
 def brdf_ggx(roughness):
     """GGX of Blender roughness r (alpha = r^2): the lobe over reflected directions (half-vector
     slopes doubled), (1 + |w|^2 / (4 alpha^2))^-2, has an amplitude spectrum of covariance
     exactly I / (2 pi alpha)^2 (docs/math.md): B = that; r < ROUGHNESS_MIN is a mirror."""
     r = _f(roughness)
     sigma = np.maximum(r, ROUGHNESS_MIN) ** 2
-    b = np.where(r < ROUGHNESS_MIN, np.inf, 1.0 / (2.0 * np.pi * sigma) ** 2)
-    return b[..., None, None] * np.eye(2) if b.ndim else b * np.eye(2)
+    return _iso2(np.where(r < ROUGHNESS_MIN, np.inf, 1.0 / (2.0 * np.pi * sigma) ** 2))
 
 
 def brdf_phong(exponent):
     """Phong lobe cos^n ~ exp(-n a^2 / 2): sigma^2 = 1/n, B = n / (4 pi^2) I; n > PHONG_MAX: mirror."""
     n = np.maximum(_f(exponent), 0.0)
-    b = np.where(n > PHONG_MAX, np.inf, n / (4.0 * np.pi ** 2))
-    return b[..., None, None] * np.eye(2) if b.ndim else b * np.eye(2)
+    return _iso2(np.where(n > PHONG_MAX, np.inf, n / (4.0 * np.pi ** 2)))
 
 
 def texture_covariance(window, texel_size):
-    """Spectrum covariance (2, 2) in cycles per unit of a local texture window (..., h, w), rows
-    along y, columns along x; texel_size (dy, dx) units per texel. Hann-windowed FFT amplitude,
-    DC included (a flat texture gives 0); the result is in (wx, wy) order."""
+    """Spectrum covariance (..., 2, 2) in cycles per unit of a local texture window (..., h, w),
+    rows along y, columns along x; texel_size (dy, dx) units per texel. Hann-windowed FFT
+    amplitude of the variation about the mean; the mean weighs in at frequency 0 (a flat texture
+    gives 0, low contrast gives little); the window spreads content by about 1/extent^2.
+    The result is in (wx, wy) order."""
     w = _f(window)
     if w.ndim < 2 or min(w.shape[-2:]) < 2:
         raise ValueError("texture window must be at least 2x2")
     h, wd = w.shape[-2:]
     dy, dx = np.broadcast_to(_f(texel_size), (2,))
     win = np.outer(np.hanning(h + 2)[1:-1], np.hanning(wd + 2)[1:-1])
-    F = np.abs(np.fft.fft2(w * win))
+    mean = w.mean(axis=(-1, -2), keepdims=True)
+    F = np.abs(np.fft.fft2((w - mean) * win))
     fy = np.fft.fftfreq(h, dy)[:, None]
     fx = np.fft.fftfreq(wd, dx)[None, :]
-    tot = F.sum(axis=(-1, -2))
+    # the mean (DC) weighs in with its windowed amplitude but at frequency zero
+    tot = F.sum(axis=(-1, -2)) + np.abs(mean[..., 0, 0]) * np.abs(np.fft.fft2(win)).sum()
     tot = np.where(tot > 0, tot, 1.0)
     C = np.empty(w.shape[:-2] + (2, 2))
     C[..., 0, 0] = (F * fx * fx).sum(axis=(-1, -2)) / tot
@@ -404,12 +421,13 @@ def accumulate(S, weight, pixel, n_pixels):
     return out.reshape(n_pixels, 5, 5), tot
 
 
-def is_psd(S, rtol=1e-9):
-    """True per matrix when S is finite, symmetric and its eigenvalues >= -rtol * max|S|."""
+def is_psd(S, rtol=1e-9, scale=None):
+    """True per matrix when S is finite, symmetric and its eigenvalues >= -rtol * scale, scale
+    (default max|S| per matrix) e.g. the largest entry of the input of a chain."""
     S = _f(S)
     fin = np.isfinite(S).all(axis=(-1, -2))
     Sf = np.where(fin[..., None, None], S, 0.0)
-    scale = np.abs(Sf).max(axis=(-1, -2)) + 1e-300
+    scale = (np.abs(Sf).max(axis=(-1, -2)) if scale is None else _f(scale)) + 1e-300
     sym = np.abs(Sf - np.swapaxes(Sf, -1, -2)).max(axis=(-1, -2)) <= rtol * scale
     ev = np.linalg.eigvalsh(0.5 * (Sf + np.swapaxes(Sf, -1, -2)))
     return fin & sym & (ev.min(axis=-1) >= -rtol * scale)

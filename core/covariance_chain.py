@@ -39,6 +39,17 @@ def any_frame(d):
     return ex, np.cross(d, ex)
 
 
+def _axis(cand, fallback, d):
+    """Unit axis normal to d: cand where it is not degenerate, else fallback made normal to d,
+    else any normal to d (degenerate frames never leave this function)."""
+    out = np.empty_like(d)
+    for c in (any_frame(d)[0], fallback, cand):
+        c = c - _dot(c, d)[..., None] * d
+        nrm = np.linalg.norm(c, axis=-1, keepdims=True)
+        out = np.where(nrm > DEGENERATE_SIN, c / np.maximum(nrm, 1e-300), out)
+    return out
+
+
 def _align(S, ex, ey, target):
     """Rotate S and its frame about d so ex lies along `target` (where target is not ~parallel to d)."""
     ok = np.linalg.norm(target - _dot(target, np.cross(ex, ey))[..., None] * np.cross(ex, ey),
@@ -58,9 +69,7 @@ def light_leave(S_light, light_ex, light_ey, light_n, d):
     left = _dot(np.cross(tx, ty), n) < 0                 # make (tx, ty, n) right-handed
     S = np.where(left[..., None, None], cv.symmetry(S), S)
     ty = np.where(left[..., None], -ty, ty)
-    ax = np.cross(d, n)
-    ok = np.linalg.norm(ax, axis=-1) > DEGENERATE_SIN
-    ax = np.where(ok[..., None], _unit(ax), tx)
+    ax = _axis(np.cross(d, n), tx, d)
     beta = np.arctan2(_dot(ax, ty), _dot(ax, tx))
     S = cv.rotate(S, beta)
     S = cv.unproject(S, _dot(d, n))
@@ -120,9 +129,7 @@ def reflect(S, ex, ey, n, d_out, B, shape_op=None, texture=None, velocity=None, 
     if shape_op is not None:
         S = cv.curvature_matrix(S, D * _tensor2(np.asarray(shape_op, np.float64), ex, ty))
     d_out = _unit(np.asarray(d_out, np.float64))
-    ax = np.cross(d_out, n)
-    ok = np.linalg.norm(ax, axis=-1) > DEGENERATE_SIN
-    ax = np.where(ok[..., None], _unit(ax), ex)
+    ax = _axis(np.cross(d_out, n), ex, d_out)
     beta = np.arctan2(_dot(ax, ty), _dot(ax, ex))
     S = cv.rotate(S, beta)
     S = cv.unproject(S, _dot(d_out, n))

@@ -14,7 +14,8 @@ Density N = max(4 k sqrt(det S_a), 4 sqrt(det S_img)) clamped to [min_samples, m
 domain volume (pixel 1, lens pi, shutter 1) and S_img the sliced image spectrum; the second term
 keeps at least the Nyquist rate of the final 2D image. Filter: S_img = ((S_a^-1)_xy)^-1 (the slice
 of the inverse = Schur complement); its primal Gaussian has covariance S_img^-1 / (2 pi)^2 pixels^2,
-eigenvalues clamped to [FILTER_STD_MIN^2, filter_window^2].
+eigenvalues clamped to [FILTER_STD_MIN^2, filter_window^2]. All of it comes from one eigen-
+decomposition of the windowed block, so no input (huge, rank-deficient, zero) can make it fail.
 Non-finite input rows fall back to max_samples and the smallest filter (documented, tested).
 """
 from __future__ import annotations
@@ -29,6 +30,7 @@ SHUTTER_WINDOW_VAR = 12.0 / (2.0 * np.pi) ** 2   # spectrum variance of the [0, 
 FILTER_STD_MIN = 0.3                    # pixels: narrowest reconstruction filter
 DEFAULT_FILTER_WINDOW = 8.0             # pixels: widest filter std (RenderSettings.filter_window)
 NYQUIST_FACTOR = 4.0                    # eq. 23's 4 (2 per image dimension, half-overlap elsewhere)
+SPECTRUM_MAX = 1e12                     # clip of input eigenvalues (cycles^2 per domain unit^2)
 
 _DOMAIN = np.array([1.0, 1.0, np.sqrt(LENS_AREA), np.sqrt(LENS_AREA), SHUTTER_LENGTH])
 
@@ -62,7 +64,9 @@ def window_variances(mask, filter_window=DEFAULT_FILTER_WINDOW) -> np.ndarray:
 
 
 def active_block(S, mask, filter_window=DEFAULT_FILTER_WINDOW):
-    """Windowed active block (N, n, n) and a (N,) bool of finite input rows (others set to 0)."""
+    """Windowed active block (N, n, n) and a (N,) bool of finite input rows (others set to 0).
+    Eigenvalues of the input block are clipped to [0, SPECTRUM_MAX] first (round-off negatives,
+    absurd frequencies), so the block is positive definite with eigenvalues >= min(window)."""
     m = _mask(mask)
     S = np.asarray(S, np.float64)
     if S.shape[-2:] != (5, 5):
@@ -71,25 +75,31 @@ def active_block(S, mask, filter_window=DEFAULT_FILTER_WINDOW):
     ok = np.isfinite(S).all(axis=(1, 2))
     idx = np.flatnonzero(m)
     A = np.where(ok[:, None, None], S, 0.0)[:, idx[:, None], idx[None, :]]
+    A = np.clip(A, -SPECTRUM_MAX, SPECTRUM_MAX)
     ev, U = np.linalg.eigh(0.5 * (A + np.swapaxes(A, 1, 2)))
-    # round-off can leave eigenvalues of a PSD input slightly negative: clip them at 0
-    A = (U * np.maximum(ev, 0.0)[:, None, :]) @ np.swapaxes(U, 1, 2)
+    A = (U * np.clip(ev, 0.0, SPECTRUM_MAX)[:, None, :]) @ np.swapaxes(U, 1, 2)
     A = A + np.diag(window_variances(m, filter_window))
-    return A, ok
+    return 0.5 * (A + np.swapaxes(A, 1, 2)), ok
 
 
 def image_spectrum(A):
-    """Sliced image spectrum (N, 2, 2): Schur complement of the non-image block of A (N, n, n)."""
+    """Sliced image spectrum (N, 2, 2) of windowed blocks A (N, n, n): ((A^-1)_xy)^-1, the Schur
+    complement of the non-image block."""
     if A.shape[-1] == 2:
         return A.copy()
     Sxx, Sxr, Srr = A[:, :2, :2], A[:, :2, 2:], A[:, 2:, 2:]
-    X = np.linalg.solve(Srr, np.swapaxes(Sxr, 1, 2))
-    out = Sxx - Sxr @ X
+    out = Sxx - Sxr @ np.linalg.solve(Srr, np.swapaxes(Sxr, 1, 2))
     return 0.5 * (out + np.swapaxes(out, 1, 2))
 
 
-def _det2(M):
-    return M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0]
+def _analyse(S, mask, filter_window):
+    """(logdet (N,), inverse slice (A^-1)_xy (N, 2, 2), ok (N,)) of the windowed active block."""
+    m = _mask(mask)
+    A, ok = active_block(S, m, filter_window)
+    lam, V = np.linalg.eigh(A)
+    lam = np.maximum(lam, window_variances(m, filter_window).min())   # known lower bound
+    P = (V[:, :2, :] / lam[:, None, :]) @ np.swapaxes(V[:, :2, :], 1, 2)
+    return np.log(lam).sum(axis=1), 0.5 * (P + np.swapaxes(P, 1, 2)), ok
 
 
 def density(S, mask, min_samples=1.0, max_samples=256.0, filter_window=DEFAULT_FILTER_WINDOW):
@@ -98,24 +108,24 @@ def density(S, mask, min_samples=1.0, max_samples=256.0, filter_window=DEFAULT_F
     if not 0 < min_samples <= max_samples:
         raise ValueError(f"need 0 < min_samples <= max_samples, got {min_samples}, {max_samples}")
     m = _mask(mask)
-    A, ok = active_block(S, m, filter_window)
-    sign, logdet = np.linalg.slogdet(A)
-    n5 = NYQUIST_FACTOR * integration_volume(m) * np.exp(0.5 * np.minimum(logdet, 1400.0))
-    n2 = NYQUIST_FACTOR * np.sqrt(np.maximum(_det2(image_spectrum(A)), 0.0))
+    logdet, P, ok = _analyse(S, m, filter_window)
+    cap = 2.0 * np.log(max_samples) + 2.0                # beyond this the clamp decides anyway
+    n5 = NYQUIST_FACTOR * integration_volume(m) * np.exp(0.5 * np.minimum(logdet, cap))
+    detP = P[:, 0, 0] * P[:, 1, 1] - P[:, 0, 1] * P[:, 1, 0]
+    n2 = NYQUIST_FACTOR / np.sqrt(np.maximum(detP, (NYQUIST_FACTOR / max_samples) ** 2))
     n = np.clip(np.maximum(n5, n2), min_samples, max_samples)
-    return np.where(ok & (sign > 0), n, max_samples)
+    return np.where(ok, n, max_samples)
 
 
 def image_filter(S, mask, filter_window=DEFAULT_FILTER_WINDOW):
     """Reconstruction filter (N, 2, 2): covariance in PIXELS^2 (x right, y down) of the primal
-    Gaussian filter, positive definite, eigenvalues in [FILTER_STD_MIN^2, filter_window^2]."""
-    m = _mask(mask)
-    A, ok = active_block(S, m, filter_window)
-    Si = image_spectrum(A)
-    ev, U = np.linalg.eigh(Si)
-    var = 1.0 / ((2.0 * np.pi) ** 2 * np.maximum(ev, 1e-300))
-    var = np.clip(var, FILTER_STD_MIN ** 2, float(filter_window) ** 2)
-    var = np.where(ok[:, None], var, FILTER_STD_MIN ** 2)
+    Gaussian filter, (A^-1)_xy / (2 pi)^2, positive definite, eigenvalues clamped to
+    [min(FILTER_STD_MIN, filter_window)^2, filter_window^2]."""
+    _, P, ok = _analyse(S, mask, filter_window)
+    ev, U = np.linalg.eigh(P / (2.0 * np.pi) ** 2)
+    lo = min(FILTER_STD_MIN, float(filter_window)) ** 2
+    var = np.clip(ev, lo, float(filter_window) ** 2)
+    var = np.where(ok[:, None], var, lo)
     F = (U * var[:, None, :]) @ np.swapaxes(U, 1, 2)
     return 0.5 * (F + np.swapaxes(F, 1, 2))
 
