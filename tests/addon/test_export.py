@@ -442,3 +442,24 @@ def test_world_colour_and_environment_texture(factory_scene):
     assert warnings == []
     np.testing.assert_allclose(s.world_color, 2.0)
     np.testing.assert_allclose(s.texture(s.world_tex), texels[::-1, :, :3], rtol=1e-6)  # float: linear
+
+
+def test_shutter_curve_is_read_from_its_points(factory_scene):
+    scene = factory_scene
+    cube = bpy.data.objects["Cube"]
+    cube.keyframe_insert("location", frame=1)
+    cube.location.x += 1.0
+    cube.keyframe_insert("location", frame=2)
+    scene.render.use_motion_blur = True
+    curve = scene.render.motion_blur_shutter_curve.curves[0]
+    assert len(curve.points) == 3                  # Blender's default: (0, 1), (0.5, 1), (1, 1)
+    curve.points[0].location = (0.0, 0.0)
+    curve.points[1].location = (0.25, 1.0)
+    curve.points[2].location = (1.0, 0.0)
+    peak = curve.points[1]
+    for p in curve.points:
+        p.handle_type = "VECTOR"
+    s, _ = export()
+    t = np.linspace(0, 1, len(s.shutter_curve))
+    np.testing.assert_allclose(s.shutter_curve, np.interp(t, [0, 0.25, 1], [0, 1, 0]), atol=1e-6)
+    assert peak.location[0] == pytest.approx(0.25)
