@@ -155,6 +155,7 @@ class Row:
     ssim: float
     reference: str
     error: str = ""
+    stages: str = ""  # covblur: "stage=seconds;..." from Result.stats
 
 
 def _measure(scene, renderer, budget, spp_used, seconds, image, ref, ref_name) -> Row:
@@ -259,8 +260,12 @@ def covblur_export(bscene):
     return scene, time.perf_counter() - t0, list(warnings)
 
 
-def covblur_render(scene, mode: str, spp: int, seed: int) -> tuple[np.ndarray, float, float]:
-    """Render with covblur's core; returns ((H, W, 3) image, seconds, mean samples per pixel)."""
+STAGES = ("setup", "covariance", "density", "sampling", "reconstruction", "render")
+
+
+def covblur_render(scene, mode: str, spp: int, seed: int) -> tuple[np.ndarray, float, float, str]:
+    """Render with covblur's core; returns ((H, W, 3) image, seconds, mean samples per pixel,
+    "stage=seconds;..." of the stages the result reports)."""
     core, _ = covblur_modules()
     settings = core.RenderSettings(mode=mode, spp=spp, seed=seed)
     t0 = time.perf_counter()
@@ -269,7 +274,8 @@ def covblur_render(scene, mode: str, spp: int, seed: int) -> tuple[np.ndarray, f
     h, w = result.image.shape[:2]
     samples = result.stats.get("samples")
     spp_used = float(samples) / (h * w) if samples is not None else float(spp)
-    return np.asarray(result.image[..., :3], np.float64), seconds, spp_used
+    stages = ";".join(f"{k}={float(result.stats[k]):.3g}" for k in STAGES if k in result.stats)
+    return np.asarray(result.image[..., :3], np.float64), seconds, spp_used, stages
 
 
 # ---- one scene ------------------------------------------------------------------------------------
@@ -287,7 +293,7 @@ def bench_scene(name, args, work: pathlib.Path) -> tuple[list[Row], dict]:
             scene, export_s, warnings = covblur_export(bscene)
             facts["export_seconds"] = export_s
             facts["export_warnings"] = warnings
-            ref, ref_s, _ = covblur_render(scene, "uniform", args.ref_spp, REF_SEED)
+            ref, ref_s, _, _ = covblur_render(scene, "uniform", args.ref_spp, REF_SEED)
             ref_name = f"covblur uniform {args.ref_spp} spp"
             rows.append(Row(name, "covblur-reference", args.ref_spp, args.ref_spp, export_s + ref_s,
                             math.nan, math.nan, math.nan, "(is the reference)"))
@@ -306,8 +312,9 @@ def bench_scene(name, args, work: pathlib.Path) -> tuple[list[Row], dict]:
                     if renderer not in wanted:
                         continue
                     try:
-                        img, s, used = covblur_render(scene, mode, budget, 0)
+                        img, s, used, stages = covblur_render(scene, mode, budget, 0)
                         row = _measure(name, renderer, budget, used, export_s + s, img, ref, ref_name)
+                        row.stages = stages
                         rows.append(row)
                         if budget == args.preview_budget:
                             facts[f"{renderer} {budget} spp, {row.seconds:.2g} s"] = img
@@ -514,6 +521,15 @@ def write_markdown(path, rows, eq, ttq, facts, args, command) -> None:
                         [(q["scene"], q["relmse"], _t(q, "covblur-adaptive"), _t(q, "covblur-uniform"),
                           _t(q, "cycles"), _t(q, "cycles-oidn"), _speed(q["speedup_vs_covblur-uniform"]),
                           _speed(q["speedup_vs_cycles"]), _speed(q["speedup_vs_cycles-oidn"])) for q in ttq]))
+    staged = [r for r in rows if r.renderer == "covblur-adaptive" and r.stages]
+    if staged:
+        lines += ["", "## covblur adaptive: seconds per stage (from Result.stats)", ""]
+        names = [k for k in STAGES if any(f"{k}=" in r.stages for r in staged)]
+        table = []
+        for r in staged:
+            d = dict(kv.split("=") for kv in r.stages.split(";"))
+            table.append([r.scene, r.budget] + [float(d[k]) if k in d else math.nan for k in names])
+        lines.append(_table(["scene", "budget spp"] + names, table))
     warn = [(f["scene"], w) for f in facts for w in f.get("export_warnings", [])]
     if warn:
         lines += ["", "## Exporter warnings", ""] + [f"- {s}: {w}" for s, w in warn]
