@@ -75,7 +75,7 @@ def box_mesh(sx: float = 1.0, sy: float = 1.0, sz: float = 1.0):
     for axis in range(3):
         for sign in (-1.0, 1.0):
             u_ax, v_ax = [a for a in range(3) if a != axis]
-            if sign < 0:
+            if (sign < 0) != (axis == 1):  # keep cross(u, v) along the outward normal
                 u_ax, v_ax = v_ax, u_ax
             base = len(verts)
             for du, dv in ((-1, -1), (1, -1), (1, 1), (-1, 1)):

@@ -72,3 +72,11 @@ def test_empty_scene_is_valid_and_nan_colours_are_not():
 def test_rotation_helper_is_orthonormal():
     r = rotate((1, 2, 3), 0.7)[:3, :3]
     np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+
+
+def test_box_faces_wind_outwards():
+    from core.build import box_mesh
+    v, f, _ = box_mesh(1, 2, 3)
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    centre = v[f].mean(axis=1)
+    assert np.all(np.einsum("ij,ij->i", n, centre) > 0)
