@@ -8,9 +8,10 @@ and are light-sampled too (lights.LightTable's emitter entry), MIS-weighted like
 lights are reached by light sampling only and mirrors see lights by BSDF sampling only.
 
 Passes (per pixel, over the samples that fall in it): Depth (H, W, 1) minimum camera-space depth in
-metres (1e10 where every sample missed); Vector (H, W, 4) Blender's layout (x, y towards the
-shutter's open end, x, y towards its close end), screen motion in pixels with y up, over the open
-shutter: (c - p(0), p(1) - c) with c = p(0.5); Albedo (H, W, 3) mean BSDF colour (kd + ks);
+metres (1e10 where every sample missed, as Cycles); Vector (H, W, 4) in Blender's convention
+(measured on Cycles' Vector pass: (previous - current, current - next) screen positions in pixels,
+y up), here over the open shutter: (p(0) - p(0.5), p(0.5) - p(1)) of the surface point seen;
+Albedo (H, W, 3) mean BSDF colour (kd + ks);
 Normal (H, W, 3) mean world shading normal. Misses contribute zero to Vector, Albedo and Normal.
 """
 from __future__ import annotations
@@ -237,7 +238,7 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
                 q0, _ = cam.project(p - v * th[:, None], np.zeros(hit.size))
                 qc, _ = cam.project(p + v * (0.5 - th)[:, None], np.full(hit.size, 0.5))
                 q1, _ = cam.project(p + v * (1.0 - th)[:, None], np.ones(hit.size))
-                mv = np.concatenate([qc - q0, q1 - qc], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
+                mv = np.concatenate([q0 - qc, qc - q1], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
                 for c in range(4):
                     vector[:, c] += np.bincount(hp, _finite(mv[:, c]), npx)
         done[chunk] = True

@@ -218,6 +218,11 @@ def scene_world_envmap(s):
     s.camera.data.lens = 24.0  # wide: the camera sees much of the environment (orientation)
 
 
+def scene_world_color(s):
+    _stage(s, "glossy", rough=0.35)
+    s.world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.6, 0.8, 1.0, 1)
+
+
 def scene_dof(s):
     _clear(s)
     _mesh(s, "Floor", plane_mesh(12, 12), _material("floor", image=_image("checker", _checker())))
@@ -228,15 +233,14 @@ def scene_dof(s):
     _light(s, "Light", "AREA", AREA_AT, energy=300.0, size=2.0)
 
 
-def scene_motion(s):
-    _stage(s)
-    ball = s.objects["Ball"]
+def _move(s, ob, start, end):
+    """Linear motion of ``ob`` from ``start`` (frame 1) to ``end`` (frame 2); shutter = that frame."""
     s.frame_set(1)
-    ball.location = (-0.8, 0.0, 0.7)
-    ball.keyframe_insert("location", frame=1)
-    ball.location = (0.8, 0.0, 0.7)
-    ball.keyframe_insert("location", frame=2)
-    for layer in ball.animation_data.action.layers:
+    ob.location = start
+    ob.keyframe_insert("location", frame=1)
+    ob.location = end
+    ob.keyframe_insert("location", frame=2)
+    for layer in ob.animation_data.action.layers:
         for strip in layer.strips:
             for bag in strip.channelbags:
                 for fc in bag.fcurves:
@@ -246,6 +250,11 @@ def scene_motion(s):
     s.render.use_motion_blur = True
     s.render.motion_blur_shutter = 1.0
     s.render.motion_blur_position = "START"
+
+
+def scene_motion(s):
+    _stage(s)
+    _move(s, s.objects["Ball"], (-0.8, 0.0, 0.7), (0.8, 0.0, 0.7))
     _light(s, "Light", "AREA", AREA_AT, **AREA)
 
 
@@ -264,7 +273,8 @@ SCENES = {
     "spot_blend": (scene_spot_blend, 256, 64),
     "sun_glossy": (scene_sun_glossy, 512, 128),
     "mirror_area": (scene_mirror_area, 512, 128),
-    "world_envmap": (scene_world_envmap, 1024, 256),
+    "world_envmap": (scene_world_envmap, 2048, 512),
+    "world_color": (scene_world_color, 1024, 256),
     "dof": (scene_dof, 1024, 256),
     "motion": (scene_motion, 1024, 256),
     "emission_mesh": (scene_emission_mesh, 1024, 256),
@@ -328,3 +338,105 @@ def test_uniform_agrees_with_cycles(name, factory_scene, covblur_enabled, tmp_pa
     assert ref.mean() > 0.02  # the scene is lit: the comparison means something
     assert err <= RELMSE_MAX, f"{name}: relMSE {err:.3e} (images in {tmp_path})"
     assert abs(ratio - 1) <= MEAN_TOL, f"{name}: mean ratio {ratio:.4f} (images in {tmp_path})"
+
+
+# ---- where Cycles differs by design ---------------------------------------------------------------
+def _export_and_render(covblur_enabled, spp):
+    export = importlib.import_module(covblur_enabled + ".covblur_addon.export")
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    depsgraph.update()
+    exported, _ = export.export_scene(depsgraph)
+    res = render_uniform(exported, RenderSettings(mode="uniform", spp=spp, seed=11), None, None)
+    return exported, res.image[..., :3].astype(np.float64)
+
+
+def test_moving_lights_blur_in_covblur_but_not_in_cycles(factory_scene, covblur_enabled, tmp_path):
+    """Cycles ignores light motion (a motion-blurred render equals the still at mid-shutter);
+    covblur interpolates light keys at each sample's time, so its image is the shutter average
+    of still images, which Cycles gives when rendered at sub-frames and averaged."""
+    s = factory_scene
+    _stage(s)
+    light = _light(s, "Light", "AREA", translate(0, -1, 3), energy=200.0, size=1.0)
+    _move(s, light, (-1.5, -1.0, 3.0), (1.5, -1.0, 3.0))
+    blurred = _cycles(s, 256, tmp_path / "blurred.exr")
+    exported, ours = _export_and_render(covblur_enabled, 256)
+    assert exported.has_motion and np.ptp(exported.light_xform[0, :, 0, 3]) == pytest.approx(3.0)
+    s.render.use_motion_blur = False
+    steps = 8
+    stills = []
+    for i in range(steps):
+        s.frame_set(1, subframe=(i + 0.5) / steps)
+        stills.append(_cycles(s, 128, tmp_path / f"still{i}.exr"))
+    s.frame_set(1, subframe=0.5)
+    middle = _cycles(s, 256, tmp_path / "middle.exr")
+    average = np.mean(stills, axis=0)
+    write_png(tmp_path / "moving_light.png", np.concatenate([ours, average, blurred], axis=1))
+    assert _relmse(blurred, middle) < 1e-3          # Cycles: the light stands still at mid-shutter
+    assert _relmse(ours, average) <= RELMSE_MAX     # covblur: the shutter average
+    assert abs(ours.mean() / average.mean() - 1) <= MEAN_TOL
+    assert _relmse(ours, blurred) > 10 * RELMSE_MAX  # and the two differ visibly
+
+
+def test_soft_falloff_point_lights_differ_from_covblurs_sphere(factory_scene, covblur_enabled, tmp_path):
+    """Blender's default "Soft Falloff" point light is, in Cycles, a disk of radius r facing the
+    shading point (radiance I / (pi r^2)), not the sphere covblur renders (Soft Falloff off, where
+    the two agree: scene 'sphere_texture'). Straight below it at height d the disk's irradiance is
+    the sphere's times d^2 / (d^2 + r^2)."""
+    s = factory_scene
+    _clear(s)
+    _mesh(s, "Floor", plane_mesh(20, 20), _material("floor", color=(0.8, 0.8, 0.8)))
+    d, r = 2.0, 1.0
+    _light(s, "Light", "POINT", translate(0, 0, d), energy=500.0, shadow_soft_size=r, use_soft_falloff=True)
+    _camera(s, look_at((0, 0, 6), (0, 0, 0), up=(0, 1, 0)), lens=200.0)  # sees ~0.5 m around the centre
+    soft = _cycles(s, 256, tmp_path / "soft.exr")
+    _, ours = _export_and_render(covblur_enabled, 64)
+    ratio = soft.mean() / ours.mean()
+    assert ratio == pytest.approx(d * d / (d * d + r * r), rel=0.02)
+
+
+def test_vector_pass_follows_blenders_convention(factory_scene, covblur_enabled, tmp_path):
+    """Cycles' Vector pass (motion blur off) holds (previous - current, current - next) screen
+    positions in pixels, y up. covblur's Vector over a shutter spanning frames f-1..f+1 (CENTER,
+    2 frames) measures the same motion, so the two agree where the ball covers a pixel during the
+    whole shutter (covblur's Albedo there is the ball's)."""
+    import OpenEXR
+
+    s = factory_scene
+    _stage(s)
+    _light(s, "Light", "AREA", AREA_AT, **AREA)
+    ball = s.objects["Ball"]
+    _move(s, ball, (-0.2, 0.0, 0.7), (0.0, 0.0, 0.8))
+    ball.location = (0.2, 0.0, 0.9)  # a third key: constant velocity through frame 2
+    ball.keyframe_insert("location", frame=3)
+    for layer in ball.animation_data.action.layers:
+        for strip in layer.strips:
+            for bag in strip.channelbags:
+                for fc in bag.fcurves:
+                    for k in fc.keyframe_points:
+                        k.interpolation = "LINEAR"
+    s.frame_set(2)
+    s.render.use_motion_blur = False
+    s.view_layers[0].use_pass_vector = True
+    path = tmp_path / "vector.exr"
+    _cycles(s, 4, tmp_path / "beauty.exr")
+    s.render.image_settings.media_type = "MULTI_LAYER_IMAGE"
+    s.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    channels = {}
+    for part in OpenEXR.File(str(path)).parts:
+        channels.update({name: ch.pixels for name, ch in part.channels.items()})
+    theirs = np.stack([channels[f"ViewLayer.Vector.{c}"] for c in "XYZW"], axis=-1)
+    s.render.use_motion_blur = True
+    s.render.motion_blur_shutter = 2.0
+    s.render.motion_blur_position = "CENTER"
+    export = importlib.import_module(covblur_enabled + ".covblur_addon.export")
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    depsgraph.update()
+    exported, _ = export.export_scene(depsgraph)
+    res = render_uniform(exported, RenderSettings(mode="uniform", spp=16), None, None)
+    ours = res.passes["Vector"]
+    on_ball = np.all(np.abs(res.passes["Albedo"] - [0.8, 0.3, 0.2]) < 1e-4, axis=-1)
+    assert on_ball.sum() > 50
+    mean_theirs, mean_ours = theirs[on_ball].mean(0), ours[on_ball].mean(0)
+    assert mean_theirs[0] < -1 and mean_theirs[1] < -0.5  # moving right and up: previous - current < 0
+    np.testing.assert_allclose(mean_ours, mean_theirs, rtol=0.1)

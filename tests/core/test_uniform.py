@@ -130,7 +130,8 @@ def test_passes_depth_normal_albedo_and_vector():
     np.testing.assert_allclose(albedo[c], np.broadcast_to([0.6, 0.4, 0.2], albedo[c].shape), rtol=1e-5)
     px_per_m = 1.0 / (36.0 / (50.0 * 20) * 3.0)  # pixels per metre at depth 3
     half = 0.1 * px_per_m  # half the shutter's motion, in pixels, towards +x; y is up and still
-    np.testing.assert_allclose(vec[c], np.broadcast_to([half, 0, half, 0], vec[c].shape), rtol=1e-3, atol=1e-4)
+    # Blender's convention (as Cycles' Vector pass): (previous - current, current - next)
+    np.testing.assert_allclose(vec[c], np.broadcast_to([-half, 0, -half, 0], vec[c].shape), rtol=1e-3, atol=1e-4)
     np.testing.assert_allclose(vec[0, 0], 0, atol=1e-9)
 
 
