@@ -137,9 +137,10 @@ def _direct(ctx, s, sh, t, rng):
 class _Rows:
     """A row subset of a Surface with the fields shading needs (p, ng, ns, uv, material, offset)."""
 
-    def __init__(self, surf, idx):
-        self.p, self.ng, self.ns = surf.p[idx], surf.ng[idx], surf.ns[idx]
-        self.uv, self.material, self.offset = surf.uv[idx], surf.material[idx], surf.offset[idx]
+    def __init__(self, surf, idx=None):
+        take = (lambda a: a) if idx is None else (lambda a: a[idx])
+        self.p, self.ng, self.ns = take(surf.p), take(surf.ng), take(surf.ns)
+        self.uv, self.material, self.offset = take(surf.uv), take(surf.material), take(surf.offset)
 
     def spawn_rows(self, r, direction):
         """Origins (len(r), 3) for rays leaving rows ``r`` towards ``direction``."""
@@ -149,10 +150,13 @@ class _Rows:
 
 
 def _rows(surf, idx):
-    return _Rows(surf, idx)
+    """Rows ``idx`` of a Surface (no copy when ``idx`` is every row)."""
+    return _Rows(surf, None if idx.size == surf.p.shape[0] else idx)
 
 
 def _sub(sh, idx):
+    if idx.size == sh.n.shape[0]:
+        return sh
     return materials.Shading(**{f: getattr(sh, f)[idx] for f in sh.__dataclass_fields__})
 
 

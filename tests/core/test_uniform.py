@@ -220,3 +220,21 @@ def test_emissive_panel_lights_like_the_equal_area_light():
     assert seen.mean() > 0.8
     np.testing.assert_allclose(mesh[seen].mean(), area[seen].mean(), rtol=0.01)
     assert _relmse(mesh[seen], area[seen]) < 2e-3
+
+
+def test_several_light_samples_per_sample_are_unbiased():
+    """settings.light_samples > 1 changes the MIS weights (power heuristic with sample counts),
+    not the expected image."""
+    b = SceneBuilder(16, 12)
+    g = b.material(diffuse=(0.3, 0.3, 0.3), specular=(1, 1, 1), roughness=0.2, specular_weight=0.7)
+    v, f, uv = plane_mesh(10, 10)
+    b.mesh(v, f, g)
+    b.rect_light((8, 8, 8), 1.5, 1.5, translate(0, 1, 2) @ rotate((1, 0, 0), -0.5))
+    b.point_light((20, 20, 20), (1, 0, 1.5))
+    b.set_world((0.2, 0.2, 0.2))
+    b.set_camera(look_at((0, -3, 1.5), (0, 1, 0)))
+    scene = b.build()
+    one = _render(scene, spp=512, seed=1, light_samples=1).image[..., :3]
+    four = _render(scene, spp=128, seed=2, light_samples=4).image[..., :3]
+    np.testing.assert_allclose(four.mean(), one.mean(), rtol=0.01)
+    assert _relmse(four, one) < 2e-3
