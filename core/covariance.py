@@ -37,12 +37,6 @@ def _f(a):
     return np.asarray(a, dtype=np.float64)
 
 
-def _col(a, S):
-    """Per-path scalar parameter, shaped to broadcast against S[..., :, j] (..., 5)."""
-    a = _f(a)
-    return a[..., None] if a.ndim else a
-
-
 def _check(S):
     S = _f(S)
     if S.shape[-2:] != (5, 5):
@@ -50,102 +44,85 @@ def _check(S):
     return S
 
 
-# ---- geometric operators -------------------------------------------------------------------
-def travel(S, d):
-    """Free-space travel by distance d (same units as x, y) along the ray: l'(x, w) = l(x - d w, w)."""
-    S = _check(S).copy()
-    d = _col(d, S)
-    S[..., :, 2] -= d * S[..., :, 0]
-    S[..., :, 3] -= d * S[..., :, 1]
-    S[..., 2, :] -= d * S[..., 0, :]
-    S[..., 3, :] -= d * S[..., 1, :]
-    return S
+# ---- internal layer ---------------------------------------------------------------------------
+# The operators work in place on the matrix-first layout X (5, 5, *batch), so every row X[i] and
+# column X[:, j] is a contiguous (5, *batch) block and per-path parameters broadcast directly.
+# The public (..., 5, 5) functions below wrap them; core.covariance_chain uses them directly.
+def to_internal(S):
+    """(..., 5, 5) -> a contiguous matrix-first copy (5, 5, ...)."""
+    return np.array(np.moveaxis(_check(S), (-2, -1), (0, 1)), order="C")
 
 
-def rotate(S, angle):
-    """Express S in the frame turned by `angle` (rad) about d: ex' = cos ex + sin ey, ey' = d x ex'."""
-    S = _check(S)
-    c = _col(np.cos(angle), S)
-    s = _col(np.sin(angle), S)
-    out = S.copy()
-    for i, j in ((0, 1), (2, 3)):
-        a, b = S[..., :, i], S[..., :, j]
-        out[..., :, i] = c * a + s * b
-        out[..., :, j] = c * b - s * a
-    T = out.copy()
-    for i, j in ((0, 1), (2, 3)):
-        a, b = T[..., i, :], T[..., j, :]
-        out[..., i, :] = c * a + s * b
-        out[..., j, :] = c * b - s * a
-    return out
+def from_internal(X):
+    """(5, 5, ...) -> (..., 5, 5) view."""
+    return np.moveaxis(X, (0, 1), (-2, -1))
 
 
-def _scale_y(S, a):
-    S = _check(S).copy()
-    a = _col(a, S)
-    S[..., :, 1] *= a
-    S[..., 1, :] *= a
-    return S
+def _api(fn, S, *args):
+    return from_internal(fn(to_internal(S), *args))
 
 
-def project(S, cos_theta):
-    """Onto a surface: y (in the incidence plane, ex normal to it) becomes surface length: wy *= |cos|."""
-    return _scale_y(S, np.maximum(np.abs(_f(cos_theta)), COS_MIN))
+def _travel(X, d):
+    X[:, 2] -= d * X[:, 0]
+    X[:, 3] -= d * X[:, 1]
+    X[2] -= d * X[0]
+    X[3] -= d * X[1]
+    return X
 
 
-def unproject(S, cos_theta):
-    """From a surface to the transverse plane of the leaving ray: wy /= max(|cos|, COS_MIN)."""
-    return _scale_y(S, 1.0 / np.maximum(np.abs(_f(cos_theta)), COS_MIN))
+def _rotate(X, c, s):
+    """R^T X R with R = blockdiag(Q, Q, 1), Q = [[c, -s], [s, c]], block by block (symmetric)."""
+    blocks = ((0, 1), (2, 3))
+    for bi, (i0, i1) in enumerate(blocks):
+        for (j0, j1) in blocks[bi:]:
+            a00, a01, a10, a11 = X[i0, j0], X[i0, j1], X[i1, j0], X[i1, j1]
+            u0, u1 = c * a00 + s * a10, c * a01 + s * a11          # row 0 of Q^T A
+            w0, w1 = c * a10 - s * a00, c * a11 - s * a01          # row 1 of Q^T A
+            n00, n01 = c * u0 + s * u1, c * u1 - s * u0
+            n10, n11 = c * w0 + s * w1, c * w1 - s * w0
+            X[i0, j0], X[i0, j1], X[i1, j0], X[i1, j1] = n00, n01, n10, n11
+            X[j0, i0], X[j1, i0], X[j0, i1], X[j1, i1] = n00, n01, n10, n11
+        v0, v1 = X[i0, 4], X[i1, 4]
+        n0, n1 = c * v0 + s * v1, c * v1 - s * v0
+        X[i0, 4], X[i1, 4] = n0, n1
+        X[4, i0], X[4, i1] = n0, n1
+    return X
 
 
-def curvature_matrix(S, K):
-    """Angular shear by position: l'(x, w) = l(x, w - K x), K (..., 2, 2) angle per unit length."""
-    S = _check(S)
-    K = _f(K)
-    out = S.copy()
-    for j in (0, 1):
-        out[..., :, j] = S[..., :, j] - _col(K[..., 0, j], S) * S[..., :, 2] \
-            - _col(K[..., 1, j], S) * S[..., :, 3]
-    T = out.copy()
-    for j in (0, 1):
-        out[..., j, :] = T[..., j, :] - _col(K[..., 0, j], S) * T[..., 2, :] \
-            - _col(K[..., 1, j], S) * T[..., 3, :]
-    return out
+def _scale_y(X, a):
+    X[:, 1] *= a
+    X[1] *= a
+    return X
 
 
-def curvature(S, kx, ky):
-    """Curvature shear with principal (effective) curvatures kx, ky along the frame axes (1/unit)."""
-    kx, ky = np.broadcast_arrays(_f(kx), _f(ky))
-    K = np.zeros(kx.shape + (2, 2))
-    K[..., 0, 0] = kx
-    K[..., 1, 1] = ky
-    return curvature_matrix(S, K)
+def _curvature(X, k00, k01, k10, k11):
+    """l'(x, w) = l(x, w - K x): column j of X gains -K[0, j] col 2 - K[1, j] col 3."""
+    X[:, 0] -= k00 * X[:, 2] + k10 * X[:, 3]
+    X[:, 1] -= k01 * X[:, 2] + k11 * X[:, 3]
+    X[0] -= k00 * X[2] + k10 * X[3]
+    X[1] -= k01 * X[2] + k11 * X[3]
+    return X
 
 
-def symmetry(S):
-    """Mirror reparametrisation into the reflected frame (ex kept, ey' = d' x ex): y, phi negated."""
-    S = _check(S).copy()
-    for i in (1, 3):
-        S[..., :, i] *= -1.0
-        S[..., i, :] *= -1.0
-    return S
+def _symmetry(X):
+    X[:, 1] *= -1.0
+    X[:, 3] *= -1.0
+    X[1] *= -1.0
+    X[3] *= -1.0
+    return X
 
 
-def cosine(S, cos_theta):
-    """Convolution by the clamped-cosine spectrum at incidence cos_theta (frame aligned with the
-    incidence plane: theta normal to it, phi in it): adds 1/pi^4 to S_tt and 1/(2 pi h)^2 to S_pp,
-    h = max(pi/2 - acos|cos|, COSINE_HORIZON_MIN) the angular distance to the horizon."""
-    S = _check(S).copy()
-    c = np.clip(np.abs(_f(cos_theta)), 0.0, 1.0)
+def _cosine(X, cos_theta):
+    c = np.clip(np.abs(cos_theta), 0.0, 1.0)
     h = np.maximum(0.5 * np.pi - np.arccos(c), COSINE_HORIZON_MIN)
-    S[..., 2, 2] += 1.0 / np.pi ** 4
-    S[..., 3, 3] += 1.0 / (2.0 * np.pi * h) ** 2
-    return S
+    X[2, 2] += 1.0 / np.pi ** 4
+    X[3, 3] += 1.0 / (2.0 * np.pi * h) ** 2
+    return X
 
 
-def _pinv2(M):
-    """Pseudo-inverse of symmetric PSD 2x2 batches, eigenvalues below PINV_RTOL * max cut."""
-    a, b, d = M[..., 0, 0], 0.5 * (M[..., 0, 1] + M[..., 1, 0]), M[..., 1, 1]
+def _pinv2(a, b, d):
+    """Pseudo-inverse (entries i00, i01, i11) of symmetric PSD 2x2 [[a, b], [b, d]],
+    eigenvalues below PINV_RTOL * max cut."""
     r = np.hypot(0.5 * (a - d), b)
     l1 = 0.5 * (a + d) + r
     l2 = 0.5 * (a + d) - r
@@ -154,37 +131,126 @@ def _pinv2(M):
     tol = PINV_RTOL * np.abs(l1) + 1e-300
     i1 = np.divide(1.0, l1, out=np.zeros_like(l1), where=l1 > tol)
     i2 = np.divide(1.0, l2, out=np.zeros_like(l2), where=l2 > tol)
-    out = np.empty(M.shape)
-    out[..., 0, 0] = i1 * c * c + i2 * s * s
-    out[..., 1, 1] = i1 * s * s + i2 * c * c
-    out[..., 0, 1] = out[..., 1, 0] = (i1 - i2) * c * s
-    return out
+    return i1 * c * c + i2 * s * s, (i1 - i2) * c * s, i1 * s * s + i2 * c * c
+
+
+_REST = (0, 1, 4)
+
+
+def _brdf(X, B):
+    """Woodbury/Joseph BRDF update in place; B (2, 2, *batch) (inf entries: mirror)."""
+    mirror = ~np.isfinite(B).all(axis=(0, 1))
+    Bf = np.where(mirror, 0.0, B)
+    b00, b01, b11 = Bf[0, 0], 0.5 * (Bf[0, 1] + Bf[1, 0]), Bf[1, 1]
+    M00, M01, M11 = X[2, 2] + b00, 0.5 * (X[2, 3] + X[3, 2]) + b01, X[3, 3] + b11
+    m00, m01, m11 = _pinv2(M00, M01, M11)
+    if mirror.any():
+        m00, m01, m11 = (np.where(mirror, 0.0, m) for m in (m00, m01, m11))
+    C0, C1 = X[:, 2].copy(), X[:, 3].copy()                  # S P^T columns, (5, *batch)
+    K0 = C0 * m00 + C1 * m01                                 # gain K = S P^T M^+
+    K1 = C0 * m01 + C1 * m11
+    KB0 = K0 * b00 + K1 * b01                                # S M^+ B
+    KB1 = K0 * b01 + K1 * b11
+    KM0 = K0 * M00 + K1 * M01
+    KM1 = K0 * M01 + K1 * M11
+    # rest block (x, y, t) in the Joseph form (I - K P) S (I - K P)^T + K B K^T: equal to
+    # S - K P S for this K, but PSD by construction and insensitive to first order to round-off
+    # in K (long travels, huge S); angular rows and columns in the cancellation-free form S M^+ B
+    # (exactly 0 when diffuse)
+    keep = ~mirror
+    for a, i in enumerate(_REST):
+        for j in _REST[a:]:
+            v = (X[i, j] - K0[i] * C0[j] - K1[i] * C1[j] - C0[i] * K0[j] - C1[i] * K1[j]
+                 + K0[i] * KM0[j] + K1[i] * KM1[j])
+            X[i, j] = X[j, i] = np.where(keep, v, X[i, j])
+    for k, KB in ((2, KB0), (3, KB1)):
+        col = np.where(keep, KB, X[:, k])
+        X[:, k] = col
+        X[k] = col
+    X[2, 3] = X[3, 2] = 0.5 * (X[2, 3] + X[3, 2])
+    return X
+
+
+def _motion(X, v0, v1, r0, r1):
+    """Moving frame with x_world = x_st + v t, w_world = w_st + r t (primal)."""
+    X[:, 4] += v0 * X[:, 0] + v1 * X[:, 1] + r0 * X[:, 2] + r1 * X[:, 3]
+    X[4] += v0 * X[0] + v1 * X[1] + r0 * X[2] + r1 * X[3]
+    return X
+
+
+def _lens(X, e00, e01, e10, e11, cos_g, a, inv_f, ppx, ppy):
+    """A^T X A for the lens map (docs/math.md), E = [[e00, e01], [e10, e11]] (rows ex, ey)."""
+    # A columns: px -> rows (2, 3): -cos_g * E[:, 0] / ppx; py -> +cos_g * E[:, 1] / ppy;
+    # u -> rows (0, 1): a E[:, 0], rows (2, 3): a cos_g inv_f E[:, 0]; v likewise with E[:, 1].
+    g = a * cos_g * inv_f
+    cols = (((2, -cos_g * e00 / ppx), (3, -cos_g * e10 / ppx)),
+            ((2, cos_g * e01 / ppy), (3, cos_g * e11 / ppy)),
+            ((0, a * e00), (1, a * e10), (2, g * e00), (3, g * e10)),
+            ((0, a * e01), (1, a * e11), (2, g * e01), (3, g * e11)))
+    Y = np.empty_like(X)
+    for j, terms in enumerate(cols):
+        Y[:, j] = sum(c * X[:, k] for k, c in terms)
+    Y[:, 4] = X[:, 4]
+    for j, terms in enumerate(cols):
+        X[j] = sum(c * Y[k] for k, c in terms)
+    X[4] = Y[4]
+    return X
+
+
+# ---- geometric operators (public, (..., 5, 5) in, new (..., 5, 5) out) -----------------------
+def travel(S, d):
+    """Free-space travel by distance d (same units as x, y) along the ray: l'(x, w) = l(x - d w, w)."""
+    return _api(_travel, S, _f(d))
+
+
+def rotate(S, angle):
+    """Express S in the frame turned by `angle` (rad) about d: ex' = cos ex + sin ey, ey' = d x ex'."""
+    a = _f(angle)
+    return _api(_rotate, S, np.cos(a), np.sin(a))
+
+
+def project(S, cos_theta):
+    """Onto a surface: y (in the incidence plane, ex normal to it) becomes surface length: wy *= |cos|."""
+    return _api(_scale_y, S, np.maximum(np.abs(_f(cos_theta)), COS_MIN))
+
+
+def unproject(S, cos_theta):
+    """From a surface to the transverse plane of the leaving ray: wy /= max(|cos|, COS_MIN)."""
+    return _api(_scale_y, S, 1.0 / np.maximum(np.abs(_f(cos_theta)), COS_MIN))
+
+
+def curvature_matrix(S, K):
+    """Angular shear by position: l'(x, w) = l(x, w - K x), K (..., 2, 2) angle per unit length."""
+    K = _f(K)
+    return _api(_curvature, S, K[..., 0, 0], K[..., 0, 1], K[..., 1, 0], K[..., 1, 1])
+
+
+def curvature(S, kx, ky):
+    """Curvature shear with principal (effective) curvatures kx, ky along the frame axes (1/unit)."""
+    return _api(_curvature, S, _f(kx), 0.0, 0.0, _f(ky))
+
+
+def symmetry(S):
+    """Mirror reparametrisation into the reflected frame (ex kept, ey' = d' x ex): y, phi negated."""
+    return _api(_symmetry, S)
+
+
+def cosine(S, cos_theta):
+    """Convolution by the clamped-cosine spectrum at incidence cos_theta (frame aligned with the
+    incidence plane: theta normal to it, phi in it): adds 1/pi^4 to S_tt and 1/(2 pi h)^2 to S_pp,
+    h = max(pi/2 - acos|cos|, COSINE_HORIZON_MIN) the angular distance to the horizon."""
+    return _api(_cosine, S, _f(cos_theta))
 
 
 def brdf(S, B):
     """BRDF band-limiting (eq. 18, Woodbury form): S' = S - S P^T (P S P^T + B)^+ P S, P the
     angular (theta, phi) rows, B (..., 2, 2) the lobe's angular spectrum covariance (cycles/rad).
     B = 0: diffuse (all angular content removed); B infinite (brdf_mirror): S unchanged.
-    Adds no variance to directions that had none; defined for rank-deficient S."""
+    Adds no variance to directions that had none; defined for rank-deficient S. Computed in the
+    Joseph form, PSD by construction."""
     S = _check(S)
     B = np.broadcast_to(_f(B), S.shape[:-2] + (2, 2))
-    mirror = ~np.isfinite(B).all(axis=(-1, -2))
-    Bf = np.where(mirror[..., None, None], 0.0, B)
-    U = S[..., :, 2:4]                                   # S P^T, (..., 5, 2)
-    Minv = _pinv2(S[..., 2:4, 2:4] + Bf)
-    Minv = np.where(mirror[..., None, None], 0.0, Minv)
-    K = U[..., :, 0:1] * Minv[..., None, 0, :] + U[..., :, 1:2] * Minv[..., None, 1, :]
-    # Joseph form (I - K P) S (I - K P)^T + K B K^T: equal to S - K P S for this K, but PSD by
-    # construction and insensitive to first order to round-off in K (long travels, huge S)
-    T = S - (K[..., :, 0:1] * S[..., None, 2, :] + K[..., :, 1:2] * S[..., None, 3, :])
-    T = T - (T[..., :, 2:3] * K[..., None, :, 0] + T[..., :, 3:4] * K[..., None, :, 1])
-    KB = K[..., :, 0:1] * Bf[..., None, 0, :] + K[..., :, 1:2] * Bf[..., None, 1, :]
-    out = T + (KB[..., :, 0:1] * K[..., None, :, 0] + KB[..., :, 1:2] * K[..., None, :, 1])
-    # angular rows and columns in the cancellation-free form S M^+ B (exactly 0 when diffuse)
-    out[..., :, 2:4] = KB
-    out[..., 2:4, :] = np.swapaxes(KB, -1, -2)
-    out = 0.5 * (out + np.swapaxes(out, -1, -2))
-    return np.where(mirror[..., None, None], S, out)
+    return _api(_brdf, S, np.moveaxis(B, (-2, -1), (0, 1)))
 
 
 def add_spatial(S, C):
@@ -201,33 +267,27 @@ def add_angular(S, C):
     return S
 
 
-def _motion(S, v, r, sign):
-    S = _check(S)
-    v = _f(v)
-    r = _f(r)
-    out = S.copy()
-    coef = [sign * v[..., 0], sign * v[..., 1], sign * r[..., 0], sign * r[..., 1]]
-    col = S[..., :, 4].copy()
-    for i in range(4):
-        col = col + _col(coef[i], S) * S[..., :, i]
-    out[..., :, 4] = col
-    row = out[..., 4, :].copy()
-    for i in range(4):
-        row = row + _col(coef[i], S) * out[..., i, :]
-    out[..., 4, :] = row
-    return out
-
-
 def to_moving_frame(S, v, r):
     """Into the frame of an object moving with velocity v (..., 2) (units per shutter unit, along
     ex, ey) and angular velocity r (..., 2) (rad per shutter unit: rate of change of the ray angles,
     theta, phi): eq. 4-5, l_st(x, w, t) = l(x + v t, w + r t, t), so w_t' = w_t + v.w_x + r.w_w."""
-    return _motion(S, v, r, +1.0)
+    v, r = _f(v), _f(r)
+    return _api(_motion, S, v[..., 0], v[..., 1], r[..., 0], r[..., 1])
 
 
 def from_moving_frame(S, v, r):
     """Back from the moving frame (inverse of to_moving_frame with the same v, r)."""
-    return _motion(S, v, r, -1.0)
+    v, r = _f(v), _f(r)
+    return _api(_motion, S, -v[..., 0], -v[..., 1], -r[..., 0], -r[..., 1])
+
+
+def _lens_args(frame_x, frame_y, ray_dir, focus_distance, aperture_radius, pixels_per_tan):
+    ex, ey, c = _f(frame_x), _f(frame_y), _f(ray_dir)
+    cos_g = np.abs(c[..., 2]) / np.linalg.norm(c, axis=-1)
+    ppt = _f(pixels_per_tan)
+    ppx, ppy = (ppt[..., 0], ppt[..., 1]) if ppt.ndim else (ppt, ppt)
+    return (ex[..., 0], ex[..., 1], ey[..., 0], ey[..., 1], cos_g, _f(aperture_radius),
+            1.0 / _f(focus_distance), ppx, ppy)
 
 
 def lens(S, frame_x, frame_y, ray_dir, focus_distance, aperture_radius, pixels_per_tan):
@@ -238,26 +298,8 @@ def lens(S, frame_x, frame_y, ray_dir, focus_distance, aperture_radius, pixels_p
     ray_dir (..., 3) the camera ray's direction (from the lens into the scene); focus_distance
     camera-space depth (inf allowed), aperture_radius, pixels_per_tan scalar or (..., 2).
     S must already be travelled to the lens (travel(S, hit distance of the camera ray))."""
-    S = _check(S)
-    ex = _f(frame_x)
-    ey = _f(frame_y)
-    c = _f(ray_dir)
-    c = c / np.linalg.norm(c, axis=-1, keepdims=True)
-    cos_g = np.abs(c[..., 2])
-    ppt = np.broadcast_to(_f(pixels_per_tan), S.shape[:-2] + (2,)) if np.ndim(pixels_per_tan) \
-        else np.full(S.shape[:-2] + (2,), float(pixels_per_tan))
-    a = _f(aperture_radius)
-    inv_f = 1.0 / _f(focus_distance)
-    E = np.stack([ex[..., :2], ey[..., :2]], axis=-2)          # (..., 2, 2) rows ex, ey
-    A = np.zeros(S.shape[:-2] + (5, 5))
-    A[..., 0:2, 2:4] = a[..., None, None] * E if a.ndim else a * E
-    Jp = np.zeros(S.shape[:-2] + (2, 2))
-    Jp[..., 0, 0] = 1.0 / ppt[..., 0]
-    Jp[..., 1, 1] = -1.0 / ppt[..., 1]
-    A[..., 2:4, 0:2] = -cos_g[..., None, None] * (E @ Jp)
-    A[..., 2:4, 2:4] = (a * cos_g * inv_f)[..., None, None] * E
-    A[..., 4, 4] = 1.0
-    return np.swapaxes(A, -1, -2) @ S @ A
+    return _api(_lens, S, *_lens_args(frame_x, frame_y, ray_dir, focus_distance,
+                                      aperture_radius, pixels_per_tan))
 
 
 # ---- frames -----------------------------------------------------------------------------------

@@ -22,70 +22,154 @@ from . import covariance as cv
 
 DEGENERATE_SIN = 1e-6   # below this |d x n| the incidence plane is undefined: keep the frame
 
+# Internally vectors are (3, N) and covariances (5, 5, N) (core.covariance's internal layer),
+# so every arithmetic step runs on contiguous (N,) rows; the public functions convert.
+
 
 def _dot(a, b):
-    return np.sum(a * b, axis=-1)
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
 
 
 def _unit(a):
-    return a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-300)
+    """Unit vectors (3, N), scaled first so tiny inputs do not underflow; zero stays zero."""
+    m = np.abs(a).max(axis=0)
+    b = a / np.where(m > 0, m, 1.0)
+    return b / np.maximum(np.sqrt(_dot(b, b)), 1e-300)
+
+
+def _vec(a, n=None):
+    """(N, 3) or (3,) world vectors -> contiguous (3, N) float64."""
+    a = np.asarray(a, np.float64)
+    if a.ndim == 1:
+        a = np.broadcast_to(a, (1 if n is None else n, 3))
+    return np.ascontiguousarray(a.T)
+
+
+def _any_frame(d):
+    helper = np.where(np.abs(d[0]) < 0.9, np.array([[1.0], [0.0], [0.0]]),
+                      np.array([[0.0], [1.0], [0.0]]))
+    ex = _unit(_cross(helper, d))
+    return ex, _cross(d, ex)
 
 
 def any_frame(d):
-    """An orthonormal right-handed frame (ex, ey) (N, 3) around unit directions d (N, 3)."""
-    d = np.asarray(d, np.float64)
-    helper = np.where((np.abs(d[..., 0]) < 0.9)[..., None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-    ex = _unit(np.cross(helper, d))
-    return ex, np.cross(d, ex)
+    """An orthonormal right-handed frame (ex, ey) (N, 3) around unit directions d (N, 3) or (3,)."""
+    ex, ey = _any_frame(_vec(d))
+    return (ex[:, 0], ey[:, 0]) if np.ndim(d) == 1 else (ex.T, ey.T)
 
 
 def _axis(cand, fallback, d):
     """Unit axis normal to d: cand where it is not degenerate, else fallback made normal to d,
     else any normal to d (degenerate frames never leave this function)."""
     out = np.empty_like(d)
-    for c in (any_frame(d)[0], fallback, cand):
-        c = c - _dot(c, d)[..., None] * d
-        nrm = np.linalg.norm(c, axis=-1, keepdims=True)
+    for c in (_any_frame(d)[0], fallback, cand):
+        c = c - _dot(c, d) * d
+        nrm = np.sqrt(_dot(c, c))
         out = np.where(nrm > DEGENERATE_SIN, c / np.maximum(nrm, 1e-300), out)
     return out
 
 
-def _align(S, ex, ey, target):
-    """Rotate S and its frame about d so ex lies along `target` (where target is not ~parallel to d)."""
-    ok = np.linalg.norm(target - _dot(target, np.cross(ex, ey))[..., None] * np.cross(ex, ey),
-                        axis=-1) > DEGENERATE_SIN
-    ang = np.where(ok, cv.frame_angle(ex, ey, target), 0.0)
-    ex2, ey2 = cv.rotate_frame(ex, ey, ang)
-    return cv.rotate(S, ang), ex2, ey2
+def _rotate_to(X, ex, ey, target):
+    """Rotate X and its frame about d so ex lies along target's part normal to d (unchanged where
+    that part vanishes)."""
+    tx, ty = _dot(target, ex), _dot(target, ey)
+    h = np.hypot(tx, ty)
+    ok = h > DEGENERATE_SIN
+    c = np.where(ok, tx / np.where(ok, h, 1.0), 1.0)
+    s = np.where(ok, ty / np.where(ok, h, 1.0), 0.0)
+    cv._rotate(X, c, s)
+    return X, c * ex + s * ey, c * ey - s * ex
+
+
+def _flip_y(X, where):
+    sign = np.where(where, -1.0, 1.0)
+    for i in (1, 3):
+        X[:, i] *= sign
+        X[i] *= sign
+    return X
+
+
+def _light_leave(X, tx, ty, n, d):
+    left = _dot(_cross(tx, ty), n) < 0                       # make (tx, ty, n) right-handed
+    X = _flip_y(X, left)
+    ty = np.where(left, -ty, ty)
+    ax = _axis(_cross(d, n), tx, d)
+    X, _, _ = _rotate_to(X, tx, ty, ax)                      # surface frame: tx along ax
+    cv._scale_y(X, 1.0 / np.maximum(np.abs(_dot(d, n)), cv.COS_MIN))
+    return X, ax, _cross(d, ax)
 
 
 def light_leave(S_light, light_ex, light_ey, light_n, d):
     """Light-field spectrum leaving an area light along d (N, 3): S_light (N, 5, 5) in the light's
     surface frame (light_ex, light_ey) with emission normal light_n (all (N, 3), world).
     Returns (S, ex, ey) in the leaving ray's frame (at the light's surface)."""
-    d = _unit(np.asarray(d, np.float64))
-    S = np.array(S_light, np.float64)
-    tx, ty, n = (np.asarray(a, np.float64) for a in (light_ex, light_ey, light_n))
-    left = _dot(np.cross(tx, ty), n) < 0                 # make (tx, ty, n) right-handed
-    S = np.where(left[..., None, None], cv.symmetry(S), S)
-    ty = np.where(left[..., None], -ty, ty)
-    ax = _axis(np.cross(d, n), tx, d)
-    beta = np.arctan2(_dot(ax, ty), _dot(ax, tx))
-    S = cv.rotate(S, beta)
-    S = cv.unproject(S, _dot(d, n))
-    return S, ax, np.cross(d, ax)
+    X = cv.to_internal(S_light)
+    n = X.shape[-1]
+    X, ex, ey = _light_leave(X, _vec(light_ex, n), _vec(light_ey, n), _vec(light_n, n),
+                             _unit(_vec(d, n)))
+    return cv.from_internal(X), ex.T, ey.T
 
 
 def point_leave(S_light, d):
     """Point/spot/sun lights (isotropic covariance): (S, ex, ey) for rays leaving along d (N, 3)."""
-    ex, ey = any_frame(_unit(np.asarray(d, np.float64)))
+    ex, ey = any_frame(_unit(_vec(d)).T)
     return np.array(S_light, np.float64), ex, ey
 
 
 def _tensor2(K, t1, t2):
-    """2x2 components t_i . K t_j of world tensors K (N, 3, 3) in the tangent basis (t1, t2)."""
-    T = np.stack([t1, t2], axis=-2)
-    return T @ K @ np.swapaxes(T, -1, -2)
+    """Components (k11, k12, k21, k22) t_i . K t_j of world tensors K (3, 3, N)."""
+    Kt1 = np.stack([K[i, 0] * t1[0] + K[i, 1] * t1[1] + K[i, 2] * t1[2] for i in range(3)])
+    Kt2 = np.stack([K[i, 0] * t2[0] + K[i, 1] * t2[1] + K[i, 2] * t2[2] for i in range(3)])
+    return _dot(t1, Kt1), _dot(t1, Kt2), _dot(t2, Kt1), _dot(t2, Kt2)
+
+
+def _reflect(X, ex, ey, n, d_out, B, K=None, T=None, v=None, w=None, cosine_term=True):
+    d = _cross(ex, ey)
+    n = np.where(_dot(n, d) > 0, -n, n)
+    X, ex, ey = _rotate_to(X, ex, ey, _cross(d, n))          # ex normal to the incidence plane
+    cos_i = -_dot(d, n)
+    moving = v is not None or w is not None
+    if moving:       # transverse velocity of the surface point and rate of change of ray angles
+        v = np.zeros_like(d) if v is None else v
+        w = np.zeros_like(d) if w is None else w
+        wd = _cross(w, d)
+        cv._motion(X, _dot(v, ex), _dot(v, ey), _dot(wd, ex), _dot(wd, ey))
+    cv._scale_y(X, np.maximum(np.abs(cos_i), cv.COS_MIN))    # project
+    ty = -_cross(n, ex)                 # tangent axis along which y was projected (ex is normal to n)
+    ca = np.abs(cos_i)
+    if K is not None:                                       # sagittal curvature weighted by cos
+        k11, k12, k21, k22 = _tensor2(K, ex, ty)
+        cv._curvature(X, ca * k11, ca * k12, k21, k22)
+        # the same tensor in the outgoing tangent frame (ex, -ty) for the second shear
+        k12, k21 = -k12, -k21
+    cv._symmetry(X)
+    dm = d - 2.0 * _dot(d, n) * n
+    ey = _cross(dm, ex)
+    ty = -ty
+    if cosine_term:
+        cv._cosine(X, cos_i)
+    if T is not None:
+        t11, t12, t21, t22 = _tensor2(T, ex, ty)
+        X[0, 0] += t11
+        X[0, 1] += t12
+        X[1, 0] += t21
+        X[1, 1] += t22
+    cv._brdf(X, B)
+    if K is not None:
+        cv._curvature(X, ca * k11, ca * k12, k21, k22)
+    ax = _axis(_cross(d_out, n), ex, d_out)
+    X, _, _ = _rotate_to(X, ex, ty, ax)                      # in the tangent plane (ex, ty)
+    cv._scale_y(X, 1.0 / np.maximum(np.abs(_dot(d_out, n)), cv.COS_MIN))   # unproject
+    ay = _cross(d_out, ax)
+    if moving:
+        wd = _cross(w, d_out)
+        cv._motion(X, -_dot(v, ax), -_dot(v, ay), -_dot(wd, ax), -_dot(wd, ay))
+    return X, ax, ay
 
 
 def reflect(S, ex, ey, n, d_out, B, shape_op=None, texture=None, velocity=None, spin=None,
@@ -99,46 +183,18 @@ def reflect(S, ex, ey, n, d_out, B, shape_op=None, texture=None, velocity=None, 
     covariance (cycles/m, see texture_world) or None; velocity (N, 3) m per shutter unit and spin
     (N, 3) angular velocity rad per shutter unit of the surface, or None.
     Returns (S', ex', ey') in the outgoing ray's frame at the hit point."""
-    ex = np.asarray(ex, np.float64)
-    ey = np.asarray(ey, np.float64)
-    d = np.cross(ex, ey)
-    n = np.asarray(n, np.float64)
-    n = np.where((_dot(n, d) > 0)[..., None], -n, n)
-    S, ex, ey = _align(S, ex, ey, np.cross(d, n))
-    cos_i = -_dot(d, n)
-    moving = velocity is not None or spin is not None
-    if moving:       # transverse velocity of the surface point and rate of change of ray angles
-        v = np.zeros_like(d) if velocity is None else np.asarray(velocity, np.float64)
-        w = np.zeros_like(d) if spin is None else np.asarray(spin, np.float64)
-        S = cv.to_moving_frame(S, np.stack([_dot(v, ex), _dot(v, ey)], -1),
-                               np.stack([_dot(np.cross(w, d), ex), _dot(np.cross(w, d), ey)], -1))
-    S = cv.project(S, cos_i)
-    ty = _unit(ey - _dot(ey, n)[..., None] * n)
-    D = np.stack([np.abs(cos_i), np.ones_like(cos_i)], -1)[..., :, None]
-    if shape_op is not None:
-        S = cv.curvature_matrix(S, D * _tensor2(np.asarray(shape_op, np.float64), ex, ty))
-    S = cv.symmetry(S)
-    dm = d - 2.0 * _dot(d, n)[..., None] * n
-    ey = np.cross(dm, ex)
-    ty = -ty
-    if cosine_term:
-        S = cv.cosine(S, cos_i)
-    if texture is not None:
-        S = cv.add_spatial(S, _tensor2(np.asarray(texture, np.float64), ex, ty))
-    S = cv.brdf(S, B)
-    if shape_op is not None:
-        S = cv.curvature_matrix(S, D * _tensor2(np.asarray(shape_op, np.float64), ex, ty))
-    d_out = _unit(np.asarray(d_out, np.float64))
-    ax = _axis(np.cross(d_out, n), ex, d_out)
-    beta = np.arctan2(_dot(ax, ty), _dot(ax, ex))
-    S = cv.rotate(S, beta)
-    S = cv.unproject(S, _dot(d_out, n))
-    ay = np.cross(d_out, ax)
-    if moving:
-        S = cv.from_moving_frame(S, np.stack([_dot(v, ax), _dot(v, ay)], -1),
-                                 np.stack([_dot(np.cross(w, d_out), ax),
-                                           _dot(np.cross(w, d_out), ay)], -1))
-    return S, ax, ay
+    X = cv.to_internal(S)
+    N = X.shape[-1]
+
+    def mat3(a):
+        return None if a is None else np.ascontiguousarray(
+            np.moveaxis(np.broadcast_to(np.asarray(a, np.float64), (N, 3, 3)), 0, -1))
+    Bi = np.moveaxis(np.broadcast_to(np.asarray(B, np.float64), (N, 2, 2)), 0, -1)
+    X, ax, ay = _reflect(X, _vec(ex, N), _vec(ey, N), _vec(n, N), _unit(_vec(d_out, N)), Bi,
+                         mat3(shape_op), mat3(texture),
+                         None if velocity is None else _vec(velocity, N),
+                         None if spin is None else _vec(spin, N), cosine_term)
+    return cv.from_internal(X), ax.T, ay.T
 
 
 def texture_world(C_uv, dpdu, dpdv):
@@ -150,13 +206,116 @@ def texture_world(C_uv, dpdu, dpdv):
     return np.swapaxes(Jp, -1, -2) @ np.asarray(C_uv, np.float64) @ Jp
 
 
+def _camera_lens(X, ex, ey, cam_rot, focus_distance, aperture_radius, pixels_per_tan):
+    R = np.asarray(cam_rot, np.float64)
+    if R.ndim == 2:
+        exc, eyc = R.T @ ex, R.T @ ey
+    else:                                                   # (N, 3, 3) per path
+        Rt = np.moveaxis(R, 0, -1)                          # (3, 3, N): Rt[i, j] = R[:, i, j]
+        exc = np.stack([_dot(Rt[:, i], ex) for i in range(3)])
+        eyc = np.stack([_dot(Rt[:, i], ey) for i in range(3)])
+    dz = exc[0] * eyc[1] - exc[1] * eyc[0]                  # z of d = ex x ey (camera space)
+    ppt = np.asarray(pixels_per_tan, np.float64)
+    ppx, ppy = (ppt[..., 0], ppt[..., 1]) if ppt.ndim else (ppt, ppt)
+    return cv._lens(X, exc[0], exc[1], eyc[0], eyc[1], np.abs(dz),
+                    np.asarray(aperture_radius, np.float64),
+                    1.0 / np.asarray(focus_distance, np.float64), ppx, ppy)
+
+
 def camera_lens(S, ex, ey, cam_rot, focus_distance, aperture_radius, pixels_per_tan):
     """cv.lens for a path whose frame (ex, ey) (N, 3) is in world space at the lens (S already
     travelled there), cam_rot (3, 3) or (N, 3, 3) the camera-to-world rotation. The camera ray
     direction is -d. Returns S over (px, py, u, v, t): pixels, aperture-radius units, shutter."""
-    R = np.asarray(cam_rot, np.float64)
-    to_cam = np.swapaxes(R, -1, -2)
-    exc = (to_cam @ np.asarray(ex, np.float64)[..., None])[..., 0]
-    eyc = (to_cam @ np.asarray(ey, np.float64)[..., None])[..., 0]
-    return cv.lens(S, exc, eyc, -np.cross(exc, eyc), focus_distance, aperture_radius,
-                   pixels_per_tan)
+    X = cv.to_internal(S)
+    N = X.shape[-1]
+    return cv.from_internal(_camera_lens(X, _vec(ex, N), _vec(ey, N), cam_rot, focus_distance,
+                                         aperture_radius, pixels_per_tan))
+
+
+class PathCov:
+    """A batch of N covariance light paths kept in the fast internal layout from the light to the
+    lens: spectrum X (5, 5, N) and world frame ex, ey (3, N) (d = ex x ey, light's direction).
+    Each step returns self; `lens` ends the chain with (N, 5, 5) over (px, py, u, v, t).
+    Same operators and conventions as the functions of this module (which wrap one step each):
+
+        pc = PathCov.area_light(cv.light_rect(sx, sy), light_ex, light_ey, light_n, d_to_hit)
+        pc.travel(dist_to_hit).occlude(normal_cov, voxel_size)
+        pc.reflect(n, d_to_cam, cv.brdf_ggx(rough), shape_op=K, texture=T, velocity=v, spin=w)
+        S_img = pc.travel(dist_to_lens).lens(cam_rot, focus, aperture, pixels_per_tan)
+    """
+
+    def __init__(self, S, ex, ey):
+        """S (N, 5, 5) in the frame ex, ey (N, 3)."""
+        self.X = cv.to_internal(np.asarray(S, np.float64).reshape(-1, 5, 5))
+        n = self.X.shape[-1]
+        self.ex, self.ey = _vec(ex, n), _vec(ey, n)
+
+    @classmethod
+    def area_light(cls, S_light, light_ex, light_ey, light_n, d):
+        """Rect/disk lights: as light_leave()."""
+        pc = cls(S_light, light_ex, light_ey)
+        n = pc.X.shape[-1]
+        pc.X, pc.ex, pc.ey = _light_leave(pc.X, pc.ex, pc.ey, _vec(light_n, n),
+                                          _unit(_vec(d, n)))
+        return pc
+
+    @classmethod
+    def point_light(cls, S_light, d):
+        """Point, spot and sun lights (isotropic covariance) leaving along d (N, 3)."""
+        ex, ey = _any_frame(_unit(_vec(d)))
+        return cls(S_light, ex.T, ey.T)
+
+    @property
+    def n(self):
+        return self.X.shape[-1]
+
+    def travel(self, dist):
+        """Free-space travel by dist (N,) along d."""
+        cv._travel(self.X, np.asarray(dist, np.float64))
+        return self
+
+    def add_spatial(self, C):
+        """Add a (N, 2, 2) spatial spectrum in the current frame (occlusion, texture)."""
+        C = np.asarray(C, np.float64)
+        for i in range(2):
+            for j in range(2):
+                self.X[i, j] += C[..., i, j]
+        return self
+
+    def occlude(self, normal_cov, length):
+        """Add the blocker spectrum of a world normal covariance (N, 3, 3) with edge width
+        `length` (N,) (cv.occlusion_matrix)."""
+        K = np.moveaxis(np.broadcast_to(np.asarray(normal_cov, np.float64), (self.n, 3, 3)), 0, -1)
+        c = _tensor2(K, self.ex, self.ey)
+        f = 1.0 / (2.0 * np.pi * np.asarray(length, np.float64)) ** 2
+        off = 0.5 * (c[1] + c[2]) * f
+        self.X[0, 0] += c[0] * f
+        self.X[1, 1] += c[3] * f
+        self.X[0, 1] += off
+        self.X[1, 0] += off
+        return self
+
+    def reflect(self, n, d_out, B, shape_op=None, texture=None, velocity=None, spin=None,
+                cosine_term=True):
+        """Reflection: as reflect() (all arguments (N, ...), world space)."""
+        N = self.n
+
+        def mat3(a):
+            return None if a is None else np.ascontiguousarray(np.moveaxis(
+                np.broadcast_to(np.asarray(a, np.float64), (N, 3, 3)), 0, -1))
+        Bi = np.moveaxis(np.broadcast_to(np.asarray(B, np.float64), (N, 2, 2)), 0, -1)
+        self.X, self.ex, self.ey = _reflect(
+            self.X, self.ex, self.ey, _vec(n, N), _unit(_vec(d_out, N)), Bi, mat3(shape_op),
+            mat3(texture), None if velocity is None else _vec(velocity, N),
+            None if spin is None else _vec(spin, N), cosine_term)
+        return self
+
+    def lens(self, cam_rot, focus_distance, aperture_radius, pixels_per_tan):
+        """End at the lens: (N, 5, 5) over (px, py, u, v, t) (camera_lens())."""
+        X = _camera_lens(self.X.copy(), self.ex, self.ey, cam_rot, focus_distance,
+                         aperture_radius, pixels_per_tan)
+        return np.ascontiguousarray(cv.from_internal(X))
+
+    def covariance(self):
+        """Current (N, 5, 5) spectrum covariance and frame (ex, ey) (N, 3)."""
+        return np.ascontiguousarray(cv.from_internal(self.X)), self.ex.T.copy(), self.ey.T.copy()

@@ -231,3 +231,36 @@ def test_frames():
     a = cv.frame_angle(ex, ey, t)
     ex2, ey2 = cv.rotate_frame(ex, ey, a)
     assert np.allclose(ex2, [2 ** -0.5, 2 ** -0.5, 0]) and np.allclose(np.cross(ex2, ey2), [0, 0, 1])
+
+
+def test_pathcov_matches_function_chain():
+    """The fast PathCov chain equals the step-by-step public functions."""
+    from core import covariance_chain as ch
+    r = np.random.default_rng(4)
+    n = 7
+
+    def unit(a):
+        return a / np.linalg.norm(a, axis=1, keepdims=True)
+    nl = unit(r.normal(size=(n, 3)))
+    lx, ly = ch.any_frame(nl)
+    d = unit(nl + 0.5 * r.normal(size=(n, 3)))
+    ns = unit(-d + 0.4 * r.normal(size=(n, 3)))
+    dout = unit(ns + 0.5 * r.normal(size=(n, 3)))
+    K = np.einsum("ni,nj->nij", *(2 * [r.normal(size=(n, 3))]))
+    T = np.tile(np.eye(3) * 30, (n, 1, 1))
+    v, w = r.normal(size=(n, 3)), r.normal(size=(n, 3))
+    Nc = np.tile(np.diag([0.2, 0.5, 0.3]), (n, 1, 1))
+    Rc = np.linalg.qr(r.normal(size=(3, 3)))[0]
+    Rc *= np.linalg.det(Rc)
+    B = cv.brdf_ggx(r.uniform(0.1, 0.9, n))
+    S, ex, ey = ch.light_leave(cv.light_rect(np.full(n, 0.3), 0.2), lx, ly, nl, d)
+    S = cv.travel(S, 2.0)
+    S = cv.add_spatial(S, cv.occlusion_matrix(Nc, ex, ey, np.full(n, 0.2)))
+    S, ex, ey = ch.reflect(S, ex, ey, ns, dout, B, shape_op=K, texture=T, velocity=v, spin=w)
+    S = ch.camera_lens(cv.travel(S, 3.0), ex, ey, Rc, 4.0, 0.05, 500.0)
+    pc = ch.PathCov.area_light(cv.light_rect(np.full(n, 0.3), 0.2), lx, ly, nl, d)
+    pc.travel(2.0).occlude(Nc, np.full(n, 0.2))
+    pc.reflect(ns, dout, B, shape_op=K, texture=T, velocity=v, spin=w)
+    S2 = pc.travel(3.0).lens(Rc, 4.0, 0.05, 500.0)
+    assert close(S2, S)
+    assert S2.shape == (n, 5, 5) and cv.is_psd(S2).all()
