@@ -9,7 +9,10 @@ Stages (names passed to ``progress``):
                    time budget or an error target decides the total
   "reconstruction" Gaussian gather with each pixel's filter (reconstruct.gather)
 Confluence pixels (occlusion, defocus and motion all present) get plain stratified sampling at
-the mean per-pixel budget and the narrowest filter (paper section 8). A cancel request is honoured
+the mean per-pixel budget and the narrowest filter (paper section 8); so do pixels seeing mostly
+perfect mirrors, whose one-bounce covariance cannot see what they reflect. At silhouettes (the
+pixel's covariance paths hit different objects) the filter is capped by the lens and motion
+blur of the edge, which the per-surface covariances do not see. A cancel request is honoured
 between chunks (well under a second each); the partial image then uses box-filtered samples.
 """
 from __future__ import annotations
@@ -31,6 +34,9 @@ from .uniform import MISS_DEPTH, TraceContext, _rows, _trace
 SAMPLES_PER_CHUNK = 32768      # radiance samples per chunk (cancel / progress / deadline granularity)
 CONFLUENCE_PIXELS = 1.0        # px: defocus radius and motion length that count as "present"
 CONFLUENCE_OCCLUDED = 0.25     # fraction of a pixel's covariance paths that met an occluder
+EDGE_COC_STD = 0.5             # filter std cap at silhouettes per px of circle-of-confusion radius
+EDGE_MOTION_STD = 0.29         # ... per px of motion length (std of a box: 1 / sqrt(12))
+MIRROR_SHARE = 0.5             # fraction of paths on perfect mirrors above which a pixel is not filtered
 TIME_RESERVE = 0.1             # share of a time budget kept for reconstruction and bookkeeping
 DENSITY_FLOOR = 1e-6           # unclamped density floor (relative allocation needs positives)
 DENSITY_CEIL = 1e12
@@ -92,7 +98,16 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         c = ((field.occluded >= CONFLUENCE_OCCLUDED) & (field.defocus >= CONFLUENCE_PIXELS)
              & (field.motion >= CONFLUENCE_PIXELS))
         conf[pixels] = c
-    F[conf] = np.eye(2) * MIN_FILTER_STD ** 2
+    # silhouettes (a pixel's paths hit different objects): no wider than the blur that the lens and
+    # the motion give the edge
+    edge = np.zeros(npx, bool)
+    edge[pixels] = field.silhouette
+    cap = np.full(npx, window)
+    cap[pixels] = np.maximum(field.defocus * EDGE_COC_STD, field.motion * EDGE_MOTION_STD)
+    F[edge] = clamp_filter(F[edge], np.minimum(cap[edge], window))
+    sharp = conf.copy()
+    sharp[pixels] |= field.mirror >= MIRROR_SHARE
+    F[sharp] = np.eye(2) * MIN_FILTER_STD ** 2
     stats["density"] = _time.perf_counter() - t
 
     # ---- 3. adaptive sampling -----------------------------------------------------------------
@@ -112,7 +127,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     cancelled = False
     seconds_per_sample = None
     while True:
-        fixed[conf[pixels]] = int(round(total / p))
+        fixed[sharp[pixels]] = int(round(total / p))
         want = allocate(dens[pixels], total, lo, hi, fixed)
         extra = np.maximum(want - spent, 0)
         t_round = _time.perf_counter()
@@ -171,6 +186,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     out["Confluence"] = conf.reshape(h, w, 1).astype(np.float32)
     stats["total"] = _time.perf_counter() - t0
     stats["confluence_pixels"] = int(conf.sum())
+    stats["unfiltered_pixels"] = int(sharp.sum())
     return Result(image=image, passes=out, stats=stats, cancelled=cancelled, warnings=warnings)
 
 

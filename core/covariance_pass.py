@@ -28,7 +28,8 @@ from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 PATHS_PER_CHUNK = 32768          # covariance paths traced at once (cancel / progress granularity)
 GLOSSY_SHARE_MIN = 0.1           # specular share of the albedo above which the GGX lobe band-limits
-TEXTURE_TILE = 8                 # texels per side of the tiles whose spectrum covariance is tabulated
+TEXTURE_TILES = 4                # tiles per texture side whose spectrum covariance is tabulated
+TEXTURE_TILE_MIN = 8             # texels: smallest tile side (windows must span a pattern's period)
 OCCLUSION_MIN = 0.25             # projected normal moment (voxels) for a path to count as occluded
 EDGE_MIN_REL = 1e-3              # blocker edge width floor, relative to the voxel size
 POINT_RADIUS_REL = 1e-4          # point-light size floor relative to the scene size
@@ -42,13 +43,18 @@ class CovarianceField:
     S (P, 5, 5) float64 eq. 21 average over (px, py, u, v, t) (cycles per pixel, per aperture radius,
     per shutter unit); weight (P,) summed path luminance; occluded (P,) fraction of paths that met an
     occluder; defocus (P,) mean circle-of-confusion radius (px); motion (P,) mean projected motion over
-    the shutter (px); paths (int) traced; done (P,) bool pixels whose paths were all traced."""
+    the shutter (px); mirror (P,) fraction of paths that hit a perfect mirror (whose single-bounce
+    prediction misses what the mirror reflects); silhouette (P,) bool: the pixel's paths hit more
+    than one object (a miss counts as one); paths (int) traced;
+    done (P,) bool pixels whose paths were all traced."""
 
     S: np.ndarray
     weight: np.ndarray
     occluded: np.ndarray
     defocus: np.ndarray
     motion: np.ndarray
+    mirror: np.ndarray
+    silhouette: np.ndarray
     paths: int
     done: np.ndarray
 
@@ -83,6 +89,9 @@ class CovarianceTracer:
         occ = np.zeros(p)
         coc = np.zeros(p)
         mot = np.zeros(p)
+        mir = np.zeros(p)
+        omin = np.full(p, np.iinfo(np.int64).max)
+        omax = np.full(p, np.iinfo(np.int64).min)
         done = np.zeros(p, bool)
         paths = 0
         n_chunks = -(-p // per_chunk)
@@ -93,7 +102,7 @@ class CovarianceTracer:
             smp = stratified_samples(np.full(rows.size, int(k)), pixels[rows], w, rng, self.dims,
                                      self.scene.shutter_curve)
             local = np.repeat(rows, int(k))
-            S, e, o, d, m = self.paths(smp.px, smp.lens, smp.time, rng)
+            S, e, o, d, m, r, ob = self.paths(smp.px, smp.lens, smp.time, rng)
             flat = S.reshape(-1, 25)
             ok = np.all(np.isfinite(flat), axis=1)
             e = np.where(ok & np.isfinite(e), np.maximum(e, 0.0), 0.0)
@@ -107,6 +116,9 @@ class CovarianceTracer:
             occ += np.bincount(local, o, p)
             coc += np.bincount(local, d, p)
             mot += np.bincount(local, m, p)
+            mir += np.bincount(local, r, p)
+            np.minimum.at(omin, local, ob)
+            np.maximum.at(omax, local, ob)
             done[rows] = True
             paths += len(smp)
             if progress is not None:
@@ -118,12 +130,12 @@ class CovarianceTracer:
         S = 0.5 * (S + np.swapaxes(S, 1, 2))
         n = np.maximum(np.where(done, float(k), 1.0), 1.0)
         return CovarianceField(S=S, weight=tot_w, occluded=occ / n, defocus=coc / n, motion=mot / n,
-                               paths=paths, done=done)
+                               mirror=mir / n, silhouette=done & (omax > omin), paths=paths, done=done)
 
     def paths(self, px, lens, time, rng):
         """Covariances of N camera samples: px (N, 2), lens (N, 2), time (N,). Returns (S (N, 5, 5)
         over (px, py, u, v, t), weight (N,) luminance, occluded (N,) 0/1, coc (N,) px, motion (N,)
-        px). Misses carry a zero covariance weighted by the world's luminance."""
+        px, mirror (N,) 0/1, object hit (N,) int, -1 on misses). Misses carry a zero covariance weighted by the world's luminance."""
         ctx, scene, cam = self.ctx, self.scene, self.ctx.camera
         n = px.shape[0]
         time = np.broadcast_to(np.asarray(time, np.float64), (n,))
@@ -135,12 +147,13 @@ class CovarianceTracer:
         occluded = np.zeros(n)
         coc = np.zeros(n)
         motion = np.zeros(n)
+        mirror = np.zeros(n)
         miss = ~surf.valid
         if ctx.lights.world_lit and np.any(miss):
             weight[miss] = ctx.lights.world_radiance(d[miss]) @ LUMA
         h = np.flatnonzero(surf.valid)
         if h.size == 0:
-            return S, weight, occluded, coc, motion
+            return S, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
         t = time[h]
         rows = _Rows(surf, h)
         wo = -d[h]
@@ -174,7 +187,8 @@ class CovarianceTracer:
         occluded[h] = (o1 | o2).astype(np.float64)
         coc[h] = self._coc(depth)
         motion[h] = self._screen_motion(rows.p, surf.velocity[h], t)
-        return S, weight, occluded, coc, motion
+        mirror[h] = (sh.mirror & (sh.ks @ LUMA > GLOSSY_SHARE_MIN * ((sh.kd + sh.ks) @ LUMA))).astype(np.float64)
+        return S, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
 
     # ---- pieces of a path -------------------------------------------------------------------
     def _light(self, ls, p, t):
@@ -418,13 +432,14 @@ def _corners(scene, motion, tri, t):
 
 
 def _texture_tiles(img):
-    """Spectrum covariance (cycles per uv unit, (wu, wv) order, v up) of TEXTURE_TILE-texel tiles of
-    an (H, W, 3) texture's luminance: (th, tw, 2, 2) with tile row 0 at the image top."""
+    """Spectrum covariance (cycles per uv unit, (wu, wv) order, v up) of the tiles (TEXTURE_TILES per
+    side, at least TEXTURE_TILE_MIN texels) of an (H, W, 3) texture's luminance: (th, tw, 2, 2), tile
+    row 0 at the image top."""
     h, w = img.shape[:2]
-    ts = TEXTURE_TILE
     if h < 2 or w < 2:
         return np.zeros((1, 1, 2, 2))
-    sy, sx = min(ts, h), min(ts, w)
+    sy = min(h, max(TEXTURE_TILE_MIN, h // TEXTURE_TILES))
+    sx = min(w, max(TEXTURE_TILE_MIN, w // TEXTURE_TILES))
     th, tw = h // sy, w // sx
     lum = np.asarray(img, np.float64)[: th * sy, : tw * sx] @ LUMA
     win = lum.reshape(th, sy, tw, sx).transpose(0, 2, 1, 3)

@@ -16,17 +16,18 @@ MIN_FILTER_STD = 0.4      # px: the narrowest filter (about a box pixel filter's
 FOOTPRINT_SIGMAS = 2.0    # footprint ellipse and gather cut-off, in filter standard deviations
 
 
-def clamp_filter(cov: np.ndarray, window: float) -> np.ndarray:
+def clamp_filter(cov: np.ndarray, window) -> np.ndarray:
     """Filter covariances (..., 2, 2) px^2 with eigenvalues clamped to [MIN_FILTER_STD^2, window^2]
-    (``window`` = the filter_window setting, a std cap in px); non-finite input -> the narrowest
-    filter. Returns float64 (..., 2, 2)."""
+    (``window``: a std cap in px, scalar (the filter_window setting) or per filter (...,));
+    non-finite input -> the narrowest filter. Returns float64 (..., 2, 2)."""
     c = np.asarray(cov, np.float64)
     c = 0.5 * (c + np.swapaxes(c, -1, -2))
     bad = ~np.all(np.isfinite(c), axis=(-1, -2))
     c = np.where(bad[..., None, None], 0.0, c)
     w, v = np.linalg.eigh(c)
     lo = MIN_FILTER_STD ** 2
-    w = np.clip(w, lo, max(float(window), MIN_FILTER_STD) ** 2)
+    hi = np.maximum(np.asarray(window, np.float64), MIN_FILTER_STD) ** 2
+    w = np.clip(w, lo, np.asarray(hi)[..., None] if np.ndim(hi) else hi)
     return np.einsum("...ik,...k,...jk->...ij", v, w, v)
 
 

@@ -155,8 +155,8 @@ def test_time_budget_and_error_target_decide_the_sample_total():
     tight = core.render(scene, RenderSettings(spp=4, covariance_paths=2, error_target=0.002, max_samples=64))
     assert tight.stats["samples"] > 2 * loose.stats["samples"]
     assert tight.stats["estimated_relmse"] < loose.stats["estimated_relmse"]
-    short = core.render(scene, RenderSettings(covariance_paths=2, time_budget=1.0))
-    long = core.render(scene, RenderSettings(covariance_paths=2, time_budget=3.0))
+    short = core.render(scene, RenderSettings(covariance_paths=2, time_budget=1.0, max_samples=4096))
+    long = core.render(scene, RenderSettings(covariance_paths=2, time_budget=3.0, max_samples=4096))
     assert long.stats["samples"] > 1.5 * short.stats["samples"]
     assert long.stats["total"] < 3.0 * 1.5
 

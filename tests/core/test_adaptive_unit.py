@@ -38,7 +38,7 @@ def _centre(a):
 
 def test_fig14_filters_elongate_along_projected_motion():
     still = _centre(_render(_moving_plane((0, 0, 0))).passes["Filter"])
-    for velocity, angle in (((0.3, 0, 0), 0.0), ((0, 0.3, 0), np.pi / 2)):
+    for velocity, angle in (((0.6, 0, 0), 0.0), ((0, 0.6, 0), np.pi / 2)):   # 6.7 px per shutter
         for vertical in (False, True):
             F = _centre(_render(_moving_plane(velocity, vertical)).passes["Filter"])
             assert F[..., 0].mean() > 1.8 * still[..., 0].mean()        # longer along the motion
@@ -51,16 +51,16 @@ def _defocus_scene(aperture):
     b = SceneBuilder(W, H)
     m = b.material(diffuse=(1, 1, 1), diffuse_tex=b.texture(_stripes(period=8)))
     v, f, uv = plane_mesh(4, 4)
-    b.mesh(v, f, m, uvs=uv * 2)                                   # far plane, out of focus
+    b.mesh(v, f, m, uvs=uv * 6)                                   # far plane, out of focus
     v, f, uv = plane_mesh(1.2, 1.2)
-    b.mesh(v, f, m, uvs=uv, xform=translate(-0.9, 0, 3))          # near plane, in focus
+    b.mesh(v, f, m, uvs=uv * 3, xform=translate(-0.9, 0, 3))      # near plane, in focus
     b.rect_light((5, 5, 5), 2, 2, translate(0, 0, 6))
     b.set_camera(look_at((0, 0, 6), (0, 0, 0), (0, 1, 0)), aperture_radius=aperture, focus_distance=3)
     return b.build()
 
 
 def test_fig15_larger_aperture_gives_larger_filters_where_defocused():
-    small = _render(_defocus_scene(0.05)).passes["Filter"]    # circle of confusion ~0.6 px
+    small = _render(_defocus_scene(0.03)).passes["Filter"]    # circle of confusion ~0.3 px
     large = _render(_defocus_scene(0.3)).passes["Filter"]     # ~3.3 px
     far = (slice(4, 28), slice(30, 44))      # the right part: the far plane only
     near = (slice(12, 20), slice(10, 14))    # inside the in-focus near plane

@@ -1,0 +1,142 @@
+"""Adaptive renderer benchmark: time of each stage and equal-time relMSE, adaptive vs uniform.
+
+Usage:
+    .venv/bin/python bench/bench_adaptive.py [--scenes snooker helicopter] [--scale 0.25]
+        [--spp 32] [--paths 16] [--ref-spp 256] [--out bench/out_adaptive]
+
+Per scene: export the sample .blend through the extension (cached as <out>/<scene>.npz), render a
+converged uniform reference (``--ref-spp``, its own seed), one adaptive render at ``--spp`` mean
+samples per pixel and ``--paths`` covariance paths per pixel (stage times from Result.stats), then
+uniform renders timed at two budgets to fit time = a + b * spp, and a uniform render at the spp that
+fit predicts for the adaptive render's wall time (equal time). Also renders the same scene as a
+pinhole still (aperture 0, first motion key only) to show the cost falling with the active dims.
+relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels. Prints a table and writes
+<out>/results.md.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+import tempfile
+import time
+
+os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="covblur-blender-user-"))
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+import core  # noqa: E402
+from core.scene import Scene  # noqa: E402
+from core.settings import RenderSettings  # noqa: E402
+
+STAGES = ("setup", "covariance", "density", "sampling", "reconstruction")
+
+
+def relmse(x, ref):
+    return float(np.mean((x - ref) ** 2 / (ref ** 2 + 1e-2)))
+
+
+def exported(name: str, scale: float, out: pathlib.Path) -> Scene:
+    """The sample scene ``name`` as a core Scene, exported once through the extension (bpy)."""
+    path = out / f"{name}_{scale:g}.npz"
+    if not path.exists():
+        import importlib
+
+        import bpy
+        from scripts.blender_dev import MODULE, enable_from_source
+
+        enable_from_source()
+        bpy.ops.wm.open_mainfile(filepath=str(ROOT / "sample_blends" / f"{name}.blend"), load_ui=False)
+        enable_from_source()
+        bscene = bpy.context.scene
+        bscene.render.resolution_percentage = max(1, round(100 * scale))
+        bscene.frame_set(1)
+        export = importlib.import_module(f"{MODULE}.covblur_addon.export")
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        depsgraph.update()
+        scene, _ = export.export_scene(depsgraph)
+        scene.save(path)
+    return Scene.load(path)
+
+
+def pinhole_still(scene: Scene) -> Scene:
+    """The scene with a pinhole camera and only its first motion key (no lens, no time dims)."""
+    return scene.replace(cam_aperture_radius=0.0, positions=scene.positions[:1],
+                         object_xform=scene.object_xform[:, :1], light_xform=scene.light_xform[:, :1],
+                         cam_xform=scene.cam_xform[:1])
+
+
+def timed(scene, **kw):
+    t = time.perf_counter()
+    r = core.render(scene, RenderSettings(**kw))
+    return r, time.perf_counter() - t
+
+
+def bench(name, args, out):
+    scene = exported(name, args.scale, out)
+    w, h = (int(v) for v in scene.resolution)
+    print(f"[{name}] {w}x{h}, active dims {scene.active_dims().astype(int).tolist()}", file=sys.stderr)
+    ref, t_ref = timed(scene, mode="uniform", spp=args.ref_spp, seed=12345)
+    ref = ref.image[..., :3].astype(np.float64)
+    print(f"  reference {args.ref_spp} spp: {t_ref:.1f} s", file=sys.stderr)
+    ada, t_ada = timed(scene, spp=args.spp, covariance_paths=args.paths, seed=1)
+    e_ada = relmse(ada.image[..., :3], ref)
+    # uniform time model from two budgets, then equal time
+    lo, hi = max(1, args.spp // 8), max(2, args.spp // 2)
+    _, t_lo = timed(scene, mode="uniform", spp=lo, seed=2)
+    _, t_hi = timed(scene, mode="uniform", spp=hi, seed=2)
+    b = (t_hi - t_lo) / (hi - lo)
+    a = t_lo - b * lo
+    spp_eq = max(1, int(round((t_ada - a) / max(b, 1e-9))))
+    uni, t_uni = timed(scene, mode="uniform", spp=spp_eq, seed=1)
+    e_uni = relmse(uni.image[..., :3], ref)
+    uni_same, _ = timed(scene, mode="uniform", spp=args.spp, seed=1)
+    e_same = relmse(uni_same.image[..., :3], ref)
+    still = pinhole_still(scene)
+    ada_still, t_still = timed(still, spp=args.spp, covariance_paths=args.paths, seed=1)
+    st = ada.stats
+    total = st["total"]
+    row = dict(scene=name, res=f"{w}x{h}", spp=args.spp, paths=args.paths, total=total,
+               **{k: st[k] for k in STAGES}, cov_share=st["covariance"] / total,
+               rec_share=st["reconstruction"] / total, e_ada=e_ada, spp_eq=spp_eq, t_uni=t_uni,
+               e_uni=e_uni, ratio=e_ada / e_uni, e_same=e_same, ratio_same=e_ada / e_same,
+               still_cov=ada_still.stats["covariance"], still_samp=ada_still.stats["sampling"],
+               still_total=ada_still.stats["total"], confluence=st["confluence_pixels"])
+    for k, v in row.items():
+        print(f"  {k}: {v:.4g}" if isinstance(v, float) else f"  {k}: {v}", file=sys.stderr)
+    return row
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", nargs="+", default=["snooker", "helicopter"])
+    ap.add_argument("--scale", type=float, default=0.25)
+    ap.add_argument("--spp", type=int, default=32)
+    ap.add_argument("--paths", type=int, default=16)
+    ap.add_argument("--ref-spp", type=int, default=256)
+    ap.add_argument("--out", default=str(ROOT / "bench" / "out_adaptive"))
+    args = ap.parse_args(argv)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [bench(n, args, out) for n in args.scenes]
+    head = ("scene | res | spp | K | total s | setup | covariance | density | sampling | reconstruction "
+            "| cov % | rec % | relMSE adaptive | uniform spp at equal time (s) | relMSE uniform | ratio "
+            "| ratio at equal spp | pinhole-still cov s / sampling s / total s")
+    lines = ["| " + head + " |", "|" + "---|" * (head.count("|") + 1)]
+    for r in rows:
+        lines.append(
+            f"| {r['scene']} | {r['res']} | {r['spp']} | {r['paths']} | {r['total']:.2f} | {r['setup']:.2f} "
+            f"| {r['covariance']:.2f} | {r['density']:.2f} | {r['sampling']:.2f} | {r['reconstruction']:.2f} "
+            f"| {100 * r['cov_share']:.1f} | {100 * r['rec_share']:.1f} | {r['e_ada']:.4g} "
+            f"| {r['spp_eq']} ({r['t_uni']:.2f}) | {r['e_uni']:.4g} | {r['ratio']:.3f} | {r['ratio_same']:.3f} "
+            f"| {r['still_cov']:.2f} / {r['still_samp']:.2f} / {r['still_total']:.2f} |")
+    text = "\n".join(lines)
+    print(text)
+    (out / "results.md").write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
