@@ -387,9 +387,10 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
         zn = nrm / np.where(par > _TINY, par, 1.0)[:, None]
         zn *= np.where(_dot(zn, az[a]) < 0, -1.0, 1.0)[:, None]
         rect = kind[a] == LIGHT_RECT
-        dx, dy = _concentric(ur[a])
-        sx = np.where(rect, 2 * ur[a, 0] - 1, dx)
-        sy = np.where(rect, 2 * ur[a, 1] - 1, dy)
+        sx, sy = 2 * ur[a, 0] - 1, 2 * ur[a, 1] - 1
+        if not np.all(rect):
+            dx, dy = _concentric(ur[a])
+            sx, sy = np.where(rect, sx, dx), np.where(rect, sy, dy)
         q = c[a] + sx[:, None] * ex + sy[:, None] * ey
         A = np.where(rect, 4.0, np.pi) * par
         v = q - pr[a]
@@ -397,8 +398,8 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
         wv = v / np.where(dd > 0, dd, 1.0)[:, None]
         cos_l = _dot(wv, zn)  # > 0: the point is on the emitting side (light emits along -zn)
         ok = (A > _TINY) & (dd > 0) & (cos_l > 1e-9) & np.isfinite(dd)
-        w_r[a], d_r[a] = np.where(ok[:, None], wv, w_r[a]), np.where(ok, dd, 0.0)
-        L_r[a] = np.where(ok[:, None], lt.color[l[a]], 0.0)
+        w_r[a], d_r[a] = wv, dd * ok  # wv is finite; rows with pdf 0 are never used
+        L_r[a] = lt.color[l[a]] * ok[:, None]
         pdf_r[a] = np.where(ok, sel[rows[a]] * dd * dd / np.where(ok, A * cos_l, 1.0), 0.0)
 
     pointlike = (kind == LIGHT_POINT) | (kind == LIGHT_SPOT)
@@ -448,6 +449,8 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
         pdf_r[s] = np.where(cone, sel[rows[s]] / (2 * np.pi * np.where(cone, omc, 1.0)), sel[rows[s]])
         dl_r[s] = ~cone
 
+    if rows.size == n:
+        return LightSample(w_r, d_r, L_r, pdf_r, dl_r, light)
     wi[rows], dist[rows], rad[rows], pdf[rows], delta[rows] = w_r, d_r, L_r, pdf_r, dl_r
     return LightSample(wi, dist, rad, pdf, delta, light)
 
