@@ -158,13 +158,14 @@ def _brdf(X, B):
     # in K (long travels, huge S); angular rows and columns in the cancellation-free form S M^+ B
     # (exactly 0 when diffuse)
     keep = ~mirror
+    anym = bool(mirror.any())
     for a, i in enumerate(_REST):
         for j in _REST[a:]:
             v = (X[i, j] - K0[i] * C0[j] - K1[i] * C1[j] - C0[i] * K0[j] - C1[i] * K1[j]
                  + K0[i] * KM0[j] + K1[i] * KM1[j])
-            X[i, j] = X[j, i] = np.where(keep, v, X[i, j])
+            X[i, j] = X[j, i] = np.where(keep, v, X[i, j]) if anym else v
     for k, KB in ((2, KB0), (3, KB1)):
-        col = np.where(keep, KB, X[:, k])
+        col = np.where(keep, KB, X[:, k]) if anym else KB
         X[:, k] = col
         X[k] = col
     X[2, 3] = X[3, 2] = 0.5 * (X[2, 3] + X[3, 2])

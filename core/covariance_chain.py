@@ -66,11 +66,18 @@ def any_frame(d):
 def _axis(cand, fallback, d):
     """Unit axis normal to d: cand where it is not degenerate, else fallback made normal to d,
     else any normal to d (degenerate frames never leave this function)."""
-    out = np.empty_like(d)
-    for c in (_any_frame(d)[0], fallback, cand):
+    out = None
+    for c in (cand, fallback, None):
+        if c is None:
+            c = _any_frame(d)[0]
         c = c - _dot(c, d) * d
         nrm = np.sqrt(_dot(c, c))
-        out = np.where(nrm > DEGENERATE_SIN, c / np.maximum(nrm, 1e-300), out)
+        ok = nrm > DEGENERATE_SIN
+        unit = c / np.maximum(nrm, 1e-300)
+        out = unit if out is None else np.where(bad & ok, unit, out)
+        bad = ~ok if out is unit else bad & ~ok
+        if not bad.any():
+            return out
     return out
 
 
@@ -80,8 +87,11 @@ def _rotate_to(X, ex, ey, target):
     tx, ty = _dot(target, ex), _dot(target, ey)
     h = np.hypot(tx, ty)
     ok = h > DEGENERATE_SIN
-    c = np.where(ok, tx / np.where(ok, h, 1.0), 1.0)
-    s = np.where(ok, ty / np.where(ok, h, 1.0), 0.0)
+    if ok.all():
+        c, s = tx / h, ty / h
+    else:
+        c = np.where(ok, tx / np.where(ok, h, 1.0), 1.0)
+        s = np.where(ok, ty / np.where(ok, h, 1.0), 0.0)
     cv._rotate(X, c, s)
     return X, c * ex + s * ey, c * ey - s * ex
 
