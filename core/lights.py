@@ -7,7 +7,8 @@ interpolated at the sample time as Cycles, with ``geometry.MotionKeys``):
 - point (radius 0: a delta light of intensity ``light_color`` W/sr; radius > 0: a sphere of radiance
   I / (pi r^2), sampled uniformly in its cone of directions).
 - spot: a point or sphere light times Cycles' cone factor smoothstep((cos - cos_half) /
-  ((1 - cos_half) * blend)), cos measured from the light's -Z axis to the direction towards the point.
+  ((1 - cos_half) * blend)), cos measured between the light's -Z axis and the direction of each
+  ray (from the sampled point of a sphere spot, as Cycles).
 - sun: a direction (+Z of the light, towards the sun) of irradiance E; with an angular diameter a
   cone of half-angle angle/2 and radiance E / (pi sin^2(angle/2)) (Cycles' normalisation).
 - world: ``world_color`` times the equirectangular ``world_tex``; sampled uniformly on the sphere
@@ -420,9 +421,9 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
         t_hit = np.where(sphere, dc * cos_t - np.sqrt(np.maximum(disc, 0.0)), dc)
         intensity = lt.color[l[s]]
         spot = kind[s] == LIGHT_SPOT
-        # cone factor from the light's -Z axis to the shading point, as seen from the centre
+        # cone factor of the ray's direction (Cycles: spot_light_attenuation of -D per sample)
         emit_axis = _unit(-az[s])
-        att = np.where(spot, _smooth_spot(lt, l[s], _dot(-axis, emit_axis)), 1.0)
+        att = np.where(spot, _smooth_spot(lt, l[s], _dot(-dirs, emit_axis)), 1.0)
         ok = (dc > 0) & np.isfinite(dc) & ~(sphere & inside) & (att > 0)
         ok_sph = ok & sphere & (omc > 0)
         ok_pt = ok & ~sphere
@@ -509,8 +510,8 @@ def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarra
                 continue
             Le = np.broadcast_to(lt.color[l] / (np.pi * r * r), (n, 3))
             if kind == LIGHT_SPOT:
-                # cone factor of the direction from the light's centre to the ray origin
-                att = _smooth_spot(lt, np.full(n, l), _dot(_unit(-oc), _unit(-az)))
+                # cone factor of the ray's direction (as in ``sample``)
+                att = _smooth_spot(lt, np.full(n, l), _dot(-d, _unit(-az)))
                 Le = Le * att[:, None]
             sin2 = np.where(outside, r * r / np.where(dc2 > 0, dc2, 1.0), 0.0)
             omc = sin2 / (1.0 + np.sqrt(np.maximum(0.0, 1.0 - sin2)))

@@ -181,6 +181,16 @@ def scene_spot_blend(s):
            shadow_soft_size=0.0, spot_size=math.radians(50), spot_blend=0.3)
 
 
+def scene_spot_sphere(s):
+    """A spot of radius 0.3 (the cone factor follows each ray) and a sphere light in the camera's
+    view (lights are invisible to camera rays)."""
+    _stage(s)
+    _light(s, "Spot", "SPOT", translate(0, -1, 3.5) @ rotate((1, 0, 0), 0.3), energy=500.0,
+           shadow_soft_size=0.3, spot_size=math.radians(40), spot_blend=0.5, use_soft_falloff=False)
+    _light(s, "Point", "POINT", translate(-1.2, 0.5, 1.6), energy=50.0, shadow_soft_size=0.25,
+           use_soft_falloff=False)
+
+
 def scene_sun_glossy(s):
     _stage(s, "glossy", rough=0.25)
     _light(s, "Sun", "SUN", rotate((1, 0, 0), 0.5) @ rotate((0, 1, 0), 0.4), energy=3.0,
@@ -271,6 +281,7 @@ SCENES = {
     "point_mix": (scene_point_mix, 256, 64),
     "sphere_texture": (scene_sphere_texture, 1024, 192),
     "spot_blend": (scene_spot_blend, 256, 64),
+    "spot_sphere": (scene_spot_sphere, 2048, 512),
     "sun_glossy": (scene_sun_glossy, 512, 128),
     "mirror_area": (scene_mirror_area, 512, 128),
     "world_envmap": (scene_world_envmap, 2048, 512),
