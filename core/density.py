@@ -32,8 +32,6 @@ DEFAULT_FILTER_WINDOW = 8.0             # pixels: widest filter std (RenderSetti
 NYQUIST_FACTOR = 4.0                    # eq. 23's 4 (2 per image dimension, half-overlap elsewhere)
 SPECTRUM_MAX = 1e12                     # clip of input eigenvalues (cycles^2 per domain unit^2)
 
-_DOMAIN = np.array([1.0, 1.0, np.sqrt(LENS_AREA), np.sqrt(LENS_AREA), SHUTTER_LENGTH])
-
 
 def active_mask(has_lens: bool, has_motion: bool) -> np.ndarray:
     """(5,) bool over (x, y, u, v, t): image always, lens if the aperture is open, time if moving."""

@@ -264,3 +264,12 @@ def test_pathcov_matches_function_chain():
     S2 = pc.travel(3.0).lens(Rc, 4.0, 0.05, 500.0)
     assert close(S2, S)
     assert S2.shape == (n, 5, 5) and cv.is_psd(S2).all()
+
+
+def test_add_angular_and_phong_mirror_clamp():
+    S = cv.add_angular(np.zeros((5, 5)), [[2.0, 1.0], [1.0, 3.0]])
+    assert S[2, 3] == 1.0 and S[3, 3] == 3.0 and np.abs(S[:2]).sum() == 0
+    assert np.isinf(np.diagonal(cv.brdf_phong(2 * cv.PHONG_MAX))).all()
+    S0 = psd(1)
+    assert close(cv.brdf(S0, cv.brdf_phong(2 * cv.PHONG_MAX)), S0)
+    assert not close(cv.brdf(S0, cv.brdf_phong(0.5 * cv.PHONG_MAX)), S0, 1e-15)
