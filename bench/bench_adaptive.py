@@ -2,7 +2,7 @@
 
 Usage:
     .venv/bin/python bench/bench_adaptive.py [--scenes snooker helicopter] [--scale 0.25]
-        [--spp 32] [--paths 16] [--ref-spp 256] [--out bench/out_adaptive]
+        [--spp 32] [--paths 16] [--ref-spp 256] [--out /tmp/covblur_bench_adaptive]
 
 Per scene: export the sample .blend through the extension (cached as <out>/<scene>.npz), render a
 converged uniform reference (``--ref-spp``, its own seed), one adaptive render at ``--spp`` mean
@@ -117,7 +117,7 @@ def main(argv=None):
     ap.add_argument("--spp", type=int, default=32)
     ap.add_argument("--paths", type=int, default=16)
     ap.add_argument("--ref-spp", type=int, default=256)
-    ap.add_argument("--out", default=str(ROOT / "bench" / "out_adaptive"))
+    ap.add_argument("--out", default=str(pathlib.Path(tempfile.gettempdir()) / "covblur_bench_adaptive"))
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -31,7 +31,7 @@ from .result import Result
 from .sampling import stratified_samples
 from .uniform import MISS_DEPTH, TraceContext, _rows, _trace
 
-SAMPLES_PER_CHUNK = 32768      # radiance samples per chunk (cancel / progress / deadline granularity)
+SAMPLES_PER_CHUNK = 16384      # radiance samples per chunk (cancel / progress / deadline granularity)
 CONFLUENCE_PIXELS = 1.0        # px: defocus radius and motion length that count as "present"
 CONFLUENCE_OCCLUDED = 0.25     # fraction of a pixel's covariance paths that met an occluder
 EDGE_COC_STD = 0.5             # filter std cap at silhouettes per px of circle-of-confusion radius

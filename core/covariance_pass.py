@@ -26,7 +26,7 @@ from .sampling import stratified_samples
 from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
-PATHS_PER_CHUNK = 32768          # covariance paths traced at once (cancel / progress granularity)
+PATHS_PER_CHUNK = 8192           # covariance paths traced at once (cancel / progress granularity)
 GLOSSY_SHARE_MIN = 0.1           # specular share of the albedo above which the GGX lobe band-limits
 TEXTURE_TILES = 4                # tiles per texture side whose spectrum covariance is tabulated
 TEXTURE_TILE_MIN = 8             # texels: smallest tile side (windows must span a pattern's period)
@@ -101,24 +101,23 @@ class CovarianceTracer:
             rows = np.arange(c * per_chunk, min(p, (c + 1) * per_chunk))
             smp = stratified_samples(np.full(rows.size, int(k)), pixels[rows], w, rng, self.dims,
                                      self.scene.shutter_curve)
-            local = np.repeat(rows, int(k))
             S, e, o, d, m, r, ob = self.paths(smp.px, smp.lens, smp.time, rng)
+            kk = int(k)            # paths come grouped by pixel, k each: sum by reshaping
             flat = S.reshape(-1, 25)
             ok = np.all(np.isfinite(flat), axis=1)
             e = np.where(ok & np.isfinite(e), np.maximum(e, 0.0), 0.0)
-            one = ok.astype(np.float64)
             flat = np.where(ok[:, None], flat, 0.0)
-            for j in range(25):
-                acc_w[:, j] += np.bincount(local, e * flat[:, j], p)
-                acc_1[:, j] += np.bincount(local, one * flat[:, j], p)
-            tot_w += np.bincount(local, e, p)
-            tot_1 += np.bincount(local, one, p)
-            occ += np.bincount(local, o, p)
-            coc += np.bincount(local, d, p)
-            mot += np.bincount(local, m, p)
-            mir += np.bincount(local, r, p)
-            np.minimum.at(omin, local, ob)
-            np.maximum.at(omax, local, ob)
+            acc_w[rows] += (e[:, None] * flat).reshape(-1, kk, 25).sum(1)
+            acc_1[rows] += flat.reshape(-1, kk, 25).sum(1)
+            tot_w[rows] += e.reshape(-1, kk).sum(1)
+            tot_1[rows] += ok.reshape(-1, kk).sum(1)
+            occ[rows] += o.reshape(-1, kk).sum(1)
+            coc[rows] += d.reshape(-1, kk).sum(1)
+            mot[rows] += m.reshape(-1, kk).sum(1)
+            mir[rows] += r.reshape(-1, kk).sum(1)
+            ob = ob.reshape(-1, kk)
+            omin[rows] = np.minimum(omin[rows], ob.min(1))
+            omax[rows] = np.maximum(omax[rows], ob.max(1))
             done[rows] = True
             paths += len(smp)
             if progress is not None:

@@ -149,14 +149,21 @@ class OcclusionGrid:
         k = int(cnt.sum())
         if k == 0:
             return
-        rep = np.repeat(rows, cnt)
+        lr = np.repeat(np.arange(rows.size), cnt)       # rows are contiguous: local row index
+        rep = lr + rows[0]
         first = np.cumsum(cnt) - cnt
-        local = np.arange(k) - np.repeat(first, cnt)
-        g = f0[rep] + (local + 0.5) / np.repeat(cnt, cnt) * (f1[rep] - f0[rep])
-        nx, ny, nz = (int(v) for v in self.shape)
-        v = np.floor(q0[rep] + g[:, None] * dq[rep]).astype(np.int64)
-        inside = np.all((v >= 0) & (v < (nx, ny, nz)), axis=1)
-        flat = (v[:, 0] * ny + v[:, 1]) * nz + v[:, 2]
+        local = (np.arange(k) - first[lr]).astype(np.float32) + np.float32(0.5)
+        step = ((f1[rows] - f0[rows]) / np.maximum(cnt, 1)).astype(np.float32)
+        g = f0[rows].astype(np.float32)[lr] + local * step[lr]
+        flat = np.zeros(k, np.int64)
+        inside = np.ones(k, bool)
+        for ax in range(3):   # three axes, not points (float32: voxel units stay small)
+            n_ax = int(self.shape[ax])
+            c = np.floor(q0[rows, ax].astype(np.float32)[lr] + g * dq[rows, ax].astype(np.float32)[lr])
+            c = np.clip(c, -1, n_ax)
+            inside &= (c >= 0) & (c < n_ax)
+            flat = flat * n_ax + c.astype(np.int64)
+        g = g.astype(np.float64)
         row = self.index.reshape(-1)[np.where(inside, flat, 0)]
         hit = inside & (row >= 0)
         row, rep, g = row[hit], rep[hit], g[hit]
