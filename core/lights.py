@@ -334,9 +334,15 @@ def _smooth_spot(lt, l, cos_axis):
     return np.where(span > 0, soft, (cos_axis > cos_h).astype(np.float64))
 
 
+def _as_table(lights_or_scene) -> LightTable:
+    return lights_or_scene if isinstance(lights_or_scene, LightTable) else LightTable(lights_or_scene)
+
+
 def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_light: np.ndarray) -> LightSample:
     """Pick one light per row with ``u_light`` (N,) and sample a point/direction on it with ``u``
-    (N, 2), as seen from world points ``p`` (N, 3) at shutter times ``time`` (N,)."""
+    (N, 2), as seen from world points ``p`` (N, 3) at shutter times ``time`` (N,).
+    ``lt``: a LightTable (build it once per render) or a Scene (a table is built for this call)."""
+    lt = _as_table(lt)
     n = len(p)
     wi = np.zeros((n, 3))
     wi[:, 2] = 1.0
@@ -461,7 +467,9 @@ def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarra
     crossed before distance ``tmax`` (N,) (inf: the ray escaped, then suns with an angle and the
     world count too). Lights do not occlude each other (Cycles). Returns a list with one
     entry per light that some row crossed: (mask (N,) bool, radiance (N, 3), pdf (N,) the solid-angle
-    density with which ``sample`` would have produced that direction, selection included)."""
+    density with which ``sample`` would have produced that direction, selection included).
+    ``lt``: a LightTable or a Scene, as for ``sample``."""
+    lt = _as_table(lt)
     terms = []
     n = len(org)
     for l in range(lt.n):

@@ -26,7 +26,8 @@ from .camera import Camera
 from .result import Result
 from .sampling import stratified_samples
 
-SAMPLES_PER_CHUNK = 32768  # camera samples per chunk (fixed: chunks are the unit of seeding)
+SAMPLES_PER_CHUNK = 32768  # camera samples per chunk at 1 light sample (chunks are the unit of
+#                            seeding: a fixed partition keeps renders reproducible)
 MISS_DEPTH = 1e10
 _FAR = 1e30
 
@@ -196,7 +197,8 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     xs, ys = np.meshgrid(np.arange(x0, x1), np.arange(y0, y1))
     pixels = (ys * w + xs).reshape(-1).astype(np.int64)
     spp = int(settings.spp)
-    per_chunk = max(1, SAMPLES_PER_CHUNK // spp)
+    rays = 1 + ctx.light_samples  # BSDF ray + shadow rays per camera sample, besides the camera ray
+    per_chunk = max(1, int(SAMPLES_PER_CHUNK * 2 / rays) // spp)
     chunks = [pixels[i:i + per_chunk] for i in range(0, len(pixels), per_chunk)]
     dims = scene.active_dims()
     moving = bool(scene.has_motion)

@@ -194,3 +194,15 @@ def test_emissive_triangles_are_two_sided_lights_with_matching_bsdf_pdf():
     pdf = lt.emitter_pdf(tri, ls.wi[ok], ls.dist[ok], np.zeros(ok.sum()))
     np.testing.assert_allclose(pdf, ls.pdf[ok], rtol=1e-6)
     assert np.all(lt.emitter_pdf(np.array([2, 3]), ls.wi[:2], ls.dist[:2], np.zeros(2)) == 0)
+
+
+def test_functions_accept_a_scene_instead_of_a_table():
+    b = SceneBuilder(4, 4)
+    b.disk_light((2, 2, 2), 1.0, translate(0, 0, 1.5))
+    scene = b.build()
+    rng = np.random.default_rng(3)
+    u, ul = rng.random((50, 2)), rng.random(50)
+    a = lights.sample(scene, np.zeros((50, 3)), np.zeros(50), u, ul)
+    t = lights.sample(lights.LightTable(scene), np.zeros((50, 3)), np.zeros(50), u, ul)
+    np.testing.assert_array_equal(a.pdf, t.pdf)
+    assert len(lights.hit_emission(scene, np.zeros((50, 3)), a.wi, np.zeros(50), np.full(50, np.inf))) == 1

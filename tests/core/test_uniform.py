@@ -234,7 +234,7 @@ def test_several_light_samples_per_sample_are_unbiased():
     b.set_world((0.2, 0.2, 0.2))
     b.set_camera(look_at((0, -3, 1.5), (0, 1, 0)))
     scene = b.build()
-    one = _render(scene, spp=512, seed=1, light_samples=1).image[..., :3]
-    four = _render(scene, spp=128, seed=2, light_samples=4).image[..., :3]
+    one = _render(scene, spp=1024, seed=1, light_samples=1).image[..., :3]
+    four = _render(scene, spp=256, seed=2, light_samples=4).image[..., :3]
     np.testing.assert_allclose(four.mean(), one.mean(), rtol=0.01)
     assert _relmse(four, one) < 2e-3
