@@ -12,7 +12,7 @@ from core import covariance as cv
 from core import covariance_chain as ch
 from core import density as dn
 
-SETTINGS = dict(max_examples=300, deadline=None)
+SETTINGS = dict(max_examples=800, deadline=None)
 N = 6
 ROUND_OFF = 1e-9        # eigenvalues may dip to -ROUND_OFF * (largest entry along the chain, with
                         # earlier entries amplified by each operator's norm squared)
