@@ -6,7 +6,11 @@ Stages (names passed to ``progress``):
   "density"        eq. 23 densities and eq. 24 filters in the scene's active subspace, the max
                    filter on determinants over each footprint (section 6.4), the confluence mask
   "sampling"       stratified radiance samples per pixel (counts from allocate), in rounds when a
-                   time budget or an error target decides the total
+                   time budget or an error target decides the total. The budget is shared in
+                   proportion to density^DENSITY_EXPONENT rather than to eq. 23's density itself:
+                   at budgets far below the predicted Nyquist rates, proportional shares starve
+                   the smooth regions (measured: relMSE 0.0031 -> 0.0023 on the helicopter and
+                   0.026 -> 0.021 on the defocus-and-motion test scene at 16 spp)
   "reconstruction" Gaussian gather with each pixel's filter (reconstruct.gather)
 Confluence pixels (occlusion, defocus and motion all present) get plain stratified sampling at
 the mean per-pixel budget and the narrowest filter (paper section 8); so do pixels seeing mostly
@@ -38,6 +42,7 @@ EDGE_COC_STD = 0.5             # filter std cap at silhouettes per px of circle-
 EDGE_MOTION_STD = 0.29         # ... per px of motion length (std of a box: 1 / sqrt(12))
 MIRROR_SHARE = 0.5             # fraction of paths on perfect mirrors above which a pixel is not filtered
 TIME_RESERVE = 0.1             # share of a time budget kept for reconstruction and bookkeeping
+DENSITY_EXPONENT = 0.5         # budget shares follow density^0.5 (see module docstring)
 DENSITY_FLOOR = 1e-6           # unclamped density floor (relative allocation needs positives)
 DENSITY_CEIL = 1e12
 FLOAT32_MAX = 3.0e38
@@ -128,7 +133,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     seconds_per_sample = None
     while True:
         fixed[sharp[pixels]] = int(round(total / p))
-        want = allocate(dens[pixels], total, lo, hi, fixed)
+        want = allocate(dens[pixels] ** DENSITY_EXPONENT, total, lo, hi, fixed)
         extra = np.maximum(want - spent, 0)
         t_round = _time.perf_counter()
         got, cancelled = _sample_round(ctx, scene, settings, pixels, extra, rng, acc, passes,
