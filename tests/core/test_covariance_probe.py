@@ -207,3 +207,40 @@ def test_point_in_focus_has_no_lens_content():
     S = cv.travel(S, D / abs(c[2]))
     S = cv.lens(S, ex, ey, c[None], D, a, ppt)[0]
     assert np.abs(S[2:4, :]).max() <= 1e-9 * np.abs(S).max()
+
+
+@pytest.mark.parametrize("view_deg", [0.0, 50.0])
+def test_moving_striped_diffuse_plane_through_reflect(view_deg):
+    """Paper Fig. 10 through the full surface operator: a diffuse plane with a striped texture
+    moving across the view, lit uniformly, seen obliquely at distance dist. Measured from exact
+    observer rays traced back to the moving plane; predicted by reflect(diffuse, texture, velocity)
+    then travel."""
+    f, T2 = cos_texture([[1.2, 0.3], [-0.6, 0.9], [0.4, -1.1]], [0.5, 2.5, 4.5])
+    T = np.zeros((3, 3))
+    T[:2, :2] = T2
+    V = np.array([0.9, -0.4, 0.0])                     # m per shutter unit, in the plane
+    b = np.radians(view_deg)
+    d_out = np.array([np.sin(b), 0.2 * np.cos(b), np.cos(b)])
+    d_out /= np.linalg.norm(d_out)
+    d_in = np.array([0.3, -0.5, -1.0]) / np.linalg.norm([0.3, -0.5, -1.0])
+    n = np.array([0.0, 0.0, 1.0])
+    ex, ey = ch.any_frame(d_in)
+    S, ax, ay = ch.reflect(np.zeros((1, 5, 5)), ex[None], ey[None], n[None], d_out[None],
+                           cv.brdf_diffuse(1), texture=T[None], velocity=V[None])
+    dist = 12.0                                        # far enough for small probe angles
+    pred = cv.travel(S, dist)[0]
+    ax, ay = ax[0], ay[0]
+    p_obs = dist * d_out
+
+    def field(z):
+        o = p_obs + z[:, 0:1] * ax + z[:, 1:2] * ay
+        u = d_out + z[:, 2:3] * ax + z[:, 3:4] * ay
+        s = o[:, 2] / u[:, 2]
+        q = o - s[:, None] * u                         # back to the plane z = 0
+        return f(q[:, :2] - V[:2] * z[:, 4:5])
+    for dims in ([0, 2, 4], [1, 3, 4], [0, 1, 4]):     # angles kept paraxial (+-0.15 rad)
+        meas, win = measure(field, dims, [3.0, 0.15, 3.0] if dims[1] > 1 else [3.0, 3.0, 3.0], 40)
+        agree(sub(pred, dims) + win, meas)
+        for i, j in ((0, 1), (0, 2), (1, 2)):
+            if abs(correlation(sub(pred, dims), i, j)) > 0.3:
+                assert np.sign(correlation(meas, i, j)) == np.sign(correlation(sub(pred, dims), i, j))
