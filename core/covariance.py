@@ -7,6 +7,8 @@ direction ~ d + theta ex + phi ey at shutter time t. Its spectrum covariance S h
 batched as (..., 5, 5). A primal linear map l'(z) = l(A z) gives S' = A^T S A (normalised: no
 determinant factor). Every operator takes (..., 5, 5) and per-path parameters broadcastable to
 S.shape[:-2], returns a new array, and is implemented as sparse row/column operations.
+Non-finite covariance entries are not checked per operator (they propagate); accumulate() skips
+such rows and core.density gives them a documented fallback. Travel distances are clipped.
 The derivations, sign conventions and the paper's misprints are in docs/math.md.
 """
 from __future__ import annotations
@@ -22,6 +24,7 @@ SUN_MIN_ANGLE = 1e-4         # rad: floor of the sun's angular diameter
 LIGHT_SIZE_GAIN = 0.5        # S = LIGHT_SIZE_GAIN / size^2: paper's 2 (pi/s)^2 in cycles per unit
 ROUGHNESS_MIN = 1e-3         # roughness below this is a mirror (no band-limiting)
 PHONG_MAX = 1e8              # Phong exponents above this are mirrors
+TRAVEL_MAX = 1e9             # |distance| clip of travel() (a sun light or a miss passes inf)
 
 __all__ = [
     "travel", "rotate", "project", "unproject", "curvature", "curvature_matrix", "symmetry",
@@ -29,7 +32,7 @@ __all__ = [
     "from_moving_frame", "light_rect", "light_disk", "light_point", "light_spot", "light_sun",
     "light_environment", "brdf_diffuse", "brdf_ggx", "brdf_phong", "brdf_mirror",
     "texture_covariance", "occlusion_matrix", "accumulate", "frame_angle", "rotate_frame",
-    "is_psd",
+    "is_psd", "to_internal", "from_internal",
 ]
 
 
@@ -199,9 +202,17 @@ def _lens(X, e00, e01, e10, e11, cos_g, a, inv_f, ppx, ppy):
 
 
 # ---- geometric operators (public, (..., 5, 5) in, new (..., 5, 5) out) -----------------------
+def _distance(d):
+    d = _f(d)
+    if np.isnan(d).any():
+        raise ValueError("travel distance is NaN")
+    return np.clip(d, -TRAVEL_MAX, TRAVEL_MAX)
+
+
 def travel(S, d):
-    """Free-space travel by distance d (same units as x, y) along the ray: l'(x, w) = l(x - d w, w)."""
-    return _api(_travel, S, _f(d))
+    """Free-space travel by distance d (same units as x, y) along the ray: l'(x, w) = l(x - d w, w).
+    Distances are clipped to +-TRAVEL_MAX (inf is allowed); NaN raises ValueError."""
+    return _api(_travel, S, _distance(d))
 
 
 def rotate(S, angle):

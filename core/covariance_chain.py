@@ -280,8 +280,8 @@ class PathCov:
         return self.X.shape[-1]
 
     def travel(self, dist):
-        """Free-space travel by dist (N,) along d."""
-        cv._travel(self.X, np.asarray(dist, np.float64))
+        """Free-space travel by dist (N,) along d (as cv.travel: clipped, NaN raises)."""
+        cv._travel(self.X, cv._distance(dist))
         return self
 
     def add_spatial(self, C):

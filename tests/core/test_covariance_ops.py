@@ -273,3 +273,13 @@ def test_add_angular_and_phong_mirror_clamp():
     S0 = psd(1)
     assert close(cv.brdf(S0, cv.brdf_phong(2 * cv.PHONG_MAX)), S0)
     assert not close(cv.brdf(S0, cv.brdf_phong(0.5 * cv.PHONG_MAX)), S0, 1e-15)
+
+
+def test_travel_distance_clip_and_nan():
+    S = cv.light_sun(0.01)
+    out = cv.travel(S, np.inf)
+    assert np.isfinite(out).all() and np.allclose(out, S)      # angular-only: travel is a no-op
+    R = cv.travel(cv.light_rect(1.0, 1.0), np.inf)
+    assert np.isfinite(R).all() and np.isclose(R[2, 2], 0.5 * cv.TRAVEL_MAX ** 2)
+    with pytest.raises(ValueError, match="NaN"):
+        cv.travel(S, np.nan)
