@@ -467,8 +467,8 @@ def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarra
     crossed before distance ``tmax`` (N,) (inf: the ray escaped, then suns with an angle and the
     world count too). Lights do not occlude each other (Cycles). Returns a list with one
     entry per light that some row crossed: (mask (N,) bool, radiance (N, 3), pdf (N,) the solid-angle
-    density with which ``sample`` would have produced that direction, selection included).
-    ``lt``: a LightTable or a Scene, as for ``sample``."""
+    density with which ``sample`` would have produced that direction, selection included, t (N,)
+    distance to the crossing, inf for suns and the world). ``lt``: a LightTable or a Scene."""
     lt = _as_table(lt)
     terms = []
     n = len(org)
@@ -504,7 +504,7 @@ def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarra
             if not np.any(hit):
                 continue
             pdf = np.where(hit, lt.prob[l] * t * t / np.where(hit, A * den, 1.0), 0.0)
-            terms.append((hit, np.broadcast_to(lt.color[l], (n, 3)), pdf))
+            terms.append((hit, np.broadcast_to(lt.color[l], (n, 3)), pdf, t))
         elif kind == LIGHT_POINT or kind == LIGHT_SPOT:
             r = lt.size[l, 0]
             oc = c - org
@@ -524,7 +524,7 @@ def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarra
             sin2 = np.where(outside, r * r / np.where(dc2 > 0, dc2, 1.0), 0.0)
             omc = sin2 / (1.0 + np.sqrt(np.maximum(0.0, 1.0 - sin2)))
             pdf = np.where(hit & (omc > 0), lt.prob[l] / (2 * np.pi * np.where(omc > 0, omc, 1.0)), 0.0)
-            terms.append((hit, Le, pdf))
+            terms.append((hit, Le, pdf, t))
         else:  # sun with an angle
             half = 0.5 * lt.size[l, 0]
             to_sun = _unit(az)
@@ -533,7 +533,7 @@ def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarra
                 continue
             omc = 2.0 * np.sin(0.5 * half) ** 2
             Le = np.broadcast_to(lt.color[l] / (np.pi * np.sin(half) ** 2), (n, 3))
-            terms.append((hit, Le, np.full(n, lt.prob[l] / (2 * np.pi * omc))))
+            terms.append((hit, Le, np.full(n, lt.prob[l] / (2 * np.pi * omc)), np.full(n, np.inf)))
     if lt.world_lit:
         esc = ~np.isfinite(tmax)
         if np.any(esc):
@@ -541,5 +541,5 @@ def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarra
             Le[esc] = lt.world_radiance(d[esc])
             pdf = np.zeros(n)
             pdf[esc] = lt.world_pdf(d[esc])
-            terms.append((esc, Le, pdf))
+            terms.append((esc, Le, pdf, np.full(n, np.inf)))
     return terms

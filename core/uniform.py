@@ -117,18 +117,29 @@ def _direct(ctx, s, sh, t, rng):
         r = np.flatnonzero(use)
         wi, weight, pb, delta, tr = wi[r], weight[r], pb[r], delta[r], t[r]
         org = s.spawn_rows(r, wi)
+        if not ctx.has_emission:
+            # no emissive surface: find the lights first, then test only those crossings
+            for mask, le, pl, tl in lights.hit_emission(lt, org, wi, tr, np.full(r.size, np.inf)):
+                m = np.flatnonzero(mask)
+                reach = np.where(np.isfinite(tl[m]), tl[m] * (1.0 - 1e-6), _FAR)
+                seen = ~ctx.accel.occluded(org[m], wi[m], tr[m], reach)
+                m = m[seen]
+                kpl2 = (k * pl[m]) ** 2
+                w = np.where(delta[m], 1.0, pb[m] ** 2 / np.maximum(pb[m] ** 2 + kpl2, 1e-300))
+                acc[r[m]] += weight[m] * le[m] * w[:, None]
+            return acc
+        # emissive surfaces: the closest hit tells which emitter (if any) the ray sees
         hits = ctx.accel.intersect(org, wi, tr)
         tmax = np.where(hits.tri >= 0, hits.t, np.inf)
-        if ctx.has_emission:
-            got = np.flatnonzero(hits.tri >= 0)
-            if got.size:
-                tri = hits.tri[got]
-                le = materials.emission(ctx.scene, ctx.scene.tri_material[tri])
-                pl = lt.emitter_pdf(tri, wi[got], hits.t[got], tr[got])
-                kpl2 = (k * pl) ** 2
-                w = np.where(delta[got], 1.0, pb[got] ** 2 / np.maximum(pb[got] ** 2 + kpl2, 1e-300))
-                acc[r[got]] += weight[got] * le * w[:, None]
-        for mask, le, pl in lights.hit_emission(lt, org, wi, tr, tmax):
+        got = np.flatnonzero(hits.tri >= 0)
+        if got.size:
+            tri = hits.tri[got]
+            le = materials.emission(ctx.scene, ctx.scene.tri_material[tri])
+            pl = lt.emitter_pdf(tri, wi[got], hits.t[got], tr[got])
+            kpl2 = (k * pl) ** 2
+            w = np.where(delta[got], 1.0, pb[got] ** 2 / np.maximum(pb[got] ** 2 + kpl2, 1e-300))
+            acc[r[got]] += weight[got] * le * w[:, None]
+        for mask, le, pl, _ in lights.hit_emission(lt, org, wi, tr, tmax):
             kpl2 = (k * pl) ** 2
             w = np.where(delta, 1.0, pb ** 2 / np.maximum(pb ** 2 + kpl2, 1e-300))
             acc[r] += np.where(mask[:, None], weight * le * w[:, None], 0.0)

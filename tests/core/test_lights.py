@@ -109,7 +109,7 @@ def test_bsdf_rays_find_the_sampled_light_with_the_same_pdf(setup):
     tmax = np.where(np.isinf(ls.dist), np.inf, ls.dist * (1 + 1e-6) + 1e-9)
     terms = lights.hit_emission(lt, p[ok], ls.wi[ok], np.full(ok.sum(), 0.5), tmax[ok])
     assert len(terms) == 1
-    mask, rad, pdf = terms[0]
+    mask, rad, pdf, _ = terms[0]
     assert mask.all()
     np.testing.assert_allclose(pdf, ls.pdf[ok], rtol=1e-6)
     np.testing.assert_allclose(rad, ls.radiance[ok], rtol=1e-6)
