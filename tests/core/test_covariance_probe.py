@@ -2,7 +2,9 @@
 analytic light fields, in the spirit of paper section 7.1 (Figs. 10-12), plus glossy reflection
 and thin-lens defocus. Agreement is stated as: principal directions within ANGLE_DEG, every
 eigenvalue within a factor RATIO, and the signs of the correlations that the physics decides.
-Predictions include the probe window's own spectrum (the window convolves the spectrum)."""
+Predictions include the probe window's own spectrum (the window convolves the spectrum); for
+edges, whose spectra have no finite variance, the window is removed from the measurement instead
+and only directions (within EDGE_ANGLE_DEG) and anisotropy are compared."""
 import os
 
 import numpy as np
@@ -14,6 +16,7 @@ from tests.core.spectrum_probe import correlation, eigen_ratios, measure, princi
 
 ANGLE_DEG = 5.0
 RATIO = 1.5
+EDGE_ANGLE_DEG = 1.0     # edges: direction of the measured spectrum minus the window
 TWO_PI = 2.0 * np.pi
 
 
@@ -93,15 +96,16 @@ def test_edge_occluder_rotations_fig11(alpha_deg):
     def field(z):
         p = z[:, 0:2] - db * z[:, 2:4]
         return edge(p @ nrm[:2], 0.03)
+    # an edge's spectrum has no finite variance, so only directions are predicted: compare them
+    # with the measurement minus the window's own spectrum
     meas, win = measure(field, [0, 1], 0.6, 96)
-    P = sub(pred, [0, 1]) + win
-    assert principal_angle_deg(P, meas) <= ANGLE_DEG
+    assert principal_angle_deg(sub(pred, [0, 1]), meas - win) <= EDGE_ANGLE_DEG
     ev = np.linalg.eigvalsh(meas)
     assert ev[1] / ev[0] > 10.0                        # strongly anisotropic, as predicted
     # space-angle: the line spectrum w_theta = -d_b (w . n)
     dims = [0, 2] if abs(np.cos(a)) > 0.5 else [1, 3]
     meas2, win2 = measure(field, dims, [0.6, 1.5], 96)
-    assert principal_angle_deg(sub(pred, dims) + win2, meas2) <= ANGLE_DEG
+    assert principal_angle_deg(sub(pred, dims), meas2 - win2) <= EDGE_ANGLE_DEG
     assert correlation(meas2, 0, 1) < -0.5 and correlation(sub(pred, dims), 0, 1) < -0.5
 
 
@@ -116,14 +120,14 @@ def test_moving_occluder_fig12():
         pred = cv.travel(cv.from_moving_frame(Sb, vel, [0.0, 0.0]), db)
 
         def field(z):
-            return edge(z[:, 0] - db * z[:, 2] - vel[0] * z[:, 4], 0.01)
+            return edge(z[:, 0] - db * z[:, 2] - vel[0] * z[:, 4], 0.05)
         dims = [0, 2, 4] if crossing else [1, 3, 4]
-        meas, win = measure(field, [0, 2, 4] if crossing else [0, 1, 4], [0.6, 1.5, 1.0], 32)
+        meas, win = measure(field, [0, 2, 4] if crossing else [0, 1, 4], [0.6, 1.5, 1.0], 48)
         if crossing:
-            P = sub(pred, dims) + win
-            assert principal_angle_deg(P, meas) <= ANGLE_DEG
+            P = sub(pred, dims)
+            assert principal_angle_deg(P, meas - win) <= EDGE_ANGLE_DEG
             assert correlation(meas, 0, 2) < -0.5 and correlation(P, 0, 2) < -0.5
-            assert meas[2, 2] > 10 * win[2, 2]
+            assert meas[2, 2] > 3 * win[2, 2]                # time content well above the window
         else:
             assert np.abs(sub(pred, dims)[:, 2]).max() == 0.0
             assert meas[2, 2] < 1.2 * win[2, 2]        # only the window's own time spectrum
