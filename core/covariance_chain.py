@@ -97,6 +97,8 @@ def _rotate_to(X, ex, ey, target):
 
 
 def _flip_y(X, where):
+    if not where.any():
+        return X
     sign = np.where(where, -1.0, 1.0)
     for i in (1, 3):
         X[:, i] *= sign

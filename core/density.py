@@ -100,13 +100,9 @@ def _analyse(S, mask, filter_window):
     return np.log(lam).sum(axis=1), 0.5 * (P + np.swapaxes(P, 1, 2)), ok
 
 
-def density(S, mask, min_samples=1.0, max_samples=256.0, filter_window=DEFAULT_FILTER_WINDOW):
-    """Samples per pixel (N,) float64 in [min_samples, max_samples] from S (N, 5, 5) over
-    (px, py, u, v, t) (see module docstring)."""
+def _density(logdet, P, ok, m, min_samples, max_samples):
     if not 0 < min_samples <= max_samples:
         raise ValueError(f"need 0 < min_samples <= max_samples, got {min_samples}, {max_samples}")
-    m = _mask(mask)
-    logdet, P, ok = _analyse(S, m, filter_window)
     cap = 2.0 * np.log(max_samples) + 2.0                # beyond this the clamp decides anyway
     n5 = NYQUIST_FACTOR * integration_volume(m) * np.exp(0.5 * np.minimum(logdet, cap))
     detP = P[:, 0, 0] * P[:, 1, 1] - P[:, 0, 1] * P[:, 1, 0]
@@ -115,11 +111,7 @@ def density(S, mask, min_samples=1.0, max_samples=256.0, filter_window=DEFAULT_F
     return np.where(ok, n, max_samples)
 
 
-def image_filter(S, mask, filter_window=DEFAULT_FILTER_WINDOW):
-    """Reconstruction filter (N, 2, 2): covariance in PIXELS^2 (x right, y down) of the primal
-    Gaussian filter, (A^-1)_xy / (2 pi)^2, positive definite, eigenvalues clamped to
-    [min(FILTER_STD_MIN, filter_window)^2, filter_window^2]."""
-    _, P, ok = _analyse(S, mask, filter_window)
+def _filter(P, ok, filter_window):
     ev, U = np.linalg.eigh(P / (2.0 * np.pi) ** 2)
     lo = min(FILTER_STD_MIN, float(filter_window)) ** 2
     var = np.clip(ev, lo, float(filter_window) ** 2)
@@ -128,8 +120,25 @@ def image_filter(S, mask, filter_window=DEFAULT_FILTER_WINDOW):
     return 0.5 * (F + np.swapaxes(F, 1, 2))
 
 
+def density(S, mask, min_samples=1.0, max_samples=256.0, filter_window=DEFAULT_FILTER_WINDOW):
+    """Samples per pixel (N,) float64 in [min_samples, max_samples] from S (N, 5, 5) over
+    (px, py, u, v, t) (see module docstring)."""
+    m = _mask(mask)
+    return _density(*_analyse(S, m, filter_window), m, min_samples, max_samples)
+
+
+def image_filter(S, mask, filter_window=DEFAULT_FILTER_WINDOW):
+    """Reconstruction filter (N, 2, 2): covariance in PIXELS^2 (x right, y down) of the primal
+    Gaussian filter, (A^-1)_xy / (2 pi)^2, positive definite, eigenvalues clamped to
+    [min(FILTER_STD_MIN, filter_window)^2, filter_window^2]."""
+    _, P, ok = _analyse(S, mask, filter_window)
+    return _filter(P, ok, filter_window)
+
+
 def density_and_filter(S, mask, min_samples=1.0, max_samples=256.0,
                        filter_window=DEFAULT_FILTER_WINDOW):
-    """Both outputs at once: (density (N,), filter (N, 2, 2)), as density() and image_filter()."""
-    return (density(S, mask, min_samples, max_samples, filter_window),
-            image_filter(S, mask, filter_window))
+    """Both outputs from one analysis: (density (N,), filter (N, 2, 2)), as density() and
+    image_filter()."""
+    m = _mask(mask)
+    logdet, P, ok = _analyse(S, m, filter_window)
+    return _density(logdet, P, ok, m, min_samples, max_samples), _filter(P, ok, filter_window)

@@ -113,3 +113,12 @@ def test_defocus_widens_filter():
     assert np.isclose(Ff[0, 0, 0], (0.004 * 400) ** 2, rtol=0.05)   # the point's own image size
     args = dict(min_samples=1e-6, max_samples=1e6)
     assert np.isclose(dn.density(blurred, mask, **args)[0], _eq23(blurred, mask)[0])
+
+
+def test_density_and_filter_equals_separate_calls():
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(6, 5, 3))
+    S = A @ np.swapaxes(A, 1, 2)
+    n, F = dn.density_and_filter(S, M5, 1.0, 100.0, 4.0)
+    assert np.allclose(n, dn.density(S, M5, 1.0, 100.0, 4.0))
+    assert np.allclose(F, dn.image_filter(S, M5, 4.0))
