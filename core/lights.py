@@ -58,6 +58,18 @@ def _dot(a, b):
     return np.einsum("ij,ij->i", a, b)
 
 
+def _dotb(a, b):
+    """Row-wise dot products of (N, 3) and/or (3,) arrays, broadcasting a single vector."""
+    if a.ndim == 1 or b.ndim == 1:
+        return a @ b if b.ndim == 1 else b @ a
+    return np.einsum("ij,ij->i", a, b)
+
+
+def _unitb(v):
+    """Unit vectors of (N, 3) or (3,) ``v``."""
+    return v / np.maximum(np.sqrt(_dotb(v, v)), _TINY)[..., None]
+
+
 def _norm(v):
     return np.sqrt(_dot(v, v))
 
@@ -473,31 +485,27 @@ def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarra
     terms = []
     n = len(org)
     for l in range(lt.n):
-        if lt.prob[l] <= 0:
-            continue
         kind = lt.type[l]
-        if kind == LIGHT_POINT or kind == LIGHT_SPOT:
-            if lt.size[l, 0] <= 0:
-                continue
-        elif kind == LIGHT_SUN:
-            if lt.size[l, 0] <= 0:
-                continue
-        idx = np.full(n, l)
-        c, ax, ay, az = lt.frames(idx, time)
+        if lt.prob[l] <= 0 or (kind != LIGHT_RECT and kind != LIGHT_DISK and lt.size[l, 0] <= 0):
+            continue  # not emitting, or a delta light (point/spot radius 0, sun angle 0)
+        if lt.motion.static[l]:  # one frame, broadcast over the rows: (3,) vectors
+            c, ax, ay, az = (v[0] for v in lt.frames(np.array([l]), np.zeros(1)))
+        else:
+            c, ax, ay, az = lt.frames(np.full(n, l), time)
         if kind == LIGHT_RECT or kind == LIGHT_DISK:
             ex = ax * (0.5 * lt.size[l, 0])
             ey = ay * (0.5 * lt.size[l, 1])
             nrm = np.cross(ex, ey)
-            par = _norm(nrm)
-            zn = nrm / np.where(par > _TINY, par, 1.0)[:, None]
-            zn *= np.where(_dot(zn, az) < 0, -1.0, 1.0)[:, None]
-            den = _dot(d, zn)  # > 0: travelling towards the emitting face
+            par = np.sqrt(_dotb(nrm, nrm))
+            zn = nrm / np.where(par > _TINY, par, 1.0)[..., None]
+            zn = zn * np.where(_dotb(zn, az) < 0, -1.0, 1.0)[..., None]
+            den = _dotb(d, zn)  # > 0: travelling towards the emitting face
             front = den > 1e-9
-            t = np.where(front, _dot(c - org, zn) / np.where(front, den, 1.0), -1.0)
+            t = np.where(front, _dotb(c - org, zn) / np.where(front, den, 1.0), -1.0)
             q = org + t[:, None] * d - c
-            exx, eyy = _dot(ex, ex), _dot(ey, ey)
-            s1 = _dot(q, ex) / np.where(exx > 0, exx, 1.0)
-            s2 = _dot(q, ey) / np.where(eyy > 0, eyy, 1.0)
+            exx, eyy = _dotb(ex, ex), _dotb(ey, ey)
+            s1 = _dotb(q, ex) / np.where(exx > 0, exx, 1.0)
+            s2 = _dotb(q, ey) / np.where(eyy > 0, eyy, 1.0)
             inside = (np.abs(s1) <= 1) & (np.abs(s2) <= 1) if kind == LIGHT_RECT else (s1 * s1 + s2 * s2 <= 1)
             A = (4.0 if kind == LIGHT_RECT else np.pi) * par
             hit = front & inside & (t > 0) & (t < tmax) & (A > _TINY)
@@ -508,8 +516,8 @@ def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarra
         elif kind == LIGHT_POINT or kind == LIGHT_SPOT:
             r = lt.size[l, 0]
             oc = c - org
-            dc2 = _dot(oc, oc)
-            b = _dot(oc, d)
+            dc2 = _dotb(oc, oc)
+            b = _dotb(oc, d)
             disc = b * b - (dc2 - r * r)
             outside = dc2 > r * r
             t = b - np.sqrt(np.maximum(disc, 0.0))
@@ -519,7 +527,7 @@ def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarra
             Le = np.broadcast_to(lt.color[l] / (np.pi * r * r), (n, 3))
             if kind == LIGHT_SPOT:
                 # cone factor of the ray's direction (as in ``sample``)
-                att = _smooth_spot(lt, np.full(n, l), _dot(-d, _unit(-az)))
+                att = _smooth_spot(lt, np.full(n, l), _dotb(-d, _unitb(-az)))
                 Le = Le * att[:, None]
             sin2 = np.where(outside, r * r / np.where(dc2 > 0, dc2, 1.0), 0.0)
             omc = sin2 / (1.0 + np.sqrt(np.maximum(0.0, 1.0 - sin2)))
@@ -527,8 +535,7 @@ def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarra
             terms.append((hit, Le, pdf, t))
         else:  # sun with an angle
             half = 0.5 * lt.size[l, 0]
-            to_sun = _unit(az)
-            hit = ~np.isfinite(tmax) & (_dot(d, to_sun) >= np.cos(half))
+            hit = ~np.isfinite(tmax) & (_dotb(d, _unitb(az)) >= np.cos(half))
             if not np.any(hit):
                 continue
             omc = 2.0 * np.sin(0.5 * half) ** 2

@@ -97,17 +97,21 @@ def _world_scene(b):
     lambda b: b.sun_light((2, 2, 2), rotate((0, 1, 0), 0.5), angle=0.3),
     lambda b: b.set_world((0.3, 0.3, 0.3)),
     _world_scene,
-], ids=["rect", "disk", "sphere", "spot_sphere", "sun_cone", "world", "envmap"])
+    lambda b: b.spot_light((5, 5, 5), [translate(0.3 * k, 0, 1.5) @ rotate((1, 0, 0), 0.2 * k) for k in range(3)],
+                           np.radians(40), 0.5, radius=0.2),
+    lambda b: b.rect_light((1, 2, 3), 1.0, 0.5, [translate(0.2 * k, 0, 1.5) @ rotate((0, 1, 0), 0.3 * k) for k in range(3)]),
+], ids=["rect", "disk", "sphere", "spot_sphere", "sun_cone", "world", "envmap", "moving_spot", "moving_rect"])
 def test_bsdf_rays_find_the_sampled_light_with_the_same_pdf(setup):
-    lt = _table(setup)
+    lt = _table(setup, motion_keys=3)
     rng = np.random.default_rng(1)
     n = 2000
     p = np.zeros((n, 3))
-    ls = lights.sample(lt, p, np.full(n, 0.5), rng.random((n, 2)), rng.random(n))
+    time = rng.random(n)
+    ls = lights.sample(lt, p, time, rng.random((n, 2)), rng.random(n))
     ok = ls.pdf > 0
     assert ok.mean() > 0.5
     tmax = np.where(np.isinf(ls.dist), np.inf, ls.dist * (1 + 1e-6) + 1e-9)
-    terms = lights.hit_emission(lt, p[ok], ls.wi[ok], np.full(ok.sum(), 0.5), tmax[ok])
+    terms = lights.hit_emission(lt, p[ok], ls.wi[ok], time[ok], tmax[ok])
     assert len(terms) == 1
     mask, rad, pdf, _ = terms[0]
     assert mask.all()
