@@ -309,7 +309,8 @@ def lens(S, frame_x, frame_y, ray_dir, focus_distance, aperture_radius, pixels_p
     (x right, y up, looking down -z): frame_x, frame_y (..., 3) the light field's axes at the lens,
     ray_dir (..., 3) the camera ray's direction (from the lens into the scene); focus_distance
     camera-space depth (inf allowed), aperture_radius, pixels_per_tan scalar or (..., 2).
-    S must already be travelled to the lens (travel(S, hit distance of the camera ray))."""
+    S must already be travelled to the lens: travel(S, distance from the surface point to the
+    camera ray's lens point), not to the near-clip origin of Camera.rays."""
     return _api(_lens, S, *_lens_args(frame_x, frame_y, ray_dir, focus_distance,
                                       aperture_radius, pixels_per_tan))
 
@@ -465,7 +466,12 @@ def accumulate(S, weight, pixel, n_pixels):
     S = _check(S).reshape(-1, 25)
     w = np.asarray(weight, np.float64).reshape(-1)
     ok = np.isfinite(S).all(axis=1) & np.isfinite(w) & (w > 0)
-    p = np.asarray(pixel).reshape(-1)[ok]
+    p = np.asarray(pixel).reshape(-1)
+    if p.size != w.size or S.shape[0] != w.size:
+        raise ValueError("accumulate: S, weight and pixel must have the same length")
+    if p.size and (p.min() < 0 or p.max() >= n_pixels):
+        raise ValueError(f"accumulate: pixel indices must lie in [0, {n_pixels})")
+    p = p[ok]
     w = w[ok]
     tot = np.bincount(p, weights=w, minlength=n_pixels)
     out = np.empty((n_pixels, 25))

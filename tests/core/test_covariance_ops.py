@@ -208,6 +208,10 @@ def test_accumulate_eq21():
     assert close(out[2], S[3])                          # NaN row ignored
     assert np.all(out[1] == 0) and np.all(out[3] == 0)
     assert np.allclose(tot, [4, 0, 2, 0])
+    with pytest.raises(ValueError, match="pixel indices"):
+        cv.accumulate(S, w, pix + 3, 4)
+    with pytest.raises(ValueError, match="same length"):
+        cv.accumulate(S, w[:3], pix, 4)
 
 
 def test_lens_limits():
