@@ -465,12 +465,12 @@ def accumulate(S, weight, pixel, n_pixels):
     without weight get zeros. Non-finite rows or weights are ignored."""
     S = _check(S).reshape(-1, 25)
     w = np.asarray(weight, np.float64).reshape(-1)
-    ok = np.isfinite(S).all(axis=1) & np.isfinite(w) & (w > 0)
     p = np.asarray(pixel).reshape(-1)
     if p.size != w.size or S.shape[0] != w.size:
         raise ValueError("accumulate: S, weight and pixel must have the same length")
     if p.size and (p.min() < 0 or p.max() >= n_pixels):
         raise ValueError(f"accumulate: pixel indices must lie in [0, {n_pixels})")
+    ok = np.isfinite(S).all(axis=1) & np.isfinite(w) & (w > 0)
     p = p[ok]
     w = w[ok]
     tot = np.bincount(p, weights=w, minlength=n_pixels)
