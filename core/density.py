@@ -45,10 +45,21 @@ def _mask(mask):
     return m
 
 
-def integration_volume(mask) -> float:
-    """k of eq. 23: volume of the active integration domain (pixel x lens disk x shutter)."""
+def lens_area(blades: int = 0, ratio: float = 1.0) -> float:
+    """Area of the lens domain in aperture-radius units: unit disk (pi), or the regular polygon
+    of `blades` >= 3 corners on the unit circle ((n/2) sin(2 pi/n)), x divided by the anamorphic
+    aperture `ratio` (core.camera's lens_point)."""
+    if not ratio > 0:
+        raise ValueError(f"aperture ratio must be positive, got {ratio}")
+    n = int(blades)
+    area = 0.5 * n * np.sin(2.0 * np.pi / n) if n >= 3 else LENS_AREA
+    return float(area / ratio)
+
+
+def integration_volume(mask, lens_area=LENS_AREA) -> float:
+    """k of eq. 23: volume of the active integration domain (pixel x lens x shutter)."""
     m = _mask(mask)
-    return float(PIXEL_AREA * (LENS_AREA if m[2] else 1.0) * (SHUTTER_LENGTH if m[4] else 1.0))
+    return float(PIXEL_AREA * (lens_area if m[2] else 1.0) * (SHUTTER_LENGTH if m[4] else 1.0))
 
 
 def window_variances(mask, filter_window=DEFAULT_FILTER_WINDOW) -> np.ndarray:
@@ -100,11 +111,11 @@ def _analyse(S, mask, filter_window):
     return np.log(lam).sum(axis=1), 0.5 * (P + np.swapaxes(P, 1, 2)), ok
 
 
-def _density(logdet, P, ok, m, min_samples, max_samples):
+def _density(logdet, P, ok, m, min_samples, max_samples, area):
     if not 0 < min_samples <= max_samples:
         raise ValueError(f"need 0 < min_samples <= max_samples, got {min_samples}, {max_samples}")
     cap = 2.0 * np.log(max_samples) + 2.0                # beyond this the clamp decides anyway
-    n5 = NYQUIST_FACTOR * integration_volume(m) * np.exp(0.5 * np.minimum(logdet, cap))
+    n5 = NYQUIST_FACTOR * integration_volume(m, area) * np.exp(0.5 * np.minimum(logdet, cap))
     detP = P[:, 0, 0] * P[:, 1, 1] - P[:, 0, 1] * P[:, 1, 0]
     n2 = NYQUIST_FACTOR / np.sqrt(np.maximum(detP, (NYQUIST_FACTOR / max_samples) ** 2))
     n = np.clip(np.maximum(n5, n2), min_samples, max_samples)
@@ -120,11 +131,12 @@ def _filter(P, ok, filter_window):
     return 0.5 * (F + np.swapaxes(F, 1, 2))
 
 
-def density(S, mask, min_samples=1.0, max_samples=256.0, filter_window=DEFAULT_FILTER_WINDOW):
+def density(S, mask, min_samples=1.0, max_samples=256.0, filter_window=DEFAULT_FILTER_WINDOW,
+            lens_area=LENS_AREA):
     """Samples per pixel (N,) float64 in [min_samples, max_samples] from S (N, 5, 5) over
-    (px, py, u, v, t) (see module docstring)."""
+    (px, py, u, v, t) (see module docstring); lens_area from lens_area() for bladed apertures."""
     m = _mask(mask)
-    return _density(*_analyse(S, m, filter_window), m, min_samples, max_samples)
+    return _density(*_analyse(S, m, filter_window), m, min_samples, max_samples, lens_area)
 
 
 def image_filter(S, mask, filter_window=DEFAULT_FILTER_WINDOW):
@@ -136,9 +148,10 @@ def image_filter(S, mask, filter_window=DEFAULT_FILTER_WINDOW):
 
 
 def density_and_filter(S, mask, min_samples=1.0, max_samples=256.0,
-                       filter_window=DEFAULT_FILTER_WINDOW):
+                       filter_window=DEFAULT_FILTER_WINDOW, lens_area=LENS_AREA):
     """Both outputs from one analysis: (density (N,), filter (N, 2, 2)), as density() and
     image_filter()."""
     m = _mask(mask)
     logdet, P, ok = _analyse(S, m, filter_window)
-    return _density(logdet, P, ok, m, min_samples, max_samples), _filter(P, ok, filter_window)
+    return (_density(logdet, P, ok, m, min_samples, max_samples, lens_area),
+            _filter(P, ok, filter_window))

@@ -122,3 +122,17 @@ def test_density_and_filter_equals_separate_calls():
     n, F = dn.density_and_filter(S, M5, 1.0, 100.0, 4.0)
     assert np.allclose(n, dn.density(S, M5, 1.0, 100.0, 4.0))
     assert np.allclose(F, dn.image_filter(S, M5, 4.0))
+
+
+def test_lens_area_for_blades_and_ratio():
+    assert np.isclose(dn.lens_area(), np.pi)
+    assert np.isclose(dn.lens_area(4), 2.0) and np.isclose(dn.lens_area(6), 1.5 * np.sqrt(3))
+    assert np.isclose(dn.lens_area(0, 2.0), np.pi / 2)
+    with pytest.raises(ValueError, match="ratio"):
+        dn.lens_area(0, 0.0)
+    S = np.zeros((1, 5, 5))
+    S[0] = np.diag([0.3, 0.3, 2.0, 2.0, 1.0])
+    args = dict(min_samples=1e-6, max_samples=1e6)
+    n_disk = dn.density(S, M5, **args)[0]
+    n_sq = dn.density(S, M5, lens_area=dn.lens_area(4), **args)[0]
+    assert np.isclose(n_sq / n_disk, 2.0 / np.pi)
