@@ -127,8 +127,8 @@ class LightTable:
         self.color = np.asarray(scene.light_color, np.float64)
         self.size = np.asarray(scene.light_size, np.float64)
         self.spot = np.asarray(scene.light_spot, np.float64)
-        self.xform0 = x[:, 0] if self.n else np.zeros((0, 4, 4))
         self.motion = MotionKeys(x) if self.n else None
+        self._geo0 = self._geometry(np.arange(self.n), np.zeros(self.n)) if self.n else None  # key 0
         # world
         self.world_color = np.asarray(scene.world_color, np.float64)
         self.world_tex = int(scene.world_tex)
@@ -146,12 +146,26 @@ class LightTable:
         a, c = self.motion.at(np.clip(np.nan_to_num(np.asarray(time, np.float64)), 0.0, 1.0), idx)
         return c, a[:, :, 0], a[:, :, 1], a[:, :, 2]
 
-    def _area0(self):
-        x = self.xform0
-        ex = x[:, :3, 0] * self.size[:, 0:1] * 0.5
-        ey = x[:, :3, 1] * self.size[:, 1:2] * 0.5
-        a = _norm(np.cross(ex, ey)) if self.n else np.zeros(0)
-        return np.where(self.type == LIGHT_RECT, 4.0 * a, np.pi * a)
+    def geometry(self, idx: np.ndarray, time: np.ndarray):
+        """Per-row light geometry at the rows' times: centre c, half-edge vectors ex, ey (rect
+        half sizes / disk radii), unit normal zn (+Z side; lights emit along -zn), area A (rect/disk
+        meaning) and unit z (the light's +Z axis), as (N, 3) arrays (A (N,)). Still lights are
+        gathered from tables built once."""
+        idx = np.asarray(idx, np.int64)
+        if self.motion.static[idx].all():
+            return tuple(g[idx] for g in self._geo0)
+        return self._geometry(idx, time)
+
+    def _geometry(self, idx, time):
+        c, ax, ay, az = self.frames(idx, time)
+        ex = ax * (0.5 * self.size[idx, 0])[:, None]
+        ey = ay * (0.5 * self.size[idx, 1])[:, None]
+        nrm = np.cross(ex, ey)
+        par = _norm(nrm)
+        zn = nrm / np.where(par > _TINY, par, 1.0)[:, None]
+        zn *= np.where(_dot(zn, az) < 0, -1.0, 1.0)[:, None]
+        A = np.where(self.type[idx] == LIGHT_RECT, 4.0, np.pi) * par
+        return c, ex, ey, zn, A, _unit(az)
 
     def _scene_radius(self):
         s = self.scene
@@ -175,7 +189,7 @@ class LightTable:
         lum = self.color @ LUMA if self.n else np.zeros(0)
         t = self.type
         radius = self._scene_radius()
-        area = self._area0() if self.n else np.zeros(0)
+        area = self._geo0[4] if self.n else np.zeros(0)
         cos_h = np.cos(np.clip(self.spot[:, 0], 0.0, np.pi)) if self.n else np.zeros(0)
         power = np.select(
             [(t == LIGHT_RECT) | (t == LIGHT_DISK), t == LIGHT_POINT, t == LIGHT_SPOT, t == LIGHT_SUN],
@@ -387,7 +401,7 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
         return LightSample(wi, dist, rad, pdf, delta, light)
     l = pick[rows]
     light[rows] = l
-    c, ax, ay, az = lt.frames(l, time[rows])
+    c, ex_all, ey_all, zn_all, A_all, z_all = lt.geometry(l, time[rows])
     pr, ur, kind = p[rows], u[rows], lt.type[l]
     w_r = np.zeros((len(rows), 3))
     w_r[:, 2] = 1.0
@@ -399,19 +413,16 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
     area = (kind == LIGHT_RECT) | (kind == LIGHT_DISK)
     if np.any(area):
         a = np.flatnonzero(area)
-        ex = ax[a] * (0.5 * lt.size[l[a], 0])[:, None]
-        ey = ay[a] * (0.5 * lt.size[l[a], 1])[:, None]
-        nrm = np.cross(ex, ey)
-        par = _norm(nrm)
-        zn = nrm / np.where(par > _TINY, par, 1.0)[:, None]
-        zn *= np.where(_dot(zn, az[a]) < 0, -1.0, 1.0)[:, None]
+        if a.size == len(rows):
+            ex, ey, zn, A = ex_all, ey_all, zn_all, A_all
+        else:
+            ex, ey, zn, A = ex_all[a], ey_all[a], zn_all[a], A_all[a]
         rect = kind[a] == LIGHT_RECT
         sx, sy = 2 * ur[a, 0] - 1, 2 * ur[a, 1] - 1
         if not np.all(rect):
             dx, dy = _concentric(ur[a])
             sx, sy = np.where(rect, sx, dx), np.where(rect, sy, dy)
         q = c[a] + sx[:, None] * ex + sy[:, None] * ey
-        A = np.where(rect, 4.0, np.pi) * par
         v = q - pr[a]
         dd = _norm(v)
         wv = v / np.where(dd > 0, dd, 1.0)[:, None]
@@ -440,7 +451,7 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
         intensity = lt.color[l[s]]
         spot = kind[s] == LIGHT_SPOT
         # cone factor of the ray's direction (Cycles: spot_light_attenuation of -D per sample)
-        emit_axis = _unit(-az[s])
+        emit_axis = -z_all[s]
         att = np.where(spot, _smooth_spot(lt, l[s], _dot(-dirs, emit_axis)), 1.0)
         ok = (dc > 0) & np.isfinite(dc) & ~(sphere & inside) & (att > 0)
         ok_sph = ok & sphere & (omc > 0)
@@ -457,7 +468,7 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
     sun = kind == LIGHT_SUN
     if np.any(sun):
         s = np.flatnonzero(sun)
-        to_sun = _unit(az[s])
+        to_sun = z_all[s]
         half = 0.5 * lt.size[l[s], 0]
         cone = half > 0
         omc = 2.0 * np.sin(0.5 * half) ** 2
