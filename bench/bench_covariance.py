@@ -57,7 +57,7 @@ def chain(g, cam_rot):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--paths", type=int, default=1_000_000)
-    ap.add_argument("--chunk", type=int, default=16384)
+    ap.add_argument("--chunk", type=int, default=8192)
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
     rng = np.random.default_rng(0)
