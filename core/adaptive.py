@@ -196,10 +196,13 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
 
 
 def _sampling_fraction(f, rounds, deadline, t0, settings):
-    """Progress within the sampling stage: by time under a time budget, else by round share."""
+    """Progress within the sampling stage: by time under a time budget; by chunks when one round
+    does it all; else round r spans [1 - 2^-r, 1 - 2^-(r+1)] (an error target adds rounds)."""
     if deadline is not None:
         return (_time.perf_counter() - t0) / float(settings.time_budget)
-    return f if rounds == 0 else 1.0 - 0.5 ** rounds * (1.0 - f)
+    if settings.error_target is None:
+        return f
+    return 1.0 - 0.5 ** rounds + 0.5 ** (rounds + 1) * f
 
 
 def _sample_round(ctx, scene, settings, pixels, extra, rng, acc, passes, cancel, deadline, rnd, tick):

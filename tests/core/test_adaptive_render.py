@@ -152,7 +152,10 @@ def test_stages_progress_cancel_and_region():
 def test_time_budget_and_error_target_decide_the_sample_total():
     scene = defocus_motion_scene(24, 16)
     loose = core.render(scene, RenderSettings(spp=4, covariance_paths=2, error_target=0.5))
-    tight = core.render(scene, RenderSettings(spp=4, covariance_paths=2, error_target=0.002, max_samples=64))
+    seen = []
+    tight = core.render(scene, RenderSettings(spp=4, covariance_paths=2, error_target=0.002, max_samples=64),
+                        progress=lambda s, f: seen.append(f))
+    assert tight.stats["rounds"] > 1 and seen == sorted(seen)
     assert tight.stats["samples"] > 2 * loose.stats["samples"]
     assert tight.stats["estimated_relmse"] < loose.stats["estimated_relmse"]
     short = core.render(scene, RenderSettings(covariance_paths=2, time_budget=1.0, max_samples=4096))
