@@ -209,6 +209,7 @@ class LightTable:
             self.env = None
             return
         img = self.scene.texture(self.world_tex).astype(np.float64)
+        img = np.where(np.isfinite(img), img, 0.0)  # as textures.lookup reads them
         h, w = img.shape[:2]
         lum = np.maximum(img @ LUMA, 0.0) * max(float(self.world_color @ LUMA), 0.0)
         big = lum.copy()  # 3x3 max: wrap in u, clamp in v (bilinear support)

@@ -11,7 +11,7 @@ import numpy as np
 def lookup(scene, tex: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Bilinear lookup of textures ``tex`` (N,) int (-1: no texture, returns 1) at ``uv`` (N, 2)
     (Blender UVs, u right, v up, repeat wrapping). Returns (N, 3) float64 linear RGB.
-    Non-finite UVs read texel (0, 0) rather than producing NaN."""
+    Non-finite UVs read texel (0, 0) and non-finite texels read as 0, so no NaN comes out."""
     tex = np.asarray(tex, np.int64)
     n = tex.shape[0]
     out = np.ones((n, 3))
@@ -37,8 +37,12 @@ def lookup(scene, tex: np.ndarray, uv: np.ndarray) -> np.ndarray:
     pix = scene.tex_pixels
     r0 = base + y0 * w
     r1 = base + y1 * w
-    top = pix[r0 + x0] * (1.0 - fx) + pix[r0 + x1] * fx
-    bot = pix[r1 + x0] * (1.0 - fx) + pix[r1 + x1] * fx
+    def texel(i):
+        v = pix[i]
+        return np.where(np.isfinite(v), v, 0.0)  # NaN/inf texels read as black
+
+    top = texel(r0 + x0) * (1.0 - fx) + texel(r0 + x1) * fx
+    bot = texel(r1 + x0) * (1.0 - fx) + texel(r1 + x1) * fx
     out[has] = top * (1.0 - fy) + bot * fy
     return out
 

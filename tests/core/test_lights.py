@@ -134,6 +134,18 @@ def test_envmap_pdf_integrates_to_one_and_importance_sampling_is_unbiased():
     assert np.all(strong[:, 0] > 0.7) and np.all(strong[:, 2] > 0.1)
 
 
+def test_world_map_with_nan_texels_stays_finite():
+    def setup(b):
+        img = np.full((8, 16, 3), 0.5)
+        img[2, 3] = np.nan
+        img[5, 9] = np.inf
+        b.set_world((1, 1, 1), b.texture(img))
+    lt = _table(setup)
+    e, ls = _irradiance(lt, (0, 0, 0), n=20000)
+    assert np.all(np.isfinite(e)) and np.all(np.isfinite(ls.pdf)) and np.all(np.isfinite(ls.radiance))
+    np.testing.assert_allclose(e, 0.5 * np.pi, rtol=0.03)
+
+
 def test_selection_probabilities_and_zero_size_lights():
     def setup(b):
         b.rect_light((1, 1, 1), 0.0, 1.0, translate(0, 0, 1))  # zero area: emits nothing

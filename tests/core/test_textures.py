@@ -36,11 +36,16 @@ def test_bilinear_between_texels_and_repeat_wrap():
     np.testing.assert_allclose(edge[0], (IMG[0, 0] + IMG[0, 2]) / 2, atol=1e-4)
 
 
-def test_no_texture_is_one_and_nan_uv_is_finite():
+def test_no_texture_is_one_and_nan_uv_or_texels_are_finite():
     scene = _scene(IMG)
     got = textures.lookup(scene, np.array([-1, 0]), np.array([[0.3, 0.3], [np.nan, np.inf]]))
     np.testing.assert_array_equal(got[0], 1.0)
     assert np.all(np.isfinite(got))
+    bad = IMG.copy()
+    bad[0, 0] = np.nan
+    bad[1, 1] = np.inf
+    got = textures.lookup(_scene(bad), np.zeros(3, int), np.array([_uv_of_texel(0, 0), _uv_of_texel(1, 1), [0.1, 0.9]]))
+    assert np.all(np.isfinite(got)) and np.all(got[:2] == 0)
 
 
 def test_equirect_round_trip_and_blender_orientation():
