@@ -250,7 +250,7 @@ class CovarianceTracer:
         tm, tp = np.clip(t[r] - MOTION_H, 0, 1), np.clip(t[r] + MOTION_H, 0, 1)
         c, ax, ay, az = lt.frames(li, t[r])
         A = np.stack([ax, ay, az], -1)
-        local = np.linalg.solve(A, (q - c)[:, :, None])[:, :, 0]
+        local = np.einsum("nij,nj->ni", np.linalg.pinv(A), q - c)   # pinv: zero-scaled lights
         c0, a0, b0, z0 = lt.frames(li, tm)
         c1, a1, b1, z1 = lt.frames(li, tp)
         q0 = c0 + np.einsum("nij,nj->ni", np.stack([a0, b0, z0], -1), local)

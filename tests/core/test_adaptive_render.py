@@ -4,9 +4,7 @@ import numpy as np
 import pytest
 
 import core
-from core.build import (SceneBuilder, box_mesh, look_at, plane_mesh, rotate, scale, sphere_mesh,
-                        translate)
-from core.scene import LIGHT_SPOT
+from core.build import SceneBuilder, box_mesh, look_at, plane_mesh, rotate, sphere_mesh, translate
 from core.settings import RenderSettings
 
 PASSES = ("SampleDensity", "Filter", "Covariance", "Confluence", "Depth", "Vector", "Albedo", "Normal")
@@ -58,9 +56,8 @@ def test_adaptive_beats_uniform_at_equal_sample_budget():
 def _hard_cases():
     cases = {}
 
-    def base(w=24, h=16, m=1, **cam):
-        b = SceneBuilder(w, h, m)
-        return b
+    def base(w=24, h=16, m=1):
+        return SceneBuilder(w, h, m)
 
     # grazing incidence, point light, mirror
     b = base()
@@ -77,13 +74,14 @@ def _hard_cases():
     b.spot_light((100, 100, 100), translate(0, 0, 3), 0.4, 0.0)
     b.set_camera(look_at((0, -4, 3), (0, 0, 0)), aperture_radius=10.0, focus_distance=1e12)
     cases["huge_aperture_infinity_spot_degenerate"] = b.build()
-    # very fast motion, a still second key elsewhere (zero shutter motion), sun light
+    # very fast motion, a still second key elsewhere (zero shutter motion), sun and moving lights
     b = base(m=2)
     m = b.material(diffuse=(0.5, 0.5, 0.5))
     b.mesh(*plane_mesh(4, 4)[:2], m)
     b.mesh(*box_mesh()[:2], m, xform=[translate(-500, 0, 0.5), translate(500, 0, 0.5)])
     b.mesh(*box_mesh(0.3, 0.3, 0.3)[:2], m, xform=[translate(1, 1, 0.3)] * 2)
     b.sun_light((3, 3, 3), rotate((1, 0, 0), 0.3), angle=0.0)
+    b.rect_light((20, 20, 20), 0.5, 0.5, [translate(-1, 0, 2), translate(1, 0, 2)])   # moving light
     b.set_camera(look_at((0, -5, 3), (0, 0, 0)), aperture_radius=0.05, focus_distance=5)
     cases["fast_motion_sun"] = b.build()
     # millimetre and kilometre scenes, a texture far above the pixel rate, a textured world

@@ -1,7 +1,6 @@
 """Paper section 7.2's unit tests (Figs. 13-16) as assertions on the Filter and SampleDensity
 passes of adaptive renders of tiny scenes."""
 import numpy as np
-import pytest
 
 import core
 from core.build import SceneBuilder, box_mesh, look_at, plane_mesh, rotate, sphere_mesh, translate
