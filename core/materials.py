@@ -5,7 +5,8 @@ Conventions (as Cycles, see docs/units.md): directions are unit world vectors po
 the surface (``wo`` towards the viewer, ``wi`` towards the light); every value returned as ``f``
 already includes the cosine |n_s . wi| ("f cos"); alpha = roughness^2 and alpha below
 ``MIRROR_ALPHA`` is a perfect mirror (a delta lobe: never returned by ``eval``, only by ``sample``).
-Reflection only: a direction below the geometric or the shading normal gets zero.
+Reflection only: a light direction below the geometric or the shading normal gets zero; the
+glossy lobes also need the viewer above the shading normal (Lambert does not, as Cycles).
 Lobes are picked with probability proportional to their weighted albedo (luminance); ``pdf`` is the
 solid-angle density of ``sample`` over all non-delta lobes, as needed for multiple importance sampling.
 """
@@ -106,12 +107,11 @@ def _ggx_d(cos_h, alpha):
 def _eval_local(sh: Shading, wi_l: np.ndarray, wi: np.ndarray):
     """(f cos (N, 3), pdf (N,)) of the non-delta lobes for local directions ``wi_l``."""
     cos_i = wi_l[:, 2]
-    cos_o = sh.wo_l[:, 2]
-    ok = (cos_i > 0) & (cos_o > 0) & (_dot(wi, sh.ng) > 0)
+    ok = (cos_i > 0) & (_dot(wi, sh.ng) > 0)  # Lambert, as Cycles, ignores the viewer's side of ns
     ci = np.where(ok, cos_i, 0.0)
     f = sh.kd * (ci / np.pi)[:, None]
     pdf = (1.0 - sh.p_spec) * ci / np.pi
-    glossy = ok & ~sh.mirror & (sh.p_spec > 0)
+    glossy = ok & (sh.wo_l[:, 2] > 0) & ~sh.mirror & (sh.p_spec > 0)
     if np.any(glossy):
         g = np.flatnonzero(glossy)
         wo_g, wi_g, a = sh.wo_l[g], wi_l[g], sh.alpha[g]

@@ -167,3 +167,14 @@ def test_textured_albedo_multiplies_the_diffuse_colour():
     surf = _surf(2, uv=(0.25, 0.75))  # texel centre of row 0 (top), column 0 = red
     surf.uv[1] = (0.75, 0.25)  # bottom right = white
     np.testing.assert_allclose(materials.albedo(scene, surf), [[0.5, 0, 0], [0.5, 0.5, 0.5]], atol=1e-7)
+
+
+def test_viewer_below_the_shading_normal_keeps_lambert_only():
+    scene = _scene(**MATS["mix"])
+    surf = _surf(1)
+    surf.ng = np.array([_dir(0.4, np.pi)])  # geometric normal tilted away from the shading normal
+    wo = np.array([_dir(1.75, 0.0)])        # above ng, below ns (smooth-shading silhouette)
+    wi = np.array([_dir(0.3, np.pi)])
+    f, pdf = materials.eval(scene, surf, wo, wi)
+    np.testing.assert_allclose(f[0], 0.6 * 0.6 * wi[0, 2] / np.pi, rtol=1e-6)  # (1 - w) * diffuse
+    assert 0 < pdf[0] < np.inf
