@@ -279,6 +279,7 @@ class PathCov:
 
     @property
     def n(self):
+        """Number of paths N."""
         return self.X.shape[-1]
 
     def travel(self, dist):
