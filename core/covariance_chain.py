@@ -140,6 +140,18 @@ def _tensor2(K, t1, t2):
     return _dot(t1, Kt1), _dot(t1, Kt2), _dot(t2, Kt1), _dot(t2, Kt2)
 
 
+def _lobe_in_frame(B, cos_i):
+    """Lobe spectrum (2, 2, N) over the reflected-direction angles at incidence cos_i: a half-vector
+    tilt delta turns the reflection by (2 cos delta_x, 2 delta_y) (x normal to the plane of
+    incidence), so the lobe is narrower across the plane: B' = D^-1 B D^-1, D = diag(cos, 1)."""
+    c = np.maximum(cos_i, cv.COS_MIN)
+    out = np.array(B, np.float64)                    # mirrors (inf) stay inf, diffuse (0) stays 0
+    out[0, 0] = B[0, 0] / (c * c)
+    out[0, 1] = B[0, 1] / c
+    out[1, 0] = B[1, 0] / c
+    return out
+
+
 def _reflect(X, ex, ey, n, d_out, B, K=None, T=None, v=None, w=None, cosine_term=True):
     d = _cross(ex, ey)
     n = np.where(_dot(n, d) > 0, -n, n)
@@ -171,7 +183,7 @@ def _reflect(X, ex, ey, n, d_out, B, K=None, T=None, v=None, w=None, cosine_term
         X[0, 1] += t12
         X[1, 0] += t21
         X[1, 1] += t22
-    cv._brdf(X, B)
+    cv._brdf(X, _lobe_in_frame(B, ca))
     if K is not None:
         cv._curvature(X, ca * k11, ca * k12, k21, k22)
     ax = _axis(_cross(d_out, n), ex, d_out)

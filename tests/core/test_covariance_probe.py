@@ -248,3 +248,49 @@ def test_moving_striped_diffuse_plane_through_reflect(view_deg):
         for i, j in ((0, 1), (0, 2), (1, 2)):
             if abs(correlation(sub(pred, dims), i, j)) > 0.3:
                 assert np.sign(correlation(meas, i, j)) == np.sign(correlation(sub(pred, dims), i, j))
+
+
+@pytest.mark.parametrize("incidence_deg, roughness", [(30.0, 0.6), (50.0, 0.4), (70.0, 0.3)])
+def test_oblique_glossy_reflection_of_small_light(incidence_deg, roughness):
+    """Small Gaussian emitter reflected by a GGX plane at oblique incidence, seen along the mirror
+    direction: the true D(h) of the half vector, integrated over the emitter, against
+    reflect(brdf_ggx). Checks the lobe's narrowing across the plane of incidence (B_thth / cos^2)."""
+    inc = np.radians(incidence_deg)
+    alpha = roughness ** 2
+    s, d1, d2 = 0.02, 1.0, 1.5
+    n = np.array([0.0, 0.0, 1.0])
+    d = np.array([np.sin(inc), 0.0, -np.cos(inc)])    # light propagation toward p0 = 0
+    P_l = -d1 * d
+    dm = d - 2 * np.dot(d, n) * n
+    S = np.zeros((1, 5, 5))
+    S[0, 0, 0] = S[0, 1, 1] = 1.0 / (TWO_PI * s) ** 2
+    S, ex, ey = ch.point_leave(S, d[None])
+    S, ax, ay = ch.reflect(cv.travel(S, d1), ex, ey, n[None], dm[None],
+                           cv.brdf_ggx(roughness)[None], cosine_term=False)
+    pred = cv.travel(S, d2)[0]
+    ax, ay = ax[0], ay[0]
+    p_obs = d2 * dm
+    e1, e2 = ch.any_frame(d)
+    q = np.linspace(-4 * s, 4 * s, 33)
+    A, Bq = (a.reshape(-1) for a in np.meshgrid(q, q, indexing="ij"))
+    W = np.exp(-(A ** 2 + Bq ** 2) / (2 * s * s))
+    E = P_l + A[:, None] * e1 + Bq[:, None] * e2       # emitter points (K, 3)
+
+    def field(z):
+        o = p_obs + z[:, 0:1] * ax + z[:, 1:2] * ay
+        u = dm + z[:, 2:3] * ax + z[:, 3:4] * ay
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        qq = o - (o[:, 2] / u[:, 2])[:, None] * u       # surface point
+        wi = E[None] - qq[:, None]
+        wi /= np.linalg.norm(wi, axis=2, keepdims=True)
+        h = wi + u[:, None]
+        slope2 = (h[..., 0] ** 2 + h[..., 1] ** 2) / h[..., 2] ** 2
+        return ((1.0 + slope2 / alpha ** 2) ** -2.0 * W).sum(axis=1)
+    for dims, hw in (([0, 2], [0.15, 0.3]), ([1, 3], [0.15, 0.3]), ([2, 3], [0.3, 0.3]),
+                     ([0, 1], [0.15, 0.15])):
+        meas, win = measure(field, dims, hw, 40)
+        P = sub(pred, dims) + win
+        ev = np.linalg.eigvalsh(P)
+        if ev[1] > 1.05 * ev[0]:                         # a principal direction exists
+            assert principal_angle_deg(P, meas) <= ANGLE_DEG
+        agree(P, meas, angle=90.0)
