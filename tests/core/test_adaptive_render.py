@@ -42,11 +42,14 @@ def test_adaptive_beats_uniform_at_equal_sample_budget():
     scene = defocus_motion_scene()
     assert scene.active_dims().all()
     ref = core.render(scene, RenderSettings(mode="uniform", spp=256, seed=7)).image[..., :3]
-    uni = core.render(scene, RenderSettings(mode="uniform", spp=16, seed=1))
-    ada = core.render(scene, RenderSettings(spp=16, covariance_paths=8, seed=1))
-    assert ada.stats["samples"] == uni.stats["samples"] == 16 * 48 * 32
-    e_uni, e_ada = relmse(uni.image[..., :3], ref), relmse(ada.image[..., :3], ref)
-    assert e_ada < 0.75 * e_uni
+    e_uni, e_ada = [], []
+    for seed in (1, 2, 3):      # mean over seeds: one render's relMSE varies by tens of percent
+        uni = core.render(scene, RenderSettings(mode="uniform", spp=16, seed=seed))
+        ada = core.render(scene, RenderSettings(spp=16, covariance_paths=8, seed=seed))
+        assert ada.stats["samples"] == uni.stats["samples"] == 16 * 48 * 32
+        e_uni.append(relmse(uni.image[..., :3], ref))
+        e_ada.append(relmse(ada.image[..., :3], ref))
+    assert np.mean(e_ada) < 0.75 * np.mean(e_uni)
     # the defocused wall and the moving box got wider filters than the in-focus sphere
     F = ada.passes["Filter"][..., 0]
     depth = ada.passes["Depth"][..., 0]
