@@ -209,8 +209,11 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     pixels = (ys * w + xs).reshape(-1).astype(np.int64)
     spp = int(settings.spp)
     rays = 1 + ctx.light_samples  # BSDF ray + shadow rays per camera sample, besides the camera ray
-    per_chunk = max(1, int(SAMPLES_PER_CHUNK * 2 / rays) // spp)
-    chunks = [pixels[i:i + per_chunk] for i in range(0, len(pixels), per_chunk)]
+    budget = max(1, int(SAMPLES_PER_CHUNK * 2 / rays))  # camera samples per chunk
+    # a pixel's samples come in passes of at most ``budget`` (huge spp still cancels promptly)
+    passes = [min(budget, spp - k) for k in range(0, spp, budget)]
+    per_chunk = max(1, budget // passes[0])
+    chunks = [(pixels[i:i + per_chunk], c) for c in passes for i in range(0, len(pixels), per_chunk)]
     dims = scene.active_dims()
     moving = bool(scene.has_motion)
     npx = w * h
@@ -224,12 +227,12 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     cancelled = False
     samples = 0
     bad = 0
-    for ci, chunk in enumerate(chunks):
+    for ci, (chunk, chunk_spp) in enumerate(chunks):
         if cancel():
             cancelled = True
             break
         rng = np.random.default_rng(np.random.SeedSequence([int(settings.seed), ci]))
-        smp = stratified_samples(np.full(len(chunk), spp), chunk, w, rng, dims, scene.shutter_curve)
+        smp = stratified_samples(np.full(len(chunk), chunk_spp), chunk, w, rng, dims, scene.shutter_curve)
         est, surf, _ = _trace(ctx, smp.px, smp.lens, smp.time, rng)
         bad += int(np.count_nonzero(~np.isfinite(est)))
         est = _finite(est)

@@ -238,3 +238,15 @@ def test_several_light_samples_per_sample_are_unbiased():
     four = _render(scene, spp=256, seed=2, light_samples=4).image[..., :3]
     np.testing.assert_allclose(four.mean(), one.mean(), rtol=0.01)
     assert _relmse(four, one) < 2e-3
+
+
+def test_more_samples_per_pixel_than_a_chunk_holds_are_split_in_passes(monkeypatch):
+    scene = _convergence_scene()
+    ref = _render(scene, spp=96, seed=3).image
+    monkeypatch.setattr(uniform, "SAMPLES_PER_CHUNK", 40)  # 40 samples per chunk: passes of 40, 40, 16
+    calls = []
+    res = uniform.render_uniform(scene, RenderSettings(mode="uniform", spp=96, seed=4),
+                                 lambda s, f: calls.append(f), None)
+    assert res.stats["samples"] == 16 * 12 * 96 and len(calls) == 3 * 16 * 12 + 1
+    np.testing.assert_allclose(res.image[..., :3].mean(), ref[..., :3].mean(), rtol=0.02)
+    assert _relmse(res.image[..., :3], ref[..., :3]) < 0.01 and np.all(res.image[..., 3] == 1)
