@@ -56,6 +56,10 @@ class CovblurRenderEngine(bpy.types.RenderEngine):
     def render(self, depsgraph):
         try:
             self._render(depsgraph)
+        except ImportError as exc:  # a native dependency (embreex, OpenEXR) did not install
+            traceback.print_exc()
+            self.report({"ERROR"}, f"covblur: cannot load '{exc.name or exc}': install the covblur "
+                                   "zip built for this platform (it bundles embreex and OpenEXR)")
         except Exception as exc:  # noqa: BLE001 - a raw exception would give a blank image silently
             traceback.print_exc()
             self.report({"ERROR"}, f"covblur: {type(exc).__name__}: {exc}")

@@ -143,6 +143,19 @@ def test_errors_fail_the_render_visibly(factory_scene, tmp_path, monkeypatch):
     assert not (tmp_path / "out.exr").exists()          # no blank image passed off as a render
 
 
+def test_a_missing_native_dependency_is_reported_by_name(factory_scene, tmp_path, monkeypatch):
+    setup_render(factory_scene, tmp_path)
+    engine = importlib.import_module(MODULE + ".covblur_addon.engine")
+
+    def render_without_embreex(*args, **kwargs):
+        raise ModuleNotFoundError("No module named 'embreex'", name="embreex")
+
+    monkeypatch.setattr(engine, "core", type("core", (), {"render": staticmethod(render_without_embreex)}))
+    with pytest.raises(RuntimeError, match="cannot load 'embreex': install the covblur zip"):
+        bpy.ops.render.render(write_still=True)
+    assert not (tmp_path / "out.exr").exists()
+
+
 def test_motion_blur_render_is_finite_and_blurred(factory_scene, tmp_path):
     scene = factory_scene
     path = setup_render(scene, tmp_path)
