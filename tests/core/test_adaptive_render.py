@@ -180,3 +180,24 @@ def test_pinhole_still_scene_models_only_the_image_dims():
     cov = r.passes["Covariance"]
     assert np.abs(cov[..., ~inactive]).max() > 0
     assert np.abs(cov[..., inactive]).max() <= 1e-6 * np.abs(cov[..., ~inactive]).max()
+
+
+def test_bias_check_keeps_edges_sharp_and_flat_regions_smooth():
+    from core.adaptive import _reconstruct, _SampleStore
+    rng = np.random.default_rng(0)
+    h, w, n = 24, 32, 16
+    pixel = np.repeat(np.arange(h * w), n)
+    px = np.stack([pixel % w + rng.random(pixel.size), pixel // w + rng.random(pixel.size)], -1)
+    truth = np.where(px[:, :1] < 16, 0.1, 1.0) * np.ones((1, 3))        # a sharp vertical edge
+    value = truth * (1 + 0.3 * rng.standard_normal((pixel.size, 1)))
+    store = _SampleStore(h * w)
+    store.add(px, value, pixel)
+    F = np.broadcast_to(np.eye(2) * 9.0, (h, w, 2, 2))                 # 3 px filters everywhere
+    out = _reconstruct(store.grid(w, h), F, store, 8.0)
+    from core.reconstruct import gather
+    wide = gather(store.grid(w, h), F)
+    ref = np.where(np.arange(w) + 0.5 < 16, 0.1, 1.0)[None, :, None] * np.ones((h, w, 3))
+    edge = (slice(4, 20), slice(13, 19))
+    flat = (slice(4, 20), slice(22, 30))
+    assert np.abs(out[edge] - ref[edge]).mean() < 0.75 * np.abs(wide[edge] - ref[edge]).mean()
+    np.testing.assert_allclose(out[flat], wide[flat])                    # flat: the wide filter stays
