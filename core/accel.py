@@ -26,7 +26,7 @@ import numpy as np
 from embreex.mesh_construction import TriangleMesh
 from embreex.rtcore_scene import EmbreeScene
 
-from .geometry import MotionKeys, apply
+from .geometry import MotionKeys, TriangleTable, apply
 
 _T_MAX32 = np.float32(1e37)  # embree's "no limit"
 _MIN_CHUNK = 8192            # rays per thread below which a batch is not split
@@ -43,6 +43,7 @@ class Hits:
     tri: np.ndarray
     u: np.ndarray
     v: np.ndarray
+    triangles: TriangleTable | None = None  # surface data of the triangles ``tri`` indexes
 
     @property
     def hit(self) -> np.ndarray:
@@ -66,7 +67,8 @@ class _Group:
 class Accel:
     """BVHs over ``scene``'s triangles. threads: worker threads (0 = one per core); max_slices:
     cap on time slices per deforming object. Attributes: warnings (list of str), motion
-    (MotionKeys of the object transforms, shared with ``geometry.surface``), groups."""
+    (MotionKeys of the object transforms, shared with ``geometry.surface``), triangles
+    (geometry.TriangleTable, passed to ``geometry.surface`` with the hits), groups."""
 
     def __init__(self, scene, threads: int = 0, max_slices: int = 64):
         self.threads = int(threads) if threads and threads > 0 else (os.cpu_count() or 1)
@@ -76,6 +78,7 @@ class Accel:
         m = scene.motion_keys
         n_obj = int(scene.object_xform.shape[0])
         self.motion = MotionKeys(scene.object_xform) if n_obj else None
+        self.triangles = TriangleTable(scene, self.motion)
         if scene.n_triangles == 0:
             return
         pos = scene.positions                                # (M, V, 3) float32 object space
@@ -203,7 +206,7 @@ class Accel:
                 u[idx] = res["u"][hit]
                 v[idx] = res["v"][hit]
         t = np.where(tri >= 0, best, np.inf)
-        return Hits(t=t, tri=tri, u=u, v=v)
+        return Hits(t=t, tri=tri, u=u, v=v, triangles=self.triangles)
 
     def occluded(self, org, dir, time, tmax) -> np.ndarray:
         """(N,) bool: any hit at distance in (0, tmax) (units of |dir|) for rays org (N, 3),

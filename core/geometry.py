@@ -43,6 +43,8 @@ class MotionKeys:
         self.rest_inv = _safe_inv(self.rest.reshape(-1, 3, 3)).reshape(self.rest.shape)
         self.lin0 = keys[:, 0, :3, :3].copy()
         self.inv0 = _safe_inv(self.lin0)
+        # the linear part is the same at every key: the motion is a pure translation
+        self.lin_static = np.all(lin == lin[:, :1], axis=(1, 2, 3))
         if self.m > 1:  # per key segment: slerp angle and the unit quaternion orthogonal to q0
             q0, q1 = q[:, :-1], q[:, 1:]
             c = np.clip(np.sum(q0 * q1, axis=-1), -1.0, 1.0)
@@ -72,25 +74,43 @@ class MotionKeys:
             q[lerp] = ql / np.linalg.norm(ql, axis=1, keepdims=True)
         return q
 
+    def _split(self, moving, index):
+        """Moving rows (n,) split into (rotating or scaling rows, purely translating rows)."""
+        if moving.size == 0:
+            return moving, moving
+        shift = self.lin_static[index[moving]]
+        return moving[~shift], moving[shift]
+
+    def _translation(self, time, index, seg=None, f=None):
+        """(n, 3) translation at ``time`` (n,), interpolated linearly between keys (key segment
+        ``seg`` and fraction ``f`` if already known)."""
+        if seg is None:
+            seg, f = _segment(time, self.m)
+        return self.trans[index, seg] + f[:, None] * (self.trans[index, seg + 1] - self.trans[index, seg])
+
     def _interp(self, time, index):
         """Rotation (n, 3, 3), key segment (n,), fraction (n,) and translation (n, 3) of moving rows."""
         seg, f = _segment(time, self.m)
         rot = _quat_to_matrix(self._quat(seg, f, index))
-        b = self.trans[index, seg] + f[:, None] * (self.trans[index, seg + 1] - self.trans[index, seg])
-        return rot, seg, f, b
+        return rot, seg, f, self._translation(time, index, seg, f)
 
     def to_local(self, time, index: int, points, vectors):
         """Points (n, 3) and vectors (n, 3) from world into the local space of transform
         ``index`` at times ``time`` (n,): x_local = A(t)^-1 (x - b(t)). Uses the quaternion
-        directly (no per-row matrices) when S is the same at every key."""
+        directly (no per-row matrices) when S is the same at every key, and one matrix for a
+        pure translation."""
         time = np.asarray(time, np.float64).reshape(-1)
+        if self.m > 1 and not self.static[index] and self.lin_static[index]:
+            b = self._translation(time, np.full(time.size, index))
+            inv_t = self.inv0[index].T
+            return (points - b) @ inv_t, vectors @ inv_t
         if self.m == 1 or self.static[index] or not self.rest_static[index]:
             ainv, binv = self.inverse_at(time, np.full(time.size, index))
             return apply(ainv, binv, points), np.einsum("nij,nj->ni", ainv, vectors)
         seg, f = _segment(time, self.m)
         ii = np.full(time.size, index)
         q = self._quat(seg, f, ii)
-        b = self.trans[index, seg] + f[:, None] * (self.trans[index, seg + 1] - self.trans[index, seg])
+        b = self._translation(time, ii, seg, f)
         sinv_t = self.rest_inv[index, 0].T
         return _rotate_inv(q, points - b) @ sinv_t, _rotate_inv(q, vectors) @ sinv_t
 
@@ -101,6 +121,9 @@ class MotionKeys:
         time, index, moving = self._prepare(time, index)
         a = self.lin0[index]
         b = self.trans[index, 0]
+        moving, shifted = self._split(moving, index)
+        if shifted.size:
+            b[shifted] = self._translation(time[shifted], index[shifted])
         if moving.size:
             i = index[moving]
             rot, seg, f, b[moving] = self._interp(time[moving], i)
@@ -114,6 +137,9 @@ class MotionKeys:
         time, index, moving = self._prepare(time, index)
         ainv = self.inv0[index]
         b = self.trans[index, 0]
+        moving, shifted = self._split(moving, index)
+        if shifted.size:
+            b[shifted] = self._translation(time[shifted], index[shifted])
         if moving.size:
             i = index[moving]
             rot, seg, f, b[moving] = self._interp(time[moving], i)
@@ -175,11 +201,57 @@ class Surface:
         return self.p + (side * self.offset)[:, None] * self.ng
 
 
+class TriangleTable:
+    """Surface data of the scene's still triangles (object transform and vertices the same at
+    every key), built once per scene (``Accel.triangles``; ``Accel.intersect`` hands it to
+    ``surface`` in ``Hits.triangles``), so a hit on them is a gather and a barycentric blend.
+
+    still (T,) bool; for still triangles (zero elsewhere), world space at every time: p0 (T, 3)
+    float64 first corner, e1, e2 (T, 3) float64 edges to the other corners, ng (T, 3) float64
+    unit geometric normal (the object-space winding's side, kept under mirroring transforms),
+    normals (T, 3, 3) float32 corner shading normals with the inverse transpose of the transform
+    applied (not normalised), extent (T,) float64 bound of the world vertex coordinates (as
+    ``surface`` computes it for ``ray_offset``). vary_vertex (V,) bool: the vertex moves between
+    keys. motion: MotionKeys(scene.object_xform) if already built."""
+
+    _BLOCK = 1 << 18  # triangles per construction block (bounded temporaries)
+
+    def __init__(self, scene, motion: "MotionKeys | None" = None):
+        pos = scene.positions
+        n_t = int(scene.n_triangles)
+        self.vary_vertex = _vary_vertex(scene)
+        tv = np.asarray(scene.tri_vertices, np.int64)
+        obj = np.asarray(scene.tri_object, np.int64)
+        self.still = np.zeros(n_t, bool)
+        self.p0, self.e1, self.e2, self.ng = (np.zeros((n_t, 3)) for _ in range(4))
+        self.normals = np.zeros((n_t, 3, 3), np.float32)
+        self.extent = np.zeros(n_t)
+        if n_t == 0 or scene.object_xform.shape[0] == 0:
+            return
+        motion = motion if motion is not None else MotionKeys(scene.object_xform)
+        finite = np.isfinite(pos[0]).all(axis=1)
+        self.still = motion.static[obj] & ~self.vary_vertex[tv].any(axis=1) & finite[tv].all(axis=1)
+        ids_all = np.flatnonzero(self.still)
+        for i in range(0, ids_all.size, self._BLOCK):  # loop over blocks of triangles, not rays
+            ids = ids_all[i:i + self._BLOCK]
+            o = obj[ids]
+            a, b = motion.lin0[o], motion.trans[o, 0]
+            local = pos[0][tv[ids]].astype(np.float64)                 # (k, 3, 3)
+            self.p0[ids] = apply(a, b, local[:, 0])
+            self.e1[ids] = e1 = np.einsum("nij,nj->ni", a, local[:, 1] - local[:, 0])
+            self.e2[ids] = e2 = np.einsum("nij,nj->ni", a, local[:, 2] - local[:, 0])
+            self.ng[ids] = _normalize(_cross(e1, e2) * _mirror_sign(a)[:, None])
+            self.normals[ids] = np.einsum("nji,ncj->nci", motion.inv0[o],
+                                          scene.corner_normals[ids].astype(np.float64))
+            self.extent[ids] = _extent(a, b, local)
+
+
 def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surface:
     """Surface points for ``hits`` (``accel.Hits``) of rays with directions ``dir`` (N, 3) at
     shutter times ``time`` (N,). Positions, normals and velocities are evaluated at each ray's
     time from the scene's keys (vertex keys interpolated linearly, transforms as ``MotionKeys``).
-    ``motion``: MotionKeys(scene.object_xform) if already built (``Accel.motion``)."""
+    ``motion``: MotionKeys(scene.object_xform) if already built (``Accel.motion``). Hits on
+    still triangles are read from ``hits.triangles`` (a TriangleTable) when it is set."""
     n = hits.t.shape[0]
     time = np.broadcast_to(np.asarray(time, np.float64), (n,))
     dir = np.asarray(dir, np.float64)
@@ -192,30 +264,65 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
     if idx.size == 0:
         return out
     tri = hits.tri[idx]
-    t = time[idx]
     u = hits.u[idx].astype(np.float64)
     v = hits.v[idx].astype(np.float64)
     w = np.stack([1.0 - u - v, u, v], axis=1)                        # (n, 3) corner weights
-    obj = scene.tri_object[tri]
-    motion = motion if motion is not None else MotionKeys(scene.object_xform)
-    corners = scene.tri_vertices[tri]                               # (n, 3)
+    table = getattr(hits, "triangles", None)
+    still = table.still[tri] if table is not None else np.zeros(tri.size, bool)
+    if still.all():
+        p, ng, nrm, extent = _still_rows(table, tri, u, v, w)
+        vel = np.zeros_like(p)
+    else:
+        motion = motion if motion is not None else MotionKeys(scene.object_xform)
+        vary_vertex = table.vary_vertex if table is not None else _vary_vertex(scene)
+        p, ng, nrm, vel = (np.zeros((tri.size, 3)) for _ in range(4))
+        extent = np.zeros(tri.size)
+        m = np.flatnonzero(~still)
+        p[m], ng[m], nrm[m], extent[m], vel[m] = _moving_rows(scene, motion, vary_vertex, tri[m],
+                                                              time[idx[m]], w[m])
+        if still.any():
+            s = np.flatnonzero(still)
+            p[s], ng[s], nrm[s], extent[s] = _still_rows(table, tri[s], u[s], v[s], w[s])
+    front = np.einsum("ni,ni->n", ng, dir[idx]) < 0
+    ng = np.where(front[:, None], ng, -ng)
+    ns_len = np.sqrt(np.einsum("ni,ni->n", nrm, nrm))
+    ns = np.where((ns_len > 1e-12)[:, None], nrm / np.maximum(ns_len, 1e-300)[:, None], ng)
+    ns = np.where((np.einsum("ni,ni->n", ns, ng) < 0)[:, None], -ns, ns)
+    uvs = np.einsum("nc,nci->ni", w, scene.corner_uvs[tri].astype(np.float64))
 
+    out.p[idx], out.ng[idx], out.ns[idx], out.uv[idx] = p, ng, ns, uvs
+    out.material[idx] = scene.tri_material[tri]
+    out.obj[idx] = scene.tri_object[tri]
+    out.tri[idx] = tri
+    out.velocity[idx] = vel
+    out.front[idx] = front
+    out.offset[idx] = ray_offset(p, extent)
+    return out
+
+
+def _still_rows(table, tri, u, v, w):
+    """Position, unit geometric normal (winding side), world shading normal (not normalised)
+    and extent (n, 3) / (n,) of hits on still triangles, from the TriangleTable."""
+    p = table.p0[tri] + u[:, None] * table.e1[tri] + v[:, None] * table.e2[tri]
+    nrm = np.einsum("nc,nci->ni", w, table.normals[tri], dtype=np.float64, casting="same_kind")
+    return p, table.ng[tri], nrm, table.extent[tri]
+
+
+def _moving_rows(scene, motion, vary_vertex, tri, t, w):
+    """Position, unit geometric normal (winding side), world shading normal (not normalised),
+    extent and velocity of hits on triangles ``tri`` (n,) evaluated at their times ``t``."""
+    obj = scene.tri_object[tri]
+    corners = scene.tri_vertices[tri]                               # (n, 3)
     local = _local_corners(scene, corners, t)                       # (n, 3, 3) object space
     a, b = motion.at(t, obj)
     p = apply(a, b, np.einsum("nc,nci->ni", w, local))
     e1 = np.einsum("nij,nj->ni", a, local[:, 1] - local[:, 0])
     e2 = np.einsum("nij,nj->ni", a, local[:, 2] - local[:, 0])
-    det = np.einsum("ni,ni->n", a[:, :, 0], _cross(a[:, :, 1], a[:, :, 2]))
-    ng = _normalize(_cross(e1, e2) * np.where(det < 0, -1.0, 1.0)[:, None])  # mirrors keep the outside
-    d = dir[idx]
-    front = np.einsum("ni,ni->n", ng, d) < 0
-    ng = np.where(front[:, None], ng, -ng)
+    ng = _normalize(_cross(e1, e2) * _mirror_sign(a)[:, None])      # mirrors keep the outside
 
     vel = np.zeros_like(p)
     if scene.motion_keys > 1:
-        pos = scene.positions
-        vary_v = np.any(pos != pos[:1], axis=(0, 2))                  # (V,) vertex keys differ
-        vary = ~motion.static[obj] | vary_v[corners].any(axis=1)
+        vary = ~motion.static[obj] | vary_vertex[corners].any(axis=1)
         r = np.flatnonzero(vary)
         if r.size:  # velocity by a central difference inside the key segment (one-sided at keys)
             tr = t[r]
@@ -231,24 +338,27 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
 
     ainv, _ = motion.inverse_at(t, obj)
     n_obj = np.einsum("nc,nci->ni", w, scene.corner_normals[tri].astype(np.float64))
-    ns = np.einsum("nji,nj->ni", ainv, n_obj)                       # inverse transpose
-    ns_len = np.linalg.norm(ns, axis=1)
-    ns = np.where((ns_len > 1e-12)[:, None], ns / np.maximum(ns_len, 1e-300)[:, None], ng)
-    ns = np.where((np.einsum("ni,ni->n", ns, ng) < 0)[:, None], -ns, ns)
+    nrm = np.einsum("nji,nj->ni", ainv, n_obj)                      # inverse transpose
+    return p, ng, nrm, _extent(a, b, local), vel
 
-    uvs = np.einsum("nc,nci->ni", w, scene.corner_uvs[tri].astype(np.float64))
-    # bound of the world vertex coordinates: |b| + |A|_inf * max |local|
-    extent = (np.max(np.abs(b), axis=1)
-              + np.max(np.sum(np.abs(a), axis=2), axis=1) * np.max(np.abs(local), axis=(1, 2)))
 
-    out.p[idx], out.ng[idx], out.ns[idx], out.uv[idx] = p, ng, ns, uvs
-    out.material[idx] = scene.tri_material[tri]
-    out.obj[idx] = obj
-    out.tri[idx] = tri
-    out.velocity[idx] = vel
-    out.front[idx] = front
-    out.offset[idx] = ray_offset(p, extent)
-    return out
+def _vary_vertex(scene) -> np.ndarray:
+    """(V,) bool: the vertex's position differs between keys."""
+    pos = scene.positions
+    return np.any(pos != pos[:1], axis=(0, 2))
+
+
+def _mirror_sign(a) -> np.ndarray:
+    """(n,) -1 where the linear maps a (n, 3, 3) mirror (negative determinant), else 1."""
+    det = np.einsum("ni,ni->n", a[:, :, 0], _cross(a[:, :, 1], a[:, :, 2]))
+    return np.where(det < 0, -1.0, 1.0)
+
+
+def _extent(a, b, local) -> np.ndarray:
+    """(n,) bound of the world vertex coordinates of triangles ``local`` (n, 3, 3) under x -> a x
+    + b: |b| + |A|_inf * max |local|."""
+    return (np.max(np.abs(b), axis=1)
+            + np.max(np.sum(np.abs(a), axis=2), axis=1) * np.max(np.abs(local), axis=(1, 2)))
 
 
 def _local_corners(scene, corners, t) -> np.ndarray:
