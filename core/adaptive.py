@@ -266,9 +266,9 @@ class _SampleStore:
         self.n = np.zeros(npx)
 
     def add(self, px, rgb, pixel):
-        self.px.append(px)
-        self.rgb.append(rgb)
-        self.pixel.append(pixel)
+        self.px.append(px.astype(np.float32))       # float32: 20 bytes per stored sample
+        self.rgb.append(rgb.astype(np.float32))
+        self.pixel.append(pixel.astype(np.int32))
         for c in range(3):
             self.sum[:, c] += np.bincount(pixel, rgb[:, c], self.npx)
             self.sq[:, c] += np.bincount(pixel, rgb[:, c] ** 2, self.npx)

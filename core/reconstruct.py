@@ -127,8 +127,9 @@ def max_filter(key: np.ndarray, cov: np.ndarray) -> np.ndarray:
 
 @dataclass
 class SampleGrid:
-    """Radiance samples stored by image position (CSR by pixel). px: (N, 2) float64 image
-    coordinates (y down); value: (N, C) float64; start: (P + 1,) int64 row offsets into the
+    """Radiance samples stored by image position (CSR by pixel). px: (N, 2) image coordinates
+    (y down) and value: (N, C), float32 or float64 as given (float32 halves the memory of large
+    renders; the gather computes in float64); start: (P + 1,) int64 row offsets into the
     pixel-sorted samples; width, height: image size."""
 
     px: np.ndarray
@@ -144,8 +145,7 @@ class SampleGrid:
         order = np.argsort(pixel, kind="stable")
         counts = np.bincount(pixel, minlength=width * height)
         start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        return cls(np.asarray(px, np.float64)[order], np.asarray(value, np.float64)[order], start,
-                   int(width), int(height))
+        return cls(np.asarray(px)[order], np.asarray(value)[order], start, int(width), int(height))
 
     @property
     def counts(self) -> np.ndarray:
