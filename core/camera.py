@@ -89,10 +89,15 @@ class Camera:
         Returns org (N, 3) float64 (on the near clip plane) and dir (N, 3) float64 unit."""
         org, d, cos = self.rays_camera(px, lens)
         org = org + (self.clip[0] / cos)[:, None] * d
-        a, b = self.motion.at(np.broadcast_to(np.asarray(time, np.float64), (org.shape[0],)))
-        org_w = apply(a, b, org)
-        dir_w = np.einsum("nij,nj->ni", a, d)
-        return org_w, dir_w / np.linalg.norm(dir_w, axis=1, keepdims=True)
+        if self.moving:
+            a, b = self.motion.at(np.broadcast_to(np.asarray(time, np.float64), (org.shape[0],)))
+            org_w = apply(a, b, org)
+            dir_w = np.einsum("nij,nj->ni", a, d)
+        else:  # one matrix for every ray
+            a, b = self.motion.lin0[0], self.motion.trans[0, 0]
+            org_w = org @ a.T + b
+            dir_w = d @ a.T
+        return org_w, dir_w / np.sqrt(np.einsum("ni,ni->n", dir_w, dir_w))[:, None]
 
     def clip_tmax(self, px) -> np.ndarray:
         """(N,) ray length from ``rays``' origins to the far clip plane (Cycles' cliplength / cos)."""
@@ -120,8 +125,12 @@ class Camera:
         in metres (along -Z); px is meaningful only where depth > 0 (else it is 0)."""
         p = np.asarray(p, np.float64)
         time = np.broadcast_to(np.asarray(time, np.float64), (p.shape[0],))
-        ainv, binv = self.motion.inverse_at(time)
-        c = apply(ainv, binv, p)
+        if self.moving:
+            ainv, binv = self.motion.inverse_at(time)
+            c = apply(ainv, binv, p)
+        else:  # one matrix for every point
+            ainv = self.motion.inv0[0]
+            c = (p - self.motion.trans[0, 0]) @ ainv.T
         depth = -c[:, 2]
         ok = depth > 0
         inv = np.divide(1.0, depth, out=np.zeros_like(depth), where=ok)

@@ -150,11 +150,13 @@ class LightTable:
         """Per-row light geometry at the rows' times: centre c, half-edge vectors ex, ey (rect
         half sizes / disk radii), unit normal zn (+Z side; lights emit along -zn), area A (rect/disk
         meaning) and unit z (the light's +Z axis), as (N, 3) arrays (A (N,)). Still lights are
-        gathered from tables built once."""
+        gathered from tables built once; ``idx`` may be one int for every row, then a still
+        light's geometry comes as (3,) vectors (A a scalar) that broadcast over the rows."""
         idx = np.asarray(idx, np.int64)
         if self.motion.static[idx].all():
             return tuple(g[idx] for g in self._geo0)
-        return self._geometry(idx, time)
+        time = np.asarray(time, np.float64)
+        return self._geometry(np.broadcast_to(idx, time.shape), time)
 
     def _geometry(self, idx, time):
         c, ax, ay, az = self.frames(idx, time)
@@ -402,8 +404,13 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
         return LightSample(wi, dist, rad, pdf, delta, light)
     l = pick[rows]
     light[rows] = l
-    c, ex_all, ey_all, zn_all, A_all, z_all = lt.geometry(l, time[rows])
-    pr, ur, kind = p[rows], u[rows], lt.type[l]
+    full = rows.size == n
+    pr, ur, sel_r = (p, u, sel) if full else (p[rows], u[rows], sel[rows])
+    # one light for every row (the common case): its table entries broadcast as (3,) vectors
+    one = int(l[0]) if l.min() == l.max() else None
+    li = l if one is None else one
+    c, ex_all, ey_all, zn_all, A_all, z_all = lt.geometry(li, time if full else time[rows])
+    kind = lt.type[li]
     w_r = np.zeros((len(rows), 3))
     w_r[:, 2] = 1.0
     d_r = np.zeros(len(rows))
@@ -411,79 +418,116 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
     pdf_r = np.zeros(len(rows))
     dl_r = np.zeros(len(rows), bool)
 
-    area = (kind == LIGHT_RECT) | (kind == LIGHT_DISK)
-    if np.any(area):
-        a = np.flatnonzero(area)
-        if a.size == len(rows):
-            ex, ey, zn, A = ex_all, ey_all, zn_all, A_all
+    for block in (LIGHT_RECT, LIGHT_POINT, LIGHT_SUN):  # loop over light kinds
+        if one is not None:
+            if not _same_block(int(kind), block):
+                continue
+            a = slice(None)
+            take = _identity
         else:
-            ex, ey, zn, A = ex_all[a], ey_all[a], zn_all[a], A_all[a]
-        rect = kind[a] == LIGHT_RECT
-        sx, sy = 2 * ur[a, 0] - 1, 2 * ur[a, 1] - 1
-        if not np.all(rect):
-            dx, dy = _concentric(ur[a])
-            sx, sy = np.where(rect, sx, dx), np.where(rect, sy, dy)
-        q = c[a] + sx[:, None] * ex + sy[:, None] * ey
-        v = q - pr[a]
-        dd = _norm(v)
-        wv = v / np.where(dd > 0, dd, 1.0)[:, None]
-        cos_l = _dot(wv, zn)  # > 0: the point is on the emitting side (light emits along -zn)
-        ok = (A > _TINY) & (dd > 0) & (cos_l > 1e-9) & np.isfinite(dd)
-        w_r[a], d_r[a] = wv, dd * ok  # wv is finite; rows with pdf 0 are never used
-        L_r[a] = lt.color[l[a]] * ok[:, None]
-        pdf_r[a] = np.where(ok, sel[rows[a]] * dd * dd / np.where(ok, A * cos_l, 1.0), 0.0)
+            mask = _same_block(kind, block)
+            if not np.any(mask):
+                continue
+            a = np.flatnonzero(mask)
+            take = _identity if a.size == len(rows) else _rows_taker(a)
+        lb, pa, ua, sa = take(li), take(pr), take(ur), take(sel_r)
+        if block == LIGHT_RECT:
+            w_r[a], d_r[a], L_r[a], pdf_r[a] = _sample_area(lt, lb, pa, ua, sa, take(c), take(ex_all),
+                                                            take(ey_all), take(zn_all), take(A_all))
+        elif block == LIGHT_POINT:
+            w_r[a], d_r[a], L_r[a], pdf_r[a], dl_r[a] = _sample_point(lt, lb, pa, ua, sa, take(c),
+                                                                      take(z_all))
+        else:
+            w_r[a], d_r[a], L_r[a], pdf_r[a], dl_r[a] = _sample_sun(lt, lb, ua, sa, take(z_all))
 
-    pointlike = (kind == LIGHT_POINT) | (kind == LIGHT_SPOT)
-    if np.any(pointlike):
-        s = np.flatnonzero(pointlike)
-        radius = lt.size[l[s], 0]
-        v = c[s] - pr[s]
-        dc = _norm(v)
-        axis = v / np.where(dc > 0, dc, 1.0)[:, None]
-        sphere = radius > 0
-        inside = dc <= radius
-        sin2 = np.where(sphere & ~inside, (radius / np.where(dc > 0, dc, 1.0)) ** 2, 0.0)
-        cos_max = np.sqrt(np.maximum(0.0, 1.0 - sin2))
-        omc = sin2 / (1.0 + cos_max)  # 1 - cos_max without cancellation
-        dirs = np.where(sphere[:, None], _cone(axis, omc, ur[s]), axis)
-        cos_t = _dot(dirs, axis)
-        disc = radius ** 2 - dc ** 2 * np.maximum(0.0, 1.0 - cos_t ** 2)
-        t_hit = np.where(sphere, dc * cos_t - np.sqrt(np.maximum(disc, 0.0)), dc)
-        intensity = lt.color[l[s]]
-        spot = kind[s] == LIGHT_SPOT
-        # cone factor of the ray's direction (Cycles: spot_light_attenuation of -D per sample)
-        emit_axis = -z_all[s]
-        att = np.where(spot, _smooth_spot(lt, l[s], _dot(-dirs, emit_axis)), 1.0)
-        ok = (dc > 0) & np.isfinite(dc) & ~(sphere & inside) & (att > 0)
-        ok_sph = ok & sphere & (omc > 0)
-        ok_pt = ok & ~sphere
-        L_sph = intensity / (np.pi * np.where(sphere, radius, 1.0) ** 2)[:, None]
-        L_pt = intensity / np.where(dc > 0, dc * dc, 1.0)[:, None]
-        L_r[s] = np.where(ok_sph[:, None], L_sph, np.where(ok_pt[:, None], L_pt, 0.0)) * att[:, None]
-        w_r[s] = np.where((ok_sph | ok_pt)[:, None], dirs, w_r[s])
-        d_r[s] = np.where(ok_sph | ok_pt, t_hit, 0.0)
-        pdf_r[s] = np.where(ok_sph, sel[rows[s]] / (2 * np.pi * np.where(omc > 0, omc, 1.0)),
-                            np.where(ok_pt, sel[rows[s]], 0.0))
-        dl_r[s] = ok_pt
-
-    sun = kind == LIGHT_SUN
-    if np.any(sun):
-        s = np.flatnonzero(sun)
-        to_sun = z_all[s]
-        half = 0.5 * lt.size[l[s], 0]
-        cone = half > 0
-        omc = 2.0 * np.sin(0.5 * half) ** 2
-        w_r[s] = np.where(cone[:, None], _cone(to_sun, omc, ur[s]), to_sun)
-        d_r[s] = np.inf
-        sin2 = np.sin(half) ** 2
-        L_r[s] = lt.color[l[s]] * np.where(cone, 1.0 / (np.pi * np.where(cone, sin2, 1.0)), 1.0)[:, None]
-        pdf_r[s] = np.where(cone, sel[rows[s]] / (2 * np.pi * np.where(cone, omc, 1.0)), sel[rows[s]])
-        dl_r[s] = ~cone
-
-    if rows.size == n:
+    if full:
         return LightSample(w_r, d_r, L_r, pdf_r, dl_r, light)
     wi[rows], dist[rows], rad[rows], pdf[rows], delta[rows] = w_r, d_r, L_r, pdf_r, dl_r
     return LightSample(wi, dist, rad, pdf, delta, light)
+
+
+def _same_block(kind, block):
+    """Light kinds sampled the same way: rect and disk (area), point and spot, sun."""
+    if block == LIGHT_RECT:
+        return (kind == LIGHT_RECT) | (kind == LIGHT_DISK)
+    if block == LIGHT_POINT:
+        return (kind == LIGHT_POINT) | (kind == LIGHT_SPOT)
+    return kind == LIGHT_SUN
+
+
+def _identity(x):
+    return x
+
+
+def _rows_taker(a):
+    return lambda x: x[a]
+
+
+def _sample_area(lt, l, p, u, sel, c, ex, ey, zn, A):
+    """Uniform points on rect/disk lights ``l`` (n,) int or one int (then c, ex, ey, zn (3,) and
+    A scalar): (wi, dist, radiance, pdf) rows, pdf in solid angle with the selection ``sel``."""
+    rect = lt.type[l] == LIGHT_RECT
+    sx, sy = 2 * u[:, 0] - 1, 2 * u[:, 1] - 1
+    if not np.all(rect):
+        dx, dy = _concentric(u)
+        sx, sy = np.where(rect, sx, dx), np.where(rect, sy, dy)
+    q = c + sx[:, None] * ex + sy[:, None] * ey
+    v = q - p
+    dd = _norm(v)
+    wv = v / np.where(dd > 0, dd, 1.0)[:, None]
+    cos_l = _dotb(wv, zn)  # > 0: the point is on the emitting side (light emits along -zn)
+    ok = (A > _TINY) & (dd > 0) & (cos_l > 1e-9) & np.isfinite(dd)
+    # wv is finite; rows with pdf 0 are never used
+    pdf = np.where(ok, sel * dd * dd / np.where(ok, A * cos_l, 1.0), 0.0)
+    return wv, dd * ok, lt.color[l] * ok[:, None], pdf
+
+
+def _sample_point(lt, l, p, u, sel, c, z):
+    """Point and spot lights ``l`` (delta, or spheres sampled in their cone of directions):
+    (wi, dist, radiance, pdf, delta) rows; shapes as ``_sample_area``."""
+    radius = lt.size[l, 0]
+    v = c - p
+    dc = _norm(v)
+    axis = v / np.where(dc > 0, dc, 1.0)[:, None]
+    sphere = np.broadcast_to(radius > 0, dc.shape)
+    inside = dc <= radius
+    sin2 = np.where(sphere & ~inside, (radius / np.where(dc > 0, dc, 1.0)) ** 2, 0.0)
+    cos_max = np.sqrt(np.maximum(0.0, 1.0 - sin2))
+    omc = sin2 / (1.0 + cos_max)  # 1 - cos_max without cancellation
+    dirs = np.where(sphere[:, None], _cone(axis, omc, u), axis)
+    cos_t = _dot(dirs, axis)
+    disc = radius ** 2 - dc ** 2 * np.maximum(0.0, 1.0 - cos_t ** 2)
+    t_hit = np.where(sphere, dc * cos_t - np.sqrt(np.maximum(disc, 0.0)), dc)
+    intensity = lt.color[l]
+    spot = lt.type[l] == LIGHT_SPOT
+    # cone factor of the ray's direction (Cycles: spot_light_attenuation of -D per sample)
+    emit_axis = -z
+    att = np.where(spot, _smooth_spot(lt, l, _dotb(-dirs, emit_axis)), 1.0)
+    ok = (dc > 0) & np.isfinite(dc) & ~(sphere & inside) & (att > 0)
+    ok_sph = ok & sphere & (omc > 0)
+    ok_pt = ok & ~sphere
+    L_sph = intensity / (np.pi * np.where(sphere, radius, 1.0) ** 2)[:, None]
+    L_pt = intensity / np.where(dc > 0, dc * dc, 1.0)[:, None]
+    L = np.where(ok_sph[:, None], L_sph, np.where(ok_pt[:, None], L_pt, 0.0)) * att[:, None]
+    w = np.where((ok_sph | ok_pt)[:, None], dirs, np.array([0.0, 0.0, 1.0]))
+    d = np.where(ok_sph | ok_pt, t_hit, 0.0)
+    pdf = np.where(ok_sph, sel / (2 * np.pi * np.where(omc > 0, omc, 1.0)), np.where(ok_pt, sel, 0.0))
+    return w, d, L, pdf, ok_pt
+
+
+def _sample_sun(lt, l, u, sel, z):
+    """Suns ``l`` (a delta direction, or a cone of half-angle angle / 2): (wi, dist, radiance,
+    pdf, delta) rows; shapes as ``_sample_area``."""
+    n = u.shape[0]
+    half = np.broadcast_to(0.5 * lt.size[l, 0], (n,))
+    to_sun = np.broadcast_to(z, (n, 3))
+    cone = half > 0
+    omc = 2.0 * np.sin(0.5 * half) ** 2
+    w = np.where(cone[:, None], _cone(to_sun, omc, u), to_sun)
+    sin2 = np.sin(half) ** 2
+    L = lt.color[l] * np.where(cone, 1.0 / (np.pi * np.where(cone, sin2, 1.0)), 1.0)[:, None]
+    pdf = np.where(cone, sel / (2 * np.pi * np.where(cone, omc, 1.0)), sel)
+    return w, np.full(n, np.inf), L, pdf, ~cone
 
 
 def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarray, tmax: np.ndarray):

@@ -55,6 +55,12 @@ def _finite(x):
 
 def _trace(ctx: TraceContext, px, lens, time, rng):
     """Radiance (N, 3) of camera samples and the first-hit Surface and camera ray directions."""
+    out, surf, d, _ = _trace_shading(ctx, px, lens, time, rng)
+    return out, surf, d
+
+
+def _trace_shading(ctx: TraceContext, px, lens, time, rng):
+    """As ``_trace``, plus the materials.Shading of the hit rows (``surf.valid``), or None."""
     scene, lt = ctx.scene, ctx.lights
     n = px.shape[0]
     time = np.broadcast_to(np.asarray(time, np.float64), (n,))
@@ -67,7 +73,7 @@ def _trace(ctx: TraceContext, px, lens, time, rng):
         out[miss] = lt.world_radiance(d[miss])
     h = np.flatnonzero(surf.valid)
     if h.size == 0:
-        return out, surf, d
+        return out, surf, d, None
     if ctx.has_emission:
         out[h] += materials.emission(scene, surf.material[h])
     s = _rows(surf, h)
@@ -76,7 +82,7 @@ def _trace(ctx: TraceContext, px, lens, time, rng):
     if lit.size:
         rows = h[lit]
         out[rows] += _direct(ctx, _rows(s, lit), _sub(sh, lit), time[rows], rng)
-    return out, surf, d
+    return out, surf, d, sh
 
 
 def _direct(ctx, s, sh, t, rng):
@@ -216,6 +222,8 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     chunks = [(pixels[i:i + per_chunk], c) for c in passes for i in range(0, len(pixels), per_chunk)]
     dims = scene.active_dims()
     moving = bool(scene.has_motion)
+    cam = ctx.camera
+    cam_pos, cam_fwd = cam.position(np.zeros(1))[0], cam.forward(np.zeros(1))[0]
     npx = w * h
     rgb = np.zeros((npx, 3))
     count = np.zeros(npx)
@@ -233,7 +241,7 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
             break
         rng = np.random.default_rng(np.random.SeedSequence([int(settings.seed), ci]))
         smp = stratified_samples(np.full(len(chunk), chunk_spp), chunk, w, rng, dims, scene.shutter_curve)
-        est, surf, _ = _trace(ctx, smp.px, smp.lens, smp.time, rng)
+        est, surf, _, sh = _trace_shading(ctx, smp.px, smp.lens, smp.time, rng)
         bad += int(np.count_nonzero(~np.isfinite(est)))
         est = _finite(est)
         pix = smp.pixel
@@ -243,24 +251,29 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
         hit = np.flatnonzero(surf.valid)
         if hit.size:
             hp = pix[hit]
-            s = _rows(surf, hit)
-            cam = ctx.camera
             th = smp.time[hit]
-            dep = np.einsum("ni,ni->n", surf.p[hit] - cam.position(th), cam.forward(th))
+            p = surf.p[hit]
+            if cam.moving:
+                dep = np.einsum("ni,ni->n", p - cam.position(th), cam.forward(th))
+            else:
+                dep = (p - cam_pos) @ cam_fwd
             np.minimum.at(depth, hp, np.where(dep > 0, dep, MISS_DEPTH))
-            alb = materials.albedo(scene, s)
+            alb = sh.kd + sh.ks  # materials.albedo of the hit rows
             for c in range(3):
                 albedo[:, c] += np.bincount(hp, alb[:, c], npx)
                 normal[:, c] += np.bincount(hp, surf.ns[hit, c], npx)
             if moving:
                 v = surf.velocity[hit]
-                p = surf.p[hit]
-                q0, _ = cam.project(p - v * th[:, None], np.zeros(hit.size))
-                qc, _ = cam.project(p + v * (0.5 - th)[:, None], np.full(hit.size, 0.5))
-                q1, _ = cam.project(p + v * (1.0 - th)[:, None], np.ones(hit.size))
+                # a still camera sees still points at the same place all shutter long: only
+                # moving points can have a non-zero vector
+                m = np.flatnonzero(np.any(v != 0, axis=1)) if not cam.moving else np.arange(hit.size)
+                v, p, tm = v[m], p[m], th[m]
+                q0, _ = cam.project(p - v * tm[:, None], np.zeros(m.size))
+                qc, _ = cam.project(p + v * (0.5 - tm)[:, None], np.full(m.size, 0.5))
+                q1, _ = cam.project(p + v * (1.0 - tm)[:, None], np.ones(m.size))
                 mv = np.concatenate([q0 - qc, qc - q1], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
                 for c in range(4):
-                    vector[:, c] += np.bincount(hp, _finite(mv[:, c]), npx)
+                    vector[:, c] += np.bincount(hp[m], _finite(mv[:, c]), npx)
         done[chunk] = True
         samples += len(smp)
         progress("render", (ci + 1) / len(chunks))
