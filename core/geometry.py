@@ -118,24 +118,48 @@ class MotionKeys:
         """Interpolated transforms: time (N,) shutter time in [0, 1]; index (N,) int in [0, K)
         (default 0). Returns (A (N, 3, 3), b (N, 3)) float64 with world = A @ x + b. Only rows
         of moving transforms are interpolated."""
-        time, index, moving = self._prepare(time, index)
-        a = self.lin0[index]
-        b = self.trans[index, 0]
-        moving, shifted = self._split(moving, index)
-        if shifted.size:
-            b[shifted] = self._translation(time[shifted], index[shifted])
-        if moving.size:
-            i = index[moving]
-            rot, seg, f, b[moving] = self._interp(time[moving], i)
-            rest = self.rest[i, seg] + f[:, None, None] * (self.rest[i, seg + 1] - self.rest[i, seg])
-            a[moving] = rot @ rest
+        a, b, _ = self._evaluate(time, index)
         return a, b
 
     def inverse_at(self, time, index=None):
         """Inverse of ``at``: (Ainv (N, 3, 3), binv (N, 3)) with local = Ainv @ x + binv
         (A^-1 = S^-1 R^T, with S^-1 precomputed when S is the same at every key)."""
+        _, b, ainv = self._evaluate(time, index, linear=False, inverse=True)
+        return ainv, -np.einsum("nij,nj->ni", ainv, b)
+
+    def at_and_inverse(self, time, index=None):
+        """``at`` and the linear part of ``inverse_at`` from one interpolation:
+        (A (N, 3, 3), b (N, 3), Ainv (N, 3, 3))."""
+        return self._evaluate(time, index, inverse=True)
+
+    def rates(self, time, index=None):
+        """Time derivatives (dA/dt (N, 3, 3), db/dt (N, 3)) per shutter unit of ``at`` inside
+        each time's key segment (one-sided at keys): the translation's exactly, the linear
+        part's by a central difference (zero for still and purely translating transforms)."""
         time, index, moving = self._prepare(time, index)
-        ainv = self.inv0[index]
+        da = np.zeros((time.size, 3, 3))
+        db = np.zeros((time.size, 3))
+        if moving.size == 0:
+            return da, db
+        i = index[moving]
+        seg, _ = _segment(time[moving], self.m)
+        db[moving] = (self.trans[i, seg + 1] - self.trans[i, seg]) * (self.m - 1)
+        turning = moving[~self.lin_static[i]]
+        if turning.size:
+            tr, it = time[turning], index[turning]
+            lo, hi = _segment_bounds(tr, self.m)
+            h = np.minimum(1e-5, 0.5 * (hi - lo))
+            t_minus, t_plus = np.clip(tr - h, lo, hi), np.clip(tr + h, lo, hi)
+            a_plus, _, _ = self._evaluate(t_plus, it)
+            a_minus, _, _ = self._evaluate(t_minus, it)
+            da[turning] = (a_plus - a_minus) / (t_plus - t_minus)[:, None, None]
+        return da, db
+
+    def _evaluate(self, time, index, linear=True, inverse=False):
+        """(A or None, b, Ainv or None) at ``time`` for transforms ``index``."""
+        time, index, moving = self._prepare(time, index)
+        a = self.lin0[index] if linear else None
+        ainv = self.inv0[index] if inverse else None
         b = self.trans[index, 0]
         moving, shifted = self._split(moving, index)
         if shifted.size:
@@ -143,15 +167,19 @@ class MotionKeys:
         if moving.size:
             i = index[moving]
             rot, seg, f, b[moving] = self._interp(time[moving], i)
-            fixed = self.rest_static[i]
-            sinv = self.rest_inv[i, 0]
-            if not fixed.all():
-                v = np.flatnonzero(~fixed)
-                iv, sv, fv = i[v], seg[v], f[v]
-                rest = self.rest[iv, sv] + fv[:, None, None] * (self.rest[iv, sv + 1] - self.rest[iv, sv])
-                sinv[v] = _safe_inv(rest)
-            ainv[moving] = sinv @ np.swapaxes(rot, -1, -2)
-        return ainv, -np.einsum("nij,nj->ni", ainv, b)
+            if linear:
+                rest = self.rest[i, seg] + f[:, None, None] * (self.rest[i, seg + 1] - self.rest[i, seg])
+                a[moving] = rot @ rest
+            if inverse:
+                fixed = self.rest_static[i]
+                sinv = self.rest_inv[i, 0]
+                if not fixed.all():
+                    v = np.flatnonzero(~fixed)
+                    iv, sv, fv = i[v], seg[v], f[v]
+                    rest = self.rest[iv, sv] + fv[:, None, None] * (self.rest[iv, sv + 1] - self.rest[iv, sv])
+                    sinv[v] = _safe_inv(rest)
+                ainv[moving] = sinv @ np.swapaxes(rot, -1, -2)
+        return a, b, ainv
 
 
 def apply(a, b, x) -> np.ndarray:
@@ -263,40 +291,31 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
     idx = np.flatnonzero(valid)
     if idx.size == 0:
         return out
-    tri = hits.tri[idx]
-    u = hits.u[idx].astype(np.float64)
-    v = hits.v[idx].astype(np.float64)
-    w = np.stack([1.0 - u - v, u, v], axis=1)                        # (n, 3) corner weights
     table = getattr(hits, "triangles", None)
-    still = table.still[tri] if table is not None else np.zeros(tri.size, bool)
-    if still.all():
-        p, ng, nrm, extent = _still_rows(table, tri, u, v, w)
-        vel = np.zeros_like(p)
-    else:
-        motion = motion if motion is not None else MotionKeys(scene.object_xform)
-        vary_vertex = table.vary_vertex if table is not None else _vary_vertex(scene)
-        p, ng, nrm, vel = (np.zeros((tri.size, 3)) for _ in range(4))
-        extent = np.zeros(tri.size)
-        m = np.flatnonzero(~still)
-        p[m], ng[m], nrm[m], extent[m], vel[m] = _moving_rows(scene, motion, vary_vertex, tri[m],
-                                                              time[idx[m]], w[m])
-        if still.any():
-            s = np.flatnonzero(still)
-            p[s], ng[s], nrm[s], extent[s] = _still_rows(table, tri[s], u[s], v[s], w[s])
-    front = np.einsum("ni,ni->n", ng, dir[idx]) < 0
-    ng = np.where(front[:, None], ng, -ng)
-    ns_len = np.sqrt(np.einsum("ni,ni->n", nrm, nrm))
-    ns = np.where((ns_len > 1e-12)[:, None], nrm / np.maximum(ns_len, 1e-300)[:, None], ng)
-    ns = np.where((np.einsum("ni,ni->n", ns, ng) < 0)[:, None], -ns, ns)
-    uvs = np.einsum("nc,nci->ni", w, scene.corner_uvs[tri].astype(np.float64))
-
-    out.p[idx], out.ng[idx], out.ns[idx], out.uv[idx] = p, ng, ns, uvs
-    out.material[idx] = scene.tri_material[tri]
-    out.obj[idx] = scene.tri_object[tri]
-    out.tri[idx] = tri
-    out.velocity[idx] = vel
-    out.front[idx] = front
-    out.offset[idx] = ray_offset(p, extent)
+    still = table.still[hits.tri[idx]] if table is not None else np.zeros(idx.size, bool)
+    groups = [(idx, still.all())] if still.all() or not still.any() else \
+        [(idx[still], True), (idx[~still], False)]
+    for rows, is_still in groups:  # loop over (at most two) groups of hits
+        tri = hits.tri[rows]
+        u = hits.u[rows].astype(np.float64)
+        v = hits.v[rows].astype(np.float64)
+        w = np.stack([1.0 - u - v, u, v], axis=1)                    # (n, 3) corner weights
+        if is_still:
+            p, ng, nrm, extent = _still_rows(table, tri, u, v, w)
+        else:
+            motion = motion if motion is not None else MotionKeys(scene.object_xform)
+            p, ng, nrm, extent, out.velocity[rows] = _moving_rows(scene, motion, tri, time[rows], w)
+        front = np.einsum("ni,ni->n", ng, dir[rows]) < 0
+        ng = np.where(front[:, None], ng, -ng)
+        ns_len = np.sqrt(np.einsum("ni,ni->n", nrm, nrm))
+        ns = np.where((ns_len > 1e-12)[:, None], nrm / np.maximum(ns_len, 1e-300)[:, None], ng)
+        ns = np.where((np.einsum("ni,ni->n", ns, ng) < 0)[:, None], -ns, ns)
+        out.p[rows], out.ng[rows], out.ns[rows], out.front[rows] = p, ng, ns, front
+        out.uv[rows] = np.einsum("nc,nci->ni", w, scene.corner_uvs[tri].astype(np.float64))
+        out.material[rows] = scene.tri_material[tri]
+        out.obj[rows] = scene.tri_object[tri]
+        out.tri[rows] = tri
+        out.offset[rows] = ray_offset(p, extent)
     return out
 
 
@@ -308,35 +327,21 @@ def _still_rows(table, tri, u, v, w):
     return p, table.ng[tri], nrm, table.extent[tri]
 
 
-def _moving_rows(scene, motion, vary_vertex, tri, t, w):
+def _moving_rows(scene, motion, tri, t, w):
     """Position, unit geometric normal (winding side), world shading normal (not normalised),
-    extent and velocity of hits on triangles ``tri`` (n,) evaluated at their times ``t``."""
+    extent and velocity (dp/dt, metres per shutter unit) of hits on triangles ``tri`` (n,) with
+    corner weights ``w`` (n, 3), evaluated at their times ``t`` (n,)."""
     obj = scene.tri_object[tri]
-    corners = scene.tri_vertices[tri]                               # (n, 3)
-    local = _local_corners(scene, corners, t)                       # (n, 3, 3) object space
-    a, b = motion.at(t, obj)
-    p = apply(a, b, np.einsum("nc,nci->ni", w, local))
+    local, rate = _local_corners(scene, scene.tri_vertices[tri], t, with_rate=True)  # (n, 3, 3)
+    a, b, ainv = motion.at_and_inverse(t, obj)
+    x = np.einsum("nc,nci->ni", w, local)                           # object-space point
+    p = apply(a, b, x)
     e1 = np.einsum("nij,nj->ni", a, local[:, 1] - local[:, 0])
     e2 = np.einsum("nij,nj->ni", a, local[:, 2] - local[:, 0])
     ng = _normalize(_cross(e1, e2) * _mirror_sign(a)[:, None])      # mirrors keep the outside
-
-    vel = np.zeros_like(p)
-    if scene.motion_keys > 1:
-        vary = ~motion.static[obj] | vary_vertex[corners].any(axis=1)
-        r = np.flatnonzero(vary)
-        if r.size:  # velocity by a central difference inside the key segment (one-sided at keys)
-            tr = t[r]
-            seg_lo, seg_hi = _segment_bounds(tr, scene.motion_keys)
-            h = np.minimum(1e-5, 0.5 * (seg_hi - seg_lo))
-            t_minus = np.clip(tr - h, seg_lo, seg_hi)
-            t_plus = np.clip(tr + h, seg_lo, seg_hi)
-            cr, orr, wr = corners[r], obj[r], w[r]
-            p_plus = _world_point(scene, motion, cr, orr, wr, t_plus)
-            p_minus = _world_point(scene, motion, cr, orr, wr, t_minus)
-            span = t_plus - t_minus
-            vel[r] = np.where((span > 0)[:, None], (p_plus - p_minus) / np.maximum(span, 1e-300)[:, None], 0.0)
-
-    ainv, _ = motion.inverse_at(t, obj)
+    # dp/dt = A' x + A x' + b' inside the key segment (one-sided at keys)
+    da, db = motion.rates(t, obj)
+    vel = apply(da, db, x) + np.einsum("nij,nj->ni", a, np.einsum("nc,nci->ni", w, rate))
     n_obj = np.einsum("nc,nci->ni", w, scene.corner_normals[tri].astype(np.float64))
     nrm = np.einsum("nji,nj->ni", ainv, n_obj)                      # inverse transpose
     return p, ng, nrm, _extent(a, b, local), vel
@@ -361,21 +366,19 @@ def _extent(a, b, local) -> np.ndarray:
             + np.max(np.sum(np.abs(a), axis=2), axis=1) * np.max(np.abs(local), axis=(1, 2)))
 
 
-def _local_corners(scene, corners, t) -> np.ndarray:
-    """(n, 3, 3) object-space corners of triangles with vertex ids ``corners`` (n, 3) at times t."""
+def _local_corners(scene, corners, t, with_rate=False):
+    """(n, 3, 3) object-space corners of triangles with vertex ids ``corners`` (n, 3) at times t;
+    with_rate: also their time derivative (n, 3, 3) per shutter unit inside the key segment."""
     pos = scene.positions
-    if scene.motion_keys == 1:
-        return pos[0][corners].astype(np.float64)
-    seg, f = _segment(t, scene.motion_keys)
+    m = scene.motion_keys
+    if m == 1:
+        local = pos[0][corners].astype(np.float64)
+        return (local, np.zeros_like(local)) if with_rate else local
+    seg, f = _segment(t, m)
     p0 = pos[seg[:, None], corners].astype(np.float64)
-    p1 = pos[seg[:, None] + 1, corners].astype(np.float64)
-    return p0 + f[:, None, None] * (p1 - p0)
-
-
-def _world_point(scene, motion, corners, obj, w, t) -> np.ndarray:
-    """(n, 3) world position of barycentric point ``w`` (n, 3) of triangles ``corners`` at t."""
-    a, b = motion.at(t, obj)
-    return apply(a, b, np.einsum("nc,nci->ni", w, _local_corners(scene, corners, t)))
+    step = pos[seg[:, None] + 1, corners].astype(np.float64) - p0
+    local = p0 + f[:, None, None] * step
+    return (local, step * (m - 1)) if with_rate else local
 
 
 def _segment(time, m):
