@@ -8,7 +8,7 @@ prefix): a Python loop over offsets, never over pixels or samples.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -137,6 +137,7 @@ class SampleGrid:
     start: np.ndarray
     width: int
     height: int
+    _sums: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
     def from_samples(cls, px: np.ndarray, value: np.ndarray, pixel: np.ndarray, width: int,
@@ -152,13 +153,18 @@ class SampleGrid:
         """(P,) samples per pixel."""
         return np.diff(self.start)
 
+    def sums(self) -> np.ndarray:
+        """(P, C) float64 per-pixel sums of the sample values (computed once, then cached)."""
+        if self._sums is None:
+            pix = np.repeat(np.arange(self.width * self.height), self.counts)
+            self._sums = np.stack([np.bincount(pix, self.value[:, c], self.width * self.height)
+                                   for c in range(self.value.shape[1])], -1)
+        return self._sums
+
     def box(self) -> np.ndarray:
         """(H, W, C) plain per-pixel means (zero where a pixel has no sample)."""
-        pix = np.repeat(np.arange(self.width * self.height), self.counts)
         n = np.maximum(self.counts, 1)[:, None]
-        sums = np.stack([np.bincount(pix, self.value[:, c], self.width * self.height)
-                         for c in range(self.value.shape[1])], -1)
-        return (sums / n).reshape(self.height, self.width, -1)
+        return (self.sums() / n).reshape(self.height, self.width, -1)
 
 
 def gather(grid: SampleGrid, cov: np.ndarray) -> np.ndarray:
@@ -166,12 +172,12 @@ def gather(grid: SampleGrid, cov: np.ndarray) -> np.ndarray:
     w_p(s) = exp(-0.5 (x_s - c_p)^T F_p^-1 (x_s - c_p)), c_p the pixel centre, over the samples
     lying in p's footprint and coming from pixels whose own footprint reaches p (section 6.4).
 
-    Approximations that bound the cost to about pixels x 50 (not samples x footprint):
-    - footprint radius <= LEVEL0_RADIUS px: the pixel's own samples are weighted at their exact
-      positions, a neighbour's samples at the neighbour's centre (its stratified samples stand for
-      its box-filtered value; the filter becomes F_p convolved with the pixel box);
+    Approximations that bound the cost to about pixels x 50, whatever the sample count:
+    - footprint radius <= LEVEL0_RADIUS px: every pixel's samples are weighted at the pixel's
+      centre (its stratified samples stand for its box-filtered value; the filter becomes F_p
+      convolved with the pixel box, and the narrowest filter is the box filter);
     - wider filters gather from 2^k x 2^k blocks (k chosen so the footprint spans at most
-      LEVEL0_RADIUS blocks), each weighted at its samples' mean position; only pixels whose
+      LEVEL0_RADIUS blocks), each weighted at its samples' mean pixel centre; only pixels whose
       footprint radius is at least the block size join a block, and a block counts when its
       narrowest member's footprint reaches p (isotropic test).
     cov: (H, W, 2, 2) clamped filters in px^2. Returns (H, W, C) float64; a pixel whose weights
@@ -184,17 +190,13 @@ def gather(grid: SampleGrid, cov: np.ndarray) -> np.ndarray:
     radius = footprint_radius(c)
     level = np.where(radius <= LEVEL0_RADIUS, 0,
                      np.ceil(np.log2(np.maximum(radius, 1e-9) / LEVEL0_RADIUS))).astype(np.int64)
-    pix = np.repeat(np.arange(w * h), counts)
-    sums = np.stack([np.bincount(pix, grid.value[:, k], w * h) for k in range(nc)], -1)
+    sums = grid.sums()
     acc = np.zeros((w * h, nc))
     wsum = np.zeros(w * h)
-    # level 0: own samples exactly, neighbours at their centres
-    own = level[pix] == 0
-    ddx = grid.px[own, 0] - (pix[own] % w + 0.5)
-    ddy = grid.px[own, 1] - (pix[own] // w + 0.5)
-    wt = np.exp(-0.5 * _quad(inv[pix[own]], ddx, ddy))
-    wsum += np.bincount(pix[own], wt, w * h)
-    acc += np.stack([np.bincount(pix[own], wt * grid.value[own, k], w * h) for k in range(nc)], -1)
+    # level 0: the pixel's own samples with weight 1, neighbours' at their centres
+    own = level == 0
+    wsum[own] += counts[own]
+    acc[own] += sums[own]
     small = np.where(level[:, None, None] == 0, c, MIN_FILTER_STD ** 2 * np.eye(2))
     for dx, dy, p, q, inv_p in _Neighbours(small, w, h).pairs(mutual=False):
         if (dx == 0 and dy == 0):
@@ -207,7 +209,7 @@ def gather(grid: SampleGrid, cov: np.ndarray) -> np.ndarray:
     for k in range(1, int(level.max(initial=0)) + 1):
         p = np.flatnonzero(level == k)
         if p.size:
-            _gather_blocks(grid, pix, sums, radius, inv, p, 2 ** k, acc, wsum)
+            _gather_blocks(grid, sums, radius, inv, p, 2 ** k, acc, wsum)
     out = acc / np.maximum(wsum, 1e-300)[:, None]
     weak = wsum < 1e-12
     if np.any(weak):
@@ -218,9 +220,10 @@ def gather(grid: SampleGrid, cov: np.ndarray) -> np.ndarray:
 LEVEL0_RADIUS = 4.0   # px (blocks at coarser levels): widest footprint gathered pixel by pixel
 
 
-def _gather_blocks(grid, pix, sums, radius, inv, p, b, acc, wsum):
+def _gather_blocks(grid, sums, radius, inv, p, b, acc, wsum):
     """Add to pixels ``p`` (flat) the Gaussian-weighted sums of the b x b blocks of samples in
-    their footprints (see ``gather``)."""
+    their footprints (see ``gather``), each block weighted at its member pixels' centres averaged
+    by sample count."""
     w, h = grid.width, grid.height
     bw, bh = -(-w // b), -(-h // b)
     px_, py_ = np.arange(w * h) % w, np.arange(w * h) // w
@@ -229,10 +232,9 @@ def _gather_blocks(grid, pix, sums, radius, inv, p, b, acc, wsum):
     member = radius >= b  # narrower pixels keep their samples out of the blocks (section 6.4)
     bsum = np.stack([np.bincount(block_of_pixel, sums[:, k] * member, nb) for k in range(sums.shape[1])], -1)
     bcount = np.bincount(block_of_pixel, grid.counts * member, nb).astype(np.float64)
-    sblock = block_of_pixel[pix]
-    smember = member[pix]
-    cx = np.bincount(sblock, grid.px[:, 0] * smember, nb) / np.maximum(bcount, 1)
-    cy = np.bincount(sblock, grid.px[:, 1] * smember, nb) / np.maximum(bcount, 1)
+    wc = grid.counts * member
+    cx = np.bincount(block_of_pixel, wc * (px_ + 0.5), nb) / np.maximum(bcount, 1)
+    cy = np.bincount(block_of_pixel, wc * (py_ + 0.5), nb) / np.maximum(bcount, 1)
     reach = np.full(nb, np.inf)
     np.minimum.at(reach, block_of_pixel[member], radius[member])
     half_diag = b / np.sqrt(2.0)

@@ -44,7 +44,7 @@ def test_gather_matches_brute_force_with_mutual_footprints():
                 d = np.array([qx - x, qy - y], float)
                 if (qx, qy) != (x, y) and not (_inside(cov[y, x], d) and _inside(cov[qy, qx], d)):
                     continue
-                e = px[s] - (x + 0.5, y + 0.5) if (qx, qy) == (x, y) else d
+                e = d                      # samples weighted at their pixel's centre
                 wt = np.exp(-0.5 * e @ np.linalg.solve(cov[y, x], e))
                 num += wt * value[s]
                 den += wt
