@@ -19,6 +19,7 @@ Triangles with non-finite vertices, or zero area at every key, are dropped with 
 from __future__ import annotations
 
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -75,6 +76,7 @@ class Accel:
         self.warnings: list[str] = []
         self.groups: list[_Group] = []
         self._pool = None
+        self._pool_lock = threading.Lock()
         m = scene.motion_keys
         n_obj = int(scene.object_xform.shape[0])
         self.motion = MotionKeys(scene.object_xform) if n_obj else None
@@ -274,9 +276,11 @@ class Accel:
             return bvh.run(org32, dir32, dists=t32, query=query, output=output)
         edges = np.linspace(0, n, chunks + 1).astype(int)
         parts = [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="covblur-accel")
-        res = list(self._pool.map(lambda s: bvh.run(org32[s], dir32[s], dists=t32[s], query=query,
+        with self._pool_lock:  # queries may come from several threads at once
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="covblur-accel")
+            pool = self._pool
+        res = list(pool.map(lambda s: bvh.run(org32[s], dir32[s], dists=t32[s], query=query,
                                                      output=output), parts))
         if output:
             return {k: np.concatenate([r[k] for r in res]) for k in ("primID", "tfar", "u", "v")}
@@ -284,9 +288,10 @@ class Accel:
 
     def close(self):
         """Stop the worker threads (the Accel stays usable; threads restart on demand)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
+        with self._pool_lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=True)
 
     def __del__(self):
         pool = getattr(self, "_pool", None)

@@ -17,6 +17,9 @@ Normal (H, W, 3) mean world shading normal. Misses contribute zero to Vector, Al
 from __future__ import annotations
 
 import time as _time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -198,11 +201,68 @@ def _region(scene, region):
     return x0, y0, x1, y1
 
 
+@dataclass
+class _Chunk:
+    """Per-sample values of one rendered chunk, for the accumulation into the image and passes:
+    pixel (N,) of each sample, est (N, 3) radiance (non-finite replaced by 0), bad (count of
+    those); of the hit samples: hit_pixel (H,), depth (H,), albedo (H, 3), normal (H, 3);
+    of the hit samples that can have motion: vec_pixel (V,), vector (V, 4)."""
+
+    pixel: np.ndarray
+    est: np.ndarray
+    bad: int
+    hit_pixel: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    albedo: np.ndarray | None = None
+    normal: np.ndarray | None = None
+    vec_pixel: np.ndarray | None = None
+    vector: np.ndarray | None = None
+
+
+def _render_chunk(ctx, seed, ci, pixels, spp, moving) -> _Chunk:
+    """Samples, radiance and pass values of chunk ``ci`` (``spp`` samples for each of ``pixels``),
+    seeded by (seed, ci). Runs in a worker thread: reads ``ctx`` only."""
+    scene, cam = ctx.scene, ctx.camera
+    w = int(scene.resolution[0])
+    rng = np.random.default_rng(np.random.SeedSequence([seed, ci]))
+    smp = stratified_samples(np.full(len(pixels), spp), pixels, w, rng, scene.active_dims(), scene.shutter_curve)
+    est, surf, _, sh = _trace_shading(ctx, smp.px, smp.lens, smp.time, rng)
+    bad = int(np.count_nonzero(~np.isfinite(est)))
+    out = _Chunk(pixel=smp.pixel, est=_finite(est), bad=bad)
+    hit = np.flatnonzero(surf.valid)
+    if hit.size == 0:
+        return out
+    hp = smp.pixel[hit]
+    th = smp.time[hit]
+    p = surf.p[hit]
+    if cam.moving:
+        dep = np.einsum("ni,ni->n", p - cam.position(th), cam.forward(th))
+    else:
+        dep = (p - cam.position(np.zeros(1))[0]) @ cam.forward(np.zeros(1))[0]
+    out.hit_pixel, out.depth = hp, np.where(dep > 0, dep, MISS_DEPTH)
+    out.albedo, out.normal = sh.kd + sh.ks, surf.ns[hit]  # materials.albedo of the hit rows
+    if moving:
+        v = surf.velocity[hit]
+        # a still camera sees still points at the same place all shutter long: only moving
+        # points can have a non-zero vector
+        m = np.flatnonzero(np.any(v != 0, axis=1)) if not cam.moving else np.arange(hit.size)
+        v, p, tm = v[m], p[m], th[m]
+        q0, _ = cam.project(p - v * tm[:, None], np.zeros(m.size))
+        qc, _ = cam.project(p + v * (0.5 - tm)[:, None], np.full(m.size, 0.5))
+        q1, _ = cam.project(p + v * (1.0 - tm)[:, None], np.ones(m.size))
+        mv = np.concatenate([q0 - qc, qc - q1], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
+        out.vec_pixel, out.vector = hp[m], _finite(mv)
+    return out
+
+
 def render_uniform(scene, settings, progress, cancel) -> Result:
     """Render ``scene`` with ``settings.spp`` stratified samples per pixel (box filter: a sample
     counts for the pixel it falls in) over ``settings.region`` (other pixels stay zero).
     ``progress(stage, fraction)`` is called per chunk, ``cancel()`` before each chunk; a
-    cancelled render returns the pixels done so far with ``Result.cancelled`` set."""
+    cancelled render returns the pixels done so far with ``Result.cancelled`` set. With more
+    than one ray-tracing thread, two chunks are traced at once (one's NumPy work overlaps the
+    other's ray casting); they are accumulated in chunk order, so the image does not depend on
+    the number of threads."""
     t_start = _time.perf_counter()
     progress = progress or (lambda stage, fraction: None)
     cancel = cancel or (lambda: False)
@@ -220,10 +280,7 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     passes = [min(budget, spp - k) for k in range(0, spp, budget)]
     per_chunk = max(1, budget // passes[0])
     chunks = [(pixels[i:i + per_chunk], c) for c in passes for i in range(0, len(pixels), per_chunk)]
-    dims = scene.active_dims()
     moving = bool(scene.has_motion)
-    cam = ctx.camera
-    cam_pos, cam_fwd = cam.position(np.zeros(1))[0], cam.forward(np.zeros(1))[0]
     npx = w * h
     rgb = np.zeros((npx, 3))
     count = np.zeros(npx)
@@ -235,48 +292,39 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     cancelled = False
     samples = 0
     bad = 0
-    for ci, (chunk, chunk_spp) in enumerate(chunks):
-        if cancel():
-            cancelled = True
-            break
-        rng = np.random.default_rng(np.random.SeedSequence([int(settings.seed), ci]))
-        smp = stratified_samples(np.full(len(chunk), chunk_spp), chunk, w, rng, dims, scene.shutter_curve)
-        est, surf, _, sh = _trace_shading(ctx, smp.px, smp.lens, smp.time, rng)
-        bad += int(np.count_nonzero(~np.isfinite(est)))
-        est = _finite(est)
-        pix = smp.pixel
-        for c in range(3):
-            rgb[:, c] += np.bincount(pix, est[:, c], npx)
-        count += np.bincount(pix, None, npx)
-        hit = np.flatnonzero(surf.valid)
-        if hit.size:
-            hp = pix[hit]
-            th = smp.time[hit]
-            p = surf.p[hit]
-            if cam.moving:
-                dep = np.einsum("ni,ni->n", p - cam.position(th), cam.forward(th))
-            else:
-                dep = (p - cam_pos) @ cam_fwd
-            np.minimum.at(depth, hp, np.where(dep > 0, dep, MISS_DEPTH))
-            alb = sh.kd + sh.ks  # materials.albedo of the hit rows
-            for c in range(3):
-                albedo[:, c] += np.bincount(hp, alb[:, c], npx)
-                normal[:, c] += np.bincount(hp, surf.ns[hit, c], npx)
-            if moving:
-                v = surf.velocity[hit]
-                # a still camera sees still points at the same place all shutter long: only
-                # moving points can have a non-zero vector
-                m = np.flatnonzero(np.any(v != 0, axis=1)) if not cam.moving else np.arange(hit.size)
-                v, p, tm = v[m], p[m], th[m]
-                q0, _ = cam.project(p - v * tm[:, None], np.zeros(m.size))
-                qc, _ = cam.project(p + v * (0.5 - tm)[:, None], np.full(m.size, 0.5))
-                q1, _ = cam.project(p + v * (1.0 - tm)[:, None], np.ones(m.size))
-                mv = np.concatenate([q0 - qc, qc - q1], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
-                for c in range(4):
-                    vector[:, c] += np.bincount(hp[m], _finite(mv[:, c]), npx)
-        done[chunk] = True
-        samples += len(smp)
-        progress("render", (ci + 1) / len(chunks))
+    workers = min(2, ctx.accel.threads)
+    pending = deque()
+    with ThreadPoolExecutor(workers, thread_name_prefix="covblur-uniform") as pool:
+        ci = 0
+        while True:
+            while not cancelled and ci < len(chunks) and len(pending) < workers:
+                if cancel():
+                    cancelled = True
+                    break
+                chunk, chunk_spp = chunks[ci]
+                pending.append((chunk, pool.submit(_render_chunk, ctx, int(settings.seed), ci, chunk, chunk_spp,
+                                                   moving)))
+                ci += 1
+            if not pending:
+                break
+            chunk, future = pending.popleft()
+            c = future.result()
+            bad += c.bad
+            for k in range(3):
+                rgb[:, k] += np.bincount(c.pixel, c.est[:, k], npx)
+            count += np.bincount(c.pixel, None, npx)
+            if c.hit_pixel is not None:
+                np.minimum.at(depth, c.hit_pixel, c.depth)
+                for k in range(3):
+                    albedo[:, k] += np.bincount(c.hit_pixel, c.albedo[:, k], npx)
+                    normal[:, k] += np.bincount(c.hit_pixel, c.normal[:, k], npx)
+            if c.vec_pixel is not None:
+                for k in range(4):
+                    vector[:, k] += np.bincount(c.vec_pixel, c.vector[:, k], npx)
+            done[chunk] = True
+            samples += len(c.pixel)
+            progress("render", (ci - len(pending)) / len(chunks))
+    ctx.accel.close()
     inv = np.where(count > 0, 1.0 / np.maximum(count, 1), 0.0)
     image = np.zeros((h, w, 4), np.float32)
     image[..., :3] = (rgb * inv[:, None]).reshape(h, w, 3)
