@@ -73,15 +73,17 @@ class Camera:
         """Camera-space rays (org (N, 3), dir (N, 3) unit, cos (N,) of the pinhole ray to the
         view axis), before clipping and motion."""
         tp = self.tan_plane(px)
-        d = np.concatenate([tp, -np.ones((tp.shape[0], 1))], axis=1)
-        cos = 1.0 / np.linalg.norm(d, axis=1)
+        d = np.empty((tp.shape[0], 3))
+        d[:, :2] = tp
+        d[:, 2] = -1.0
+        cos = 1.0 / np.sqrt(np.einsum("ni,ni->n", d, d))
         org = np.zeros_like(d)
         if self.aperture_radius > 0:
             lp = self.lens_point(lens)
             org[:, :2] = lp
             # focus point d * focus_distance, divided by focus_distance to stay finite at huge values
-            d = d - org / self.focus_distance
-        return org, d / np.linalg.norm(d, axis=1, keepdims=True), cos
+            d[:, :2] -= lp / self.focus_distance
+        return org, d / np.sqrt(np.einsum("ni,ni->n", d, d))[:, None], cos
 
     # ---- world rays ----------------------------------------------------------------------
     def rays(self, px, lens, time):
@@ -102,7 +104,7 @@ class Camera:
     def clip_tmax(self, px) -> np.ndarray:
         """(N,) ray length from ``rays``' origins to the far clip plane (Cycles' cliplength / cos)."""
         tp = np.asarray(self.tan_plane(px))
-        cos = 1.0 / np.sqrt(1.0 + np.sum(tp * tp, axis=1))
+        cos = 1.0 / np.sqrt(1.0 + np.einsum("ni,ni->n", tp, tp))
         return (self.clip[1] - self.clip[0]) / cos
 
     def to_world(self, time):

@@ -192,7 +192,8 @@ def ray_offset(p, extent=None) -> np.ndarray:
     against self-intersection: OFFSET_REL times the largest coordinate magnitude of ``p`` or of
     ``extent`` (N,) (e.g. the hit triangle's largest vertex coordinate), at least OFFSET_MIN.
     Relative, so it works from millimetre to kilometre scenes."""
-    mag = np.max(np.abs(np.asarray(p, np.float64)), axis=-1)
+    a = np.abs(np.asarray(p, np.float64))
+    mag = np.maximum(np.maximum(a[..., 0], a[..., 1]), a[..., 2])  # (column ops: no axis reduction)
     if extent is not None:
         mag = np.maximum(mag, np.asarray(extent, np.float64))
     return np.maximum(OFFSET_REL * mag, OFFSET_MIN)
@@ -225,7 +226,7 @@ class Surface:
     def spawn(self, direction) -> np.ndarray:
         """(N, 3) origins for rays leaving the surface towards ``direction`` (N, 3): p pushed by
         ``offset`` along ng on the side ``direction`` points to."""
-        side = np.where(np.sum(self.ng * direction, axis=1) >= 0, 1.0, -1.0)
+        side = np.where(np.einsum("ni,ni->n", self.ng, direction) >= 0, 1.0, -1.0)
         return self.p + (side * self.offset)[:, None] * self.ng
 
 
@@ -362,8 +363,10 @@ def _mirror_sign(a) -> np.ndarray:
 def _extent(a, b, local) -> np.ndarray:
     """(n,) bound of the world vertex coordinates of triangles ``local`` (n, 3, 3) under x -> a x
     + b: |b| + |A|_inf * max |local|."""
-    return (np.max(np.abs(b), axis=1)
-            + np.max(np.sum(np.abs(a), axis=2), axis=1) * np.max(np.abs(local), axis=(1, 2)))
+    a, b, local = np.abs(a), np.abs(b), np.abs(local).reshape(-1, 9)
+    row = a[:, :, 0] + a[:, :, 1] + a[:, :, 2]                      # (n, 3) row sums of |A|
+    return (np.maximum(np.maximum(b[:, 0], b[:, 1]), b[:, 2])
+            + np.maximum(np.maximum(row[:, 0], row[:, 1]), row[:, 2]) * local.max(axis=1))
 
 
 def _local_corners(scene, corners, t, with_rate=False):
@@ -398,8 +401,9 @@ def _segment_bounds(time, m):
 
 
 def _normalize(v) -> np.ndarray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v / np.maximum(n, 1e-300)
+    """Unit rows of (n, 3) ``v`` (zero rows stay zero)."""
+    n = np.sqrt(np.einsum("ni,ni->n", v, v))
+    return v / np.maximum(n, 1e-300)[:, None]
 
 
 def _safe_inv(a) -> np.ndarray:

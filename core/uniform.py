@@ -56,6 +56,11 @@ def _finite(x):
     return np.where(np.isfinite(x), x, 0.0)
 
 
+def _positive(x) -> np.ndarray:
+    """(N,) bool: some component of (N, 3) ``x`` is > 0 (column ops, no axis reduction)."""
+    return (x[:, 0] > 0) | (x[:, 1] > 0) | (x[:, 2] > 0)
+
+
 def _trace(ctx: TraceContext, px, lens, time, rng):
     """Radiance (N, 3) of camera samples and the first-hit Surface and camera ray directions."""
     out, surf, d, _ = _trace_shading(ctx, px, lens, time, rng)
@@ -81,7 +86,7 @@ def _trace_shading(ctx: TraceContext, px, lens, time, rng):
         out[h] += materials.emission(scene, surf.material[h])
     s = _rows(surf, h)
     sh = materials.prepare(scene, s, -d[h])
-    lit = np.flatnonzero(np.any(sh.kd > 0, axis=1) | np.any(sh.ks > 0, axis=1))
+    lit = np.flatnonzero(_positive(sh.kd) | _positive(sh.ks))
     if lit.size:
         rows = h[lit]
         out[rows] += _direct(ctx, _rows(s, lit), _sub(sh, lit), time[rows], rng)
@@ -100,7 +105,7 @@ def _direct(ctx, s, sh, t, rng):
             ls = lights.sample(lt, s.p, t, rng.random((n, 2)), rng.random(n))
             f, pb = materials.eval_shading(sh, ls.wi)
             contrib = f * ls.radiance
-            use = (ls.pdf > 0) & np.any(contrib > 0, axis=1)
+            use = (ls.pdf > 0) & _positive(contrib)
             if not np.any(use):
                 continue
             r = np.flatnonzero(use)
@@ -121,7 +126,7 @@ def _direct(ctx, s, sh, t, rng):
             acc[r] += np.where(blocked[:, None], 0.0, contrib[r] * (w / (k * pl))[:, None])
     # BSDF sample
     wi, weight, pb, delta = materials.sample_shading(sh, rng.random((n, 2)), rng.random(n))
-    use = np.any(weight > 0, axis=1)
+    use = _positive(weight)
     if np.any(use):
         r = np.flatnonzero(use)
         wi, weight, pb, delta, tr = wi[r], weight[r], pb[r], delta[r], t[r]
