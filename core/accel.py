@@ -192,13 +192,14 @@ class Accel:
         units of |dir|) at shutter times ``time`` (N,) (or a scalar), up to ``tmax`` (N,) or
         scalar (None = unlimited). Rays with non-finite or zero components miss."""
         org, dir, time, limit, valid = self._prepare(org, dir, time, tmax)
+        dots = _RayDots(org, dir) if self._moving_groups else None
         n = org.shape[0]
         best = np.where(valid, limit, 0.0)
         tri = np.full(n, -1, np.int64)
         u = np.zeros(n)
         v = np.zeros(n)
         for g in self.groups:
-            for rays, o_l, d_l in self._rays_for(g, org, dir, time, best, valid):
+            for rays, o_l, d_l in self._rays_for(g, org, dir, time, best, valid, dots):
                 res = self._run(g.bvhs[rays[0]], o_l, d_l, best[rays[1]], "INTERSECT")
                 prim = res["primID"]
                 hit = prim >= 0
@@ -215,12 +216,13 @@ class Accel:
         dir (N, 3) world space at shutter times ``time`` (N,). Shorten tmax by the offset at
         the far end when the target is itself geometry."""
         org, dir, time, limit, valid = self._prepare(org, dir, time, tmax)
+        dots = _RayDots(org, dir) if self._moving_groups else None
         blocked = np.zeros(org.shape[0], bool)
         for g in self.groups:
             active = valid & ~blocked
             if not active.any():
                 break
-            for rays, o_l, d_l in self._rays_for(g, org, dir, time, limit, active):
+            for rays, o_l, d_l in self._rays_for(g, org, dir, time, limit, active, dots):
                 res = self._run(g.bvhs[rays[0]], o_l, d_l, limit[rays[1]], "OCCLUDED")
                 blocked[rays[1][res >= 0]] = True
         return blocked
@@ -237,8 +239,13 @@ class Accel:
         limit = np.minimum(np.where(np.isnan(limit), 0.0, limit), float(_T_MAX32))
         return org, dir, np.where(np.isfinite(time), time, 0.0), limit, valid
 
-    def _rays_for(self, g, org, dir, time, limit, active):
-        """Yield ((bvh index, ray ids), org32, dir32) batches of the rays group g must see."""
+    @property
+    def _moving_groups(self) -> bool:
+        return any(g.kind != "static" for g in self.groups)
+
+    def _rays_for(self, g, org, dir, time, limit, active, dots):
+        """Yield ((bvh index, ray ids), org32, dir32) batches of the rays group g must see
+        (dots: the queries' _RayDots, for the bounding-sphere cull of moving groups)."""
         if g.kind == "static":
             if active.all():
                 yield (0, np.arange(active.size)), org, dir
@@ -247,8 +254,7 @@ class Accel:
             if ids.size:
                 yield (0, ids), org[ids], dir[ids]
             return
-        ids = np.flatnonzero(active)
-        ids = ids[_sphere_cull(org[ids], dir[ids], limit[ids], g.centre, g.radius)]
+        ids = np.flatnonzero(active & dots.cull(org, dir, limit, g.centre, g.radius))
         if ids.size == 0:
             return
         if g.kind == "deform":
@@ -324,15 +330,26 @@ def _object_ranges(tri_obj, n_obj):
     return first, last
 
 
-def _sphere_cull(org, dir, tmax, centre, radius) -> np.ndarray:
-    """(n,) bool: the ray segments [0, tmax] pass within ``radius`` of ``centre`` (3,)."""
-    oc = centre - org
-    dd = np.maximum(_dot(dir, dir), 1e-300)
-    s = _dot(oc, dir) / dd
-    d2 = np.maximum(_dot(oc, oc) - s * s * dd, 0.0)
-    r2 = radius * radius
-    half = np.sqrt(np.maximum(r2 - d2, 0.0) / dd)
-    return (d2 <= r2) & (s + half >= 0) & (s - half <= tmax)
+class _RayDots:
+    """Per-query dot products of rays (N,): dd = |dir|^2, od = org.dir, oo = |org|^2, so each
+    moving group's bounding-sphere cull costs two matrix-vector products."""
+
+    def __init__(self, org, dir):
+        self.dd = np.maximum(_dot(dir, dir), 1e-300)
+        self.od = _dot(org, dir)
+        self.oo = _dot(org, org)
+
+    def cull(self, org, dir, tmax, centre, radius) -> np.ndarray:
+        """(N,) bool: the ray segments [0, tmax] pass within ``radius`` of ``centre`` (3,),
+        padded for the rounding of the expanded products (a conservative test)."""
+        cc = float(centre @ centre)
+        oc_d = dir @ centre - self.od                       # (centre - org) . dir
+        s = oc_d / self.dd
+        oc2 = cc - 2.0 * (org @ centre) + self.oo            # |centre - org|^2
+        d2 = np.maximum(oc2 - s * oc_d, 0.0)
+        r2 = (radius * (1 + 1e-9) + 1e-30) ** 2 + 1e-12 * (self.oo + cc)
+        half = np.sqrt(np.maximum(r2 - d2, 0.0) / self.dd)
+        return (d2 <= r2) & (s + half >= 0) & (s - half <= tmax)
 
 
 def _dot(a, b) -> np.ndarray:
