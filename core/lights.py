@@ -557,11 +557,11 @@ def hit_emission(lt: LightTable, org: np.ndarray, d: np.ndarray, time: np.ndarra
             zn = zn * np.where(_dotb(zn, az) < 0, -1.0, 1.0)[..., None]
             den = _dotb(d, zn)  # > 0: travelling towards the emitting face
             front = den > 1e-9
-            t = np.where(front, _dotb(c - org, zn) / np.where(front, den, 1.0), -1.0)
-            q = org + t[:, None] * d - c
+            # dot products expanded (q = org + t d - c): no (N, 3) temporaries for a still light
+            t = np.where(front, (_dotb(c, zn) - _dotb(org, zn)) / np.where(front, den, 1.0), -1.0)
             exx, eyy = _dotb(ex, ex), _dotb(ey, ey)
-            s1 = _dotb(q, ex) / np.where(exx > 0, exx, 1.0)
-            s2 = _dotb(q, ey) / np.where(eyy > 0, eyy, 1.0)
+            s1 = (_dotb(org, ex) + t * _dotb(d, ex) - _dotb(c, ex)) / np.where(exx > 0, exx, 1.0)
+            s2 = (_dotb(org, ey) + t * _dotb(d, ey) - _dotb(c, ey)) / np.where(eyy > 0, eyy, 1.0)
             inside = (np.abs(s1) <= 1) & (np.abs(s2) <= 1) if kind == LIGHT_RECT else (s1 * s1 + s2 * s2 <= 1)
             A = (4.0 if kind == LIGHT_RECT else np.pi) * par
             hit = front & inside & (t > 0) & (t < tmax) & (A > _TINY)
