@@ -184,18 +184,17 @@ def blend_scene(path, width, height):
     import bpy
     from scripts.blender_dev import MODULE, enable_from_source
 
-    from core.scene import load
+    from core.scene import Scene
     enable_from_source()
     bpy.ops.wm.open_mainfile(filepath=os.path.abspath(path), load_ui=False)
     enable_from_source()
     bpy.context.scene.frame_set(1)
-    ext_core = importlib.import_module(f"{MODULE}.core")
     export = importlib.import_module(f"{MODULE}.covblur_addon.export")
     scene, _ = export.export_scene(bpy.context.evaluated_depsgraph_get(), size=(width, height))
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp:  # the extension's own Scene class -> this tree's
         f = os.path.join(tmp, "scene.npz")
-        ext_core.scene.save(scene, f)
-        return load(f)
+        scene.save(f)
+        return Scene.load(f)
 
 
 def main(argv=None):
