@@ -224,13 +224,13 @@ class _Chunk:
     vector: np.ndarray | None = None
 
 
-def _render_chunk(ctx, seed, ci, pixels, spp, moving) -> _Chunk:
-    """Samples, radiance and pass values of chunk ``ci`` (``spp`` samples for each of ``pixels``),
-    seeded by (seed, ci). Runs in a worker thread: reads ``ctx`` only."""
+def _render_chunk(ctx, seed, ci, pixels, spp, dims, moving) -> _Chunk:
+    """Samples, radiance and pass values of chunk ``ci`` (``spp`` samples for each of ``pixels``
+    over the active ``dims``), seeded by (seed, ci). Runs in a worker thread: reads ``ctx`` only."""
     scene, cam = ctx.scene, ctx.camera
     w = int(scene.resolution[0])
     rng = np.random.default_rng(np.random.SeedSequence([seed, ci]))
-    smp = stratified_samples(np.full(len(pixels), spp), pixels, w, rng, scene.active_dims(), scene.shutter_curve)
+    smp = stratified_samples(np.full(len(pixels), spp), pixels, w, rng, dims, scene.shutter_curve)
     est, surf, _, sh = _trace_shading(ctx, smp.px, smp.lens, smp.time, rng)
     bad = int(np.count_nonzero(~np.isfinite(est)))
     out = _Chunk(pixel=smp.pixel, est=_finite(est), bad=bad)
@@ -250,7 +250,7 @@ def _render_chunk(ctx, seed, ci, pixels, spp, moving) -> _Chunk:
         v = surf.velocity[hit]
         # a still camera sees still points at the same place all shutter long: only moving
         # points can have a non-zero vector
-        m = np.flatnonzero(np.any(v != 0, axis=1)) if not cam.moving else np.arange(hit.size)
+        m = np.flatnonzero(_positive(np.abs(v))) if not cam.moving else np.arange(hit.size)
         v, p, tm = v[m], p[m], th[m]
         q0, _ = cam.project(p - v * tm[:, None], np.zeros(m.size))
         qc, _ = cam.project(p + v * (0.5 - tm)[:, None], np.full(m.size, 0.5))
@@ -285,6 +285,7 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     passes = [min(budget, spp - k) for k in range(0, spp, budget)]
     per_chunk = max(1, budget // passes[0])
     chunks = [(pixels[i:i + per_chunk], c) for c in passes for i in range(0, len(pixels), per_chunk)]
+    dims = scene.active_dims()
     moving = bool(scene.has_motion)
     npx = w * h
     rgb = np.zeros((npx, 3))
@@ -308,7 +309,7 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
                     break
                 chunk, chunk_spp = chunks[ci]
                 pending.append((chunk, pool.submit(_render_chunk, ctx, int(settings.seed), ci, chunk, chunk_spp,
-                                                   moving)))
+                                                   dims, moving)))
                 ci += 1
             if not pending:
                 break
