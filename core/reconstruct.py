@@ -110,19 +110,92 @@ def max_filter(key: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """Section 6.4's max filter. key: (H, W) float64 ordering of the pixels' covariances (the
     density their determinant gives in the active subspace); cov: (H, W, 2, 2) filters (px^2,
     already clamped). Returns (H*W,) int64: for each pixel p, the flat index of the pixel with the
-    largest key among those the gather mixes into p (q inside p's footprint and p inside q's;
-    ties keep p). Restricting it to mutual footprints, as the gather does, keeps a sharp feature's
-    frequencies from spreading over every wide filter around it (the paper's Fig. 20 caveat)."""
+    largest key among those the gather mixes into p (ties keep p): q inside p's footprint and p
+    inside q's, pixel by pixel for footprints up to LEVEL0_RADIUS, over the blocks ``gather`` uses
+    for wider ones. Restricting it to what the gather mixes keeps a sharp feature's frequencies
+    from spreading over every wide filter around it (the paper's Fig. 20 caveat)."""
     h, w = key.shape
     k = np.where(np.isfinite(key), key, np.inf).ravel()
+    c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
+    radius = footprint_radius(c)
+    level = _levels(radius)
     best = k.copy()
     src = np.arange(h * w)
-    for _, _, p, q, _ in _Neighbours(cov, w, h).pairs(mutual=True):
-        better = k[q] > best[p]
-        p, q = p[better], q[better]
+    small = np.where(level[:, None, None] == 0, c, MIN_FILTER_STD ** 2 * np.eye(2))
+    inv = _inverse2(c)
+    for dx, dy, p, q, _ in _Neighbours(small, w, h).pairs(mutual=False):
+        ok = (level[p] == 0) & (k[q] > best[p]) & (_quad(inv[q], dx, dy) <= FOOTPRINT_SIGMAS ** 2)
+        p, q = p[ok], q[ok]
         best[p] = k[q]
         src[p] = q
+    for lv in range(1, int(level.max(initial=0)) + 1):
+        p = np.flatnonzero(level == lv)
+        if p.size:
+            _max_blocks(k, radius, inv, p, 2 ** lv, w, h, best, src)
     return src
+
+
+def _levels(radius):
+    """Pyramid level (P,) int of each footprint: 0 up to LEVEL0_RADIUS px, then blocks of 2^k."""
+    return np.where(radius <= LEVEL0_RADIUS, 0,
+                    np.ceil(np.log2(np.maximum(radius, 1e-9) / LEVEL0_RADIUS))).astype(np.int64)
+
+
+def _blocks(radius, counts, b, w, h):
+    """Block bookkeeping shared by the gather and the max filter at block size b: (block of each
+    pixel (P,), block grid (bw, bh), member (P,) bool (footprint radius >= b), count-weighted
+    member centre (cx, cy) (B,), reach (B,) narrowest member footprint radius)."""
+    bw, bh = -(-w // b), -(-h // b)
+    px_, py_ = np.arange(w * h) % w, np.arange(w * h) // w
+    block_of_pixel = (py_ // b) * bw + px_ // b
+    nb = bw * bh
+    member = radius >= b  # narrower pixels stay out of the blocks (section 6.4)
+    wc = counts * member
+    bcount = np.bincount(block_of_pixel, wc, nb).astype(np.float64)
+    cx = np.bincount(block_of_pixel, wc * (px_ + 0.5), nb) / np.maximum(bcount, 1e-300)
+    cy = np.bincount(block_of_pixel, wc * (py_ + 0.5), nb) / np.maximum(bcount, 1e-300)
+    reach = np.full(nb, np.inf)
+    np.minimum.at(reach, block_of_pixel[member], radius[member])
+    return block_of_pixel, (bw, bh), member, bcount, cx, cy, reach
+
+
+def _block_neighbours(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
+    """Yield (sel, q, quad) for pixels ``p`` and the blocks q around them whose (count-weighted)
+    centre lies in p's footprint and whose narrowest member reaches p."""
+    x0, y0 = (p % w) // b, (p // w) // b
+    cpx, cpy = p % w + 0.5, p // w + 0.5
+    half_diag = b / np.sqrt(2.0)
+    span = int(np.ceil(LEVEL0_RADIUS)) + 1
+    for oy in range(-span, span + 1):
+        for ox in range(-span, span + 1):
+            bx, by = x0 + ox, y0 + oy
+            sel = np.flatnonzero((bx >= 0) & (bx < bw) & (by >= 0) & (by < bh))
+            q = by[sel] * bw + bx[sel]
+            ex, ey = cx[q] - cpx[sel], cy[q] - cpy[sel]
+            quad = _quad(inv[p[sel]], ex, ey)
+            keep = (quad <= FOOTPRINT_SIGMAS ** 2) & (bcount[q] > 0) & (reach[q] + half_diag >= np.hypot(ex, ey))
+            if np.any(keep):
+                yield sel[keep], q[keep], quad[keep]
+
+
+def _max_blocks(k, radius, inv, p, b, w, h, best, src):
+    """Max filter for pixels ``p`` with wide footprints over b x b blocks (see ``max_filter``)."""
+    block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, np.ones(w * h), b, w, h)
+    nb = bw * bh
+    km = np.where(member, k, -np.inf)
+    bkey = np.full(nb, -np.inf)
+    np.maximum.at(bkey, block_of_pixel, km)
+    order = np.lexsort((-km, block_of_pixel))           # per block, its largest key first
+    blocks = block_of_pixel[order]
+    starts = np.flatnonzero(np.r_[True, blocks[1:] != blocks[:-1]])
+    first = np.full(nb, -1)
+    first[blocks[starts]] = order[starts]
+    for sel, q, _ in _block_neighbours(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
+        pp = p[sel]
+        better = bkey[q] > best[pp]
+        pp, q = pp[better], q[better]
+        best[pp] = bkey[q]
+        src[pp] = first[q]
 
 
 @dataclass
@@ -188,8 +261,7 @@ def gather(grid: SampleGrid, cov: np.ndarray) -> np.ndarray:
     c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
     inv = _inverse2(c)
     radius = footprint_radius(c)
-    level = np.where(radius <= LEVEL0_RADIUS, 0,
-                     np.ceil(np.log2(np.maximum(radius, 1e-9) / LEVEL0_RADIUS))).astype(np.int64)
+    level = _levels(radius)
     sums = grid.sums()
     acc = np.zeros((w * h, nc))
     wsum = np.zeros(w * h)
@@ -225,32 +297,10 @@ def _gather_blocks(grid, sums, radius, inv, p, b, acc, wsum):
     their footprints (see ``gather``), each block weighted at its member pixels' centres averaged
     by sample count."""
     w, h = grid.width, grid.height
-    bw, bh = -(-w // b), -(-h // b)
-    px_, py_ = np.arange(w * h) % w, np.arange(w * h) // w
-    block_of_pixel = (py_ // b) * bw + px_ // b
+    block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, grid.counts, b, w, h)
     nb = bw * bh
-    member = radius >= b  # narrower pixels keep their samples out of the blocks (section 6.4)
     bsum = np.stack([np.bincount(block_of_pixel, sums[:, k] * member, nb) for k in range(sums.shape[1])], -1)
-    bcount = np.bincount(block_of_pixel, grid.counts * member, nb).astype(np.float64)
-    wc = grid.counts * member
-    cx = np.bincount(block_of_pixel, wc * (px_ + 0.5), nb) / np.maximum(bcount, 1)
-    cy = np.bincount(block_of_pixel, wc * (py_ + 0.5), nb) / np.maximum(bcount, 1)
-    reach = np.full(nb, np.inf)
-    np.minimum.at(reach, block_of_pixel[member], radius[member])
-    half_diag = b / np.sqrt(2.0)
-    x0, y0 = px_[p] // b, py_[p] // b
-    cpx, cpy = px_[p] + 0.5, py_[p] + 0.5
-    span = int(np.ceil(LEVEL0_RADIUS)) + 1
-    for oy in range(-span, span + 1):
-        for ox in range(-span, span + 1):
-            bx, by = x0 + ox, y0 + oy
-            ok = (bx >= 0) & (bx < bw) & (by >= 0) & (by < bh)
-            sel = np.flatnonzero(ok)
-            q = by[sel] * bw + bx[sel]
-            ex, ey = cx[q] - cpx[sel], cy[q] - cpy[sel]
-            quad = _quad(inv[p[sel]], ex, ey)
-            keep = (quad <= FOOTPRINT_SIGMAS ** 2) & (bcount[q] > 0) & (reach[q] + half_diag >= np.hypot(ex, ey))
-            sel, q, quad = sel[keep], q[keep], quad[keep]
-            wq = np.exp(-0.5 * quad)
-            wsum[p[sel]] += wq * bcount[q]
-            acc[p[sel]] += wq[:, None] * bsum[q]
+    for sel, q, quad in _block_neighbours(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
+        wq = np.exp(-0.5 * quad)
+        wsum[p[sel]] += wq * bcount[q]
+        acc[p[sel]] += wq[:, None] * bsum[q]

@@ -114,3 +114,21 @@ def test_wide_filters_gather_blocks_close_to_the_exact_gaussian():
     cov2[20, 24] = np.eye(2) * MIN_FILTER_STD ** 2
     spot = gather(SampleGrid.from_samples(px, value2, pixel, w, h), cov2)[..., 0]
     assert spot[20, 24] == pytest.approx(100.0) and spot.sum() == pytest.approx(100.0)
+
+
+def test_max_filter_of_wide_footprints_picks_reachable_higher_keys():
+    rng = np.random.default_rng(8)
+    h, w = 40, 48
+    cov = np.broadcast_to(np.eye(2) * 36.0, (h, w, 2, 2)).copy()     # 6 px std: block level
+    key = rng.random((h, w))
+    key[20, 24] = 10.0                                                 # one wide-filter spike
+    cov[5, 5] = np.eye(2) * MIN_FILTER_STD ** 2                       # a narrow pixel
+    key[5, 5] = 100.0
+    src = max_filter(key, cov)
+    ys, xs = np.divmod(src, w)
+    gy, gx = np.mgrid[0:h, 0:w]
+    assert np.all(key.ravel()[src] >= key.ravel())                     # never lowers a key
+    near = (np.hypot(gx - 24, gy - 20) < 8).ravel()
+    assert np.all(src[near] == 20 * w + 24)                            # the spike spreads nearby
+    assert np.all(np.hypot(xs - gx.ravel(), ys - gy.ravel()) <= FOOTPRINT_SIGMAS * 6 + 8)
+    assert not np.any(src[np.arange(h * w) != 5 * w + 5] == 5 * w + 5)  # the narrow one reaches no one
