@@ -52,21 +52,25 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
     n_total = group.size
     start = np.cumsum(counts) - counts
     seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)[group]  # per pixel
-    n = counts[group].astype(np.uint32)     # samples in this sample's pixel
     s = (np.arange(n_total, dtype=np.int64) - start[group]).astype(np.uint32)
-    m = _grid_columns(counts)[group].astype(np.uint32)
+    if counts.size and counts.min() == counts.max():  # one count for every pixel: scalars
+        n = np.uint32(counts[0])
+        m = _grid_columns(counts[:1]).astype(np.uint32)[0]
+    else:
+        n = counts[group].astype(np.uint32)     # samples in this sample's pixel
+        m = _grid_columns(counts)[group].astype(np.uint32)
     pixel = pixel_index[group]
 
     px = np.full((n_total, 2), 0.5)
     if dims[0] or dims[1]:
-        px = np.where(dims[:2], _multi_jitter(s, n, m, seeds[:, 0], rng), 0.5)
+        px = _masked(_multi_jitter(s, n, m, seeds[:, 0], rng), dims[:2])
     px[:, 0] += pixel % width
     px[:, 1] += pixel // width
 
     lens = np.full((n_total, 2), 0.5)
     if dims[2] or dims[3]:
         s_lens = _permute(s, n, seeds[:, 1])
-        lens = np.where(dims[2:4], _multi_jitter(s_lens, n, m, seeds[:, 1] * np.uint32(0x68E31DA4), rng), 0.5)
+        lens = _masked(_multi_jitter(s_lens, n, m, seeds[:, 1] * np.uint32(0x68E31DA4), rng), dims[2:4])
 
     time = np.full(n_total, 0.5)
     if dims[4]:
@@ -101,6 +105,11 @@ def shutter_time(u, curve) -> np.ndarray:
     return np.clip((seg + np.clip(x / h, 0.0, 1.0)) * h, 0.0, 1.0)
 
 
+def _masked(x, active) -> np.ndarray:
+    """(N, 2) ``x`` with the inactive columns (``active`` (2,) bool) set to 0.5."""
+    return x if active.all() else np.where(active, x, 0.5)
+
+
 def _grid_columns(counts: np.ndarray) -> np.ndarray:
     """(P,) columns m of the multi-jitter grid: the largest divisor of n with m * m <= n."""
     m = np.ones_like(counts)
@@ -119,26 +128,29 @@ def _multi_jitter(s, n, m, seed, rng) -> np.ndarray:
     sx = _permute(i, m, seed * np.uint32(0xA511E9B3))
     sy = _permute(j, k, seed * np.uint32(0x63D83595))
     r = rng.random((s.size, 2))
-    x = (i + (sy + r[:, 0]) / k) / m
-    y = (j + (sx + r[:, 1]) / m) / k
-    return np.minimum(np.stack([x, y], axis=1), np.nextafter(1.0, 0.0))
+    out = np.empty((s.size, 2))
+    top = np.nextafter(1.0, 0.0)
+    out[:, 0] = np.minimum((i + (sy + r[:, 0]) / k) / m, top)
+    out[:, 1] = np.minimum((j + (sx + r[:, 1]) / m) / k, top)
+    return out
 
 
 def _permute(i, length, p) -> np.ndarray:
     """(N,) uint32: element ``i`` of a pseudo-random permutation of [0, length) chosen by ``p``
     (all uint32 arrays), by Kensler's hash with cycle walking; no sorting."""
     i = np.asarray(i, np.uint32)
-    length = np.asarray(length, np.uint32)
+    length = np.asarray(length, np.uint32)  # (N,) or one length for every element
     p = np.asarray(p, np.uint32)
     w = np.maximum(length, 1) - np.uint32(1)
     for shift in (1, 2, 4, 8, 16):
-        w |= w >> np.uint32(shift)
+        w = w | (w >> np.uint32(shift))
     x = _permute_round(i, w, p)
+    rows = (lambda a, b: a) if length.ndim == 0 else (lambda a, b: a[b])
     bad = np.flatnonzero(x >= length)
     while bad.size:  # cycle walking: a few vectorised rounds on the few out-of-range values
-        xb = _permute_round(x[bad], w[bad], p[bad])
+        xb = _permute_round(x[bad], rows(w, bad), p[bad])
         x[bad] = xb
-        bad = bad[xb >= length[bad]]
+        bad = bad[xb >= rows(length, bad)]
     ln = np.maximum(length, 1)
     x += p % ln
     return np.where(x >= ln, x - ln, x)
