@@ -230,6 +230,9 @@ class Surface:
         return self.p + (side * self.offset)[:, None] * self.ng
 
 
+_STILL, _RIGID, _DEFORMING = 0, 1, 2  # kinds of hits in ``surface``
+
+
 class TriangleTable:
     """Surface data of the scene's still triangles (object transform and vertices the same at
     every key), built once per scene (``Accel.triangles``; ``Accel.intersect`` hands it to
@@ -240,8 +243,10 @@ class TriangleTable:
     unit geometric normal (the object-space winding's side, kept under mirroring transforms),
     normals (T, 3, 3) float32 corner shading normals with the inverse transpose of the transform
     applied (not normalised), extent (T,) float64 bound of the world vertex coordinates (as
-    ``surface`` computes it for ``ray_offset``). vary_vertex (V,) bool: the vertex moves between
-    keys. motion: MotionKeys(scene.object_xform) if already built."""
+    ``surface`` computes it for ``ray_offset``). deforming (T,) bool: some vertex of the
+    triangle moves between keys (else hits on a moving triangle skip the vertex interpolation).
+    vary_vertex (V,) bool: the vertex moves between keys. motion: MotionKeys(scene.object_xform)
+    if already built."""
 
     _BLOCK = 1 << 18  # triangles per construction block (bounded temporaries)
 
@@ -252,6 +257,7 @@ class TriangleTable:
         tv = np.asarray(scene.tri_vertices, np.int64)
         obj = np.asarray(scene.tri_object, np.int64)
         self.still = np.zeros(n_t, bool)
+        self.deforming = self.vary_vertex[tv].any(axis=1) if n_t else np.zeros(0, bool)
         self.p0, self.e1, self.e2, self.ng = (np.zeros((n_t, 3)) for _ in range(4))
         self.normals = np.zeros((n_t, 3, 3), np.float32)
         self.extent = np.zeros(n_t)
@@ -259,7 +265,7 @@ class TriangleTable:
             return
         motion = motion if motion is not None else MotionKeys(scene.object_xform)
         finite = np.isfinite(pos[0]).all(axis=1)
-        self.still = motion.static[obj] & ~self.vary_vertex[tv].any(axis=1) & finite[tv].all(axis=1)
+        self.still = motion.static[obj] & ~self.deforming & finite[tv].all(axis=1)
         ids_all = np.flatnonzero(self.still)
         for i in range(0, ids_all.size, self._BLOCK):  # loop over blocks of triangles, not rays
             ids = ids_all[i:i + self._BLOCK]
@@ -293,19 +299,24 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
     if idx.size == 0:
         return out
     table = getattr(hits, "triangles", None)
-    still = table.still[hits.tri[idx]] if table is not None else np.zeros(idx.size, bool)
-    groups = [(idx, still.all())] if still.all() or not still.any() else \
-        [(idx[still], True), (idx[~still], False)]
-    for rows, is_still in groups:  # loop over (at most two) groups of hits
+    if table is None:  # every hit evaluated from the keys
+        kind = np.full(idx.size, _DEFORMING, np.int8)
+    else:
+        tri = hits.tri[idx]
+        kind = np.where(table.still[tri], _STILL, np.where(table.deforming[tri], _DEFORMING, _RIGID))
+    present = np.flatnonzero(np.bincount(kind, minlength=3))
+    groups = [(idx, present[0])] if present.size == 1 else [(idx[kind == k], k) for k in present]
+    for rows, k in groups:  # loop over (at most three) kinds of hits
         tri = hits.tri[rows]
         u = hits.u[rows].astype(np.float64)
         v = hits.v[rows].astype(np.float64)
         w = np.stack([1.0 - u - v, u, v], axis=1)                    # (n, 3) corner weights
-        if is_still:
+        if k == _STILL:
             p, ng, nrm, extent = _still_rows(table, tri, u, v, w)
         else:
             motion = motion if motion is not None else MotionKeys(scene.object_xform)
-            p, ng, nrm, extent, out.velocity[rows] = _moving_rows(scene, motion, tri, time[rows], w)
+            p, ng, nrm, extent, out.velocity[rows] = _moving_rows(scene, motion, tri, time[rows], w,
+                                                                  rigid=k == _RIGID)
         front = np.einsum("ni,ni->n", ng, dir[rows]) < 0
         ng = np.where(front[:, None], ng, -ng)
         ns_len = np.sqrt(np.einsum("ni,ni->n", nrm, nrm))
@@ -328,12 +339,16 @@ def _still_rows(table, tri, u, v, w):
     return p, table.ng[tri], nrm, table.extent[tri]
 
 
-def _moving_rows(scene, motion, tri, t, w):
+def _moving_rows(scene, motion, tri, t, w, rigid=False):
     """Position, unit geometric normal (winding side), world shading normal (not normalised),
     extent and velocity (dp/dt, metres per shutter unit) of hits on triangles ``tri`` (n,) with
-    corner weights ``w`` (n, 3), evaluated at their times ``t`` (n,)."""
+    corner weights ``w`` (n, 3), evaluated at their times ``t`` (n,). rigid: the triangles'
+    vertices are the same at every key (only the transform moves)."""
     obj = scene.tri_object[tri]
-    local, rate = _local_corners(scene, scene.tri_vertices[tri], t, with_rate=True)  # (n, 3, 3)
+    if rigid:
+        local, rate = scene.positions[0][scene.tri_vertices[tri]].astype(np.float64), None
+    else:
+        local, rate = _local_corners(scene, scene.tri_vertices[tri], t, with_rate=True)  # (n, 3, 3)
     a, b, ainv = motion.at_and_inverse(t, obj)
     x = np.einsum("nc,nci->ni", w, local)                           # object-space point
     p = apply(a, b, x)
@@ -342,7 +357,9 @@ def _moving_rows(scene, motion, tri, t, w):
     ng = _normalize(_cross(e1, e2) * _mirror_sign(a)[:, None])      # mirrors keep the outside
     # dp/dt = A' x + A x' + b' inside the key segment (one-sided at keys)
     da, db = motion.rates(t, obj)
-    vel = apply(da, db, x) + np.einsum("nij,nj->ni", a, np.einsum("nc,nci->ni", w, rate))
+    vel = apply(da, db, x)
+    if rate is not None:
+        vel += np.einsum("nij,nj->ni", a, np.einsum("nc,nci->ni", w, rate))
     n_obj = np.einsum("nc,nci->ni", w, scene.corner_normals[tri].astype(np.float64))
     nrm = np.einsum("nji,nj->ni", ainv, n_obj)                      # inverse transpose
     return p, ng, nrm, _extent(a, b, local), vel
