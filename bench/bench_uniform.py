@@ -7,9 +7,10 @@ extension (``--blend sample_blends/snooker.blend``, needs bpy). For each repeat:
 1. ``render_uniform`` (``--spp`` samples per pixel, passes included) with every ``Accel.intersect``
    and ``Accel.occluded`` call recorded (origins, directions, times, limits): radiance samples per
    second and the rays actually cast per sample;
-2. the recorded calls replayed on the same ``Accel``, in the same batches: the ray-casting limit
-   (motion-aware: per-ray transforms into object space, culling and slicing included), and the
-   time spent inside embreex's ``run`` alone (``Accel._run``);
+2. the recorded calls replayed on the same ``Accel``, in the same batches, each split over all
+   ``--threads`` (0 = one per core): the ray-casting limit (motion-aware: per-ray transforms
+   into object space, culling and slicing included), and the time inside ``Accel._run``
+   (float32 conversion and embreex's ``run``: the plain embree limit);
 3. ratio = replay seconds / render seconds = samples/s / (samples/s the ray casting alone allows).
 
 Then one sequential pass of ``uniform.radiance`` over the same image under cProfile prints the
@@ -84,10 +85,16 @@ class RayLog:
     def rays(self, kind=None) -> int:
         return sum(np.asarray(c[2]).reshape(-1, 3).shape[0] for c in self.calls if kind in (None, c[1]))
 
-    def replay(self):
-        """Cast the recorded calls again, in order; returns (seconds, seconds inside Accel._run)."""
+    def replay(self, threads):
+        """Cast the recorded calls again, in order, each query split over ``threads`` threads
+        (the render may have traced two chunks at once with fewer threads per query); returns
+        (seconds, seconds inside Accel._run)."""
         run = accel.Accel._run
         spent = [0.0]
+        accels = {id(c[0]): c[0] for c in self.calls}
+        kept = {k: a.threads for k, a in accels.items()}
+        for a in accels.values():
+            a.threads = threads
 
         def timed_run(acc, *a):
             t = time.perf_counter()
@@ -103,6 +110,9 @@ class RayLog:
             return time.perf_counter() - t, spent[0]
         finally:
             accel.Accel._run = run
+            for k, a in accels.items():
+                a.threads = kept[k]
+                a.close()
 
 
 def measure(scene, settings, repeat):
@@ -112,7 +122,8 @@ def measure(scene, settings, repeat):
         with RayLog() as log:
             res = uniform.render_uniform(scene, settings, None, None)
         t_render = res.stats["render"]
-        t_cast, t_embree = log.replay()
+        threads = settings.threads if settings.threads > 0 else (os.cpu_count() or 1)
+        t_cast, t_embree = log.replay(threads)
         n = res.stats["samples"]
         out.append(dict(samples=n, render=t_render, setup=res.stats["setup"], cast=t_cast, embree=t_embree,
                         rays=log.rays(), primary=log.rays("intersect"), occl=log.rays("occluded"),

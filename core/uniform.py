@@ -16,6 +16,7 @@ Normal (H, W, 3) mean world shading normal. Misses contribute zero to Vector, Al
 """
 from __future__ import annotations
 
+import os
 import time as _time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -38,13 +39,15 @@ _FAR = 1e30
 class TraceContext:
     """Everything built once per render: camera, acceleration structure, light tables.
 
-    scene: core.scene.Scene; settings: core.settings.RenderSettings (threads, light_samples)."""
+    scene: core.scene.Scene; settings: core.settings.RenderSettings (threads, light_samples);
+    threads: ray-tracing threads per query if not ``settings.threads``."""
 
-    def __init__(self, scene, settings):
+    def __init__(self, scene, settings, threads: int | None = None):
         self.scene = scene
         self.settings = settings
         self.camera = Camera(scene)
-        self.accel = Accel(scene, threads=int(getattr(settings, "threads", 0)))
+        threads = int(getattr(settings, "threads", 0)) if threads is None else threads
+        self.accel = Accel(scene, threads=threads)
         self.motion = getattr(self.accel, "motion", None)
         self.lights = lights.LightTable(scene)
         self.light_samples = max(1, int(getattr(settings, "light_samples", 1)))
@@ -265,16 +268,18 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     counts for the pixel it falls in) over ``settings.region`` (other pixels stay zero).
     ``progress(stage, fraction)`` is called per chunk, ``cancel()`` before each chunk; a
     cancelled render returns the pixels done so far with ``Result.cancelled`` set. With more
-    than one ray-tracing thread, two chunks are traced at once (one's NumPy work overlaps the
-    other's ray casting); they are accumulated in chunk order, so the image does not depend on
-    the number of threads."""
+    than one thread (``settings.threads``, 0 = one per core), two chunks are traced at once,
+    each with half the ray-tracing threads (one's NumPy work overlaps the other's ray casting);
+    they are accumulated in chunk order, so the image does not depend on the number of threads."""
     t_start = _time.perf_counter()
     progress = progress or (lambda stage, fraction: None)
     cancel = cancel or (lambda: False)
     w, h = (int(v) for v in scene.resolution)
     x0, y0, x1, y1 = _region(scene, settings.region)
     progress("setup", 0.0)
-    ctx = TraceContext(scene, settings)
+    threads = int(settings.threads) if settings.threads and settings.threads > 0 else (os.cpu_count() or 1)
+    workers = min(2, threads)  # chunks traced at once, each query with its share of the threads
+    ctx = TraceContext(scene, settings, threads=max(1, threads // workers))
     t_setup = _time.perf_counter() - t_start
     xs, ys = np.meshgrid(np.arange(x0, x1), np.arange(y0, y1))
     pixels = (ys * w + xs).reshape(-1).astype(np.int64)
@@ -298,7 +303,6 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     cancelled = False
     samples = 0
     bad = 0
-    workers = min(2, ctx.accel.threads)
     pending = deque()
     with ThreadPoolExecutor(workers, thread_name_prefix="covblur-uniform") as pool:
         ci = 0
