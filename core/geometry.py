@@ -335,7 +335,7 @@ def _still_rows(table, tri, u, v, w):
     """Position, unit geometric normal (winding side), world shading normal (not normalised)
     and extent (n, 3) / (n,) of hits on still triangles, from the TriangleTable."""
     p = table.p0[tri] + u[:, None] * table.e1[tri] + v[:, None] * table.e2[tri]
-    nrm = np.einsum("nc,nci->ni", w, table.normals[tri], dtype=np.float64, casting="same_kind")
+    nrm = np.einsum("nc,nci->ni", w, table.normals[tri].astype(np.float64))
     return p, table.ng[tri], nrm, table.extent[tri]
 
 
