@@ -82,8 +82,8 @@ class MotionKeys:
         return moving[~shift], moving[shift]
 
     def _translation(self, time, index, seg=None, f=None):
-        """(n, 3) translation at ``time`` (n,), interpolated linearly between keys (key segment
-        ``seg`` and fraction ``f`` if already known)."""
+        """(n, 3) translation at ``time`` (n,) of transforms ``index`` (n,) or one int,
+        interpolated linearly between keys (key segment ``seg`` and fraction ``f`` if known)."""
         if seg is None:
             seg, f = _segment(time, self.m)
         return self.trans[index, seg] + f[:, None] * (self.trans[index, seg + 1] - self.trans[index, seg])
@@ -101,7 +101,7 @@ class MotionKeys:
         pure translation."""
         time = np.asarray(time, np.float64).reshape(-1)
         if self.m > 1 and not self.static[index] and self.lin_static[index]:
-            b = self._translation(time, np.full(time.size, index))
+            b = self._translation(time, index)
             inv_t = self.inv0[index].T
             return (points - b) @ inv_t, vectors @ inv_t
         if self.m == 1 or self.static[index] or not self.rest_static[index]:

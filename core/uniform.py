@@ -114,11 +114,16 @@ def _direct(ctx, s, sh, t, rng):
             r = np.flatnonzero(use)
             wi = ls.wi[r]
             dist = ls.dist[r]
-            org = s.spawn_rows(r, wi)
+            pr = s.p[r]
+            org = s.spawn_rows(r, wi, pr)
             # shadow rays aim from the offset origin at the sampled point and stop short of it
             fin = np.isfinite(dist)
-            target = s.p[r] + wi * np.where(fin, dist, 0.0)[:, None]
-            seg = np.where(fin[:, None], target - org, wi)
+            if fin.all():  # points on lights only (no sun or world sample)
+                target = pr + wi * dist[:, None]
+                seg = target - org
+            else:
+                target = pr + wi * np.where(fin, dist, 0.0)[:, None]
+                seg = np.where(fin[:, None], target - org, wi)
             seg_len = np.sqrt(np.einsum("ij,ij->i", seg, seg))
             sdir = seg / np.where(seg_len > 0, seg_len, 1.0)[:, None]
             tmax = np.where(fin, seg_len - 2.0 * geometry.ray_offset(target), _FAR)
@@ -171,11 +176,12 @@ class _Rows:
         self.p, self.ng, self.ns = take(surf.p), take(surf.ng), take(surf.ns)
         self.uv, self.material, self.offset = take(surf.uv), take(surf.material), take(surf.offset)
 
-    def spawn_rows(self, r, direction):
-        """Origins (len(r), 3) for rays leaving rows ``r`` towards ``direction``."""
+    def spawn_rows(self, r, direction, p=None):
+        """Origins (len(r), 3) for rays leaving rows ``r`` towards ``direction`` (``p``: the
+        rows' positions ``self.p[r]`` if already gathered)."""
         ng = self.ng[r]
         side = np.where(np.einsum("ij,ij->i", ng, direction) >= 0, 1.0, -1.0)
-        return self.p[r] + (side * self.offset[r])[:, None] * ng
+        return (self.p[r] if p is None else p) + (side * self.offset[r])[:, None] * ng
 
 
 def _rows(surf, idx):
