@@ -252,7 +252,7 @@ class Accel:
                 return
             ids = np.flatnonzero(active)
             if ids.size:
-                yield (0, ids), org[ids], dir[ids]
+                yield (0, ids), np.take(org, ids, axis=0), np.take(dir, ids, axis=0)
             return
         ids = np.flatnonzero(active & dots.cull(org, dir, limit, g.centre, g.radius))
         if ids.size == 0:
@@ -265,9 +265,9 @@ class Accel:
             for s in range(g.n_slices):  # loop over slices
                 part = ids[bounds[s]:bounds[s + 1]]
                 if part.size:
-                    yield (s, part), org[part], dir[part]
+                    yield (s, part), np.take(org, part, axis=0), np.take(dir, part, axis=0)
             return
-        o_l, d_l = self.motion.to_local(time[ids], g.obj, org[ids], dir[ids])
+        o_l, d_l = self.motion.to_local(time[ids], g.obj, np.take(org, ids, axis=0), np.take(dir, ids, axis=0))
         yield (0, ids), o_l, d_l
 
     def _run(self, bvh, org, dir, tmax, query):

@@ -317,13 +317,13 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
             motion = motion if motion is not None else MotionKeys(scene.object_xform)
             p, ng, nrm, extent, out.velocity[rows] = _moving_rows(scene, motion, tri, time[rows], w,
                                                                   rigid=k == _RIGID)
-        front = np.einsum("ni,ni->n", ng, dir[rows]) < 0
+        front = np.einsum("ni,ni->n", ng, np.take(dir, rows, axis=0)) < 0
         ng = np.where(front[:, None], ng, -ng)
         ns_len = np.sqrt(np.einsum("ni,ni->n", nrm, nrm))
         ns = np.where((ns_len > 1e-12)[:, None], nrm / np.maximum(ns_len, 1e-300)[:, None], ng)
         ns = np.where((np.einsum("ni,ni->n", ns, ng) < 0)[:, None], -ns, ns)
         out.p[rows], out.ng[rows], out.ns[rows], out.front[rows] = p, ng, ns, front
-        out.uv[rows] = np.einsum("nc,nci->ni", w, scene.corner_uvs[tri].astype(np.float64))
+        out.uv[rows] = np.einsum("nc,nci->ni", w, np.take(scene.corner_uvs, tri, axis=0).astype(np.float64))
         out.material[rows] = scene.tri_material[tri]
         out.obj[rows] = scene.tri_object[tri]
         out.tri[rows] = tri
@@ -334,9 +334,12 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
 def _still_rows(table, tri, u, v, w):
     """Position, unit geometric normal (winding side), world shading normal (not normalised)
     and extent (n, 3) / (n,) of hits on still triangles, from the TriangleTable."""
-    p = table.p0[tri] + u[:, None] * table.e1[tri] + v[:, None] * table.e2[tri]
-    nrm = np.einsum("nc,nci->ni", w, table.normals[tri].astype(np.float64))
-    return p, table.ng[tri], nrm, table.extent[tri]
+    def take(a):  # np.take: several times faster than a[tri] for 2-D rows
+        return np.take(a, tri, axis=0)
+
+    p = take(table.p0) + u[:, None] * take(table.e1) + v[:, None] * take(table.e2)
+    nrm = np.einsum("nc,nci->ni", w, take(table.normals).astype(np.float64))
+    return p, take(table.ng), nrm, take(table.extent)
 
 
 def _moving_rows(scene, motion, tri, t, w, rigid=False):
@@ -345,10 +348,11 @@ def _moving_rows(scene, motion, tri, t, w, rigid=False):
     corner weights ``w`` (n, 3), evaluated at their times ``t`` (n,). rigid: the triangles'
     vertices are the same at every key (only the transform moves)."""
     obj = scene.tri_object[tri]
+    corners = np.take(scene.tri_vertices, tri, axis=0)               # (n, 3)
     if rigid:
-        local, rate = scene.positions[0][scene.tri_vertices[tri]].astype(np.float64), None
+        local, rate = np.take(scene.positions[0], corners, axis=0).astype(np.float64), None
     else:
-        local, rate = _local_corners(scene, scene.tri_vertices[tri], t, with_rate=True)  # (n, 3, 3)
+        local, rate = _local_corners(scene, corners, t, with_rate=True)  # (n, 3, 3)
     a, b, ainv = motion.at_and_inverse(t, obj)
     x = np.einsum("nc,nci->ni", w, local)                           # object-space point
     p = apply(a, b, x)
@@ -360,7 +364,7 @@ def _moving_rows(scene, motion, tri, t, w, rigid=False):
     vel = apply(da, db, x)
     if rate is not None:
         vel += np.einsum("nij,nj->ni", a, np.einsum("nc,nci->ni", w, rate))
-    n_obj = np.einsum("nc,nci->ni", w, scene.corner_normals[tri].astype(np.float64))
+    n_obj = np.einsum("nc,nci->ni", w, np.take(scene.corner_normals, tri, axis=0).astype(np.float64))
     nrm = np.einsum("nji,nj->ni", ainv, n_obj)                      # inverse transpose
     return p, ng, nrm, _extent(a, b, local), vel
 

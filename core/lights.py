@@ -405,7 +405,7 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
     l = pick[rows]
     light[rows] = l
     full = rows.size == n
-    pr, ur, sel_r = (p, u, sel) if full else (p[rows], u[rows], sel[rows])
+    pr, ur, sel_r = (p, u, sel) if full else (np.take(p, rows, axis=0), np.take(u, rows, axis=0), sel[rows])
     # one light for every row (the common case): its table entries broadcast as (3,) vectors
     one = int(l[0]) if l.min() == l.max() else None
     li = l if one is None else one
@@ -460,7 +460,7 @@ def _identity(x):
 
 
 def _rows_taker(a):
-    return lambda x: x[a]
+    return lambda x: np.take(x, a, axis=0)
 
 
 def _sample_area(lt, l, p, u, sel, c, ex, ey, zn, A):

@@ -38,7 +38,7 @@ def lookup(scene, tex: np.ndarray, uv: np.ndarray) -> np.ndarray:
     r0 = base + y0 * w
     r1 = base + y1 * w
     def texel(i):
-        v = pix[i]
+        v = np.take(pix, i, axis=0)
         return np.where(np.isfinite(v), v, 0.0)  # NaN/inf texels read as black
 
     top = texel(r0 + x0) * (1.0 - fx) + texel(r0 + x1) * fx

@@ -88,7 +88,7 @@ def _trace_shading(ctx: TraceContext, px, lens, time, rng):
     if ctx.has_emission:
         out[h] += materials.emission(scene, surf.material[h])
     s = _rows(surf, h)
-    sh = materials.prepare(scene, s, -d[h])
+    sh = materials.prepare(scene, s, -np.take(d, h, axis=0))
     lit = np.flatnonzero(_positive(sh.kd) | _positive(sh.ks))
     if lit.size:
         rows = h[lit]
@@ -112,9 +112,9 @@ def _direct(ctx, s, sh, t, rng):
             if not np.any(use):
                 continue
             r = np.flatnonzero(use)
-            wi = ls.wi[r]
+            wi = np.take(ls.wi, r, axis=0)
             dist = ls.dist[r]
-            pr = s.p[r]
+            pr = np.take(s.p, r, axis=0)
             org = s.spawn_rows(r, wi, pr)
             # shadow rays aim from the offset origin at the sampled point and stop short of it
             fin = np.isfinite(dist)
@@ -131,20 +131,21 @@ def _direct(ctx, s, sh, t, rng):
             pl = ls.pdf[r]
             kpl2 = (k * pl) ** 2
             w = np.where(ls.delta[r], 1.0, kpl2 / np.maximum(kpl2 + pb[r] ** 2, 1e-300))
-            acc[r] += np.where(blocked[:, None], 0.0, contrib[r] * (w / (k * pl))[:, None])
+            acc[r] += np.where(blocked[:, None], 0.0, np.take(contrib, r, axis=0) * (w / (k * pl))[:, None])
     # BSDF sample
     wi, weight, pb, delta = materials.sample_shading(sh, rng.random((n, 2)), rng.random(n))
     use = _positive(weight)
     if np.any(use):
         r = np.flatnonzero(use)
-        wi, weight, pb, delta, tr = wi[r], weight[r], pb[r], delta[r], t[r]
+        wi, weight = np.take(wi, r, axis=0), np.take(weight, r, axis=0)
+        pb, delta, tr = pb[r], delta[r], t[r]
         org = s.spawn_rows(r, wi)
         if not ctx.has_emission:
             # no emissive surface: find the lights first, then test only those crossings
             for mask, le, pl, tl in lights.hit_emission(lt, org, wi, tr, np.full(r.size, np.inf)):
                 m = np.flatnonzero(mask)
                 reach = np.where(np.isfinite(tl[m]), tl[m] * (1.0 - 1e-6), _FAR)
-                seen = ~ctx.accel.occluded(org[m], wi[m], tr[m], reach)
+                seen = ~ctx.accel.occluded(np.take(org, m, axis=0), np.take(wi, m, axis=0), tr[m], reach)
                 m = m[seen]
                 kpl2 = (k * pl[m]) ** 2
                 w = np.where(delta[m], 1.0, pb[m] ** 2 / np.maximum(pb[m] ** 2 + kpl2, 1e-300))
@@ -172,16 +173,17 @@ class _Rows:
     """A row subset of a Surface with the fields shading needs (p, ng, ns, uv, material, offset)."""
 
     def __init__(self, surf, idx=None):
-        take = (lambda a: a) if idx is None else (lambda a: a[idx])
+        take = (lambda a: a) if idx is None else (lambda a: np.take(a, idx, axis=0))
         self.p, self.ng, self.ns = take(surf.p), take(surf.ng), take(surf.ns)
         self.uv, self.material, self.offset = take(surf.uv), take(surf.material), take(surf.offset)
 
     def spawn_rows(self, r, direction, p=None):
         """Origins (len(r), 3) for rays leaving rows ``r`` towards ``direction`` (``p``: the
         rows' positions ``self.p[r]`` if already gathered)."""
-        ng = self.ng[r]
+        ng = np.take(self.ng, r, axis=0)
         side = np.where(np.einsum("ij,ij->i", ng, direction) >= 0, 1.0, -1.0)
-        return (self.p[r] if p is None else p) + (side * self.offset[r])[:, None] * ng
+        p = np.take(self.p, r, axis=0) if p is None else p
+        return p + (side * self.offset[r])[:, None] * ng
 
 
 def _rows(surf, idx):
@@ -192,7 +194,7 @@ def _rows(surf, idx):
 def _sub(sh, idx):
     if idx.size == sh.n.shape[0]:
         return sh
-    return materials.Shading(**{f: getattr(sh, f)[idx] for f in sh.__dataclass_fields__})
+    return materials.Shading(**{f: np.take(getattr(sh, f), idx, axis=0) for f in sh.__dataclass_fields__})
 
 
 def radiance(ctx: TraceContext, px, lens, time, rng) -> np.ndarray:
@@ -248,19 +250,19 @@ def _render_chunk(ctx, seed, ci, pixels, spp, dims, moving) -> _Chunk:
         return out
     hp = smp.pixel[hit]
     th = smp.time[hit]
-    p = surf.p[hit]
+    p = np.take(surf.p, hit, axis=0)
     if cam.moving:
         dep = np.einsum("ni,ni->n", p - cam.position(th), cam.forward(th))
     else:
         dep = (p - cam.position(np.zeros(1))[0]) @ cam.forward(np.zeros(1))[0]
     out.hit_pixel, out.depth = hp, np.where(dep > 0, dep, MISS_DEPTH)
-    out.albedo, out.normal = sh.kd + sh.ks, surf.ns[hit]  # materials.albedo of the hit rows
+    out.albedo, out.normal = sh.kd + sh.ks, np.take(surf.ns, hit, axis=0)  # albedo as materials.albedo
     if moving:
-        v = surf.velocity[hit]
+        v = np.take(surf.velocity, hit, axis=0)
         # a still camera sees still points at the same place all shutter long: only moving
         # points can have a non-zero vector
         m = np.flatnonzero(_positive(np.abs(v))) if not cam.moving else np.arange(hit.size)
-        v, p, tm = v[m], p[m], th[m]
+        v, p, tm = np.take(v, m, axis=0), np.take(p, m, axis=0), th[m]
         q0, _ = cam.project(p - v * tm[:, None], np.zeros(m.size))
         qc, _ = cam.project(p + v * (0.5 - tm)[:, None], np.full(m.size, 0.5))
         q1, _ = cam.project(p + v * (1.0 - tm)[:, None], np.ones(m.size))
