@@ -64,13 +64,13 @@ class MotionKeys:
 
     def _quat(self, seg, f, index):
         """(n, 4) interpolated unit quaternions, as Cycles' quat_interpolate."""
-        q0 = self.quat[index, seg]
-        th = self.seg_theta[index, seg] * f
-        q = q0 * np.cos(th)[:, None] + self.seg_perp[index, seg] * np.sin(th)[:, None]
-        lerp = np.flatnonzero(self.seg_lerp[index, seg])
+        q0 = _at_keys(self.quat, index, seg)
+        th = _at_keys(self.seg_theta, index, seg) * f
+        q = q0 * np.cos(th)[:, None] + _at_keys(self.seg_perp, index, seg) * np.sin(th)[:, None]
+        lerp = np.flatnonzero(_at_keys(self.seg_lerp, index, seg))
         if lerp.size:
             fl = f[lerp, None]
-            ql = (1.0 - fl) * q0[lerp] + fl * self.quat[index[lerp], seg[lerp] + 1]
+            ql = (1.0 - fl) * q0[lerp] + fl * _at_keys(self.quat, index[lerp], seg[lerp] + 1)
             q[lerp] = ql / np.linalg.norm(ql, axis=1, keepdims=True)
         return q
 
@@ -86,7 +86,8 @@ class MotionKeys:
         interpolated linearly between keys (key segment ``seg`` and fraction ``f`` if known)."""
         if seg is None:
             seg, f = _segment(time, self.m)
-        return self.trans[index, seg] + f[:, None] * (self.trans[index, seg + 1] - self.trans[index, seg])
+        b0 = _at_keys(self.trans, index, seg)
+        return b0 + f[:, None] * (_at_keys(self.trans, index, seg + 1) - b0)
 
     def _interp(self, time, index):
         """Rotation (n, 3, 3), key segment (n,), fraction (n,) and translation (n, 3) of moving rows."""
@@ -158,9 +159,9 @@ class MotionKeys:
     def _evaluate(self, time, index, linear=True, inverse=False):
         """(A or None, b, Ainv or None) at ``time`` for transforms ``index``."""
         time, index, moving = self._prepare(time, index)
-        a = self.lin0[index] if linear else None
-        ainv = self.inv0[index] if inverse else None
-        b = self.trans[index, 0]
+        a = np.take(self.lin0, index, axis=0) if linear else None
+        ainv = np.take(self.inv0, index, axis=0) if inverse else None
+        b = np.take(self.trans[:, 0], index, axis=0)
         moving, shifted = self._split(moving, index)
         if shifted.size:
             b[shifted] = self._translation(time[shifted], index[shifted])
@@ -168,11 +169,11 @@ class MotionKeys:
             i = index[moving]
             rot, seg, f, b[moving] = self._interp(time[moving], i)
             if linear:
-                rest = self.rest[i, seg] + f[:, None, None] * (self.rest[i, seg + 1] - self.rest[i, seg])
-                a[moving] = rot @ rest
+                r0 = _at_keys(self.rest, i, seg)
+                a[moving] = rot @ (r0 + f[:, None, None] * (_at_keys(self.rest, i, seg + 1) - r0))
             if inverse:
                 fixed = self.rest_static[i]
-                sinv = self.rest_inv[i, 0]
+                sinv = np.take(self.rest_inv[:, 0], i, axis=0)
                 if not fixed.all():
                     v = np.flatnonzero(~fixed)
                     iv, sv, fv = i[v], seg[v], f[v]
@@ -180,6 +181,13 @@ class MotionKeys:
                     sinv[v] = _safe_inv(rest)
                 ainv[moving] = sinv @ np.swapaxes(rot, -1, -2)
         return a, b, ainv
+
+
+def _at_keys(table, index, seg) -> np.ndarray:
+    """``table[index, seg]`` of a per-transform, per-key table (K, S, ...) for rows ``index``
+    (n,) or one int and ``seg`` (n,), as one np.take (much faster than 2-D fancy indexing)."""
+    k, s = table.shape[:2]
+    return np.take(table.reshape((k * s,) + table.shape[2:]), np.asarray(index) * s + seg, axis=0)
 
 
 def apply(a, b, x) -> np.ndarray:
@@ -396,11 +404,13 @@ def _local_corners(scene, corners, t, with_rate=False):
     pos = scene.positions
     m = scene.motion_keys
     if m == 1:
-        local = pos[0][corners].astype(np.float64)
+        local = np.take(pos[0], corners, axis=0).astype(np.float64)
         return (local, np.zeros_like(local)) if with_rate else local
     seg, f = _segment(t, m)
-    p0 = pos[seg[:, None], corners].astype(np.float64)
-    step = pos[seg[:, None] + 1, corners].astype(np.float64) - p0
+    flat = pos.reshape(-1, 3)                                       # (M * V, 3)
+    at = seg[:, None] * pos.shape[1] + corners                      # (n, 3) rows of key seg
+    p0 = np.take(flat, at, axis=0).astype(np.float64)
+    step = np.take(flat, at + pos.shape[1], axis=0).astype(np.float64) - p0
     local = p0 + f[:, None, None] * step
     return (local, step * (m - 1)) if with_rate else local
 
