@@ -154,7 +154,7 @@ class LightTable:
         light's geometry comes as (3,) vectors (A a scalar) that broadcast over the rows."""
         idx = np.asarray(idx, np.int64)
         if self.motion.static[idx].all():
-            return tuple(g[idx] for g in self._geo0)
+            return tuple(np.take(g, idx, axis=0) for g in self._geo0)
         time = np.asarray(time, np.float64)
         return self._geometry(np.broadcast_to(idx, time.shape), time)
 

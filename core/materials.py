@@ -114,12 +114,12 @@ def _eval_local(sh: Shading, wi_l: np.ndarray, wi: np.ndarray):
     glossy = ok & (sh.wo_l[:, 2] > 0) & ~sh.mirror & (sh.p_spec > 0)
     if np.any(glossy):
         g = np.flatnonzero(glossy)
-        wo_g, wi_g, a = sh.wo_l[g], wi_l[g], sh.alpha[g]
+        wo_g, wi_g, a = np.take(sh.wo_l, g, axis=0), np.take(wi_l, g, axis=0), sh.alpha[g]
         h = _safe_unit(wo_g + wi_g, np.array([0.0, 0.0, 1.0]))
         d = _ggx_d(h[:, 2], a)
         lo, li = _ggx_lambda(wo_g, a), _ggx_lambda(wi_g, a)
         co = wo_g[:, 2]
-        f[g] += sh.ks[g] * (d / (4.0 * co * (1.0 + lo + li)))[:, None]
+        f[g] += np.take(sh.ks, g, axis=0) * (d / (4.0 * co * (1.0 + lo + li)))[:, None]
         pdf[g] += sh.p_spec[g] * d / (4.0 * co * (1.0 + lo))
     return f, pdf
 
@@ -170,7 +170,7 @@ def sample_shading(sh: Shading, u: np.ndarray, u_lobe: np.ndarray):
     glossy = spec & ~sh.mirror
     if np.any(glossy):
         g = np.flatnonzero(glossy)
-        wi_l[g] = _ggx_vndf(sh.wo_l[g], sh.alpha[g], u[g])
+        wi_l[g] = _ggx_vndf(np.take(sh.wo_l, g, axis=0), sh.alpha[g], np.take(u, g, axis=0))
     delta = spec & sh.mirror
     if np.any(delta):
         d = np.flatnonzero(delta)
