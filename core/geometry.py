@@ -325,11 +325,15 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
             motion = motion if motion is not None else MotionKeys(scene.object_xform)
             p, ng, nrm, extent, out.velocity[rows] = _moving_rows(scene, motion, tri, time[rows], w,
                                                                   rigid=k == _RIGID)
+        # (sign products and a masked fallback: broadcast np.where on (n, 3) is slow)
         front = np.einsum("ni,ni->n", ng, np.take(dir, rows, axis=0)) < 0
-        ng = np.where(front[:, None], ng, -ng)
+        ng = ng * np.where(front, 1.0, -1.0)[:, None]
         ns_len = np.sqrt(np.einsum("ni,ni->n", nrm, nrm))
-        ns = np.where((ns_len > 1e-12)[:, None], nrm / np.maximum(ns_len, 1e-300)[:, None], ng)
-        ns = np.where((np.einsum("ni,ni->n", ns, ng) < 0)[:, None], -ns, ns)
+        ns = nrm / np.maximum(ns_len, 1e-300)[:, None]
+        flat = np.flatnonzero(~(ns_len > 1e-12))
+        if flat.size:  # no usable shading normal: the geometric one
+            ns[flat] = ng[flat]
+        ns *= np.where(np.einsum("ni,ni->n", ns, ng) < 0, -1.0, 1.0)[:, None]
         out.p[rows], out.ng[rows], out.ns[rows], out.front[rows] = p, ng, ns, front
         out.uv[rows] = np.einsum("nc,nci->ni", w, np.take(scene.corner_uvs, tri, axis=0).astype(np.float64))
         out.material[rows] = scene.tri_material[tri]

@@ -61,7 +61,11 @@ def _dot(a, b):
 def _safe_unit(v, fallback):
     length = np.sqrt(_dot(v, v))
     ok = np.isfinite(length) & (length > _TINY)
-    return np.where(ok[:, None], v / np.where(ok, length, 1.0)[:, None], fallback)
+    out = v / np.where(ok, length, 1.0)[:, None]
+    bad = np.flatnonzero(~ok)
+    if bad.size:  # (a masked fallback: broadcast np.where on (n, 3) is slow)
+        out[bad] = fallback if np.ndim(fallback) == 1 else fallback[bad]
+    return out
 
 
 def lobe_colours(scene, material, uv):

@@ -131,7 +131,7 @@ def _direct(ctx, s, sh, t, rng):
             pl = ls.pdf[r]
             kpl2 = (k * pl) ** 2
             w = np.where(ls.delta[r], 1.0, kpl2 / np.maximum(kpl2 + pb[r] ** 2, 1e-300))
-            acc[r] += np.where(blocked[:, None], 0.0, np.take(contrib, r, axis=0) * (w / (k * pl))[:, None])
+            acc[r] += np.take(contrib, r, axis=0) * np.where(blocked, 0.0, w / (k * pl))[:, None]
     # BSDF sample
     wi, weight, pb, delta = materials.sample_shading(sh, rng.random((n, 2)), rng.random(n))
     use = _positive(weight)
