@@ -328,17 +328,20 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
             chunk, future = pending.popleft()
             c = future.result()
             bad += c.bad
+            lo = int(chunk.min())  # sums over the chunk's span of pixels, not the whole image
+            span = slice(lo, int(chunk.max()) + 1)
+            size = span.stop - lo
             for k in range(3):
-                rgb[:, k] += np.bincount(c.pixel, c.est[:, k], npx)
-            count += np.bincount(c.pixel, None, npx)
+                rgb[span, k] += np.bincount(c.pixel - lo, c.est[:, k], size)
+            count[span] += np.bincount(c.pixel - lo, None, size)
             if c.hit_pixel is not None:
                 np.minimum.at(depth, c.hit_pixel, c.depth)
                 for k in range(3):
-                    albedo[:, k] += np.bincount(c.hit_pixel, c.albedo[:, k], npx)
-                    normal[:, k] += np.bincount(c.hit_pixel, c.normal[:, k], npx)
+                    albedo[span, k] += np.bincount(c.hit_pixel - lo, c.albedo[:, k], size)
+                    normal[span, k] += np.bincount(c.hit_pixel - lo, c.normal[:, k], size)
             if c.vec_pixel is not None:
                 for k in range(4):
-                    vector[:, k] += np.bincount(c.vec_pixel, c.vector[:, k], npx)
+                    vector[span, k] += np.bincount(c.vec_pixel - lo, c.vector[:, k], size)
             done[chunk] = True
             samples += len(c.pixel)
             progress("render", (ci - len(pending)) / len(chunks))
