@@ -2,7 +2,8 @@
 
 Each path starts at a random pixel, lens and shutter position (stratified per pixel), finds the
 first surface, samples a light there, and carries a 5x5 spectrum covariance from the light to the
-sensor: light initialisation (rect, disk, point, spot, sun; the world counts as a flat source),
+sensor: light initialisation (rect, disk, point, spot, sun; a textured world by the angular spectrum
+of its map around the sampled direction, a plain-colour world has none),
 the light's motion frame, travel with the occlusion grid's blocker added where the segment meets
 occluders, reflection (foreshortening, curvature from the shading normals, texture spectrum, cosine,
 BRDF lobe, the receiver's motion frame with translation and spin), travel to the lens with its
@@ -29,6 +30,7 @@ LUMA = np.array([0.2126, 0.7152, 0.0722])
 PATHS_PER_CHUNK = 8192           # covariance paths traced at once (cancel / progress granularity)
 GLOSSY_SHARE_MIN = 0.1           # specular share of the albedo above which the GGX lobe band-limits
 TEXTURE_TILES = 4                # tiles per texture side whose spectrum covariance is tabulated
+ENV_TILES = 16                   # tiles per side of the world map's angular spectrum table
 TEXTURE_TILE_MIN = 8             # texels: smallest tile side (windows must span a pattern's period)
 OCCLUSION_MIN = 0.25             # projected normal moment (voxels) for a path to count as occluded
 EDGE_MIN_REL = 1e-3              # blocker edge width floor, relative to the voxel size
@@ -69,6 +71,9 @@ class CovarianceTracer:
         self.grid = grid
         self.K_obj = curvature.shape_operators(scene) if scene.n_triangles else np.zeros((0, 3, 3))
         self.tex_tiles = [_texture_tiles(scene.texture(i)) for i in range(scene.tex_shape.shape[0])]
+        world = int(scene.world_tex)
+        self.env_tiles = (_texture_tiles(scene.texture(world), ENV_TILES)
+                          if world >= 0 and ctx.lights.world_lit else None)
         size = grid.cell * float(max(grid.shape.max(), 1))
         self.scene_size = size if np.isfinite(size) and size > 0 else 1.0
         self.dims = scene.active_dims()
@@ -203,6 +208,10 @@ class CovarianceTracer:
         start = p + ls.wi * length[:, None]
         travel = np.linalg.norm(start - p, axis=1)
         idx = ls.light
+        world = idx == lights.WORLD
+        if self.env_tiles is not None and np.any(world):
+            q = np.flatnonzero(world)
+            S[q, 2:4, 2:4] = _environment(self.env_tiles, ls.wi[q], ex[q], ey[q])
         real = idx >= 0
         if not np.any(real):
             return S, ex, ey, start, travel
@@ -446,15 +455,34 @@ def _corners(scene, motion, tri, t):
     return np.einsum("nij,ncj->nci", a, local) + b[:, None, :]
 
 
-def _texture_tiles(img):
-    """Spectrum covariance (cycles per uv unit, (wu, wv) order, v up) of the tiles (TEXTURE_TILES per
+def _environment(tiles, wi, ex, ey):
+    """Angular spectrum covariance (n, 2, 2) (cycles per radian, along ex, ey) of the world map
+    around directions wi (n, 3) (towards the sky), for light fields leaving the sky along -wi in the
+    frame (ex, ey): the map's tile covariance (cycles per uv unit, see _texture_tiles) carried to the
+    sphere's tangent plane by the equirectangular map's Jacobian (u = 0.5 - phi / 2 pi,
+    v = 1 - theta / pi; textures.direction_to_equirect)."""
+    from .textures import direction_to_equirect
+    C = _tile_lookup(tiles, direction_to_equirect(wi))
+    z = np.clip(wi[:, 2], -1.0, 1.0)
+    sin_t = np.sqrt(np.maximum(1.0 - z * z, 0.0))
+    phi = np.arctan2(wi[:, 1], wi[:, 0])
+    e_phi = np.stack([-np.sin(phi), np.cos(phi), np.zeros_like(phi)], -1)
+    e_theta = np.stack([z * np.cos(phi), z * np.sin(phi), -sin_t], -1)
+    T = _texture_world(C, -2.0 * np.pi * sin_t[:, None] * e_phi, -np.pi * e_theta)
+    E = np.stack([ex, ey], axis=1)
+    out = E @ T @ np.swapaxes(E, 1, 2)
+    return np.where(np.isfinite(out), out, 0.0)
+
+
+def _texture_tiles(img, tiles=TEXTURE_TILES):
+    """Spectrum covariance (cycles per uv unit, (wu, wv) order, v up) of the tiles (``tiles`` per
     side, at least TEXTURE_TILE_MIN texels) of an (H, W, 3) texture's luminance: (th, tw, 2, 2), tile
     row 0 at the image top."""
     h, w = img.shape[:2]
     if h < 2 or w < 2:
         return np.zeros((1, 1, 2, 2))
-    sy = min(h, max(TEXTURE_TILE_MIN, h // TEXTURE_TILES))
-    sx = min(w, max(TEXTURE_TILE_MIN, w // TEXTURE_TILES))
+    sy = min(h, max(TEXTURE_TILE_MIN, h // tiles))
+    sx = min(w, max(TEXTURE_TILE_MIN, w // tiles))
     th, tw = h // sy, w // sx
     lum = np.asarray(img, np.float64)[: th * sy, : tw * sx] @ LUMA
     win = lum.reshape(th, sy, tw, sx).transpose(0, 2, 1, 3)

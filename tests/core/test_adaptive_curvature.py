@@ -56,3 +56,20 @@ def test_closed_form_texture_world_matches_the_chain_helper():
     got = _texture_world(C, u, v)
     np.testing.assert_allclose(got[1:], want[1:], rtol=1e-9, atol=1e-12 * np.abs(want).max())
     np.testing.assert_allclose(got[0], 0.0)
+
+
+def test_world_map_angular_spectrum_follows_the_map():
+    from core.covariance_pass import _environment, _texture_tiles
+    h, w = 64, 128
+    rows = ((np.arange(h) // 2) % 2).astype(float)                  # bands of constant elevation
+    tiles_theta = _texture_tiles(np.repeat(rows[:, None, None], w, 1) * np.ones(3), 16)
+    tiles_phi = _texture_tiles(np.swapaxes(np.repeat(((np.arange(w) // 4) % 2.0)[:, None, None], h, 1), 0, 1)
+                               * np.ones(3), 16)
+    wi = np.array([[1.0, 0.0, 0.0]])                                 # on the horizon, towards +x
+    e_theta, e_phi = np.array([[0.0, 0.0, -1.0]]), np.array([[0.0, 1.0, 0.0]])
+    Ct = _environment(tiles_theta, wi, e_theta, e_phi)[0]
+    Cp = _environment(tiles_phi, wi, e_theta, e_phi)[0]
+    assert Ct[0, 0] > 5 * abs(Ct[1, 1]) and Cp[1, 1] > 5 * abs(Cp[0, 0])   # (tile windows add a little)
+    # stripes 2 texels wide (period 4 rows = pi/16 rad) vs 4 texels (period 8 columns = pi/8 rad)
+    assert Ct[0, 0] > Cp[1, 1]
+    assert np.all(np.isfinite(_environment(tiles_theta, np.array([[0.0, 0.0, 1.0]]), e_phi, np.array([[1.0, 0, 0]]))))
