@@ -253,19 +253,17 @@ class TriangleTable:
     applied (not normalised), extent (T,) float64 bound of the world vertex coordinates (as
     ``surface`` computes it for ``ray_offset``). deforming (T,) bool: some vertex of the
     triangle moves between keys (else hits on a moving triangle skip the vertex interpolation).
-    vary_vertex (V,) bool: the vertex moves between keys. motion: MotionKeys(scene.object_xform)
-    if already built."""
+    motion: MotionKeys(scene.object_xform) if already built."""
 
     _BLOCK = 1 << 18  # triangles per construction block (bounded temporaries)
 
     def __init__(self, scene, motion: "MotionKeys | None" = None):
         pos = scene.positions
         n_t = int(scene.n_triangles)
-        self.vary_vertex = _vary_vertex(scene)
         tv = np.asarray(scene.tri_vertices, np.int64)
         obj = np.asarray(scene.tri_object, np.int64)
         self.still = np.zeros(n_t, bool)
-        self.deforming = self.vary_vertex[tv].any(axis=1) if n_t else np.zeros(0, bool)
+        self.deforming = _vary_vertex(scene)[tv].any(axis=1) if n_t else np.zeros(0, bool)
         self.p0, self.e1, self.e2, self.ng = (np.zeros((n_t, 3)) for _ in range(4))
         self.normals = np.zeros((n_t, 3, 3), np.float32)
         self.extent = np.zeros(n_t)
@@ -364,7 +362,7 @@ def _moving_rows(scene, motion, tri, t, w, rigid=False):
     if rigid:
         local, rate = np.take(scene.positions[0], corners, axis=0).astype(np.float64), None
     else:
-        local, rate = _local_corners(scene, corners, t, with_rate=True)  # (n, 3, 3)
+        local, rate = _local_corners(scene, corners, t)              # (n, 3, 3)
     a, b, ainv = motion.at_and_inverse(t, obj)
     x = np.einsum("nc,nci->ni", w, local)                           # object-space point
     p = apply(a, b, x)
@@ -402,21 +400,20 @@ def _extent(a, b, local) -> np.ndarray:
             + np.maximum(np.maximum(row[:, 0], row[:, 1]), row[:, 2]) * local.max(axis=1))
 
 
-def _local_corners(scene, corners, t, with_rate=False):
-    """(n, 3, 3) object-space corners of triangles with vertex ids ``corners`` (n, 3) at times t;
-    with_rate: also their time derivative (n, 3, 3) per shutter unit inside the key segment."""
+def _local_corners(scene, corners, t):
+    """(n, 3, 3) object-space corners of triangles with vertex ids ``corners`` (n, 3) at times t,
+    and their time derivative (n, 3, 3) per shutter unit inside the key segment."""
     pos = scene.positions
     m = scene.motion_keys
     if m == 1:
         local = np.take(pos[0], corners, axis=0).astype(np.float64)
-        return (local, np.zeros_like(local)) if with_rate else local
+        return local, np.zeros_like(local)
     seg, f = _segment(t, m)
     flat = pos.reshape(-1, 3)                                       # (M * V, 3)
     at = seg[:, None] * pos.shape[1] + corners                      # (n, 3) rows of key seg
     p0 = np.take(flat, at, axis=0).astype(np.float64)
     step = np.take(flat, at + pos.shape[1], axis=0).astype(np.float64) - p0
-    local = p0 + f[:, None, None] * step
-    return (local, step * (m - 1)) if with_rate else local
+    return p0 + f[:, None, None] * step, step * (m - 1)
 
 
 def _segment(time, m):
