@@ -2,11 +2,11 @@
 
 Usage:
     .venv/bin/python bench/bench_adaptive.py [--scenes snooker helicopter] [--scale 0.25]
-        [--spp 32] [--paths 16] [--ref-spp 256] [--out /tmp/covblur_bench_adaptive]
+        [--spp 32] [--paths 16] [--tile T] [--ref-spp 256] [--out /tmp/covblur_bench_adaptive]
 
 Per scene: export the sample .blend through the extension (cached as <out>/<scene>.npz), render a
-converged uniform reference (``--ref-spp``, its own seed), one adaptive render at ``--spp`` mean
-samples per pixel and ``--paths`` covariance paths per pixel (stage times from Result.stats), then
+converged uniform reference (``--ref-spp``, its own seed; cached in <out>), one adaptive render at ``--spp`` mean
+samples per pixel and ``--paths`` covariance paths per pixel (per ``--tile`` tile) (stage times from Result.stats), then
 uniform renders timed at two budgets to fit time = a + b * spp, and a uniform render at the spp that
 fit predicts for the adaptive render's wall time (equal time). Also renders the same scene as a
 pinhole still (aperture 0, first motion key only) to show the cost falling with the active dims.
@@ -79,10 +79,16 @@ def bench(name, args, out):
     scene = exported(name, args.scale, out)
     w, h = (int(v) for v in scene.resolution)
     print(f"[{name}] {w}x{h}, active dims {scene.active_dims().astype(int).tolist()}", file=sys.stderr)
-    ref, t_ref = timed(scene, mode="uniform", spp=args.ref_spp, seed=12345)
-    ref = ref.image[..., :3].astype(np.float64)
-    print(f"  reference {args.ref_spp} spp: {t_ref:.1f} s", file=sys.stderr)
-    ada, t_ada = timed(scene, spp=args.spp, covariance_paths=args.paths, seed=1)
+    ref_path = out / f"{name}_{args.scale:g}_ref{args.ref_spp}.npy"
+    if ref_path.exists():
+        ref = np.load(ref_path)
+    else:
+        r, t_ref = timed(scene, mode="uniform", spp=args.ref_spp, seed=12345)
+        ref = r.image[..., :3].astype(np.float64)
+        np.save(ref_path, ref)
+        print(f"  reference {args.ref_spp} spp: {t_ref:.1f} s", file=sys.stderr)
+    tile = {} if args.tile is None else dict(covariance_tile=args.tile)
+    ada, t_ada = timed(scene, spp=args.spp, covariance_paths=args.paths, seed=1, **tile)
     e_ada = relmse(ada.image[..., :3], ref)
     # uniform time model from two budgets, then equal time
     lo, hi = max(1, args.spp // 8), max(2, args.spp // 2)
@@ -96,10 +102,10 @@ def bench(name, args, out):
     uni_same, _ = timed(scene, mode="uniform", spp=args.spp, seed=1)
     e_same = relmse(uni_same.image[..., :3], ref)
     still = pinhole_still(scene)
-    ada_still, t_still = timed(still, spp=args.spp, covariance_paths=args.paths, seed=1)
+    ada_still, t_still = timed(still, spp=args.spp, covariance_paths=args.paths, seed=1, **tile)
     st = ada.stats
     total = st["total"]
-    row = dict(scene=name, res=f"{w}x{h}", spp=args.spp, paths=args.paths, total=total,
+    row = dict(scene=name, res=f"{w}x{h}", spp=args.spp, paths=f"{args.paths}/{ada.stats['covariance_tile']}", total=total,
                **{k: st[k] for k in STAGES}, cov_share=st["covariance"] / total,
                rec_share=st["reconstruction"] / total, e_ada=e_ada, spp_eq=spp_eq, t_uni=t_uni,
                e_uni=e_uni, ratio=e_ada / e_uni, e_same=e_same, ratio_same=e_ada / e_same,
@@ -116,13 +122,14 @@ def main(argv=None):
     ap.add_argument("--scale", type=float, default=0.25)
     ap.add_argument("--spp", type=int, default=32)
     ap.add_argument("--paths", type=int, default=16)
+    ap.add_argument("--tile", type=int, default=None, help="covariance_tile (default: the setting's)")
     ap.add_argument("--ref-spp", type=int, default=256)
     ap.add_argument("--out", default=str(pathlib.Path(tempfile.gettempdir()) / "covblur_bench_adaptive"))
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = [bench(n, args, out) for n in args.scenes]
-    head = ("scene | res | spp | K | total s | setup | covariance | density | sampling | reconstruction "
+    head = ("scene | res | spp | K / tile | total s | setup | covariance | density | sampling | reconstruction "
             "| cov % | rec % | relMSE adaptive | uniform spp at equal time (s) | relMSE uniform | ratio "
             "| ratio at equal spp | pinhole-still cov s / sampling s / total s")
     lines = ["| " + head + " |", "|" + "---|" * (head.count("|") + 1)]

@@ -2,7 +2,8 @@
 
 Stages (names passed to ``progress``):
   "setup"          camera, BVHs, lights (uniform.TraceContext), occlusion voxel grid
-  "covariance"     K covariance paths per pixel (covariance_pass), eq. 21 averages
+  "covariance"     K covariance paths per pixel, or per covariance_tile^2 pixel tile
+                   (covariance_pass), eq. 21 averages
   "density"        eq. 23 densities and eq. 24 filters in the scene's active subspace, the max
                    filter on determinants over each footprint (section 6.4), the confluence mask
   "sampling"       stratified radiance samples per pixel (counts from allocate), in rounds when a
@@ -85,9 +86,11 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     # ---- 1. covariance pass -------------------------------------------------------------------
     t = _time.perf_counter()
     field = tracer.trace(pixels, int(settings.covariance_paths), rng,
-                         progress=lambda f: report("covariance", f), cancel=cancel)
+                         progress=lambda f: report("covariance", f), cancel=cancel,
+                         tile=int(settings.covariance_tile))
     stats["covariance"] = _time.perf_counter() - t
     stats["covariance_paths"] = field.paths
+    stats["covariance_tile"] = int(settings.covariance_tile)
     if not field.done.all():
         return _cancelled_empty(w, h, stats, warnings)
 

@@ -79,12 +79,31 @@ class CovarianceTracer:
         self.dims = scene.active_dims()
 
     # ---- the pass ---------------------------------------------------------------------------
-    def trace(self, pixels, k: int, rng, progress=None, cancel=None) -> CovarianceField:
+    def trace(self, pixels, k: int, rng, progress=None, cancel=None, tile: int = 1) -> CovarianceField:
         """K paths for each listed flat pixel index (P,), in chunks; ``progress(fraction)`` after
-        each chunk, ``cancel()`` before each (then the rest stays undone)."""
-        cam = self.ctx.camera
-        w = cam.width
+        each chunk, ``cancel()`` before each (then the rest stays undone). tile > 1: K paths per
+        tile x tile block of image pixels instead (stratified over the whole block, clipped to
+        the image), every listed pixel getting its block's field; the covariances stay in
+        per-pixel units."""
         pixels = np.asarray(pixels, np.int64)
+        tile = max(int(tile), 1)
+        if tile == 1:
+            return self._trace_blocks(pixels, k, rng, progress, cancel, 1)
+        w = self.ctx.camera.width
+        ntx = -(-w // tile)
+        block = (pixels // w // tile) * ntx + (pixels % w) // tile
+        blocks, inv = np.unique(block, return_inverse=True)
+        f = self._trace_blocks(blocks, k, rng, progress, cancel, tile)
+        return CovarianceField(S=f.S[inv], weight=f.weight[inv], occluded=f.occluded[inv],
+                               defocus=f.defocus[inv], motion=f.motion[inv], mirror=f.mirror[inv],
+                               silhouette=f.silhouette[inv], paths=f.paths, done=f.done[inv])
+
+    def _trace_blocks(self, pixels, k, rng, progress, cancel, tile) -> CovarianceField:
+        """The pass over flat indices (P,) of tile x tile blocks of the image (tile = 1: pixels),
+        blocks numbered row-major over ceil(W / tile) columns."""
+        cam = self.ctx.camera
+        W, H = cam.width, cam.height
+        w = -(-W // tile)
         p = pixels.size
         per_chunk = max(1, PATHS_PER_CHUNK // max(int(k), 1))
         acc_w = np.zeros((p, 25))
@@ -106,7 +125,13 @@ class CovarianceTracer:
             rows = np.arange(c * per_chunk, min(p, (c + 1) * per_chunk))
             smp = stratified_samples(np.full(rows.size, int(k)), pixels[rows], w, rng, self.dims,
                                      self.scene.shutter_curve)
-            S, e, o, d, m, r, ob = self.paths(smp.px, smp.lens, smp.time, rng)
+            spx = smp.px
+            if tile > 1:           # block coordinates -> image pixels, the edge blocks clipped
+                b = np.floor(spx)
+                lo = b * tile
+                ext = np.minimum(lo + tile, np.array([W, H], np.float64)) - lo
+                spx = lo + (spx - b) * ext
+            S, e, o, d, m, r, ob = self.paths(spx, smp.lens, smp.time, rng)
             kk = int(k)            # paths come grouped by pixel, k each: sum by reshaping
             flat = S.reshape(-1, 25)
             ok = np.all(np.isfinite(flat), axis=1)

@@ -12,7 +12,11 @@ class RenderSettings:
 
     mode: "adaptive" (covariance tracing, the default) or "uniform" (stratified path tracer).
     spp: samples per pixel in uniform mode; the adaptive mode's mean budget when no time budget.
-    covariance_paths: covariance light paths per pixel (K, paper section 5.1).
+    covariance_paths: covariance light paths per pixel (K, paper section 5.1), or per tile.
+    covariance_tile: side in pixels of the square tiles the covariance pass works on: K paths
+        per tile, spread over it, and every pixel of a tile takes the tile's covariance (the field
+        is smooth away from edges, and the max filter and the silhouette caps guard the edges).
+        1 = per pixel, as in the paper; larger tiles divide the pass's cost by tile^2.
     min_samples, max_samples: clamps of the per-pixel sample count in adaptive mode.
     time_budget: seconds for the whole render (adaptive: the sample budget is distributed by the
         predicted densities), or None.
@@ -28,6 +32,7 @@ class RenderSettings:
     mode: str = "adaptive"
     spp: int = 16
     covariance_paths: int = 16
+    covariance_tile: int = 2
     min_samples: int = 1
     max_samples: int = 256
     time_budget: float | None = None
@@ -42,7 +47,7 @@ class RenderSettings:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        for name in ("spp", "covariance_paths", "min_samples", "max_samples", "light_samples",
+        for name in ("spp", "covariance_paths", "covariance_tile", "min_samples", "max_samples", "light_samples",
                      "grid_resolution"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")

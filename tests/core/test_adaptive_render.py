@@ -201,3 +201,35 @@ def test_bias_check_keeps_edges_sharp_and_flat_regions_smooth():
     flat = (slice(4, 20), slice(22, 30))
     assert np.abs(out[edge] - ref[edge]).mean() < 0.75 * np.abs(wide[edge] - ref[edge]).mean()
     np.testing.assert_allclose(out[flat], wide[flat])                    # flat: the wide filter stays
+
+
+def test_covariance_tiles_share_one_field_per_tile_and_cost_a_quarter():
+    from core.covariance_pass import CovarianceTracer
+    from core.occlusion_grid import OcclusionGrid
+    from core.uniform import TraceContext
+
+    scene = defocus_motion_scene(w=15, h=9)            # odd sizes: clipped edge tiles
+    settings = RenderSettings(covariance_paths=4)
+    ctx = TraceContext(scene, settings)
+    rng = np.random.default_rng(3)
+    tracer = CovarianceTracer(ctx, OcclusionGrid.build(scene, 16, rng))
+    pixels = np.arange(15 * 9)
+    f1 = tracer.trace(pixels, 4, np.random.default_rng(1))
+    f2 = tracer.trace(pixels, 4, np.random.default_rng(1), tile=2)
+    assert f1.paths == 4 * 15 * 9 and f2.paths == 4 * 8 * 5
+    assert f2.done.all() and np.all(np.isfinite(f2.S))
+    S = f2.S.reshape(9, 15, 25)
+    for dy, dx in ((0, 1), (1, 0), (1, 1)):           # the four pixels of a full tile agree
+        np.testing.assert_array_equal(S[0:8:2, 0:14:2], S[dy:8:2, dx:14:2])
+    assert not np.array_equal(S[0, 0], S[0, 2])        # neighbouring tiles do not
+    seen = []                                         # paths of the clipped edge tiles stay in the image
+    orig = tracer.paths
+    tracer.paths = lambda px, *a: (seen.append(px), orig(px, *a))[1]
+    tracer.trace(pixels, 4, np.random.default_rng(5), tile=2)
+    px = np.concatenate(seen)
+    assert px[:, 0].min() >= 0 and px[:, 0].max() < 15 and px[:, 1].min() >= 0 and px[:, 1].max() < 9
+    assert px[:, 0].max() > 14 and px[:, 1].max() > 8  # ... and reach into the last pixel row/column
+    # the mean circle of confusion over a tile matches the per-pixel pass's tile mean
+    coc1 = f1.defocus.reshape(9, 15)[:8, :14].reshape(4, 2, 7, 2).mean((1, 3))
+    coc2 = f2.defocus.reshape(9, 15)[:8:2, :14:2]
+    assert np.mean(np.abs(coc1 - coc2)) < 0.25 * np.mean(coc1) + 1e-9
