@@ -19,7 +19,10 @@ class CovblurSceneSettings(bpy.types.PropertyGroup):
                          description="Samples per pixel in uniform mode; the mean budget in adaptive mode "
                                      "without a time budget")
     covariance_paths: IntProperty(name="Covariance Paths", default=16, min=1, soft_max=256,
-                                  description="Covariance light paths per pixel")
+                                  description="Covariance light paths per covariance tile")
+    covariance_tile: IntProperty(name="Covariance Tile", default=2, min=1, soft_max=8, subtype="PIXEL",
+                                 description="Side in pixels of the tiles that share one covariance "
+                                             "estimate (1 = per pixel, as in the paper)")
     min_samples: IntProperty(name="Min Samples", default=1, min=1, soft_max=256,
                              description="Fewest radiance samples a pixel gets in adaptive mode")
     max_samples: IntProperty(name="Max Samples", default=256, min=1, soft_max=4096,
@@ -86,6 +89,7 @@ def render_settings(scene, region=None) -> "core.RenderSettings":
     threads = scene.render.threads if scene.render.threads_mode == "FIXED" else 0
     return core.RenderSettings(
         mode=s.mode.lower(), spp=s.samples, covariance_paths=s.covariance_paths,
+        covariance_tile=s.covariance_tile,
         min_samples=min(s.min_samples, s.max_samples), max_samples=s.max_samples,
         time_budget=s.time_budget if s.use_time_budget else None,
         error_target=s.error_target if s.use_error_target else None,

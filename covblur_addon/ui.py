@@ -57,6 +57,7 @@ class COVBLUR_RENDER_PT_sampling(CovblurPanel, bpy.types.Panel):
         sub = col.column(align=True)
         sub.active = s.mode == "ADAPTIVE"
         sub.prop(s, "covariance_paths")
+        sub.prop(s, "covariance_tile")
         sub.prop(s, "min_samples")
         sub.prop(s, "max_samples")
         row = col.row(heading="Time Budget")
