@@ -38,7 +38,7 @@ from .occlusion_grid import OcclusionGrid
 from .reconstruct import MIN_FILTER_STD, SampleGrid, clamp_filter, filter_params, gather, max_filter
 from .result import Result
 from .sampling import stratified_samples
-from .uniform import MISS_DEPTH, TraceContext, _rows, _trace
+from .uniform import MISS_DEPTH, TraceContext, trace
 
 SAMPLES_PER_CHUNK = 16384      # radiance samples per chunk (cancel / progress / deadline granularity)
 CONFLUENCE_PIXELS = 1.0        # px: defocus radius and motion length that count as "present"
@@ -249,7 +249,7 @@ def _sample_round(ctx, scene, settings, pixels, extra, rng, acc, passes, cancel,
         sel = todo[bounds[ci]:bounds[ci + 1]]
         crng = np.random.default_rng(np.random.SeedSequence([int(settings.seed), 1 + rnd, ci]))
         smp = stratified_samples(extra[sel], pixels[sel], w, crng, dims, scene.shutter_curve)
-        est, surf, _ = _trace(ctx, smp.px, smp.lens, smp.time, crng)
+        est, surf, _ = trace(ctx, smp.px, smp.lens, smp.time, crng)
         est = np.where(np.isfinite(est), est, 0.0)
         acc.add(smp.px, est, smp.pixel)
         passes.add(smp, surf)
@@ -313,7 +313,7 @@ class _PassAccumulator:
         th = smp.time[hit]
         _, dep = self.cam.project(surf.p[hit], th)
         np.minimum.at(self.depth, hp, np.where(dep > 0, dep, MISS_DEPTH))
-        alb = materials.albedo(self.scene, _rows(surf, hit))
+        alb = materials.albedo(self.scene, surf.rows(hit))
         for c in range(3):
             self.albedo[:, c] += np.bincount(hp, alb[:, c], npx)
             self.normal[:, c] += np.bincount(hp, surf.ns[hit, c], npx)

@@ -184,7 +184,7 @@ class CovarianceTracer:
         if h.size == 0:
             return S, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
         t = time[h]
-        rows = _Rows(surf, h)
+        rows = surf.rows(h)
         wo = -d[h]
         sh = materials.prepare(scene, rows, wo)
         ls = lights.sample(ctx.lights, rows.p, t, rng.random((h.size, 2)), rng.random(h.size))
@@ -418,14 +418,6 @@ class CovarianceTracer:
         q1, d1 = cam.project(p + v * (1.0 - t)[:, None], np.ones(t.size))
         m = np.linalg.norm(q1 - q0, axis=1)
         return np.where((d0 > 0) & (d1 > 0) & np.isfinite(m), m, 0.0)
-
-
-class _Rows:
-    """Row subset of a geometry.Surface (the fields shading and the chain need)."""
-
-    def __init__(self, surf, idx):
-        for name in ("p", "ng", "ns", "uv", "material", "obj", "tri", "velocity", "offset"):
-            setattr(self, name, getattr(surf, name)[idx])
 
 
 def _dot(a, b):

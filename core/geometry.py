@@ -8,7 +8,7 @@ quaternions taken on the same hemisphere. Key k sits at shutter time k / (M - 1)
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -236,6 +236,22 @@ class Surface:
         ``offset`` along ng on the side ``direction`` points to."""
         side = np.where(np.einsum("ni,ni->n", self.ng, direction) >= 0, 1.0, -1.0)
         return self.p + (side * self.offset)[:, None] * self.ng
+
+    def spawn_rows(self, r, direction, p=None) -> np.ndarray:
+        """``spawn`` for rows ``r`` only: (len(r), 3) origins towards ``direction`` (len(r), 3);
+        ``p`` is ``self.p[r]`` when the caller has already gathered it."""
+        ng = np.take(self.ng, r, axis=0)
+        side = np.where(np.einsum("ij,ij->i", ng, direction) >= 0, 1.0, -1.0)
+        p = np.take(self.p, r, axis=0) if p is None else p
+        return p + (side * self.offset[r])[:, None] * ng
+
+    def rows(self, idx) -> "Surface":
+        """The Surface of rows ``idx``: sorted distinct row indices (as ``np.flatnonzero`` gives);
+        ``self``, uncopied, when they are every row."""
+        if idx.size == self.p.shape[0]:
+            return self
+        return Surface(**{f.name: np.take(getattr(self, f.name), idx, axis=0)
+                          for f in fields(self)})
 
 
 _STILL, _RIGID, _DEFORMING = 0, 1, 2  # kinds of hits in ``surface``

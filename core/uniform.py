@@ -64,14 +64,14 @@ def _positive(x) -> np.ndarray:
     return (x[:, 0] > 0) | (x[:, 1] > 0) | (x[:, 2] > 0)
 
 
-def _trace(ctx: TraceContext, px, lens, time, rng):
+def trace(ctx: TraceContext, px, lens, time, rng):
     """Radiance (N, 3) of camera samples and the first-hit Surface and camera ray directions."""
     out, surf, d, _ = _trace_shading(ctx, px, lens, time, rng)
     return out, surf, d
 
 
 def _trace_shading(ctx: TraceContext, px, lens, time, rng):
-    """As ``_trace``, plus the materials.Shading of the hit rows (``surf.valid``), or None."""
+    """As ``trace``, plus the materials.Shading of the hit rows (``surf.valid``), or None."""
     scene, lt = ctx.scene, ctx.lights
     n = px.shape[0]
     time = np.broadcast_to(np.asarray(time, np.float64), (n,))
@@ -87,12 +87,12 @@ def _trace_shading(ctx: TraceContext, px, lens, time, rng):
         return out, surf, d, None
     if ctx.has_emission:
         out[h] += materials.emission(scene, surf.material[h])
-    s = _rows(surf, h)
+    s = surf.rows(h)
     sh = materials.prepare(scene, s, -np.take(d, h, axis=0))
     lit = np.flatnonzero(_positive(sh.kd) | _positive(sh.ks))
     if lit.size:
         rows = h[lit]
-        out[rows] += _direct(ctx, _rows(s, lit), _sub(sh, lit), time[rows], rng)
+        out[rows] += _direct(ctx, s.rows(lit), _sub(sh, lit), time[rows], rng)
     return out, surf, d, sh
 
 
@@ -169,28 +169,6 @@ def _direct(ctx, s, sh, t, rng):
     return acc
 
 
-class _Rows:
-    """A row subset of a Surface with the fields shading needs (p, ng, ns, uv, material, offset)."""
-
-    def __init__(self, surf, idx=None):
-        take = (lambda a: a) if idx is None else (lambda a: np.take(a, idx, axis=0))
-        self.p, self.ng, self.ns = take(surf.p), take(surf.ng), take(surf.ns)
-        self.uv, self.material, self.offset = take(surf.uv), take(surf.material), take(surf.offset)
-
-    def spawn_rows(self, r, direction, p=None):
-        """Origins (len(r), 3) for rays leaving rows ``r`` towards ``direction`` (``p``: the
-        rows' positions ``self.p[r]`` if already gathered)."""
-        ng = np.take(self.ng, r, axis=0)
-        side = np.where(np.einsum("ij,ij->i", ng, direction) >= 0, 1.0, -1.0)
-        p = np.take(self.p, r, axis=0) if p is None else p
-        return p + (side * self.offset[r])[:, None] * ng
-
-
-def _rows(surf, idx):
-    """Rows ``idx`` of a Surface (no copy when ``idx`` is every row)."""
-    return _Rows(surf, None if idx.size == surf.p.shape[0] else idx)
-
-
 def _sub(sh, idx):
     if idx.size == sh.n.shape[0]:
         return sh
@@ -201,7 +179,7 @@ def radiance(ctx: TraceContext, px, lens, time, rng) -> np.ndarray:
     """Radiance estimates (N, 3) float64 of camera samples: px (N, 2) image coordinates (x right,
     y down), lens (N, 2) in [0, 1)^2, time (N,) shutter time; rng: numpy Generator for the light
     and BSDF dimensions. Non-finite estimates (never expected) are replaced by 0."""
-    out, _, _ = _trace(ctx, np.asarray(px, np.float64), np.asarray(lens, np.float64), time, rng)
+    out, _, _ = trace(ctx, np.asarray(px, np.float64), np.asarray(lens, np.float64), time, rng)
     return _finite(out)
 
 
