@@ -1,6 +1,6 @@
 """Render a .blend with covblur through the bpy module and write <out>/<name>.exr (multilayer, with
 every pass) and <out>/<name>.png. Usage: python scripts/render_sample.py [scene.blend] [--out DIR]
-[--scale PERCENT] [--frame N]. The .blend file itself is never written."""
+[--scale PERCENT] [--frame N] [--samples N]. The .blend file itself is never written."""
 import argparse
 import os
 import pathlib
@@ -21,6 +21,7 @@ def main(argv=None):
     ap.add_argument("--out", default=str(ROOT / "out"))
     ap.add_argument("--scale", type=int, default=None, help="resolution percentage")
     ap.add_argument("--frame", type=int, default=None)
+    ap.add_argument("--samples", type=int, default=None, help="mean samples per pixel")
     args = ap.parse_args(argv)
     blend = pathlib.Path(args.blend)
     if not blend.is_file():
@@ -32,6 +33,8 @@ def main(argv=None):
     scene.render.engine = "COVBLUR"
     if args.scale:
         scene.render.resolution_percentage = args.scale
+    if args.samples:
+        scene.covblur.samples = args.samples
     if args.frame is not None:
         scene.frame_set(args.frame)
     out = pathlib.Path(args.out)
