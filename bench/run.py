@@ -15,7 +15,11 @@ small EXR write), after one warm-up render per process. Errors (linear RGB):
 relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels, RMSE, and SSIM (NumPy,
 Gaussian window sigma 1.5 px on display luminance).
 
-Writes to ``--out``: results.csv (every render), equal_time.csv, time_to_quality.csv,
+``--reanalyse DIR`` rewrites a finished run's tables and plots from its results.csv and run.json
+without rendering (for changes to the analysis only).
+
+Writes to ``--out``: run.json (set-up and per-scene facts), results.csv (every render),
+equal_time.csv, time_to_quality.csv,
 results.md (all tables), <scene>.png (log-log relMSE against seconds), summary.png (all of
 them) and <scene>_{covblur,cycles}_ref.png (the references, clipped sRGB).
 """
@@ -24,10 +28,12 @@ from __future__ import annotations
 import argparse
 import csv
 import importlib
+import json
 import math
 import os
 import pathlib
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -353,17 +359,34 @@ def _curve(rows, scene, renderer):
     return [r.seconds for r in pts], [r.relmse for r in pts], pts
 
 
+def equal_time_ratio(t: float, e: float, times, errors) -> tuple[float, str]:
+    """relMSE ratio e / other(t) at wall time ``t``, and its kind: "=" inside the other's measured
+    time range (log-log interpolation); outside it, a bound that assumes the other's error does
+    not grow with time: after its last render the other's error is at most its last one, so the
+    ratio is ">=" e / e_last; before its first render at least its first one, so "<=" e / e_first.
+    ("", NaN) when the other has no measurement."""
+    times, errors = np.asarray(times, float), np.asarray(errors, float)
+    ok = np.isfinite(times) & np.isfinite(errors) & (times > 0) & (errors > 0)
+    times, errors = times[ok], errors[ok]
+    if times.size == 0 or not e > 0:
+        return math.nan, ""
+    if t > times.max():
+        return e / float(errors[np.argmax(times)]), ">="
+    if t < times.min():
+        return e / float(errors[np.argmin(times)]), "<="
+    return e / interp_loglog(t, times, errors), "="
+
+
 def equal_time(rows, scene) -> list[dict]:
     """At each adaptive render's wall time: relMSE(adaptive) / relMSE(other) for the uniform mode,
-    Cycles and Cycles + OIDN (log-log interpolated; NaN outside the other's measured range)."""
+    Cycles and Cycles + OIDN, with the kind of each ratio ("=", ">=", "<=": see equal_time_ratio)."""
     out = []
     _, _, pts = _curve(rows, scene, "covblur-adaptive")
     others = {k: _curve(rows, scene, k)[:2] for k in ("covblur-uniform", "cycles", "cycles-oidn")}
     for p in pts:
         rec = dict(scene=scene, budget=p.budget, seconds=p.seconds, relmse_adaptive=p.relmse)
         for k, (ts, es) in others.items():
-            other = interp_loglog(p.seconds, ts, es)
-            rec[f"ratio_vs_{k}"] = p.relmse / other if other > 0 else math.nan
+            rec[f"ratio_vs_{k}"], rec[f"kind_vs_{k}"] = equal_time_ratio(p.seconds, p.relmse, ts, es)
         out.append(rec)
     return out
 
@@ -456,10 +479,21 @@ def _table(headers, lines) -> str:
     return "\n".join(out)
 
 
-def _verdict(ratio: float) -> str:
+def _ratio(ratio: float, kind: str) -> str:
     if not math.isfinite(ratio):
         return "n/a"
-    return "covblur wins" if ratio < 1 else "covblur LOSES"
+    return {"=": "", ">=": ">= ", "<=": "<= "}[kind] + f"{ratio:.3g}"
+
+
+def _verdict(ratio: float, kind: str) -> str:
+    """Who wins at equal time, given the ratio and its kind (a bound decides only one way)."""
+    if not math.isfinite(ratio):
+        return "n/a"
+    if kind == "=":
+        return "covblur wins" if ratio < 1 else "covblur LOSES"
+    if kind == ">=":
+        return "covblur LOSES" if ratio > 1 else "undecided"
+    return "covblur wins" if ratio < 1 else "undecided"
 
 
 def _t(rec, k):
@@ -478,14 +512,14 @@ def reference_floor(rows, scene, renderer, ref_spp) -> float:
     return pts[-1].relmse * pts[-1].budget / ref_spp if pts else math.nan
 
 
-def write_markdown(path, rows, eq, ttq, facts, args, command) -> None:
+def write_markdown(path, rows, eq, ttq, facts, meta) -> None:
     """results.md: set-up, every render, equal-time ratios and time to quality."""
     lines = ["# covblur speed against error", "",
-             f"Command: `{command}`", "",
-             f"Machine: {_machine()}; run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
-             f"Scale {args.scale} of each scene's resolution; covblur budgets (spp) {args.budgets}, "
-             f"reference covblur uniform {args.ref_spp} spp; Cycles budgets {args.cycles_budgets}, "
-             f"reference Cycles {args.cycles_ref_spp} spp (no denoiser). Errors of covblur's two modes "
+             f"Command: `{meta['command']}` (at commit {meta.get('commit', 'unknown')})", "",
+             f"Machine: {meta['machine']}; run {meta['date']}.", "",
+             f"Scale {meta['scale']} of each scene's resolution; covblur budgets (spp) {meta['budgets']}, "
+             f"reference covblur uniform {meta['ref_spp']} spp; Cycles budgets {meta['cycles_budgets']}, "
+             f"reference Cycles {meta['cycles_ref_spp']} spp (no denoiser). Errors of covblur's two modes "
              "are against the covblur reference, errors of Cycles (with or without OIDN) against the "
              "Cycles reference. covblur seconds include the export (once per scene). A ratio below 1 "
              "means covblur adaptive has the lower error at the same wall time.", ""]
@@ -495,8 +529,8 @@ def write_markdown(path, rows, eq, ttq, facts, args, command) -> None:
     lines.append(_table(["scene", "resolution", "covblur reference", "Cycles reference",
                          "relMSE(covblur ref, Cycles ref)"],
                         [(f["scene"], f["resolution"],
-                          reference_floor(rows, f["scene"], "covblur-uniform", args.ref_spp),
-                          reference_floor(rows, f["scene"], "cycles", args.cycles_ref_spp),
+                          reference_floor(rows, f["scene"], "covblur-uniform", meta["ref_spp"]),
+                          reference_floor(rows, f["scene"], "cycles", meta["cycles_ref_spp"]),
                           f.get("cross_relmse", math.nan)) for f in facts]))
     lines += ["", "The last column compares the two converged images (exporter and shading agreement "
               "with Cycles, not noise).", ""]
@@ -507,13 +541,17 @@ def write_markdown(path, rows, eq, ttq, facts, args, command) -> None:
                         [(r.scene, r.renderer, r.budget, r.spp_used, r.seconds, r.relmse, r.rmse, r.ssim,
                           r.reference, r.error) for r in rows]))
     lines += ["", "## Equal time: relMSE(covblur adaptive) / relMSE(other) at the adaptive render's time",
-              "", "n/a: the other renderer's measured times do not cover that time (no extrapolation).", ""]
+              "", "Inside the other renderer's measured time range the ratio is log-log interpolated. "
+              "Outside it, it is a bound that assumes more time never raises an error: \">= x\" where the "
+              "other renderer's slowest render was faster than covblur's (it would be at least as good "
+              "given covblur's time), \"<= x\" where its fastest render was slower. A bound decides only "
+              "one way; otherwise \"undecided\".", ""]
     lines.append(_table(["scene", "adaptive spp", "seconds", "relMSE adaptive", "/ uniform", "", "/ Cycles", "",
                          "/ Cycles+OIDN", ""],
-                        [(e["scene"], e["budget"], e["seconds"], e["relmse_adaptive"],
-                          e["ratio_vs_covblur-uniform"], _verdict(e["ratio_vs_covblur-uniform"]),
-                          e["ratio_vs_cycles"], _verdict(e["ratio_vs_cycles"]),
-                          e["ratio_vs_cycles-oidn"], _verdict(e["ratio_vs_cycles-oidn"])) for e in eq]))
+                        [[e["scene"], e["budget"], e["seconds"], e["relmse_adaptive"]]
+                         + [f(e[f"ratio_vs_{k}"], e[f"kind_vs_{k}"])
+                            for k in ("covblur-uniform", "cycles", "cycles-oidn") for f in (_ratio, _verdict)]
+                         for e in eq]))
     lines += ["", "## Time to reach a relMSE, and covblur adaptive's speed-up at equal quality", "",
               "Speed-up = other's time / adaptive's time (above 1: covblur adaptive is faster).", ""]
     lines.append(_table(["scene", "relMSE", "t adaptive s", "t uniform s", "t Cycles s", "t Cycles+OIDN s",
@@ -602,7 +640,11 @@ def main(argv=None) -> int:
                     help="covblur budget whose images go into <scene>_strip.png")
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 2, help="Cycles threads")
     ap.add_argument("--out", default=str(ROOT / "bench" / "out"))
+    ap.add_argument("--reanalyse", metavar="DIR",
+                    help="only rewrite DIR's tables and plots from its results.csv and run.json")
     args = ap.parse_args(argv)
+    if args.reanalyse:
+        return reanalyse(args.reanalyse)
     if not 0 < args.scale <= 4:
         ap.error("--scale must lie in (0, 4]")
     if min(args.budgets + args.cycles_budgets + [args.ref_spp, args.cycles_ref_spp]) < 1:
@@ -612,7 +654,10 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     command = "bench/run.py " + " ".join(argv if argv is not None else sys.argv[1:])
 
-    rows, facts, eq, ttq = [], [], [], []
+    meta = dict(command=command, machine=_machine(), date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                commit=_commit(), scale=args.scale, budgets=args.budgets, ref_spp=args.ref_spp,
+                cycles_budgets=args.cycles_budgets, cycles_ref_spp=args.cycles_ref_spp)
+    rows, facts = [], []
     with tempfile.TemporaryDirectory(prefix="covblur-bench-") as tmp:
         work = pathlib.Path(tmp)
         if {"cycles", "cycles-oidn"} & set(args.renderers):  # warm up Cycles once (kernel loading)
@@ -632,17 +677,50 @@ def main(argv=None) -> int:
             if panels:
                 _save_strip(out / f"{name}_strip.png", panels)
             facts.append(scene_facts)
-            eq += equal_time(rows, name)
-            ttq += time_to_quality(rows, name)
-            plot_scene(rows, name, out / f"{name}.png")
-            # rewrite the tables after every scene, so an interrupted run still leaves results
-            _write_csv(out / "results.csv", (asdict(r) for r in rows))
-            _write_csv(out / "equal_time.csv", eq)
-            _write_csv(out / "time_to_quality.csv", ttq)
-            write_markdown(out / "results.md", rows, eq, ttq, facts, args, command)
-        plot_summary(rows, args.scenes, out / "summary.png")
+            # rewrite the outputs after every scene, so an interrupted run still leaves results
+            write_outputs(out, rows, facts, meta)
     print(f"wrote {out / 'results.md'}", file=sys.stderr)
     return 0
+
+
+def write_outputs(out: pathlib.Path, rows, facts, meta) -> None:
+    """Every output of a run from its rows: run.json (meta and per-scene facts), the CSVs,
+    results.md and the plots."""
+    scenes = [f["scene"] for f in facts]
+    eq = [e for name in scenes for e in equal_time(rows, name)]
+    ttq = [q for name in scenes for q in time_to_quality(rows, name)]
+    (out / "run.json").write_text(json.dumps(dict(meta=meta, facts=facts), indent=1))
+    _write_csv(out / "results.csv", (asdict(r) for r in rows))
+    _write_csv(out / "equal_time.csv", eq)
+    _write_csv(out / "time_to_quality.csv", ttq)
+    write_markdown(out / "results.md", rows, eq, ttq, facts, meta)
+    for name in scenes:
+        plot_scene(rows, name, out / f"{name}.png")
+    plot_summary(rows, scenes, out / "summary.png")
+
+
+def reanalyse(directory) -> int:
+    """Rewrite the tables and plots of a finished run from its results.csv and run.json (no
+    rendering): for changes to the analysis, never to the measurements."""
+    directory = pathlib.Path(directory)
+    data = json.loads((directory / "run.json").read_text())
+    rows = []
+    with open(directory / "results.csv", newline="") as f:
+        for rec in csv.DictReader(f):
+            rows.append(Row(rec["scene"], rec["renderer"], int(rec["budget"]), float(rec["spp_used"]),
+                            float(rec["seconds"]), float(rec["relmse"]), float(rec["rmse"]),
+                            float(rec["ssim"]), rec["reference"], rec["error"], rec.get("stages", "")))
+    write_outputs(directory, rows, data["facts"], data["meta"])
+    print(f"rewrote {directory / 'results.md'}", file=sys.stderr)
+    return 0
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=10).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
 
 
 if __name__ == "__main__":

@@ -86,3 +86,23 @@ def test_loglog_interpolation_and_time_to_error():
     assert bench.time_to_error(0.03, t, e) == pytest.approx(0.1 / 0.03)
     assert bench.time_to_error(0.5, t, e) == 1.0
     assert math.isnan(bench.time_to_error(1e-3, t, e))
+
+
+def test_reanalyse_rewrites_the_same_tables_without_rendering(smoke_run):
+    before = (smoke_run / "equal_time.csv").read_text()
+    (smoke_run / "equal_time.csv").unlink()
+    (smoke_run / "results.md").unlink()
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "run.py"), "--reanalyse", str(smoke_run)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (smoke_run / "equal_time.csv").read_text() == before
+    assert "## Every render" in (smoke_run / "results.md").read_text()
+
+
+def test_equal_time_bounds_outside_the_measured_range():
+    t, e = [1.0, 2.0, 4.0], [0.1, 0.05, 0.025]
+    assert bench.equal_time_ratio(2.0, 0.05, t, e) == (pytest.approx(1.0), "=")
+    assert bench.equal_time_ratio(8.0, 0.05, t, e) == (pytest.approx(2.0), ">=")
+    assert bench.equal_time_ratio(0.5, 0.05, t, e) == (pytest.approx(0.5), "<=")
+    assert bench._verdict(2.0, ">=") == "covblur LOSES" and bench._verdict(0.5, ">=") == "undecided"
+    assert bench._verdict(0.5, "<=") == "covblur wins" and bench._verdict(2.0, "<=") == "undecided"
