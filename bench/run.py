@@ -392,7 +392,9 @@ def equal_time(rows, scene) -> list[dict]:
 
 
 def time_to_quality(rows, scene) -> list[dict]:
-    """Seconds for each renderer to reach each relMSE threshold, and the adaptive mode's speed-ups."""
+    """Seconds for each renderer to reach each relMSE threshold, and the adaptive mode's speed-ups
+    (other's time / adaptive's time) with their kind: "=" both reached it; "<" only the other did
+    (the adaptive mode needs more than its slowest render's time); ">" only the adaptive mode did."""
     out = []
     curves = {k: _curve(rows, scene, k)[:2] for k in RENDERERS}
     for thr in THRESHOLDS:
@@ -400,8 +402,17 @@ def time_to_quality(rows, scene) -> list[dict]:
         for k, (ts, es) in curves.items():
             rec[f"t_{k}"] = time_to_error(thr, ts, es) if ts else math.nan
         ta = rec["t_covblur-adaptive"]
+        ta_max = max(curves["covblur-adaptive"][0], default=math.nan)
         for k in ("covblur-uniform", "cycles", "cycles-oidn"):
-            rec[f"speedup_vs_{k}"] = rec[f"t_{k}"] / ta if ta > 0 else math.nan
+            to, to_max = rec[f"t_{k}"], max(curves[k][0], default=math.nan)
+            if math.isfinite(ta) and math.isfinite(to):
+                rec[f"speedup_vs_{k}"], rec[f"speedup_kind_vs_{k}"] = to / ta, "="
+            elif math.isfinite(to) and math.isfinite(ta_max):
+                rec[f"speedup_vs_{k}"], rec[f"speedup_kind_vs_{k}"] = to / ta_max, "<"
+            elif math.isfinite(ta) and math.isfinite(to_max):
+                rec[f"speedup_vs_{k}"], rec[f"speedup_kind_vs_{k}"] = to_max / ta, ">"
+            else:
+                rec[f"speedup_vs_{k}"], rec[f"speedup_kind_vs_{k}"] = math.nan, ""
         out.append(rec)
     return out
 
@@ -501,8 +512,14 @@ def _t(rec, k):
     return f"{t:.3g}" if math.isfinite(t) else "not reached"
 
 
-def _speed(x):
-    return f"{x:.2f}x" if math.isfinite(x) else "n/a"
+def _speed(q, k):
+    x, kind = q[f"speedup_vs_{k}"], q[f"speedup_kind_vs_{k}"]
+    if not math.isfinite(x):
+        return "n/a"
+    text = {"=": "", "<": "< ", ">": "> "}[kind] + f"{x:.2f}x"
+    if kind == "<" and x < 1 or kind == "=" and x < 1:
+        text += " (covblur LOSES)"
+    return text
 
 
 def reference_floor(rows, scene, renderer, ref_spp) -> float:
@@ -553,12 +570,15 @@ def write_markdown(path, rows, eq, ttq, facts, meta) -> None:
                             for k in ("covblur-uniform", "cycles", "cycles-oidn") for f in (_ratio, _verdict)]
                          for e in eq]))
     lines += ["", "## Time to reach a relMSE, and covblur adaptive's speed-up at equal quality", "",
-              "Speed-up = other's time / adaptive's time (above 1: covblur adaptive is faster).", ""]
+              "Speed-up = other's time / adaptive's time (above 1: covblur adaptive is faster). "
+              "\"< x\": only the other renderer reached the error, so the adaptive mode needs more than "
+              "its slowest render's time and the speed-up is below x; \"> x\": only the adaptive mode "
+              "reached it.", ""]
     lines.append(_table(["scene", "relMSE", "t adaptive s", "t uniform s", "t Cycles s", "t Cycles+OIDN s",
                          "speed-up vs uniform", "vs Cycles", "vs Cycles+OIDN"],
                         [(q["scene"], q["relmse"], _t(q, "covblur-adaptive"), _t(q, "covblur-uniform"),
-                          _t(q, "cycles"), _t(q, "cycles-oidn"), _speed(q["speedup_vs_covblur-uniform"]),
-                          _speed(q["speedup_vs_cycles"]), _speed(q["speedup_vs_cycles-oidn"])) for q in ttq]))
+                          _t(q, "cycles"), _t(q, "cycles-oidn"), _speed(q, "covblur-uniform"),
+                          _speed(q, "cycles"), _speed(q, "cycles-oidn")) for q in ttq]))
     staged = [r for r in rows if r.renderer == "covblur-adaptive" and r.stages]
     if staged:
         lines += ["", "## covblur adaptive: seconds per stage (from Result.stats)", ""]

@@ -106,3 +106,16 @@ def test_equal_time_bounds_outside_the_measured_range():
     assert bench.equal_time_ratio(0.5, 0.05, t, e) == (pytest.approx(0.5), "<=")
     assert bench._verdict(2.0, ">=") == "covblur LOSES" and bench._verdict(0.5, ">=") == "undecided"
     assert bench._verdict(0.5, "<=") == "covblur wins" and bench._verdict(2.0, "<=") == "undecided"
+
+
+def test_speedup_kinds_when_only_one_renderer_reaches_the_error():
+    def row(renderer, budget, seconds, relmse):
+        return bench.Row("s", renderer, budget, budget, seconds, relmse, 0.1, 0.9, "ref")
+    rows = [row("covblur-adaptive", 2, 1.0, 0.05), row("covblur-adaptive", 4, 2.0, 0.02),
+            row("covblur-uniform", 2, 0.5, 0.02), row("covblur-uniform", 4, 1.0, 0.005)]
+    q = bench.time_to_quality(rows, "s")[0]  # relMSE 1e-2: uniform reaches it, adaptive does not
+    assert math.isnan(q["t_covblur-adaptive"])
+    assert q["speedup_kind_vs_covblur-uniform"] == "<"
+    assert q["speedup_vs_covblur-uniform"] == pytest.approx(q["t_covblur-uniform"] / 2.0)
+    assert "covblur LOSES" in bench._speed(q, "covblur-uniform")
+    assert q["speedup_kind_vs_cycles"] == "" and bench._speed(q, "cycles") == "n/a"
