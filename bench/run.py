@@ -2,7 +2,7 @@
 with OpenImageDenoise) on the sample scenes, all timed in one run on one machine.
 
 Usage:
-    .venv/bin/python bench/run.py [--scenes NAME ...] [--scale 0.5] [--budgets 2 4 8 16 32]
+    .venv/bin/python bench/run.py [--scenes NAME ...] [--scale 0.5] [--budgets 2 4 8 16 32 64]
         [--cycles-budgets 1 2 4 ... 256] [--ref-spp 512] [--cycles-ref-spp 2048] [--out bench/out]
 
 For each scene: open the .blend, export it through the extension (enabled from this source tree),
@@ -652,7 +652,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
     ap.add_argument("--renderers", nargs="+", default=list(RENDERERS), choices=list(RENDERERS))
     ap.add_argument("--scale", type=float, default=0.5, help="fraction of each scene's resolution")
-    ap.add_argument("--budgets", nargs="+", type=int, default=[2, 4, 8, 16, 32])
+    ap.add_argument("--budgets", nargs="+", type=int, default=[2, 4, 8, 16, 32, 64])
     ap.add_argument("--cycles-budgets", nargs="+", type=int, default=[1, 2, 4, 8, 16, 32, 64, 128, 256])
     ap.add_argument("--ref-spp", type=int, default=512)
     ap.add_argument("--cycles-ref-spp", type=int, default=2048)
