@@ -47,6 +47,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 import OpenEXR  # noqa: E402
 
+from scripts import cycles_direct  # noqa: E402
 from scripts.blender_dev import MODULE, enable_from_source  # noqa: E402
 
 # bench scene name -> (sample .blend stem, camera object to render through, None: the scene's)
@@ -196,21 +197,10 @@ def open_scene(name: str, scale: float):
 
 def setup_cycles(scene, threads: int) -> None:
     """Cycles direct lighting only, box filter, fixed seedable sampling, single-part 32-bit EXR."""
+    cycles_direct.configure(scene)
     r, c = scene.render, scene.cycles
-    r.engine = "CYCLES"
     r.threads_mode = "FIXED"
     r.threads = threads
-    c.device = "CPU"
-    c.use_adaptive_sampling = False
-    c.max_bounces = 0
-    c.diffuse_bounces = c.glossy_bounces = c.transmission_bounces = 0
-    c.volume_bounces = c.transparent_max_bounces = 0
-    c.min_light_bounces = 0
-    c.sample_clamp_direct = c.sample_clamp_indirect = 0.0
-    c.blur_glossy = 0.0
-    c.light_sampling_threshold = 0.0
-    c.pixel_filter_type = "BOX"
-    c.filter_width = 1.0
     c.use_animated_seed = False
     im = r.image_settings
     im.media_type = "IMAGE"

@@ -32,6 +32,9 @@ import numpy as np  # noqa: E402
 from bpy_extras import anim_utils  # noqa: E402
 from mathutils import Matrix, Vector  # noqa: E402
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+from scripts import cycles_direct  # noqa: E402
+
 HERE = pathlib.Path(__file__).resolve().parent
 RESOLUTION = (320, 180)
 SHUTTER = 0.5  # frames, centred on frame 1 (Blender's default position)
@@ -84,21 +87,8 @@ def setup_render(scene, claims: dict) -> None:
     scene.frame_start, scene.frame_end = 1, 1
     scene.frame_set(1)
     scene.view_settings.view_transform = "Standard"
-    c = scene.cycles
-    c.device = "CPU"
-    c.samples = CYCLES_SAMPLES
-    c.use_adaptive_sampling = False
-    c.use_denoising = False
-    c.max_bounces = 0
-    c.diffuse_bounces = c.glossy_bounces = c.transmission_bounces = 0
-    c.volume_bounces = c.transparent_max_bounces = 0
-    c.min_light_bounces = 0
-    c.sample_clamp_direct = c.sample_clamp_indirect = 0.0
-    c.blur_glossy = 0.0
-    c.light_sampling_threshold = 0.0
-    c.pixel_filter_type = "BOX"
-    c.filter_width = 1.0
-    c.seed = 0
+    cycles_direct.configure(scene, CYCLES_SAMPLES)
+    scene.cycles.seed = 0
     scene["covblur_sample"] = scene.name
 
 

@@ -19,6 +19,7 @@ from core.build import look_at, plane_mesh, rotate, sphere_mesh, translate
 from core.png import write_png
 from core.settings import RenderSettings
 from core.uniform import render_uniform
+from scripts import cycles_direct
 
 W, H = 64, 48
 RELMSE_MAX = 2e-3
@@ -294,20 +295,8 @@ SCENES = {
 
 # ---- rendering ----------------------------------------------------------------------------------
 def _cycles(scene, spp, path):
-    scene.render.engine = "CYCLES"
-    c = scene.cycles
-    c.device = "CPU"
-    c.samples = spp
-    c.use_adaptive_sampling = False
-    c.use_denoising = False
-    c.max_bounces = c.diffuse_bounces = c.glossy_bounces = c.transmission_bounces = 0
-    c.volume_bounces = c.transparent_max_bounces = c.min_light_bounces = 0
-    c.sample_clamp_direct = c.sample_clamp_indirect = 0.0
-    c.blur_glossy = 0.0
-    c.light_sampling_threshold = 0.0
-    c.pixel_filter_type = "BOX"
-    c.filter_width = 1.0
-    c.seed = 7
+    cycles_direct.configure(scene, spp)
+    scene.cycles.seed = 7
     r = scene.render
     r.resolution_x, r.resolution_y, r.resolution_percentage = W, H, 100
     r.threads_mode, r.threads = "FIXED", 2
