@@ -350,7 +350,7 @@ class CovarianceTracer:
     def _uv_derivatives(self, rows, r, t):
         scene = self.scene
         tri = rows.tri[r]
-        verts = _corners(scene, self.ctx.motion, tri, t)
+        verts = geometry.world_corners(scene, self.ctx.motion, tri, t)
         uv = scene.corner_uvs[tri].astype(np.float64)
         e1, e2 = verts[:, 1] - verts[:, 0], verts[:, 2] - verts[:, 0]
         du1, dv1 = uv[:, 1, 0] - uv[:, 0, 0], uv[:, 1, 1] - uv[:, 0, 1]
@@ -451,25 +451,6 @@ def _angular_velocity(a0, a1, dt):
     k = 0.5 * (rel - np.swapaxes(rel, 1, 2))
     w = np.stack([k[:, 2, 1], k[:, 0, 2], k[:, 1, 0]], -1)
     return w / np.maximum(dt, 1e-12)[:, None]
-
-
-def _corners(scene, motion, tri, t):
-    """(n, 3, 3) world corners of triangles ``tri`` at times t (vertex keys linear, transforms
-    as geometry.MotionKeys)."""
-    m = scene.motion_keys
-    vid = scene.tri_vertices[tri].astype(np.int64)
-    pos = scene.positions
-    if m == 1:
-        local = pos[0][vid].astype(np.float64)
-    else:
-        x = np.clip(t, 0, 1) * (m - 1)
-        seg = np.minimum(np.floor(x).astype(np.int64), m - 2)
-        fr = (x - seg)[:, None, None]
-        local = pos[seg[:, None], vid].astype(np.float64) * (1 - fr) + pos[seg[:, None] + 1, vid] * fr
-    if motion is None:
-        return local
-    a, b = motion.at(t, scene.tri_object[tri])
-    return np.einsum("nij,ncj->nci", a, local) + b[:, None, :]
 
 
 def _environment(tiles, wi, ex, ey):

@@ -416,6 +416,17 @@ def _extent(a, b, local) -> np.ndarray:
             + np.maximum(np.maximum(row[:, 0], row[:, 1]), row[:, 2]) * local.max(axis=1))
 
 
+def world_corners(scene, motion, tri, t) -> np.ndarray:
+    """(n, 3, 3) float64 world-space corners of triangles ``tri`` (n,) at shutter times ``t`` (n,):
+    vertex keys interpolated linearly, object transforms by ``motion`` (a MotionKeys of
+    ``scene.object_xform``; None only for a scene without objects)."""
+    local, _ = _local_corners(scene, np.take(scene.tri_vertices, tri, axis=0).astype(np.int64), t)
+    if motion is None:
+        return local
+    a, b = motion.at(t, np.take(scene.tri_object, tri))
+    return np.einsum("nij,ncj->nci", a, local) + b[:, None, :]
+
+
 def _local_corners(scene, corners, t):
     """(n, 3, 3) object-space corners of triangles with vertex ids ``corners`` (n, 3) at times t,
     and their time derivative (n, 3, 3) per shutter unit inside the key segment."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import MotionKeys
+from .geometry import MotionKeys, world_corners
 
 SAMPLES_PER_CELL_AREA = 8.0   # surface samples per voxel face area of surface (density of the fill)
 MAX_SURFACE_SAMPLES = 2_000_000
@@ -69,7 +69,7 @@ class OcclusionGrid:
         n = int(np.clip(SAMPLES_PER_CELL_AREA * total / cell ** 2, MIN_SURFACE_SAMPLES, MAX_SURFACE_SAMPLES))
         tri = rng.choice(area.size, n, p=area / total)
         t = rng.random(n) if scene.motion_keys > 1 else np.zeros(n)
-        verts = _corners_at(scene, tri, t)
+        verts = world_corners(scene, MotionKeys(scene.object_xform), tri, t)
         r1, r2 = rng.random(n), rng.random(n)
         s = np.sqrt(r1)
         w = np.stack([1 - s, s * (1 - r2), s * r2], 1)
@@ -207,18 +207,3 @@ def _world_corners_all_keys(scene):
     return np.where(ok[None, :, None, None], w, 0.0), ok
 
 
-def _corners_at(scene, tri, t):
-    """(n, 3, 3) world corners of triangles ``tri`` (n,) at shutter times ``t`` (n,)."""
-    m = scene.motion_keys
-    vid = scene.tri_vertices[tri].astype(np.int64)
-    pos = scene.positions
-    if m == 1:
-        local = pos[0][vid].astype(np.float64)
-    else:
-        x = t * (m - 1)
-        seg = np.minimum(np.floor(x).astype(np.int64), m - 2)
-        fr = (x - seg)[:, None, None]
-        local = pos[seg[:, None], vid].astype(np.float64) * (1 - fr) + pos[seg[:, None] + 1, vid] * fr
-    obj = scene.tri_object[tri].astype(np.int64)
-    a, b = MotionKeys(scene.object_xform).at(t, obj)
-    return np.einsum("nij,ncj->nci", a, local) + b[:, None, :]

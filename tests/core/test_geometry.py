@@ -153,3 +153,18 @@ def test_front_follows_object_space_winding_under_mirroring():
     _, _, s = _trace(scene, org, d, np.zeros(3))
     assert s.front.tolist() == [True, False, True]
     np.testing.assert_allclose(s.ng, [[0, 0, 1], [0, 0, 1], [0, 0, -1]], atol=1e-12)
+
+
+def test_world_corners_follow_object_and_vertex_keys():
+    from core.build import SceneBuilder, plane_mesh, translate
+    from core.geometry import MotionKeys, world_corners
+
+    b = SceneBuilder(8, 8, motion_keys=3)
+    v, f, _ = plane_mesh(1, 1)
+    keys = np.stack([v, v + (0, 0, 1.0), v + (0, 0, 2.0)])          # deforming: z rises 2 over the shutter
+    b.mesh(v, f, b.material(), xform=[translate(2.0 * k, 0, 0) for k in range(3)], vertex_keys=keys)
+    scene = b.build()
+    t = np.array([0.0, 0.25, 1.0])
+    c = world_corners(scene, MotionKeys(scene.object_xform), np.array([0, 1, 1]), t)
+    want = v[f[[0, 1, 1]]] + np.stack([4.0 * t, np.zeros(3), 2.0 * t], 1)[:, None, :]
+    np.testing.assert_allclose(c, want, atol=1e-6)
