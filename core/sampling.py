@@ -7,6 +7,12 @@ projections on each axis also fall one per 1/n stratum. Shutter time is Latin-hy
 stratified in n strata and mapped through the shutter curve's inverse CDF. The three patterns
 are paired by per-pixel pseudo-random permutations (Kensler's hashed permutation, no sorting).
 Dimensions a scene does not integrate over are fixed at 0.5.
+
+The shading dimensions are stratified per pixel the same way (as Cycles does for every dimension):
+each light sample's point on the light (a multi-jittered 2D set over the pixel's n * k light
+samples, k per camera sample) and light selection (Latin hypercube over the n * k), and the BSDF
+sample's direction (2D multi-jittered over n) and lobe choice (Latin hypercube over n), each
+paired with the other dimensions by its own per-pixel permutation.
 """
 from __future__ import annotations
 
@@ -19,26 +25,32 @@ import numpy as np
 class Samples:
     """N camera samples. px (N, 2) float64 image coordinates (x right, y down, pixel (i, j)
     covers [i, i+1) x [j, j+1)); lens (N, 2) float64 in [0, 1)^2; time (N,) float64 shutter
-    time in [0, 1] (curve applied); pixel (N,) int64 flat pixel index y * width + x."""
+    time in [0, 1] (curve applied); pixel (N,) int64 flat pixel index y * width + x.
+    light (N, k, 3) float64 in [0, 1): per light sample, the point on the light (columns 0, 1)
+    and the light selection (column 2); bsdf (N, 3) float64 in [0, 1): the BSDF direction
+    (columns 0, 1) and lobe choice (column 2) (``uniform.trace``'s ``u_light``, ``u_bsdf``)."""
 
     px: np.ndarray
     lens: np.ndarray
     time: np.ndarray
     pixel: np.ndarray
+    light: np.ndarray | None = None
+    bsdf: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.pixel.shape[0])
 
 
 def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator, dims=None,
-                       curve=None) -> Samples:
+                       curve=None, light_samples: int = 1) -> Samples:
     """``counts[i]`` stratified samples for each listed pixel ``pixel_index[i]`` (flat y*W+x).
 
     counts, pixel_index: (P,) ints (counts >= 0); dims: (5,) bool mask over (x, y, u, v, t)
     (``Scene.active_dims()``, default all active): inactive lens/time dims get 0.5 and inactive
     pixel dims the pixel centre. curve: (K,) shutter curve weights (``Scene.shutter_curve``) or
-    None for a box shutter. Samples are grouped by pixel in the order listed; the same
-    generator state gives the same samples."""
+    None for a box shutter; light_samples: k >= 1 light samples per camera sample (the light
+    dims are stratified over the pixel's n * k). Samples are grouped by pixel in the order
+    listed; the same generator state gives the same samples."""
     counts = np.asarray(counts, np.int64).reshape(-1)
     pixel_index = np.asarray(pixel_index, np.int64).reshape(-1)
     if counts.shape != pixel_index.shape:
@@ -76,7 +88,39 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
     if dims[4]:
         u = (_permute(s, n, seeds[:, 2]) + rng.random(n_total)) / np.maximum(n, 1)
         time = u if curve is None else shutter_time(u, curve)
-    return Samples(px=px, lens=lens, time=time, pixel=pixel)
+    light, bsdf = _shading_dims(s, counts, group, n, m, max(1, int(light_samples)), rng)
+    return Samples(px=px, lens=lens, time=time, pixel=pixel, light=light, bsdf=bsdf)
+
+
+def _shading_dims(s, counts, group, n, m, k, rng):
+    """Per-pixel stratified light (N, k, 3) and BSDF (N, 3) random numbers for samples ``s`` of
+    ``n`` (grid columns ``m``) in pixels ``group``; see the module docstring."""
+    n_total = s.size
+    seeds = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)[group]
+    bsdf = np.empty((n_total, 3))
+    bsdf[:, :2] = _multi_jitter(_permute(s, n, seeds[:, 0]), n, m, seeds[:, 0] * np.uint32(0x2C1B3C6D), rng)
+    bsdf[:, 2] = _latin(_permute(s, n, seeds[:, 1]), n, rng)
+    if k == 1:
+        sk, nk, mk, rows = s, n, m, slice(None)
+    else:  # light sample j of camera sample s is sample j * n + s of the pixel's n * k
+        sk = (s[:, None] + np.arange(k, dtype=np.uint32) * np.asarray(n, np.uint32)[..., None]).reshape(-1)
+        nk = np.asarray(n, np.uint32) * np.uint32(k)
+        if nk.ndim:
+            nk = np.repeat(nk, k)
+            mk = _grid_columns(counts * k)[group].astype(np.uint32).repeat(k)
+        else:
+            mk = _grid_columns(counts[:1] * k).astype(np.uint32)[0]
+        rows = np.repeat(np.arange(n_total), k)
+    light = np.empty((n_total * k, 3))
+    sd = seeds[rows]
+    light[:, :2] = _multi_jitter(_permute(sk, nk, sd[:, 2]), nk, mk, sd[:, 2] * np.uint32(0x297A2D39), rng)
+    light[:, 2] = _latin(_permute(sk, nk, sd[:, 3]), nk, rng)
+    return light.reshape(n_total, k, 3), bsdf
+
+
+def _latin(stratum, n, rng) -> np.ndarray:
+    """(N,) in [0, 1): one jittered value in stratum ``stratum`` of ``n`` (uint32 arrays)."""
+    return np.minimum((stratum + rng.random(stratum.size)) / np.maximum(n, 1), np.nextafter(1.0, 0.0))
 
 
 def shutter_time(u, curve) -> np.ndarray:

@@ -64,13 +64,17 @@ def _positive(x) -> np.ndarray:
     return (x[:, 0] > 0) | (x[:, 1] > 0) | (x[:, 2] > 0)
 
 
-def trace(ctx: TraceContext, px, lens, time, rng):
-    """Radiance (N, 3) of camera samples and the first-hit Surface and camera ray directions."""
-    out, surf, d, _ = _trace_shading(ctx, px, lens, time, rng)
+def trace(ctx: TraceContext, px, lens, time, rng, u_light=None, u_bsdf=None):
+    """Radiance (N, 3) of camera samples and the first-hit Surface and camera ray directions.
+
+    u_light (N, k', 3), u_bsdf (N, 3): the stratified light and BSDF random numbers of the
+    samples (``sampling.Samples.light`` / ``.bsdf``); light samples beyond k' and missing
+    arrays (None) draw from ``rng``."""
+    out, surf, d, _ = _trace_shading(ctx, px, lens, time, rng, u_light, u_bsdf)
     return out, surf, d
 
 
-def _trace_shading(ctx: TraceContext, px, lens, time, rng):
+def _trace_shading(ctx: TraceContext, px, lens, time, rng, u_light=None, u_bsdf=None):
     """As ``trace``, plus the materials.Shading of the hit rows (``surf.valid``), or None."""
     scene, lt = ctx.scene, ctx.lights
     n = px.shape[0]
@@ -92,20 +96,26 @@ def _trace_shading(ctx: TraceContext, px, lens, time, rng):
     lit = np.flatnonzero(_positive(sh.kd) | _positive(sh.ks))
     if lit.size:
         rows = h[lit]
-        out[rows] += _direct(ctx, s.rows(lit), _sub(sh, lit), time[rows], rng)
+        ul = None if u_light is None else np.take(u_light, rows, axis=0)
+        ub = None if u_bsdf is None else np.take(u_bsdf, rows, axis=0)
+        out[rows] += _direct(ctx, s.rows(lit), _sub(sh, lit), time[rows], rng, ul, ub)
     return out, surf, d, sh
 
 
-def _direct(ctx, s, sh, t, rng):
+def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
     """Direct lighting (N, 3) at shading points ``s`` with shading state ``sh`` (light samples and
-    one BSDF sample, power-heuristic MIS)."""
+    one BSDF sample, power-heuristic MIS); random numbers from ``u_light`` (N, k', 3) and
+    ``u_bsdf`` (N, 3) where given, else from ``rng``."""
     lt = ctx.lights
     n = t.shape[0]
     k = ctx.light_samples
     acc = np.zeros((n, 3))
     if lt.cdf.size and lt.cdf[-1] > 0:
-        for _ in range(k):
-            ls = lights.sample(lt, s.p, t, rng.random((n, 2)), rng.random(n))
+        for j in range(k):
+            if u_light is not None and j < u_light.shape[1]:
+                ls = lights.sample(lt, s.p, t, u_light[:, j, :2], u_light[:, j, 2])
+            else:
+                ls = lights.sample(lt, s.p, t, rng.random((n, 2)), rng.random(n))
             f, pb = materials.eval_shading(sh, ls.wi)
             contrib = f * ls.radiance
             use = (ls.pdf > 0) & _positive(contrib)
@@ -133,7 +143,10 @@ def _direct(ctx, s, sh, t, rng):
             w = np.where(ls.delta[r], 1.0, kpl2 / np.maximum(kpl2 + pb[r] ** 2, 1e-300))
             acc[r] += np.take(contrib, r, axis=0) * np.where(blocked, 0.0, w / (k * pl))[:, None]
     # BSDF sample
-    wi, weight, pb, delta = materials.sample_shading(sh, rng.random((n, 2)), rng.random(n))
+    if u_bsdf is not None:
+        wi, weight, pb, delta = materials.sample_shading(sh, u_bsdf[:, :2], u_bsdf[:, 2])
+    else:
+        wi, weight, pb, delta = materials.sample_shading(sh, rng.random((n, 2)), rng.random(n))
     use = _positive(weight)
     if np.any(use):
         r = np.flatnonzero(use)
@@ -175,11 +188,12 @@ def _sub(sh, idx):
     return materials.Shading(**{f: np.take(getattr(sh, f), idx, axis=0) for f in sh.__dataclass_fields__})
 
 
-def radiance(ctx: TraceContext, px, lens, time, rng) -> np.ndarray:
+def radiance(ctx: TraceContext, px, lens, time, rng, u_light=None, u_bsdf=None) -> np.ndarray:
     """Radiance estimates (N, 3) float64 of camera samples: px (N, 2) image coordinates (x right,
-    y down), lens (N, 2) in [0, 1)^2, time (N,) shutter time; rng: numpy Generator for the light
-    and BSDF dimensions. Non-finite estimates (never expected) are replaced by 0."""
-    out, _, _ = trace(ctx, np.asarray(px, np.float64), np.asarray(lens, np.float64), time, rng)
+    y down), lens (N, 2) in [0, 1)^2, time (N,) shutter time; u_light (N, k', 3) / u_bsdf (N, 3)
+    stratified light and BSDF random numbers (``sampling.Samples``), or None to draw them
+    from the numpy Generator ``rng``. Non-finite estimates (never expected) are replaced by 0."""
+    out, _, _ = trace(ctx, np.asarray(px, np.float64), np.asarray(lens, np.float64), time, rng, u_light, u_bsdf)
     return _finite(out)
 
 
@@ -219,8 +233,9 @@ def _render_chunk(ctx, seed, ci, pixels, spp, dims, moving) -> _Chunk:
     scene, cam = ctx.scene, ctx.camera
     w = int(scene.resolution[0])
     rng = np.random.default_rng(np.random.SeedSequence([seed, ci]))
-    smp = stratified_samples(np.full(len(pixels), spp), pixels, w, rng, dims, scene.shutter_curve)
-    est, surf, _, sh = _trace_shading(ctx, smp.px, smp.lens, smp.time, rng)
+    smp = stratified_samples(np.full(len(pixels), spp), pixels, w, rng, dims, scene.shutter_curve,
+                             ctx.light_samples)
+    est, surf, _, sh = _trace_shading(ctx, smp.px, smp.lens, smp.time, rng, smp.light, smp.bsdf)
     bad = int(np.count_nonzero(~np.isfinite(est)))
     out = _Chunk(pixel=smp.pixel, est=_finite(est), bad=bad)
     hit = np.flatnonzero(surf.valid)

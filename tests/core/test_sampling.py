@@ -93,3 +93,35 @@ def test_shutter_time_skips_closed_parts_of_the_curve():
     assert np.all(np.isfinite(t)) and np.all(np.diff(t) >= -1e-15)
     with pytest.raises(ValueError):
         shutter_time([0.5], [0.0, 0.0])
+
+
+@pytest.mark.parametrize("n,k", [(1, 1), (4, 1), (7, 1), (16, 1), (3, 2), (9, 4)])
+def test_light_and_bsdf_dims_are_stratified_per_pixel(n, k):
+    s = stratified_samples([n, n], [5, 17], 8, np.random.default_rng(n + 10 * k), light_samples=k)
+    assert s.light.shape == (2 * n, k, 3) and s.bsdf.shape == (2 * n, 3)
+    for p in range(2):
+        light = s.light[p * n:(p + 1) * n].reshape(-1, 3)  # the pixel's n * k light samples
+        bsdf = s.bsdf[p * n:(p + 1) * n]
+        for c in range(3):
+            assert _strata_ok(light[:, c], n * k)
+            assert _strata_ok(bsdf[:, c], n)
+    # the camera dims are unchanged by asking for light samples
+    a = stratified_samples([n], [0], 1, np.random.default_rng(1))
+    b = stratified_samples([n], [0], 1, np.random.default_rng(1), light_samples=k)
+    np.testing.assert_array_equal(a.px, b.px)
+    np.testing.assert_array_equal(a.time, b.time)
+
+
+def test_light_and_bsdf_dims_with_variable_counts_and_decorrelated_from_the_pixel():
+    counts = np.array([3, 0, 5, 12])
+    s = stratified_samples(counts, np.array([1, 2, 3, 4]), 4, np.random.default_rng(2), light_samples=2)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    for i, n in enumerate(counts):
+        sl = slice(starts[i], starts[i + 1])
+        assert _strata_ok(s.light[sl].reshape(-1, 3)[:, 0], 2 * n) and _strata_ok(s.bsdf[sl, 2], n)
+    # pooled over many pixels, the shading dims are uncorrelated with the pixel position
+    many = stratified_samples(np.full(500, 16), np.zeros(500, int), 1, np.random.default_rng(3))
+    cols = [many.px[:, 0], many.px[:, 1], many.light[:, 0, 0], many.light[:, 0, 1], many.light[:, 0, 2],
+            many.bsdf[:, 0], many.bsdf[:, 1], many.bsdf[:, 2]]
+    corr = np.corrcoef(np.stack(cols))
+    assert np.abs(corr - np.eye(len(cols))).max() < 0.05  # 8000 samples: noise ~ 0.011

@@ -7,6 +7,7 @@ import pytest
 
 from core import uniform
 from core.build import SceneBuilder, box_mesh, look_at, plane_mesh, rotate, sphere_mesh, translate
+from core.sampling import stratified_samples
 from core.settings import RenderSettings
 
 
@@ -250,3 +251,43 @@ def test_more_samples_per_pixel_than_a_chunk_holds_are_split_in_passes(monkeypat
     assert res.stats["samples"] == 16 * 12 * 96 and len(calls) == 3 * 16 * 12 + 1
     np.testing.assert_allclose(res.image[..., :3].mean(), ref[..., :3].mean(), rtol=0.02)
     assert _relmse(res.image[..., :3], ref[..., :3]) < 0.01 and np.all(res.image[..., 3] == 1)
+
+
+def _pixel_means(ctx, spp, seed, stratified):
+    """Per-pixel (H*W, 3) means of ``spp`` samples, with the light and BSDF dims stratified
+    (sampling.Samples.light / .bsdf) or drawn independently from the generator."""
+    scene = ctx.scene
+    w, h = (int(v) for v in scene.resolution)
+    rng = np.random.default_rng(seed)
+    smp = stratified_samples(np.full(w * h, spp), np.arange(w * h), w, rng, scene.active_dims())
+    ul, ub = (smp.light, smp.bsdf) if stratified else (None, None)
+    est = uniform.radiance(ctx, smp.px, smp.lens, smp.time, rng, ul, ub)
+    return np.stack([np.bincount(smp.pixel, est[:, c], w * h) for c in range(3)], 1) / spp
+
+
+def test_stratified_light_and_bsdf_dims_lower_the_variance_and_stay_unbiased():
+    b = SceneBuilder(16, 12)
+    m = b.material(diffuse=(0.6, 0.6, 0.6), specular=(1, 1, 1), roughness=0.5, specular_weight=0.2)
+    v, f, uv = plane_mesh(10, 10)
+    b.mesh(v, f, m)
+    b.rect_light((6, 6, 6), 2.0, 1.0, translate(0.5, 0, 1.2) @ rotate((1, 0, 0), 0.4))
+    b.set_world((0.1, 0.1, 0.1))
+    _top_down(b, height=3.0)
+    ctx = uniform.TraceContext(b.build(), RenderSettings(mode="uniform", threads=1))
+    ref = _pixel_means(ctx, 4096, 100, stratified=False)  # independent-sampling reference
+    err_s, err_r = [], []
+    for seed in range(4):
+        s = _pixel_means(ctx, 16, seed, stratified=True)
+        r = _pixel_means(ctx, 16, seed, stratified=False)
+        err_s.append(np.mean((s - ref) ** 2))
+        err_r.append(np.mean((r - ref) ** 2))
+    # measured ratio 0.25-0.4 per seed at 16 spp
+    assert np.mean(err_s) < 0.6 * np.mean(err_r), (err_s, err_r)
+    # unbiased: per pixel and for the image mean, 8 x 64 stratified spp agree with the reference
+    # (measured standard errors of the two image means: ~0.15 % each)
+    s = np.mean([_pixel_means(ctx, 64, 10 + seed, stratified=True) for seed in range(8)], axis=0)
+    np.testing.assert_allclose(s.mean(), ref.mean(), rtol=0.01)
+    # no per-pixel bias floor: at 32x the samples the error (reference noise included, measured
+    # 0.04 of the 16-spp error) falls below 1/16 of it
+    assert np.mean((s - ref) ** 2) < np.mean(err_s) / 16
+    ctx.accel.close()
