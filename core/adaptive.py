@@ -13,10 +13,16 @@ Stages (names passed to ``progress``):
                    the smooth regions (measured: relMSE 0.0031 -> 0.0023 on the helicopter and
                    0.026 -> 0.021 on the defocus-and-motion test scene at 16 spp)
   "reconstruction" Gaussian gather with each pixel's filter (reconstruct.gather), and with filters
-                   NARROW_SCALE as wide; a pixel keeps the narrow result where the two differ by
-                   more than NARROW_BIAS times the variance of its own mean (the eq. 24 filter's
-                   bias then outweighs its noise reduction: measured relMSE 0.0022 -> 0.0010 on
-                   the helicopter at 32 spp, 0.022 -> 0.019 on the defocus-and-motion scene at 16)
+                   NARROW_SCALES as wide; a pixel keeps the widest result that differs from every
+                   narrower one by at most NARROW_BIAS times the variance of its own mean (a
+                   wider filter's bias then outweighs its noise reduction: measured relMSE
+                   0.0022 -> 0.0010 on the helicopter at 32 spp, 0.022 -> 0.019 on the
+                   defocus-and-motion scene at 16, with one level at 0.5). Three levels (0.6,
+                   0.35, 0.2) instead of one cut the edge-spectrum bias floor (docs/math.md,
+                   equal-spp ratio adaptive/uniform over 3 seeds at 96x54, 32 spp:
+                   occluder_shadow 14.6 -> 1.37, spheres 3.9 -> 1.07, helicopter 0.74 -> 0.68,
+                   snooker 0.442 -> 0.444); a global narrower eq. 24 filter did as well on those
+                   but lost the defocused regions' gain (defocus-and-motion scene 0.56 -> 0.89)
 Confluence pixels (occlusion, defocus and motion all present) get plain stratified sampling at
 the mean per-pixel budget and the narrowest filter (paper section 8); so do pixels seeing mostly
 perfect mirrors, whose one-bounce covariance cannot see what they reflect. At silhouettes (the
@@ -45,7 +51,7 @@ CONFLUENCE_PIXELS = 1.0        # px: defocus radius and motion length that count
 CONFLUENCE_OCCLUDED = 0.25     # fraction of a pixel's covariance paths that met an occluder
 EDGE_COC_STD = 0.5             # filter std cap at silhouettes per px of circle-of-confusion radius
 EDGE_MOTION_STD = 0.29         # ... per px of motion length (std of a box: 1 / sqrt(12))
-NARROW_SCALE = 0.5             # std ratio of the second, narrower reconstruction filter
+NARROW_SCALES = (0.6, 0.35, 0.2)   # std ratios of the narrower reconstruction filters (module docstring)
 NARROW_BIAS = 3.0              # wide-vs-narrow difference (in units of the pixel mean's variance)
 MIRROR_SHARE = 0.5             # fraction of paths on perfect mirrors above which a pixel is not filtered
 TIME_RESERVE = 0.1             # share of a time budget kept for reconstruction and bookkeeping
@@ -205,16 +211,21 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
 
 
 def _reconstruct(sgrid, F, acc, window):
-    """Gather with the eq. 24 filters and with filters NARROW_SCALE times narrower; keep the narrow
-    result where the two differ by more than the noise of the pixel's own mean (the wide filter's
-    bias then exceeds what it saves in variance). (H, W, 3) float64."""
+    """Gather with the eq. 24 filters and with filters NARROW_SCALES times narrower; each pixel
+    keeps the widest result that differs from every narrower one by at most NARROW_BIAS times the
+    noise of the pixel's own mean (a wider filter's bias then exceeds what it saves in variance).
+    (H, W, 3) float64."""
     h, w = F.shape[:2]
-    wide = gather(sgrid, F)
-    narrow = gather(sgrid, clamp_filter(F * NARROW_SCALE ** 2, window))
+    levels = [gather(sgrid, F)] + [gather(sgrid, clamp_filter(F * s ** 2, window)) for s in NARROW_SCALES]
     mean, var = acc.moments(np.arange(h * w))
-    noise = (var / np.maximum(acc.n, 1.0)[:, None]).reshape(h, w, 3)
-    biased = np.mean((wide - narrow) ** 2, axis=-1) > NARROW_BIAS * np.mean(noise, axis=-1)
-    return np.where(biased[..., None], narrow, wide)
+    noise = NARROW_BIAS * np.mean((var / np.maximum(acc.n, 1.0)[:, None]).reshape(h, w, 3), axis=-1)
+    out = levels[-1]
+    for i in range(len(levels) - 2, -1, -1):
+        ok = np.ones((h, w), bool)
+        for j in range(i + 1, len(levels)):
+            ok &= np.mean((levels[i] - levels[j]) ** 2, axis=-1) <= noise
+        out = np.where(ok[..., None], levels[i], out)
+    return out
 
 
 def _sampling_fraction(f, rounds, deadline, t0, settings):

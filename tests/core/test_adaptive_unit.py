@@ -125,3 +125,31 @@ def test_fig16_shadow_of_a_comb_needs_samples_and_a_coarse_grid_oversamples():
     assert ratio["coarse"] > 1.3 * ratio["fine"]   # coarse voxels spread occlusion onto open floor
     F = fine.passes["Filter"][..., 0]
     assert F[comb].mean() < F[open_floor].mean()
+
+
+def test_reconstruction_keeps_the_widest_unbiased_filter_level():
+    """A sharp vertical edge under wide filters (std 4 px): next to the edge the cascade of
+    narrower levels (adaptive.NARROW_SCALES) removes the wide filter's smear; far from it the
+    wide, least noisy level is kept."""
+    from core import adaptive
+    from core.reconstruct import gather
+
+    w, h, spp = 32, 16, 16
+    rng = np.random.default_rng(3)
+    pix = np.repeat(np.arange(w * h), spp)
+    px = np.stack([pix % w, pix // w], -1) + rng.random((pix.size, 2))
+    truth = np.where(px[:, 0] < 16.0, 0.1, 1.0)
+    rgb = (truth + rng.normal(0.0, 0.05, pix.size))[:, None] * np.ones(3)
+    store = adaptive._SampleStore(w * h)
+    store.add(px, rgb, pix)
+    F = np.broadcast_to(np.eye(2) * 16.0, (h, w, 2, 2)).copy()
+    sgrid = store.grid(w, h)
+    out = adaptive._reconstruct(sgrid, F, store, 8.0)
+    wide = gather(sgrid, F)
+    exact = np.where(np.arange(w) + 0.5 < 16.0, 0.1, 1.0)[None, :, None]
+    near = np.r_[12:15, 17:20]       # 1 to 3 px from the edge (a single 0.5 level leaves ~40%)
+    err_out = np.abs(out - exact)[:, near].mean()
+    err_wide = np.abs(wide - exact)[:, near].mean()
+    assert err_out < 0.1 * err_wide
+    far = np.r_[0:6, 26:32]
+    assert np.allclose(out[:, far], wide[:, far])
