@@ -260,7 +260,7 @@ def _sample_round(ctx, scene, settings, pixels, extra, rng, acc, passes, cancel,
         sel = todo[bounds[ci]:bounds[ci + 1]]
         crng = np.random.default_rng(np.random.SeedSequence([int(settings.seed), 1 + rnd, ci]))
         smp = stratified_samples(extra[sel], pixels[sel], w, crng, dims, scene.shutter_curve)
-        est, surf, _ = trace(ctx, smp.px, smp.lens, smp.time, crng)
+        est, surf, _ = trace(ctx, smp.px, smp.lens, smp.time, crng, smp.light, smp.bsdf)
         est = np.where(np.isfinite(est), est, 0.0)
         acc.add(smp.px, est, smp.pixel)
         passes.add(smp, surf)
