@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import textures
-from .geometry import MotionKeys
+from .geometry import MotionKeys, world_corners
 from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
 
 WORLD = -2  # light index used for the world in LightSample.light
@@ -259,18 +259,7 @@ class LightTable:
 
     def tri_corners(self, tri: np.ndarray, time: np.ndarray) -> np.ndarray:
         """World corners (N, 3, 3) of triangles ``tri`` (N,) at shutter times ``time`` (N,)."""
-        s = self.scene
-        v = s.tri_vertices[tri]
-        m = s.motion_keys
-        if m == 1:
-            local = s.positions[0][v].astype(np.float64)
-        else:
-            x = np.clip(np.asarray(time, np.float64), 0.0, 1.0) * (m - 1)
-            k = np.minimum(np.floor(x).astype(np.int64), m - 2)
-            f = (x - k)[:, None, None]
-            local = s.positions[k[:, None], v] * (1 - f) + s.positions[k[:, None] + 1, v] * f
-        a, b = self.obj_motion.at(time, s.tri_object[tri])
-        return np.einsum("nij,ncj->nci", a, local) + b[:, None, :]
+        return world_corners(self.scene, self.obj_motion, tri, np.asarray(time, np.float64))
 
     def emitter_pdf(self, tri: np.ndarray, d: np.ndarray, t_hit: np.ndarray, time: np.ndarray) -> np.ndarray:
         """Solid-angle density (N,) with which ``sample`` picks the hit point of a ray with unit
