@@ -244,6 +244,17 @@ def scene_dof(s):
     _light(s, "Light", "AREA", AREA_AT, energy=300.0, size=2.0)
 
 
+def _linear_keys(ob):
+    """Every keyframe of ``ob``'s action LINEAR (Python keys default to Bezier; Blender 5 keeps
+    F-curves in the action's layers, strips and channelbags)."""
+    for layer in ob.animation_data.action.layers:
+        for strip in layer.strips:
+            for bag in strip.channelbags:
+                for fc in bag.fcurves:
+                    for k in fc.keyframe_points:
+                        k.interpolation = "LINEAR"
+
+
 def _move(s, ob, start, end):
     """Linear motion of ``ob`` from ``start`` (frame 1) to ``end`` (frame 2); shutter = that frame."""
     s.frame_set(1)
@@ -251,12 +262,7 @@ def _move(s, ob, start, end):
     ob.keyframe_insert("location", frame=1)
     ob.location = end
     ob.keyframe_insert("location", frame=2)
-    for layer in ob.animation_data.action.layers:
-        for strip in layer.strips:
-            for bag in strip.channelbags:
-                for fc in bag.fcurves:
-                    for k in fc.keyframe_points:
-                        k.interpolation = "LINEAR"
+    _linear_keys(ob)
     s.frame_set(1)
     s.render.use_motion_blur = True
     s.render.motion_blur_shutter = 1.0
@@ -408,12 +414,7 @@ def test_vector_pass_follows_blenders_convention(factory_scene, covblur_enabled,
     _move(s, ball, (-0.2, 0.0, 0.7), (0.0, 0.0, 0.8))
     ball.location = (0.2, 0.0, 0.9)  # a third key: constant velocity through frame 2
     ball.keyframe_insert("location", frame=3)
-    for layer in ball.animation_data.action.layers:
-        for strip in layer.strips:
-            for bag in strip.channelbags:
-                for fc in bag.fcurves:
-                    for k in fc.keyframe_points:
-                        k.interpolation = "LINEAR"
+    _linear_keys(ball)
     s.frame_set(2)
     s.render.use_motion_blur = False
     s.view_layers[0].use_pass_vector = True
