@@ -11,6 +11,16 @@ MODULE = "bl_ext.dev.covblur"
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
+def write_multilayer_exr(scene, stem) -> None:
+    """Make ``scene``'s output a 32-bit multilayer EXR with every pass, at ``stem`` + ".exr"."""
+    settings = scene.render.image_settings
+    settings.media_type = "MULTI_LAYER_IMAGE"
+    settings.file_format = "OPEN_EXR_MULTILAYER"
+    settings.color_depth = "32"
+    scene.render.filepath = str(stem)
+    scene.render.use_file_extension = True
+
+
 def enable_from_source():
     """Enable the extension (idempotent); returns the ``(module name, repo)`` pair."""
     import bpy

@@ -12,7 +12,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import bpy  # noqa: E402
 
-from blender_dev import ROOT, enable_from_source  # noqa: E402
+from blender_dev import ROOT, enable_from_source, write_multilayer_exr  # noqa: E402
 
 
 def main(argv=None):
@@ -39,13 +39,9 @@ def main(argv=None):
         scene.frame_set(args.frame)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    settings = scene.render.image_settings
-    settings.media_type = "MULTI_LAYER_IMAGE"
-    settings.file_format = "OPEN_EXR_MULTILAYER"
-    settings.color_depth = "32"
-    scene.render.filepath = str(out / blend.stem)
-    scene.render.use_file_extension = True
+    write_multilayer_exr(scene, out / blend.stem)
     bpy.ops.render.render(write_still=True)
+    settings = scene.render.image_settings
     settings.media_type = "IMAGE"
     settings.file_format = "PNG"
     settings.color_depth = "8"

@@ -11,7 +11,7 @@ import OpenEXR
 import pytest
 
 import core
-from scripts.blender_dev import MODULE
+from scripts.blender_dev import MODULE, write_multilayer_exr
 
 W, H = 32, 18
 
@@ -36,12 +36,7 @@ def setup_render(scene, tmp_path, name="out", mode="UNIFORM"):
     scene.covblur.seed = 3
     vl = scene.view_layers[0]
     vl.use_pass_z = vl.use_pass_vector = vl.use_pass_normal = vl.use_pass_diffuse_color = True
-    settings = scene.render.image_settings
-    settings.media_type = "MULTI_LAYER_IMAGE"
-    settings.file_format = "OPEN_EXR_MULTILAYER"
-    settings.color_depth = "32"
-    scene.render.filepath = str(tmp_path / name)
-    scene.render.use_file_extension = True
+    write_multilayer_exr(scene, tmp_path / name)
     return tmp_path / f"{name}.exr"
 
 

@@ -5,7 +5,7 @@ import bpy
 import numpy as np
 import pytest
 
-from scripts.blender_dev import ROOT, enable_from_source
+from scripts.blender_dev import ROOT, enable_from_source, write_multilayer_exr
 
 from .test_engine import core_reference, read_exr
 
@@ -27,12 +27,7 @@ def test_sample_scene_renders_like_core(name, mode, covblur_enabled, tmp_path):
     scene.covblur.mode, scene.covblur.samples = mode, 2
     vl = bpy.context.view_layer
     vl.use_pass_z = vl.use_pass_vector = True
-    settings = scene.render.image_settings
-    settings.media_type = "MULTI_LAYER_IMAGE"
-    settings.file_format = "OPEN_EXR_MULTILAYER"
-    settings.color_depth = "32"
-    scene.render.filepath = str(tmp_path / name)
-    scene.render.use_file_extension = True
+    write_multilayer_exr(scene, tmp_path / name)
     bpy.ops.render.render(write_still=True)
     exr = read_exr(tmp_path / f"{name}.exr")
     image = exr["Combined"]
