@@ -107,12 +107,12 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     S = np.zeros((npx, 5, 5))
     S[pixels] = field.S
     window = float(settings.filter_window)
-    key = dn.density(S, mask, DENSITY_FLOOR, DENSITY_CEIL, window)
-    F = clamp_filter(dn.image_filter(S, mask, window), window).reshape(h, w, 2, 2)
-    src = max_filter(key.reshape(h, w), F)
-    S = S[src]
-    dens = dn.density(S, mask, DENSITY_FLOOR, DENSITY_CEIL, window)
-    F = clamp_filter(dn.image_filter(S, mask, window), window)
+    key, F = dn.density_and_filter(S, mask, DENSITY_FLOOR, DENSITY_CEIL, window)
+    F = clamp_filter(F, window)
+    # each pixel takes the covariance of the max filter's pick; density and filter are per-row
+    # functions of it, so they are gathered rather than analysed again
+    src = max_filter(key.reshape(h, w), F.reshape(h, w, 2, 2))
+    S, dens, F = S[src], key[src], F[src]
     conf = np.zeros(npx, bool)
     if mask[2] and mask[4]:
         c = ((field.occluded >= CONFLUENCE_OCCLUDED) & (field.defocus >= CONFLUENCE_PIXELS)
