@@ -259,7 +259,8 @@ def _sample_round(ctx, scene, settings, pixels, extra, rng, acc, passes, cancel,
             return got, False
         sel = todo[bounds[ci]:bounds[ci + 1]]
         crng = np.random.default_rng(np.random.SeedSequence([int(settings.seed), 1 + rnd, ci]))
-        smp = stratified_samples(extra[sel], pixels[sel], w, crng, dims, scene.shutter_curve)
+        smp = stratified_samples(extra[sel], pixels[sel], w, crng, dims, scene.shutter_curve,
+                                 settings.light_samples)
         est, surf, _ = trace(ctx, smp.px, smp.lens, smp.time, crng, smp.light, smp.bsdf)
         est = np.where(np.isfinite(est), est, 0.0)
         acc.add(smp.px, est, smp.pixel)

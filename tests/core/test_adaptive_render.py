@@ -233,3 +233,25 @@ def test_covariance_tiles_share_one_field_per_tile_and_cost_a_quarter():
     coc1 = f1.defocus.reshape(9, 15)[:8, :14].reshape(4, 2, 7, 2).mean((1, 3))
     coc2 = f2.defocus.reshape(9, 15)[:8:2, :14:2]
     assert np.mean(np.abs(coc1 - coc2)) < 0.25 * np.mean(coc1) + 1e-9
+
+
+def test_every_light_sample_of_a_radiance_sample_is_stratified(monkeypatch):
+    import core.adaptive as adaptive
+
+    b = SceneBuilder(12, 8)
+    v, f, uv = plane_mesh(4, 4)
+    b.mesh(v, f, b.material(), uvs=uv)
+    b.rect_light((10, 10, 10), 1, 1, translate(0, 0, 3))
+    b.set_camera(look_at((0, -4, 3), (0, 0, 0)))
+    scene = b.build()
+    seen = []
+    real_trace = adaptive.trace
+
+    def recording_trace(ctx, px, lens, time, rng, u_light=None, u_bsdf=None):
+        seen.append(None if u_light is None else u_light.shape)
+        return real_trace(ctx, px, lens, time, rng, u_light, u_bsdf)
+
+    monkeypatch.setattr(adaptive, "trace", recording_trace)
+    r = core.render(scene, RenderSettings(spp=4, covariance_paths=2, light_samples=3))
+    assert np.isfinite(r.image).all() and seen
+    assert all(shape is not None and shape[1:] == (3, 3) for shape in seen)  # (N, k, 3), k = 3
