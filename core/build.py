@@ -87,6 +87,20 @@ def box_mesh(sx: float = 1.0, sy: float = 1.0, sz: float = 1.0):
     return np.array(verts), np.array(faces), np.array(uvs, float)
 
 
+def material_fields(rows, names) -> dict:
+    """The Scene's mat_* fields from material ``rows`` (dicts with keys diffuse, specular (RGB),
+    roughness, weight (specular weight), emission (RGB), tex (diffuse texture index or -1)) and
+    their ``names``; used by SceneBuilder and the Blender exporter."""
+    return dict(
+        mat_diffuse=np.array([r["diffuse"] for r in rows], np.float32).reshape(-1, 3),
+        mat_diffuse_tex=np.array([r["tex"] for r in rows], np.int32),
+        mat_specular=np.array([r["specular"] for r in rows], np.float32).reshape(-1, 3),
+        mat_roughness=np.array([r["roughness"] for r in rows], np.float32),
+        mat_specular_weight=np.array([r["weight"] for r in rows], np.float32),
+        mat_emission=np.array([r["emission"] for r in rows], np.float32).reshape(-1, 3),
+        mat_names=np.array(list(names), dtype=str))
+
+
 class SceneBuilder:
     """Accumulates objects, materials, textures and lights, then ``build()``s a validated Scene.
 
@@ -194,13 +208,7 @@ class SceneBuilder:
             if objs else self.base.tri_object,
             object_xform=np.array([o["xform"] for o in objs]).reshape(len(objs), self.m, 4, 4),
             object_names=np.array([o["name"] for o in objs], dtype="U64"),
-            mat_diffuse=np.array([m["diffuse"] for m in mats], np.float32).reshape(-1, 3),
-            mat_diffuse_tex=np.array([m["tex"] for m in mats], np.int32),
-            mat_specular=np.array([m["specular"] for m in mats], np.float32).reshape(-1, 3),
-            mat_roughness=np.array([m["roughness"] for m in mats], np.float32),
-            mat_specular_weight=np.array([m["weight"] for m in mats], np.float32),
-            mat_emission=np.array([m["emission"] for m in mats], np.float32).reshape(-1, 3),
-            mat_names=np.array([m["name"] for m in mats], dtype="U64"),
+            **material_fields(mats, [m["name"] for m in mats]),
             tex_pixels=np.concatenate([t.reshape(-1, 3) for t in texs]) if texs else self.base.tex_pixels,
             tex_offset=np.cumsum([0] + [t.shape[0] * t.shape[1] for t in texs])[:-1].astype(np.int64),
             tex_shape=np.array([t.shape[:2] for t in texs], np.int64).reshape(-1, 2),

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
+from ...core.build import material_fields
+
 GREY = np.array([0.5, 0.5, 0.5])           # fallback for unsupported nodes and missing images
 DEFAULT = np.array([0.8, 0.8, 0.8])        # Blender's colour for objects without a material
 CHECKER_TEXELS_PER_CHECK = 8
@@ -90,14 +92,7 @@ class MaterialTable:
         if not self.rows:
             self.index(None)
         rows = self.rows
-        return dict(
-            mat_diffuse=np.array([r["diffuse"] for r in rows], np.float32).reshape(-1, 3),
-            mat_diffuse_tex=np.array([r["tex"] for r in rows], np.int32),
-            mat_specular=np.array([r["specular"] for r in rows], np.float32).reshape(-1, 3),
-            mat_roughness=np.array([r["roughness"] for r in rows], np.float32),
-            mat_specular_weight=np.array([r["weight"] for r in rows], np.float32),
-            mat_emission=np.array([r["emission"] for r in rows], np.float32).reshape(-1, 3),
-            mat_names=np.array(self.names, dtype=str))
+        return material_fields(rows, self.names)
 
 
 def output_node(tree, kind: str):
