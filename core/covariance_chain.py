@@ -224,10 +224,17 @@ def reflect(S, ex, ey, n, d_out, B, shape_op=None, texture=None, velocity=None, 
 def texture_world(C_uv, dpdu, dpdv):
     """World tangent-plane spectrum covariance (N, 3, 3) (cycles/m) of a texture whose spectrum
     covariance is C_uv (N, 2, 2) in cycles per uv unit, with surface derivatives dpdu, dpdv (N, 3)
-    (m per uv unit): frequencies map as w_uv = J^T w_world, so T = J^+T C_uv J^+."""
-    J = np.stack([dpdu, dpdv], axis=-1).astype(np.float64)         # (N, 3, 2)
-    Jp = np.linalg.pinv(J)                                          # (N, 2, 3)
-    return np.swapaxes(Jp, -1, -2) @ np.asarray(C_uv, np.float64) @ Jp
+    (m per uv unit): frequencies map as w_uv = J^T w_world, so T = J^+T C_uv J^+, J = [dpdu dpdv],
+    with the pseudo-inverse in closed form J^+ = (J^T J)^-1 J^T (0 where J is rank-deficient)."""
+    dpdu, dpdv = np.asarray(dpdu, np.float64), np.asarray(dpdv, np.float64)
+    a, b, d = (np.einsum("ij,ij->i", p, q) for p, q in ((dpdu, dpdu), (dpdu, dpdv), (dpdv, dpdv)))
+    det = a * d - b * b
+    ok = det > 1e-24 * np.maximum(a * d, 1e-300)
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    r0 = (d[:, None] * dpdu - b[:, None] * dpdv) * inv[:, None]     # rows of J^+ (N, 3)
+    r1 = (a[:, None] * dpdv - b[:, None] * dpdu) * inv[:, None]
+    Jp = np.stack([r0, r1], axis=1)                                    # (N, 2, 3)
+    return np.swapaxes(Jp, 1, 2) @ np.asarray(C_uv, np.float64) @ Jp
 
 
 def _camera_lens(X, ex, ey, cam_rot, focus_distance, aperture_radius, pixels_per_tan):

@@ -344,7 +344,7 @@ class CovarianceTracer:
             sel = tex[r] == i
             C[sel] = _tile_lookup(self.tex_tiles[i], rows.uv[r[sel]])
         dpdu, dpdv = self._uv_derivatives(rows, r, t[r])
-        out[r] = _texture_world(C, dpdu, dpdv)
+        out[r] = ch.texture_world(C, dpdu, dpdv)
         return np.where(np.isfinite(out), out, 0.0)
 
     def _uv_derivatives(self, rows, r, t):
@@ -428,19 +428,6 @@ def _unit(a):
     return a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-300)
 
 
-def _texture_world(C_uv, dpdu, dpdv):
-    """covariance_chain.texture_world (T = J^+T C_uv J^+, J = [dpdu dpdv] (n, 3, 2)) with the
-    pseudo-inverse in closed form, J^+ = (J^T J)^-1 J^T (0 where J is rank-deficient)."""
-    a, b, d = _dot(dpdu, dpdu), _dot(dpdu, dpdv), _dot(dpdv, dpdv)
-    det = a * d - b * b
-    ok = det > 1e-24 * np.maximum(a * d, 1e-300)
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    r0 = (d[:, None] * dpdu - b[:, None] * dpdv) * inv[:, None]     # rows of J^+ (n, 3)
-    r1 = (a[:, None] * dpdv - b[:, None] * dpdu) * inv[:, None]
-    Jp = np.stack([r0, r1], axis=1)                                    # (n, 2, 3)
-    return np.swapaxes(Jp, 1, 2) @ np.asarray(C_uv, np.float64) @ Jp
-
-
 def _angular_velocity(a0, a1, dt):
     """(n, 3) angular velocity (rad per unit time) turning the rotations of linear maps a0 into a1
     (n, 3, 3) over dt (n,): the axial vector of the skew part of a1 a0^-1."""
@@ -466,7 +453,7 @@ def _environment(tiles, wi, ex, ey):
     phi = np.arctan2(wi[:, 1], wi[:, 0])
     e_phi = np.stack([-np.sin(phi), np.cos(phi), np.zeros_like(phi)], -1)
     e_theta = np.stack([z * np.cos(phi), z * np.sin(phi), -sin_t], -1)
-    T = _texture_world(C, -2.0 * np.pi * sin_t[:, None] * e_phi, -np.pi * e_theta)
+    T = ch.texture_world(C, -2.0 * np.pi * sin_t[:, None] * e_phi, -np.pi * e_theta)
     E = np.stack([ex, ey], axis=1)
     out = E @ T @ np.swapaxes(E, 1, 2)
     return np.where(np.isfinite(out), out, 0.0)

@@ -44,16 +44,16 @@ def test_cylinder_curvature_is_anisotropic_and_degenerates_are_zero():
     np.testing.assert_allclose(K[-1], 0.0)
 
 
-def test_closed_form_texture_world_matches_the_chain_helper():
+def test_closed_form_texture_world_matches_the_pseudo_inverse():
     from core import covariance_chain as ch
-    from core.covariance_pass import _texture_world
     rng = np.random.default_rng(0)
     u, v = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
     v[0] = 2 * u[0]                                  # rank-deficient uv map: no texture spectrum
     C = rng.normal(size=(50, 2, 2))
     C = C @ np.swapaxes(C, 1, 2)
-    want = ch.texture_world(C, u, v)
-    got = _texture_world(C, u, v)
+    Jp = np.linalg.pinv(np.stack([u, v], axis=-1))                  # T = J^+T C J^+, J = [u v]
+    want = np.swapaxes(Jp, -1, -2) @ C @ Jp
+    got = ch.texture_world(C, u, v)
     np.testing.assert_allclose(got[1:], want[1:], rtol=1e-9, atol=1e-12 * np.abs(want).max())
     np.testing.assert_allclose(got[0], 0.0)
 
