@@ -6,28 +6,11 @@ Stages (names passed to ``progress``):
                    (covariance_pass), eq. 21 averages
   "density"        eq. 23 densities and eq. 24 filters in the scene's active subspace, the max
                    filter on determinants over each footprint (section 6.4), the confluence mask
-  "sampling"       stratified radiance samples per pixel (counts from allocate), in rounds when a
-                   time budget or an error target decides the total. The budget is shared in
-                   proportion to density^DENSITY_EXPONENT rather than to eq. 23's density itself:
-                   at budgets far below the predicted Nyquist rates, proportional shares starve
-                   the smooth regions (measured: relMSE 0.0031 -> 0.0023 on the helicopter and
-                   0.026 -> 0.021 on the defocus-and-motion test scene at 16 spp)
-  "reconstruction" Gaussian gather with each pixel's filter (reconstruct.gather), and with filters
-                   NARROW_SCALES as wide; a pixel keeps the widest result that differs from every
-                   narrower one by at most NARROW_BIAS times the variance of its own mean (a
-                   wider filter's bias then outweighs its noise reduction: measured relMSE
-                   0.0022 -> 0.0010 on the helicopter at 32 spp, 0.022 -> 0.019 on the
-                   defocus-and-motion scene at 16, with one level at 0.5). Three levels (0.6,
-                   0.35, 0.2) instead of one cut the edge-spectrum bias floor (docs/math.md,
-                   equal-spp ratio adaptive/uniform over 3 seeds at 96x54, 32 spp:
-                   occluder_shadow 14.6 -> 1.37, spheres 3.9 -> 1.07, helicopter 0.74 -> 0.68,
-                   snooker 0.442 -> 0.444); a global narrower eq. 24 filter did as well on those
-                   but lost the defocused regions' gain (defocus-and-motion scene 0.56 -> 0.89)
-Confluence pixels (occlusion, defocus and motion all present) get plain stratified sampling at
-the mean per-pixel budget and the narrowest filter (paper section 8); so do pixels seeing mostly
-perfect mirrors, whose one-bounce covariance cannot see what they reflect. At silhouettes (the
-pixel's covariance paths hit different objects) the filter is capped by the lens and motion
-blur of the edge, which the per-surface covariances do not see. A cancel request is honoured
+  "sampling"       stratified radiance samples per pixel (counts from allocate with the plan's
+                   weights), in rounds when a time budget or an error target decides the total
+  "reconstruction" reconstruct.reconstruct: Gaussian gather with each pixel's filter at several
+                   widths, the widest unbiased one kept
+Which pixels are filtered, and how wide, is prediction.plan's (see there). A cancel request is honoured
 between chunks (well under a second each); the partial image then uses box-filtered samples.
 """
 from __future__ import annotations
@@ -36,28 +19,18 @@ import time as _time
 
 import numpy as np
 
-from . import density as dn
 from . import materials
 from .allocate import allocate, budget_for_error, budget_for_time, estimated_relmse
 from .covariance_pass import CovarianceTracer
 from .occlusion_grid import OcclusionGrid
-from .reconstruct import MIN_FILTER_STD, SampleGrid, clamp_filter, filter_params, gather, max_filter
+from .prediction import plan
+from .reconstruct import SampleGrid, filter_params, reconstruct
 from .result import Result
 from .sampling import stratified_samples
 from .uniform import MISS_DEPTH, TraceContext, trace
 
 SAMPLES_PER_CHUNK = 16384      # radiance samples per chunk (cancel / progress / deadline granularity)
-CONFLUENCE_PIXELS = 1.0        # px: defocus radius and motion length that count as "present"
-CONFLUENCE_OCCLUDED = 0.25     # fraction of a pixel's covariance paths that met an occluder
-EDGE_COC_STD = 0.5             # filter std cap at silhouettes per px of circle-of-confusion radius
-EDGE_MOTION_STD = 0.29         # ... per px of motion length (std of a box: 1 / sqrt(12))
-NARROW_SCALES = (0.6, 0.35, 0.2)   # std ratios of the narrower reconstruction filters (module docstring)
-NARROW_BIAS = 3.0              # wide-vs-narrow difference (in units of the pixel mean's variance)
-MIRROR_SHARE = 0.5             # fraction of paths on perfect mirrors above which a pixel is not filtered
 TIME_RESERVE = 0.1             # share of a time budget kept for reconstruction and bookkeeping
-DENSITY_EXPONENT = 0.5         # budget shares follow density^0.5 (see module docstring)
-DENSITY_FLOOR = 1e-6           # unclamped density floor (relative allocation needs positives)
-DENSITY_CEIL = 1e12
 FLOAT32_MAX = 3.0e38
 STAGE_SPAN = {"setup": (0.0, 0.05), "covariance": (0.05, 0.25), "density": (0.25, 0.3),
               "sampling": (0.3, 0.95), "reconstruction": (0.95, 1.0)}
@@ -103,31 +76,8 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     # ---- 2. density, filters, max filter, confluence ----------------------------------------------
     t = _time.perf_counter()
     report("density", 0.0)
-    mask = scene.active_dims()
-    S = np.zeros((npx, 5, 5))
-    S[pixels] = field.S
     window = float(settings.filter_window)
-    key, F = dn.density_and_filter(S, mask, DENSITY_FLOOR, DENSITY_CEIL, window)
-    F = clamp_filter(F, window)
-    # each pixel takes the covariance of the max filter's pick; density and filter are per-row
-    # functions of it, so they are gathered rather than analysed again
-    src = max_filter(key.reshape(h, w), F.reshape(h, w, 2, 2))
-    S, dens, F = S[src], key[src], F[src]
-    conf = np.zeros(npx, bool)
-    if mask[2] and mask[4]:
-        c = ((field.occluded >= CONFLUENCE_OCCLUDED) & (field.defocus >= CONFLUENCE_PIXELS)
-             & (field.motion >= CONFLUENCE_PIXELS))
-        conf[pixels] = c
-    # silhouettes (a pixel's paths hit different objects): no wider than the blur that the lens and
-    # the motion give the edge
-    edge = np.zeros(npx, bool)
-    edge[pixels] = field.silhouette
-    cap = np.full(npx, window)
-    cap[pixels] = np.maximum(field.defocus * EDGE_COC_STD, field.motion * EDGE_MOTION_STD)
-    F[edge] = clamp_filter(F[edge], np.minimum(cap[edge], window))
-    sharp = conf.copy()
-    sharp[pixels] |= field.mirror >= MIRROR_SHARE
-    F[sharp] = np.eye(2) * MIN_FILTER_STD ** 2
+    pl = plan(field, pixels, scene.active_dims(), scene.resolution, window)
     stats["density"] = _time.perf_counter() - t
 
     # ---- 3. adaptive sampling -----------------------------------------------------------------
@@ -147,8 +97,8 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     cancelled = False
     seconds_per_sample = None
     while True:
-        fixed[sharp[pixels]] = int(round(total / p))
-        want = allocate(dens[pixels] ** DENSITY_EXPONENT, total, lo, hi, fixed)
+        fixed[pl.sharp[pixels]] = int(round(total / p))
+        want = allocate(pl.weight[pixels], total, lo, hi, fixed)
         extra = np.maximum(want - spent, 0)
         t_round = _time.perf_counter()
         got, cancelled = _sample_round(ctx, scene, settings, pixels, extra, rng, acc, passes,
@@ -187,7 +137,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         cancelled = True
         rgb = sgrid.box()
     else:
-        rgb = _reconstruct(sgrid, F.reshape(h, w, 2, 2), acc, window)
+        rgb = reconstruct(sgrid, pl.F.reshape(h, w, 2, 2), acc.mean_variance(w, h), window)
     stats["reconstruction"] = _time.perf_counter() - t
     report("reconstruction", 1.0)
 
@@ -200,32 +150,14 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     counts[pixels] = want
     out = passes.result(w, h, done)
     out["SampleDensity"] = counts.reshape(h, w, 1).astype(np.float32)
-    out["Filter"] = filter_params(F).reshape(h, w, 3)
+    out["Filter"] = filter_params(pl.F).reshape(h, w, 3)
     iu = np.triu_indices(5)
-    out["Covariance"] = _finite32(S[:, iu[0], iu[1]]).reshape(h, w, 15)
-    out["Confluence"] = conf.reshape(h, w, 1).astype(np.float32)
+    out["Covariance"] = _finite32(pl.S[:, iu[0], iu[1]]).reshape(h, w, 15)
+    out["Confluence"] = pl.confluence.reshape(h, w, 1).astype(np.float32)
     stats["total"] = _time.perf_counter() - t0
-    stats["confluence_pixels"] = int(conf.sum())
-    stats["unfiltered_pixels"] = int(sharp.sum())
+    stats["confluence_pixels"] = int(pl.confluence.sum())
+    stats["unfiltered_pixels"] = int(pl.sharp.sum())
     return Result(image=image, passes=out, stats=stats, cancelled=cancelled, warnings=warnings)
-
-
-def _reconstruct(sgrid, F, acc, window):
-    """Gather with the eq. 24 filters and with filters NARROW_SCALES times narrower; each pixel
-    keeps the widest result that differs from every narrower one by at most NARROW_BIAS times the
-    noise of the pixel's own mean (a wider filter's bias then exceeds what it saves in variance).
-    (H, W, 3) float64."""
-    h, w = F.shape[:2]
-    levels = [gather(sgrid, F)] + [gather(sgrid, clamp_filter(F * s ** 2, window)) for s in NARROW_SCALES]
-    mean, var = acc.moments(np.arange(h * w))
-    noise = NARROW_BIAS * np.mean((var / np.maximum(acc.n, 1.0)[:, None]).reshape(h, w, 3), axis=-1)
-    out = levels[-1]
-    for i in range(len(levels) - 2, -1, -1):
-        ok = np.ones((h, w), bool)
-        for j in range(i + 1, len(levels)):
-            ok &= np.mean((levels[i] - levels[j]) ** 2, axis=-1) <= noise
-        out = np.where(ok[..., None], levels[i], out)
-    return out
 
 
 def _sampling_fraction(f, rounds, deadline, t0, settings):
@@ -295,6 +227,11 @@ class _SampleStore:
         mean = self.sum[pixels] / n
         var = np.maximum(self.sq[pixels] / n - mean ** 2, 0.0) * (n / np.maximum(n - 1.0, 1.0))
         return mean, var
+
+    def mean_variance(self, w, h):
+        """Variance of each pixel's mean, averaged over channels: (H, W) (zero where < 2 samples)."""
+        _, var = self.moments(np.arange(w * h))
+        return np.mean(var / np.maximum(self.n, 1.0)[:, None], axis=-1).reshape(h, w)
 
     def grid(self, w, h) -> SampleGrid:
         if not self.px:

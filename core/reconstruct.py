@@ -14,6 +14,8 @@ import numpy as np
 
 MIN_FILTER_STD = 0.4      # px: the narrowest filter (about a box pixel filter's std of 0.29)
 FOOTPRINT_SIGMAS = 2.0    # footprint ellipse and gather cut-off, in filter standard deviations
+NARROW_SCALES = (0.6, 0.35, 0.2)   # std ratios of the narrower levels of ``reconstruct``
+NARROW_BIAS = 3.0         # wide-vs-narrow difference allowed, in units of the pixel mean's variance
 
 
 def clamp_filter(cov: np.ndarray, window) -> np.ndarray:
@@ -304,3 +306,25 @@ def _gather_blocks(grid, sums, radius, inv, p, b, acc, wsum):
         wq = np.exp(-0.5 * quad)
         wsum[p[sel]] += wq * bcount[q]
         acc[p[sel]] += wq[:, None] * bsum[q]
+
+
+def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray, window) -> np.ndarray:
+    """Gather with the filters ``cov`` (H, W, 2, 2) px^2 and with filters NARROW_SCALES times as
+    wide (std); each pixel keeps the widest result that differs from every narrower one by at most
+    NARROW_BIAS times ``mean_var`` (H, W), the variance of the pixel's own mean (averaged over
+    channels): a wider filter's bias then exceeds what it saves in variance. Measured: relMSE
+    0.0022 -> 0.0010 on the helicopter at 32 spp, 0.022 -> 0.019 on the defocus-and-motion scene at
+    16, with one level at 0.5; three levels (0.6, 0.35, 0.2) instead of one cut the edge-spectrum
+    bias floor (equal-spp ratio adaptive/uniform over 3 seeds at 96x54, 32 spp: occluder_shadow
+    14.6 -> 1.37, spheres 3.9 -> 1.07, helicopter 0.74 -> 0.68), where a global narrower eq. 24
+    filter did as well on those but lost the defocused regions' gain (0.56 -> 0.89).
+    ``window``: the filter_window std cap (px). Returns (H, W, 3) float64."""
+    levels = [gather(grid, cov)] + [gather(grid, clamp_filter(cov * s ** 2, window)) for s in NARROW_SCALES]
+    noise = NARROW_BIAS * mean_var
+    out = levels[-1]
+    for i in range(len(levels) - 2, -1, -1):
+        ok = np.ones(mean_var.shape, bool)
+        for j in range(i + 1, len(levels)):
+            ok &= np.mean((levels[i] - levels[j]) ** 2, axis=-1) <= noise
+        out = np.where(ok[..., None], levels[i], out)
+    return out
