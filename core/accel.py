@@ -27,7 +27,7 @@ import numpy as np
 from embreex.mesh_construction import TriangleMesh
 from embreex.rtcore_scene import EmbreeScene
 
-from .geometry import MotionKeys, TriangleTable, apply
+from .geometry import MotionKeys, TriangleTable, apply, dot_rows
 
 _T_MAX32 = np.float32(1e37)  # embree's "no limit"
 _MIN_CHUNK = 8192            # rays per thread below which a batch is not split
@@ -233,7 +233,7 @@ class Accel:
         n = org.shape[0]
         time = np.clip(np.broadcast_to(np.asarray(time, np.float64), (n,)), 0.0, 1.0)
         limit = np.full(n, np.inf) if tmax is None else np.broadcast_to(np.asarray(tmax, np.float64), (n,)).copy()
-        dd = _dot(dir, dir)
+        dd = dot_rows(dir, dir)
         valid = (np.isfinite(org[:, 0] + org[:, 1] + org[:, 2]) & np.isfinite(dd) & (dd > 0)
                  & ~np.isnan(limit) & (limit > 0) & np.isfinite(time))
         limit = np.minimum(np.where(np.isnan(limit), 0.0, limit), float(_T_MAX32))
@@ -335,23 +335,18 @@ class _RayDots:
     moving group's bounding-sphere cull costs two matrix-vector products."""
 
     def __init__(self, org, dir):
-        self.dd = np.maximum(_dot(dir, dir), 1e-300)
-        self.od = _dot(org, dir)
-        self.oo = _dot(org, org)
+        self.dd = np.maximum(dot_rows(dir, dir), 1e-300)
+        self.od = dot_rows(org, dir)
+        self.oo = dot_rows(org, org)
 
     def cull(self, org, dir, tmax, centre, radius) -> np.ndarray:
         """(N,) bool: the ray segments [0, tmax] pass within ``radius`` of ``centre`` (3,),
         padded for the rounding of the expanded products (a conservative test)."""
         cc = float(centre @ centre)
-        oc_d = dir @ centre - self.od                       # (centre - org) . dir
+        oc_d = dot_rows(dir, centre) - self.od              # (centre - org) . dir
         s = oc_d / self.dd
-        oc2 = cc - 2.0 * (org @ centre) + self.oo            # |centre - org|^2
+        oc2 = cc - 2.0 * dot_rows(org, centre) + self.oo    # |centre - org|^2
         d2 = np.maximum(oc2 - s * oc_d, 0.0)
         r2 = (radius * (1 + 1e-9) + 1e-30) ** 2 + 1e-12 * (self.oo + cc)
         half = np.sqrt(np.maximum(r2 - d2, 0.0) / self.dd)
         return (d2 <= r2) & (s + half >= 0) & (s - half <= tmax)
-
-
-def _dot(a, b) -> np.ndarray:
-    """Row-wise dot products of (n, 3) arrays."""
-    return np.einsum("ij,ij->i", a, b)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import MotionKeys, apply
+from .geometry import MotionKeys, apply, dot_rows, transform_rows
 from .scene import FIT_AUTO, FIT_HORIZONTAL, FIT_VERTICAL
 
 
@@ -76,14 +76,14 @@ class Camera:
         d = np.empty((tp.shape[0], 3))
         d[:, :2] = tp
         d[:, 2] = -1.0
-        cos = 1.0 / np.sqrt(np.einsum("ni,ni->n", d, d))
+        cos = 1.0 / np.sqrt(dot_rows(d, d))
         org = np.zeros_like(d)
         if self.aperture_radius > 0:
             lp = self.lens_point(lens)
             org[:, :2] = lp
             # focus point d * focus_distance, divided by focus_distance to stay finite at huge values
             d[:, :2] -= lp / self.focus_distance
-        return org, d / np.sqrt(np.einsum("ni,ni->n", d, d))[:, None], cos
+        return org, d / np.sqrt(dot_rows(d, d))[:, None], cos
 
     # ---- world rays ----------------------------------------------------------------------
     def rays(self, px, lens, time):
@@ -97,14 +97,14 @@ class Camera:
             dir_w = np.einsum("nij,nj->ni", a, d)
         else:  # one matrix for every ray
             a, b = self.motion.lin0[0], self.motion.trans[0, 0]
-            org_w = org @ a.T + b
-            dir_w = d @ a.T
-        return org_w, dir_w / np.sqrt(np.einsum("ni,ni->n", dir_w, dir_w))[:, None]
+            org_w = transform_rows(org, a, b)
+            dir_w = transform_rows(d, a)
+        return org_w, dir_w / np.sqrt(dot_rows(dir_w, dir_w))[:, None]
 
     def clip_tmax(self, px) -> np.ndarray:
         """(N,) ray length from ``rays``' origins to the far clip plane (Cycles' cliplength / cos)."""
         tp = np.asarray(self.tan_plane(px))
-        cos = 1.0 / np.sqrt(1.0 + np.einsum("ni,ni->n", tp, tp))
+        cos = 1.0 / np.sqrt(1.0 + (tp[:, 0] * tp[:, 0] + tp[:, 1] * tp[:, 1]))
         return (self.clip[1] - self.clip[0]) / cos
 
     def to_world(self, time):
@@ -132,7 +132,7 @@ class Camera:
             c = apply(ainv, binv, p)
         else:  # one matrix for every point
             ainv = self.motion.inv0[0]
-            c = (p - self.motion.trans[0, 0]) @ ainv.T
+            c = transform_rows(p - self.motion.trans[0, 0], ainv)
         depth = -c[:, 2]
         ok = depth > 0
         inv = np.divide(1.0, depth, out=np.zeros_like(depth), where=ok)

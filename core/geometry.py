@@ -4,7 +4,8 @@ Motion keys are interpolated as Cycles does (``transform_motion_array_interpolat
 is decomposed as translation T, rotation R (a unit quaternion, polar decomposition) and the rest
 S = R^-1 L of its linear part L; between keys T and S are interpolated linearly and R by slerp
 (linear interpolation of the quaternion when the keys are within ~1.8 degrees), consecutive
-quaternions taken on the same hemisphere. Key k sits at shutter time k / (M - 1).
+quaternions taken on the same hemisphere. Key k sits at shutter time k / (M - 1). S equal at
+every key up to ``REST_SNAP`` (float32 rounding of exported keys) is taken as key 0's S.
 """
 from __future__ import annotations
 
@@ -15,6 +16,9 @@ import numpy as np
 # relative size of the self-intersection offset: many float32 ulps (1.2e-7) of the magnitudes
 OFFSET_REL = 1e-5
 OFFSET_MIN = 1e-9  # metres, floor for points at the origin
+# keys whose S (scale and shear) differ by at most this fraction of their largest entry share key
+# 0's S: about 16 float32 ulps, the rounding of exported matrices, far below any visible motion
+REST_SNAP = 1e-6
 
 
 class MotionKeys:
@@ -37,12 +41,14 @@ class MotionKeys:
             flip = np.sum(q[:, j] * q[:, j - 1], axis=-1) < 0
             q[flip, j] *= -1
         self.quat = q
-        # S equal at every key up to rounding of the polar decomposition
-        self.rest_static = np.all(np.abs(self.rest - self.rest[:, :1]) <= 1e-12 * (1 + np.abs(self.rest[:, :1])),
-                                  axis=(1, 2, 3))
-        self.rest_inv = _safe_inv(self.rest.reshape(-1, 3, 3)).reshape(self.rest.shape)
+        # S equal at every key up to the rounding of float32 keys (Blender's matrices) and of the
+        # polar decomposition: snapped to key 0's, so rays move by one S^-1 (no per-ray inverse)
+        size = np.max(np.abs(self.rest[:, :1]), axis=(1, 2, 3), keepdims=True)
+        self.rest_static = np.all(np.abs(self.rest - self.rest[:, :1]) <= REST_SNAP * size, axis=(1, 2, 3))
+        self.rest[self.rest_static] = self.rest[self.rest_static, :1]
+        self.rest_inv = _inv3(self.rest.reshape(-1, 3, 3)).reshape(self.rest.shape)
         self.lin0 = keys[:, 0, :3, :3].copy()
-        self.inv0 = _safe_inv(self.lin0)
+        self.inv0 = _inv3(self.lin0)
         # the linear part is the same at every key: the motion is a pure translation
         self.lin_static = np.all(lin == lin[:, :1], axis=(1, 2, 3))
         if self.m > 1:  # per key segment: slerp angle and the unit quaternion orthogonal to q0
@@ -63,14 +69,16 @@ class MotionKeys:
         return time, index, moving
 
     def _quat(self, seg, f, index):
-        """(n, 4) interpolated unit quaternions, as Cycles' quat_interpolate."""
+        """(n, 4) interpolated unit quaternions, as Cycles' quat_interpolate, of transforms
+        ``index`` (n,) or one int in key segments ``seg`` (n,) at fractions ``f`` (n,)."""
         q0 = _at_keys(self.quat, index, seg)
         th = _at_keys(self.seg_theta, index, seg) * f
         q = q0 * np.cos(th)[:, None] + _at_keys(self.seg_perp, index, seg) * np.sin(th)[:, None]
         lerp = np.flatnonzero(_at_keys(self.seg_lerp, index, seg))
         if lerp.size:
             fl = f[lerp, None]
-            ql = (1.0 - fl) * q0[lerp] + fl * _at_keys(self.quat, index[lerp], seg[lerp] + 1)
+            il = index if np.ndim(index) == 0 else index[lerp]
+            ql = (1.0 - fl) * q0[lerp] + fl * _at_keys(self.quat, il, seg[lerp] + 1)
             q[lerp] = ql / np.linalg.norm(ql, axis=1, keepdims=True)
         return q
 
@@ -97,23 +105,32 @@ class MotionKeys:
 
     def to_local(self, time, index: int, points, vectors):
         """Points (n, 3) and vectors (n, 3) from world into the local space of transform
-        ``index`` at times ``time`` (n,): x_local = A(t)^-1 (x - b(t)). Uses the quaternion
-        directly (no per-row matrices) when S is the same at every key, and one matrix for a
-        pure translation."""
+        ``index`` at times ``time`` (n,): x_local = A(t)^-1 (x - b(t)) = S(t)^-1 R(t)^T (x - b(t)).
+        One matrix for a still transform or a pure translation; otherwise the quaternion rotates
+        the rows directly (no per-row rotation matrices), followed by one S^-1 when S is the same
+        at every key, else by the per-row closed-form inverse of the interpolated S."""
         time = np.asarray(time, np.float64).reshape(-1)
-        if self.m > 1 and not self.static[index] and self.lin_static[index]:
-            b = self._translation(time, index)
-            inv_t = self.inv0[index].T
-            return (points - b) @ inv_t, vectors @ inv_t
-        if self.m == 1 or self.static[index] or not self.rest_static[index]:
-            ainv, binv = self.inverse_at(time, np.full(time.size, index))
-            return apply(ainv, binv, points), np.einsum("nij,nj->ni", ainv, vectors)
+        if self.m == 1 or self.static[index]:
+            inv = self.inv0[index]
+            return transform_rows(points - self.trans[index, 0], inv), transform_rows(vectors, inv)
+        if self.lin_static[index]:
+            inv = self.inv0[index]
+            return transform_rows(points - self._translation(time, index), inv), transform_rows(vectors, inv)
         seg, f = _segment(time, self.m)
-        ii = np.full(time.size, index)
-        q = self._quat(seg, f, ii)
-        b = self._translation(time, ii, seg, f)
-        sinv_t = self.rest_inv[index, 0].T
-        return _rotate_inv(q, points - b) @ sinv_t, _rotate_inv(q, vectors) @ sinv_t
+        q = self._quat(seg, f, index)
+        b = self._translation(time, index, seg, f)
+        lp, lv = _rotate_inv(q, points - b), _rotate_inv(q, vectors)
+        if self.rest_static[index]:
+            sinv = self.rest_inv[index, 0]
+            return transform_rows(lp, sinv), transform_rows(lv, sinv)
+        sinv = _inv3(self._rest(index, seg, f))
+        return np.einsum("nij,nj->ni", sinv, lp), np.einsum("nij,nj->ni", sinv, lv)
+
+    def _rest(self, index, seg, f):
+        """(n, 3, 3) S interpolated linearly inside key segments ``seg`` (n,) at fractions ``f``
+        (n,) for transforms ``index`` (n,) or one int."""
+        r0 = _at_keys(self.rest, index, seg)
+        return r0 + f[:, None, None] * (_at_keys(self.rest, index, seg + 1) - r0)
 
     def at(self, time, index=None):
         """Interpolated transforms: time (N,) shutter time in [0, 1]; index (N,) int in [0, K)
@@ -168,17 +185,15 @@ class MotionKeys:
         if moving.size:
             i = index[moving]
             rot, seg, f, b[moving] = self._interp(time[moving], i)
+            rest = self._rest(i, seg, f) if linear or not self.rest_static[i].all() else None
             if linear:
-                r0 = _at_keys(self.rest, i, seg)
-                a[moving] = rot @ (r0 + f[:, None, None] * (_at_keys(self.rest, i, seg + 1) - r0))
+                a[moving] = rot @ rest
             if inverse:
                 fixed = self.rest_static[i]
                 sinv = np.take(self.rest_inv[:, 0], i, axis=0)
                 if not fixed.all():
                     v = np.flatnonzero(~fixed)
-                    iv, sv, fv = i[v], seg[v], f[v]
-                    rest = self.rest[iv, sv] + fv[:, None, None] * (self.rest[iv, sv + 1] - self.rest[iv, sv])
-                    sinv[v] = _safe_inv(rest)
+                    sinv[v] = _inv3(rest[v])
                 ainv[moving] = sinv @ np.swapaxes(rot, -1, -2)
         return a, b, ainv
 
@@ -188,6 +203,27 @@ def _at_keys(table, index, seg) -> np.ndarray:
     (n,) or one int and ``seg`` (n,), as one np.take (much faster than 2-D fancy indexing)."""
     k, s = table.shape[:2]
     return np.take(table.reshape((k * s,) + table.shape[2:]), np.asarray(index) * s + seg, axis=0)
+
+
+def dot_rows(a, b) -> np.ndarray:
+    """Row-wise dot products (N,) of (N, 3) arrays, either of which may be one (3,) vector, by
+    column arithmetic: no BLAS call, whose own threads would compete with the renderer's
+    (``a @ v`` on long arrays runs multi-threaded in OpenBLAS), and faster than einsum."""
+    if a.ndim == 1:
+        a, b = b, a
+    return a[:, 0] * b[..., 0] + a[:, 1] * b[..., 1] + a[:, 2] * b[..., 2]
+
+
+def transform_rows(x, a, b=None) -> np.ndarray:
+    """(N, 3) ``x @ a.T + b`` for points or vectors x (N, 3) under one matrix a (3, 3) and
+    offset b (3,) (None: vectors), by column arithmetic (no multi-threaded BLAS, see
+    ``dot_rows``)."""
+    out = np.empty((x.shape[0], 3))
+    x0, x1, x2 = x[:, 0], x[:, 1], x[:, 2]
+    for i in range(3):  # loop over the three output columns
+        col = x0 * a[i, 0] + x1 * a[i, 1] + x2 * a[i, 2]
+        out[:, i] = col if b is None else col + b[i]
+    return out
 
 
 def apply(a, b, x) -> np.ndarray:
@@ -234,14 +270,14 @@ class Surface:
     def spawn(self, direction) -> np.ndarray:
         """(N, 3) origins for rays leaving the surface towards ``direction`` (N, 3): p pushed by
         ``offset`` along ng on the side ``direction`` points to."""
-        side = np.where(np.einsum("ni,ni->n", self.ng, direction) >= 0, 1.0, -1.0)
+        side = np.where(dot_rows(self.ng, direction) >= 0, 1.0, -1.0)
         return self.p + (side * self.offset)[:, None] * self.ng
 
     def spawn_rows(self, r, direction, p=None) -> np.ndarray:
         """``spawn`` for rows ``r`` only: (len(r), 3) origins towards ``direction`` (len(r), 3);
         ``p`` is ``self.p[r]`` when the caller has already gathered it."""
         ng = np.take(self.ng, r, axis=0)
-        side = np.where(np.einsum("ij,ij->i", ng, direction) >= 0, 1.0, -1.0)
+        side = np.where(dot_rows(ng, direction) >= 0, 1.0, -1.0)
         p = np.take(self.p, r, axis=0) if p is None else p
         return p + (side * self.offset[r])[:, None] * ng
 
@@ -340,14 +376,14 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
             p, ng, nrm, extent, out.velocity[rows] = _moving_rows(scene, motion, tri, time[rows], w,
                                                                   rigid=k == _RIGID)
         # (sign products and a masked fallback: broadcast np.where on (n, 3) is slow)
-        front = np.einsum("ni,ni->n", ng, np.take(dir, rows, axis=0)) < 0
+        front = dot_rows(ng, np.take(dir, rows, axis=0)) < 0
         ng = ng * np.where(front, 1.0, -1.0)[:, None]
-        ns_len = np.sqrt(np.einsum("ni,ni->n", nrm, nrm))
+        ns_len = np.sqrt(dot_rows(nrm, nrm))
         ns = nrm / np.maximum(ns_len, 1e-300)[:, None]
         flat = np.flatnonzero(~(ns_len > 1e-12))
         if flat.size:  # no usable shading normal: the geometric one
             ns[flat] = ng[flat]
-        ns *= np.where(np.einsum("ni,ni->n", ns, ng) < 0, -1.0, 1.0)[:, None]
+        ns *= np.where(dot_rows(ns, ng) < 0, -1.0, 1.0)[:, None]
         out.p[rows], out.ng[rows], out.ns[rows], out.front[rows] = p, ng, ns, front
         out.uv[rows] = np.einsum("nc,nci->ni", w, np.take(scene.corner_uvs, tri, axis=0).astype(np.float64))
         out.material[rows] = scene.tri_material[tri]
@@ -403,7 +439,7 @@ def _vary_vertex(scene) -> np.ndarray:
 
 def _mirror_sign(a) -> np.ndarray:
     """(n,) -1 where the linear maps a (n, 3, 3) mirror (negative determinant), else 1."""
-    det = np.einsum("ni,ni->n", a[:, :, 0], _cross(a[:, :, 1], a[:, :, 2]))
+    det = dot_rows(a[:, :, 0], _cross(a[:, :, 1], a[:, :, 2]))
     return np.where(det < 0, -1.0, 1.0)
 
 
@@ -461,18 +497,27 @@ def _segment_bounds(time, m):
 
 def _normalize(v) -> np.ndarray:
     """Unit rows of (n, 3) ``v`` (zero rows stay zero)."""
-    n = np.sqrt(np.einsum("ni,ni->n", v, v))
+    n = np.sqrt(dot_rows(v, v))
     return v / np.maximum(n, 1e-300)[:, None]
 
 
-def _safe_inv(a) -> np.ndarray:
-    """Batched inverse of (N, 3, 3); singular matrices (zero scale) give the pseudo-inverse."""
-    det = np.linalg.det(a)
+def _inv3(a) -> np.ndarray:
+    """Batched inverse of (N, 3, 3) float64 by the adjugate (closed form, no LAPACK call per
+    batch); matrices with |det| <= 1e-300 (zero scale) get the pseudo-inverse."""
+    a = np.asarray(a, np.float64)
+    c0 = _cross(a[:, 1], a[:, 2])        # cofactor rows: adj(a)[:, :, k] = c_k
+    c1 = _cross(a[:, 2], a[:, 0])
+    c2 = _cross(a[:, 0], a[:, 1])
+    det = a[:, 0, 0] * c0[:, 0] + a[:, 0, 1] * c0[:, 1] + a[:, 0, 2] * c0[:, 2]
     ok = np.abs(det) > 1e-300
-    if ok.all():
-        return np.linalg.inv(a)
-    out = np.linalg.pinv(a)
-    out[ok] = np.linalg.inv(a[ok])
+    inv_det = 1.0 / np.where(ok, det, 1.0)
+    out = np.empty_like(a)
+    out[:, :, 0] = c0 * inv_det[:, None]
+    out[:, :, 1] = c1 * inv_det[:, None]
+    out[:, :, 2] = c2 * inv_det[:, None]
+    bad = np.flatnonzero(~ok)
+    if bad.size:
+        out[bad] = np.linalg.pinv(a[bad])
     return out
 
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import textures
-from .geometry import MotionKeys, world_corners
+from .geometry import MotionKeys, dot_rows, world_corners
 from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
 
 WORLD = -2  # light index used for the world in LightSample.light
@@ -54,15 +54,14 @@ class LightSample:
     light: np.ndarray
 
 
-def _dot(a, b):
-    return np.einsum("ij,ij->i", a, b)
-
-
 def _dotb(a, b):
     """Row-wise dot products of (N, 3) and/or (3,) arrays, broadcasting a single vector."""
-    if a.ndim == 1 or b.ndim == 1:
-        return a @ b if b.ndim == 1 else b @ a
-    return np.einsum("ij,ij->i", a, b)
+    if a.ndim == 1 and b.ndim == 1:
+        return a @ b
+    return dot_rows(a, b)
+
+
+_dot = dot_rows
 
 
 def _unitb(v):

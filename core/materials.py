@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import textures
+from .geometry import dot_rows
 
 MIRROR_ALPHA = 1e-4
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -54,8 +55,7 @@ def frame(n: np.ndarray):
     return t, b
 
 
-def _dot(a, b):
-    return np.einsum("ij,ij->i", a, b)
+_dot = dot_rows
 
 
 def _safe_unit(v, fallback):
@@ -87,7 +87,7 @@ def prepare(scene, surf, wo: np.ndarray) -> Shading:
     wo = np.asarray(wo, np.float64)
     wo_l = np.stack([_dot(wo, t), _dot(wo, b), _dot(wo, n)], axis=1)
     kd, ks, alpha = lobe_colours(scene, surf.material, surf.uv)
-    ld, ls = kd @ LUMA, ks @ LUMA
+    ld, ls = dot_rows(kd, LUMA), dot_rows(ks, LUMA)
     total = ld + ls
     p_spec = np.where(total > 0, ls / np.where(total > 0, total, 1.0), 0.0)
     return Shading(t=t, b=b, n=n, ng=np.asarray(surf.ng, np.float64), wo_l=wo_l, kd=kd, ks=ks,

@@ -134,7 +134,7 @@ def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
             else:
                 target = pr + wi * np.where(fin, dist, 0.0)[:, None]
                 seg = np.where(fin[:, None], target - org, wi)
-            seg_len = np.sqrt(np.einsum("ij,ij->i", seg, seg))
+            seg_len = np.sqrt(geometry.dot_rows(seg, seg))
             sdir = seg / np.where(seg_len > 0, seg_len, 1.0)[:, None]
             tmax = np.where(fin, seg_len - 2.0 * geometry.ray_offset(target), _FAR)
             blocked = ctx.accel.occluded(org, sdir, t[r], np.maximum(tmax, 0.0))
@@ -245,9 +245,9 @@ def _render_chunk(ctx, seed, ci, pixels, spp, dims, moving) -> _Chunk:
     th = smp.time[hit]
     p = np.take(surf.p, hit, axis=0)
     if cam.moving:
-        dep = np.einsum("ni,ni->n", p - cam.position(th), cam.forward(th))
+        dep = geometry.dot_rows(p - cam.position(th), cam.forward(th))
     else:
-        dep = (p - cam.position(np.zeros(1))[0]) @ cam.forward(np.zeros(1))[0]
+        dep = geometry.dot_rows(p - cam.position(np.zeros(1))[0], cam.forward(np.zeros(1))[0])
     out.hit_pixel, out.depth = hp, np.where(dep > 0, dep, MISS_DEPTH)
     out.albedo, out.normal = sh.kd + sh.ks, np.take(surf.ns, hit, axis=0)  # albedo as materials.albedo
     if moving:

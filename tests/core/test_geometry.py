@@ -168,3 +168,84 @@ def test_world_corners_follow_object_and_vertex_keys():
     c = world_corners(scene, MotionKeys(scene.object_xform), np.array([0, 1, 1]), t)
     want = v[f[[0, 1, 1]]] + np.stack([4.0 * t, np.zeros(3), 2.0 * t], 1)[:, None, :]
     np.testing.assert_allclose(c, want, atol=1e-6)
+
+
+def _random_keys(rng, m):
+    """Keys (m, 4, 4) of a random rigid motion with a fixed non-uniform scale."""
+    axis = rng.normal(size=3)
+    s = scale(*rng.uniform(0.3, 3.0, 3))
+    return np.stack([translate(*rng.normal(size=3)) @ rotate(axis, rng.uniform(-4, 4)) @ s for _ in range(m)])
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_inverse_transforms_match_numpy_inverse_of_the_interpolated_transform(m):
+    rng = np.random.default_rng(7)
+    keys = [_random_keys(rng, m) for _ in range(3)]
+    keys.append(np.stack([rotate((1, 2, 3), 3.5 * k) @ scale(2.0, 1.0, 0.5) for k in range(m)]))  # > 180 deg per key
+    keys.append(np.stack([translate(k, 0, 0) @ rotate((0, 1, 0), 1.0 * k) @ scale(1 + 0.5 * k, 1, 2 - 0.3 * k)
+                          for k in range(m)]))                                       # scale varies: S(t) per ray
+    keys.append(np.stack([translate(0.5 * k, 1, 0) for k in range(m)]))              # pure translation
+    keys.append(np.stack([translate(1, 2, 3) @ scale(0.7)] * m))                     # still
+    mk = MotionKeys(np.stack(keys))
+    assert mk.rest_static.tolist() == [True, True, True, True, False, True, True]
+    n = 500
+    t = rng.random(n)
+    t[:3] = [0.0, 1.0, 0.5]
+    p, v = rng.normal(size=(n, 3)) * 4, rng.normal(size=(n, 3))
+    for o in range(mk.k):
+        a, b = mk.at(t, np.full(n, o))
+        inv = np.linalg.inv(a)
+        lp, lv = mk.to_local(t, o, p, v)
+        np.testing.assert_allclose(lp, np.einsum("nij,nj->ni", inv, p - b), rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(lv, np.einsum("nij,nj->ni", inv, v), rtol=1e-10, atol=1e-10)
+        ainv, binv = mk.inverse_at(t, np.full(n, o))
+        np.testing.assert_allclose(ainv, inv, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(binv, -np.einsum("nij,nj->ni", inv, b), rtol=1e-10, atol=1e-10)
+        a2, b2, ainv2 = mk.at_and_inverse(t, np.full(n, o))
+        np.testing.assert_array_equal(a2, a)
+        np.testing.assert_allclose(ainv2, inv, rtol=1e-10, atol=1e-10)
+    # the keys themselves are reproduced, the > 180 degree turn included
+    for j in range(m):
+        a, b = mk.at(np.full(mk.k, j / (m - 1)), np.arange(mk.k))
+        np.testing.assert_allclose(a, np.stack(keys)[:, j, :3, :3], atol=1e-12)
+        np.testing.assert_allclose(b, np.stack(keys)[:, j, :3, 3], atol=1e-12)
+
+
+def test_float32_rounded_keys_share_one_scale_and_stay_within_rounding():
+    keys = np.stack([translate(0, 0, 1) @ rotate((0, 0, 1), 2.0 * k) @ scale(1.5) for k in range(3)])
+    keys32 = keys.astype(np.float32).astype(np.float64)  # Blender's matrices are float32
+    mk = MotionKeys(keys32)
+    assert mk.rest_static[0]  # S differs between keys by float32 rounding only
+    a, b = mk.at(np.array([0.0, 0.5, 1.0]))
+    np.testing.assert_allclose(a, keys32[:, :3, :3], atol=1e-6)
+    # a real scale change of 1e-4 is kept exactly
+    keys[2] = keys[2] @ scale(1 + 1e-4)
+    mk = MotionKeys(keys)
+    assert not mk.rest_static[0]
+    a, _ = mk.at(np.array([1.0]))
+    np.testing.assert_allclose(a[0], keys[2, :3, :3], atol=1e-12)
+    ainv, _ = mk.inverse_at(np.array([0.75]))
+    a, _ = mk.at(np.array([0.75]))
+    np.testing.assert_allclose(ainv[0] @ a[0], np.eye(3), atol=1e-12)
+
+
+def test_zero_scale_keys_give_a_finite_pseudo_inverse():
+    keys = np.stack([scale(1.0, 1.0, 0.0), rotate((0, 0, 1), 1.0) @ scale(1.0, 1.0, 0.0)])
+    mk = MotionKeys(keys)
+    t = np.linspace(0, 1, 7)
+    ainv, binv = mk.inverse_at(t)
+    a, _ = mk.at(t)
+    assert np.all(np.isfinite(ainv)) and np.all(np.isfinite(binv))
+    np.testing.assert_allclose(ainv, np.linalg.pinv(a), atol=1e-12)
+    lp, lv = mk.to_local(t, 0, np.ones((7, 3)), np.ones((7, 3)))
+    assert np.all(np.isfinite(lp)) and np.all(np.isfinite(lv))
+
+
+def test_row_helpers_match_matrix_products():
+    from core.geometry import dot_rows, transform_rows
+    rng = np.random.default_rng(3)
+    x, y, a, b = rng.normal(size=(50, 3)), rng.normal(size=(50, 3)), rng.normal(size=(3, 3)), rng.normal(size=3)
+    np.testing.assert_allclose(dot_rows(x, y), np.sum(x * y, axis=1), rtol=1e-14)
+    np.testing.assert_allclose(dot_rows(b, x), x @ b, rtol=1e-13)
+    np.testing.assert_allclose(transform_rows(x, a, b), x @ a.T + b, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(transform_rows(x, a), x @ a.T, rtol=1e-13, atol=1e-15)
