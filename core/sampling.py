@@ -168,14 +168,21 @@ def _multi_jitter(s, n, m, seed, rng) -> np.ndarray:
     (k = n / m), shuffled per pixel ``seed`` as Kensler's correlated multi-jittered sampling
     (Pixar technical memo 13-01): one sample per grid cell and per 1/n stratum of each axis."""
     k = n // np.maximum(m, 1)
-    i, j = s % m, s // m
+    if np.ndim(m) == 0 and m & (m - 1) == 0:  # one power-of-two column count: masks and shifts
+        i, j = s & (m - 1), s >> np.uint32(int(m).bit_length() - 1)
+    else:
+        i, j = s % m, s // m
     sx = _permute(i, m, seed * np.uint32(0xA511E9B3))
     sy = _permute(j, k, seed * np.uint32(0x63D83595))
     r = rng.random((s.size, 2))
     out = np.empty((s.size, 2))
     top = np.nextafter(1.0, 0.0)
-    out[:, 0] = np.minimum((i + (sy + r[:, 0]) / k) / m, top)
-    out[:, 1] = np.minimum((j + (sx + r[:, 1]) / m) / k, top)
+    for c, (a, b, da, db) in enumerate(((i, sy, k, m), (j, sx, m, k))):  # (i + (sy + r) / k) / m, ...
+        x = b + r[:, c]
+        x /= da
+        x += a
+        x /= db
+        np.minimum(x, top, out=out[:, c])
     return out
 
 
@@ -188,36 +195,67 @@ def _permute(i, length, p) -> np.ndarray:
     w = np.maximum(length, 1) - np.uint32(1)
     for shift in (1, 2, 4, 8, 16):
         w = w | (w >> np.uint32(shift))
-    x = _permute_round(i, w, p)
+    # the hash's result below w depends only on the low bits of every intermediate value (products,
+    # xors and right shifts of masked values), so it runs in the narrowest unsigned type holding w
+    top = int(w.max()) if w.size else 0
+    dt = np.uint8 if top < 1 << 8 else np.uint16 if top < 1 << 16 else np.uint32
+    keys = _round_keys(p, dt)
+    wd = w.astype(dt)
+    x = _permute_round(i.astype(dt), wd, keys)
+    if length.ndim == 0 and int(length) == top + 1:  # a power of two: no cycle walking, shift by a mask
+        x += keys[0]
+        x &= wd
+        return x.astype(np.uint32)
     rows = (lambda a, b: a) if length.ndim == 0 else (lambda a, b: a[b])
     bad = np.flatnonzero(x >= length)
     while bad.size:  # cycle walking: a few vectorised rounds on the few out-of-range values
-        xb = _permute_round(x[bad], rows(w, bad), p[bad])
+        xb = _permute_round(x[bad], rows(wd, bad), tuple(k[bad] for k in keys))
         x[bad] = xb
         bad = bad[xb >= rows(length, bad)]
     ln = np.maximum(length, 1)
+    x = x.astype(np.uint32)
     x += p % ln
     return np.where(x >= ln, x - ln, x)
 
 
-def _permute_round(i, w, p):
+def _round_keys(p, dt):
+    """The per-element words of ``_permute_round`` derived from ``p`` (uint32), in dtype ``dt``."""
     u = np.uint32
-    i = i ^ p
-    i = i * u(0xE170893D)
-    i ^= p >> u(16)
-    i ^= (i & w) >> u(4)
-    i ^= p >> u(8)
-    i = i * u(0x0929EB3F)
-    i ^= p >> u(23)
-    i ^= (i & w) >> u(1)
-    i = i * (u(1) | (p >> u(27)))
-    i = i * u(0x6935FA69)
-    i ^= (i & w) >> u(11)
-    i = i * u(0x74DCB303)
-    i ^= (i & w) >> u(2)
-    i = i * u(0x9E501CC3)
-    i ^= (i & w) >> u(2)
-    i = i * u(0xC860A3DF)
+    return tuple(k.astype(dt) for k in (p, p >> u(16), p >> u(8), p >> u(23), u(1) | (p >> u(27))))
+
+
+def _permute_round(i, w, keys):
+    """One round of Kensler's permutation hash of ``i`` under mask ``w`` and ``_round_keys``,
+    in place on ``i``'s dtype (arithmetic modulo its width, exact below the mask)."""
+    u = i.dtype.type
+    p, p16, p8, p23, p27 = keys
+    t = np.empty_like(i)
+
+    def mix(k):  # i ^= (i & w) >> k
+        np.bitwise_and(i, w, out=t)
+        np.right_shift(t, u(k), out=t)
+        np.bitwise_xor(i, t, out=i)
+
+    def mul(c):
+        np.multiply(i, u(c & np.iinfo(u).max), out=i)
+
+    i = np.bitwise_xor(i, p)
+    mul(0xE170893D)
+    i ^= p16
+    mix(4)
+    i ^= p8
+    mul(0x0929EB3F)
+    i ^= p23
+    mix(1)
+    i *= p27
+    mul(0x6935FA69)
+    mix(11)
+    mul(0x74DCB303)
+    mix(2)
+    mul(0x9E501CC3)
+    mix(2)
+    mul(0xC860A3DF)
     i &= w
-    i ^= i >> u(5)
+    np.right_shift(i, u(5), out=t)
+    i ^= t
     return i

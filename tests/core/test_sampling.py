@@ -125,3 +125,24 @@ def test_light_and_bsdf_dims_with_variable_counts_and_decorrelated_from_the_pixe
             many.bsdf[:, 0], many.bsdf[:, 1], many.bsdf[:, 2]]
     corr = np.corrcoef(np.stack(cols))
     assert np.abs(corr - np.eye(len(cols))).max() < 0.05  # 8000 samples: noise ~ 0.011
+
+
+@pytest.mark.parametrize("length", [1, 2, 3, 5, 8, 255, 256, 257, 65535, 65536, 65537, 100000])
+def test_permutations_are_bijective_and_the_narrow_hash_equals_the_32_bit_one(length):
+    from core.sampling import _permute, _permute_round, _round_keys
+    rng = np.random.default_rng(length)
+    i = np.arange(length, dtype=np.uint32)
+    for seed in rng.integers(0, 2 ** 32, 3, dtype=np.uint32):
+        p = np.full(length, seed, np.uint32)
+        x = _permute(i, np.uint32(length), p)
+        assert x.dtype == np.uint32 and np.array_equal(np.sort(x), i)
+        # per-element lengths take the general path: the same permutation
+        np.testing.assert_array_equal(_permute(i, np.full(length, length, np.uint32), p), x)
+    # the hash in uint8 / uint16 keeps exactly the low bits of the uint32 hash
+    w = np.uint32((1 << max(length - 1, 1).bit_length()) - 1)
+    p = rng.integers(0, 2 ** 32, length, dtype=np.uint32)
+    wide = _permute_round(i.copy(), w, _round_keys(p, np.uint32))
+    for dt in (np.uint8, np.uint16):
+        if w <= np.iinfo(dt).max:
+            narrow = _permute_round(i.astype(dt), w.astype(dt), _round_keys(p, dt))
+            np.testing.assert_array_equal(narrow.astype(np.uint32), wide)
