@@ -15,7 +15,11 @@ between chunks (well under a second each); the partial image then uses box-filte
 """
 from __future__ import annotations
 
+import os
 import time as _time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -56,7 +60,9 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         progress(stage, a + (b - a) * float(np.clip(f, 0.0, 1.0)))
 
     report("setup", 0.0)
-    ctx = TraceContext(scene, settings)
+    threads = int(settings.threads) if settings.threads and settings.threads > 0 else (os.cpu_count() or 1)
+    workers = min(2, threads)  # chunks traced at once, each query with its share of the threads
+    ctx = TraceContext(scene, settings, threads=max(1, threads // workers))
     grid = OcclusionGrid.build(scene, settings.grid_resolution, rng)
     tracer = CovarianceTracer(ctx, grid)
     stats["setup"] = _time.perf_counter() - t0
@@ -66,11 +72,12 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     t = _time.perf_counter()
     field = tracer.trace(pixels, int(settings.covariance_paths), rng,
                          progress=lambda f: report("covariance", f), cancel=cancel,
-                         tile=int(settings.covariance_tile))
+                         tile=int(settings.covariance_tile), workers=workers)
     stats["covariance"] = _time.perf_counter() - t
     stats["covariance_paths"] = field.paths
     stats["covariance_tile"] = int(settings.covariance_tile)
     if not field.done.all():
+        ctx.accel.close()
         return _cancelled_empty(w, h, stats, warnings)
 
     # ---- 2. density, filters, max filter, confluence ----------------------------------------------
@@ -90,7 +97,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     # confluence pixels: plain stratified sampling at the mean budget (scaled with the rounds)
     fixed = np.full(p, -1, np.int64)
     acc = _SampleStore(npx)
-    passes = _PassAccumulator(scene, ctx, npx)
+    passes = _PassAccumulator(npx)
     spent = np.zeros(p, np.int64)
     want = spent
     rounds = 0
@@ -101,9 +108,9 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         want = allocate(pl.weight[pixels], total, lo, hi, fixed)
         extra = np.maximum(want - spent, 0)
         t_round = _time.perf_counter()
-        got, cancelled = _sample_round(ctx, scene, settings, pixels, extra, rng, acc, passes,
-                                       cancel, deadline, rounds,
-                                       lambda f: report("sampling", _sampling_fraction(f, rounds, deadline, t0, settings)))
+        got, cancelled = _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, deadline, rounds,
+                                       lambda f: report("sampling", _sampling_fraction(f, rounds, deadline, t0, settings)),
+                                       workers)
         spent += got
         rounds += 1
         if got.sum() > 0:
@@ -137,9 +144,11 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         cancelled = True
         rgb = sgrid.box()
     else:
-        rgb = reconstruct(sgrid, pl.F.reshape(h, w, 2, 2), acc.mean_variance(w, h), window)
+        albedo = (passes.albedo / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
+        rgb = reconstruct(sgrid, pl.F.reshape(h, w, 2, 2), None, window, albedo=albedo)
     stats["reconstruction"] = _time.perf_counter() - t
     report("reconstruction", 1.0)
+    ctx.accel.close()
 
     done = np.zeros(npx, bool)
     done[pixels] = spent > 0
@@ -170,11 +179,12 @@ def _sampling_fraction(f, rounds, deadline, t0, settings):
     return 1.0 - 0.5 ** rounds + 0.5 ** (rounds + 1) * f
 
 
-def _sample_round(ctx, scene, settings, pixels, extra, rng, acc, passes, cancel, deadline, rnd, tick):
-    """Trace ``extra`` (P,) more samples for ``pixels`` (P,) in chunks of whole pixels. Returns
-    (samples done per pixel (P,), cancelled)."""
-    w = int(scene.resolution[0])
-    dims = scene.active_dims()
+def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, deadline, rnd, tick, workers):
+    """Trace ``extra`` (P,) more samples for ``pixels`` (P,) in chunks of whole pixels, ``workers``
+    chunks at once (one's NumPy work overlaps the other's ray casting); chunk ci of round ``rnd``
+    is seeded by (seed, 1 + rnd, ci) and accumulated in chunk order, so the samples do not depend
+    on the scheduling. ``cancel()`` and the deadline are checked before each chunk is started.
+    Returns (samples done per pixel (P,), cancelled)."""
     got = np.zeros(pixels.size, np.int64)
     todo = np.flatnonzero(extra > 0)
     if todo.size == 0:
@@ -184,22 +194,72 @@ def _sample_round(ctx, scene, settings, pixels, extra, rng, acc, passes, cancel,
                              side="right")
     bounds = np.unique(np.concatenate([[0], np.minimum(np.maximum(bounds, 1), todo.size), [todo.size]]))
     n_chunks = len(bounds) - 1
-    for ci in range(n_chunks):
-        if cancel():
-            return got, True
-        if deadline is not None and _time.perf_counter() >= deadline:
-            return got, False
-        sel = todo[bounds[ci]:bounds[ci + 1]]
-        crng = np.random.default_rng(np.random.SeedSequence([int(settings.seed), 1 + rnd, ci]))
-        smp = stratified_samples(extra[sel], pixels[sel], w, crng, dims, scene.shutter_curve,
-                                 settings.light_samples)
-        est, surf, _ = trace(ctx, smp.px, smp.lens, smp.time, crng, smp.light, smp.bsdf)
-        est = np.where(np.isfinite(est), est, 0.0)
-        acc.add(smp.px, est, smp.pixel)
-        passes.add(smp, surf)
-        got[sel] = extra[sel]
-        tick((ci + 1) / n_chunks)
-    return got, False
+    seed = int(settings.seed)
+    cancelled = stop = False
+    pending = deque()
+    with ThreadPoolExecutor(workers, thread_name_prefix="covblur-adaptive") as pool:
+        ci = 0
+        while True:
+            while not stop and ci < n_chunks and len(pending) < workers:
+                if cancel():
+                    cancelled = stop = True
+                elif deadline is not None and _time.perf_counter() >= deadline:
+                    stop = True
+                else:
+                    sel = todo[bounds[ci]:bounds[ci + 1]]
+                    pending.append((sel, pool.submit(_trace_chunk, ctx, (seed, 1 + rnd, ci), extra[sel], pixels[sel])))
+                    ci += 1
+            if not pending:
+                break
+            sel, future = pending.popleft()
+            c = future.result()
+            acc.add(c.px, c.est, c.pixel)
+            passes.add(c)
+            got[sel] = extra[sel]
+            tick((ci - len(pending)) / n_chunks)
+    return got, cancelled
+
+
+@dataclass
+class _Chunk:
+    """Per-sample values of one traced chunk: px (N, 2) image positions, est (N, 3) radiance
+    (non-finite replaced by 0), pixel (N,) flat pixel; of the hit samples: hit_pixel (H,),
+    depth (H,) m, albedo (H, 3), normal (H, 3); vector (H, 4) px, or None without motion."""
+
+    px: np.ndarray
+    est: np.ndarray
+    pixel: np.ndarray
+    hit_pixel: np.ndarray
+    depth: np.ndarray
+    albedo: np.ndarray
+    normal: np.ndarray
+    vector: np.ndarray | None
+
+
+def _trace_chunk(ctx, key, counts, pix) -> _Chunk:
+    """``counts`` (n,) stratified samples for each flat pixel of ``pix`` (n,), seeded by ``key``
+    (a tuple of ints), traced, with their pass values. Runs in a worker thread: reads ctx only."""
+    scene, cam = ctx.scene, ctx.camera
+    rng = np.random.default_rng(np.random.SeedSequence(list(key)))
+    smp = stratified_samples(counts, pix, int(scene.resolution[0]), rng, scene.active_dims(), scene.shutter_curve,
+                             ctx.light_samples)
+    est, surf, _ = trace(ctx, smp.px, smp.lens, smp.time, rng, smp.light, smp.bsdf)
+    est = np.where(np.isfinite(est), est, 0.0)
+    hit = np.flatnonzero(surf.valid)
+    th = smp.time[hit]
+    p = np.take(surf.p, hit, axis=0)
+    _, dep = cam.project(p, th)
+    vector = None
+    if scene.has_motion:    # (p(0) - p(0.5), p(0.5) - p(1)), y up: uniform's Vector convention
+        v = np.take(surf.velocity, hit, axis=0)
+        q0, _ = cam.project(p - v * th[:, None], np.zeros(hit.size))
+        qc, _ = cam.project(p + v * (0.5 - th)[:, None], np.full(hit.size, 0.5))
+        q1, _ = cam.project(p + v * (1.0 - th)[:, None], np.ones(hit.size))
+        mv = np.concatenate([q0 - qc, qc - q1], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
+        vector = np.where(np.isfinite(mv), mv, 0.0)
+    return _Chunk(px=smp.px, est=est, pixel=smp.pixel, hit_pixel=smp.pixel[hit],
+                  depth=np.where(dep > 0, dep, MISS_DEPTH), albedo=materials.albedo(scene, surf.rows(hit)),
+                  normal=np.take(surf.ns, hit, axis=0), vector=vector)
 
 
 class _SampleStore:
@@ -244,36 +304,28 @@ class _PassAccumulator:
     """Depth, Vector, Albedo and Normal passes over the radiance samples, with the conventions of
     core.uniform (box filter per pixel; see its module docstring)."""
 
-    def __init__(self, scene, ctx, npx):
-        self.scene, self.cam, self.npx = scene, ctx.camera, npx
+    def __init__(self, npx):
+        self.npx = npx
         self.count = np.zeros(npx)
         self.depth = np.full(npx, MISS_DEPTH)
         self.albedo = np.zeros((npx, 3))
         self.normal = np.zeros((npx, 3))
         self.vector = np.zeros((npx, 4))
 
-    def add(self, smp, surf):
+    def add(self, c: _Chunk):
+        """Accumulate the pass values of a traced chunk."""
         npx = self.npx
-        self.count += np.bincount(smp.pixel, None, npx)
-        hit = np.flatnonzero(surf.valid)
-        if hit.size == 0:
+        self.count += np.bincount(c.pixel, None, npx)
+        if c.hit_pixel.size == 0:
             return
-        hp = smp.pixel[hit]
-        th = smp.time[hit]
-        _, dep = self.cam.project(surf.p[hit], th)
-        np.minimum.at(self.depth, hp, np.where(dep > 0, dep, MISS_DEPTH))
-        alb = materials.albedo(self.scene, surf.rows(hit))
-        for c in range(3):
-            self.albedo[:, c] += np.bincount(hp, alb[:, c], npx)
-            self.normal[:, c] += np.bincount(hp, surf.ns[hit, c], npx)
-        if self.scene.has_motion:
-            v, p = surf.velocity[hit], surf.p[hit]
-            q0, _ = self.cam.project(p - v * th[:, None], np.zeros(hit.size))
-            qc, _ = self.cam.project(p + v * (0.5 - th)[:, None], np.full(hit.size, 0.5))
-            q1, _ = self.cam.project(p + v * (1.0 - th)[:, None], np.ones(hit.size))
-            mv = np.concatenate([qc - q0, q1 - qc], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
-            for c in range(4):
-                self.vector[:, c] += np.bincount(hp, np.where(np.isfinite(mv[:, c]), mv[:, c], 0.0), npx)
+        hp = c.hit_pixel
+        np.minimum.at(self.depth, hp, c.depth)
+        for k in range(3):
+            self.albedo[:, k] += np.bincount(hp, c.albedo[:, k], npx)
+            self.normal[:, k] += np.bincount(hp, c.normal[:, k], npx)
+        if c.vector is not None:
+            for k in range(4):
+                self.vector[:, k] += np.bincount(hp, c.vector[:, k], npx)
 
     def result(self, w, h, done):
         inv = np.where(self.count > 0, 1.0 / np.maximum(self.count, 1), 0.0)[:, None]

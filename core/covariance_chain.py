@@ -240,7 +240,7 @@ def texture_world(C_uv, dpdu, dpdv):
 def _camera_lens(X, ex, ey, cam_rot, focus_distance, aperture_radius, pixels_per_tan):
     R = np.asarray(cam_rot, np.float64)
     if R.ndim == 2:
-        exc, eyc = R.T @ ex, R.T @ ey
+        exc, eyc = (np.stack([_dot(R[:, i], v) for i in range(3)]) for v in (ex, ey))   # R^T v, no BLAS
     else:                                                   # (N, 3, 3) per path
         Rt = np.moveaxis(R, 0, -1)                          # (3, 3, N): Rt[i, j] = R[:, i, j]
         exc = np.stack([_dot(Rt[:, i], ex) for i in range(3)])

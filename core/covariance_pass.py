@@ -16,6 +16,8 @@ confusion and the projected motion over the shutter, both in pixels.
 """
 from __future__ import annotations
 
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,6 +63,24 @@ class CovarianceField:
     done: np.ndarray
 
 
+@dataclass
+class _ChunkSums:
+    """Per-block sums over the K paths of one chunk of n blocks: acc_w, acc_1 (n, 25) weighted and
+    plain covariance sums; tot_w, tot_1 (n,) their weights; occ, coc, mot, mir (n,) as in
+    CovarianceField before the mean; omin, omax (n,) smallest and largest object hit."""
+
+    acc_w: np.ndarray
+    acc_1: np.ndarray
+    tot_w: np.ndarray
+    tot_1: np.ndarray
+    occ: np.ndarray
+    coc: np.ndarray
+    mot: np.ndarray
+    mir: np.ndarray
+    omin: np.ndarray
+    omax: np.ndarray
+
+
 class CovarianceTracer:
     """Tables built once per render for covariance paths: shape operators, texture tiles, the
     occlusion grid, light sizes. ctx: uniform.TraceContext; grid: occlusion_grid.OcclusionGrid."""
@@ -79,33 +99,33 @@ class CovarianceTracer:
         self.dims = scene.active_dims()
 
     # ---- the pass ---------------------------------------------------------------------------
-    def trace(self, pixels, k: int, rng, progress=None, cancel=None, tile: int = 1) -> CovarianceField:
+    def trace(self, pixels, k: int, rng, progress=None, cancel=None, tile: int = 1,
+              workers: int = 1) -> CovarianceField:
         """K paths for each listed flat pixel index (P,), in chunks; ``progress(fraction)`` after
-        each chunk, ``cancel()`` before each (then the rest stays undone). tile > 1: K paths per
-        tile x tile block of image pixels instead (stratified over the whole block, clipped to
-        the image), every listed pixel getting its block's field; the covariances stay in
-        per-pixel units."""
+        each chunk, ``cancel()`` before each is started (then the rest stays undone). tile > 1: K
+        paths per tile x tile block of image pixels instead (stratified over the whole block,
+        clipped to the image), every listed pixel getting its block's field; the covariances stay
+        in per-pixel units. workers: chunks traced at once on threads; each chunk draws from its
+        own generator seeded from ``rng`` up front, so the field does not depend on ``workers``."""
         pixels = np.asarray(pixels, np.int64)
         tile = max(int(tile), 1)
         if tile == 1:
-            return self._trace_blocks(pixels, k, rng, progress, cancel, 1)
+            return self._trace_blocks(pixels, k, rng, progress, cancel, 1, workers)
         w = self.ctx.camera.width
         ntx = -(-w // tile)
         block = (pixels // w // tile) * ntx + (pixels % w) // tile
         blocks, inv = np.unique(block, return_inverse=True)
-        f = self._trace_blocks(blocks, k, rng, progress, cancel, tile)
+        f = self._trace_blocks(blocks, k, rng, progress, cancel, tile, workers)
         return CovarianceField(S=f.S[inv], weight=f.weight[inv], occluded=f.occluded[inv],
                                defocus=f.defocus[inv], motion=f.motion[inv], mirror=f.mirror[inv],
                                silhouette=f.silhouette[inv], paths=f.paths, done=f.done[inv])
 
-    def _trace_blocks(self, pixels, k, rng, progress, cancel, tile) -> CovarianceField:
+    def _trace_blocks(self, pixels, k, rng, progress, cancel, tile, workers) -> CovarianceField:
         """The pass over flat indices (P,) of tile x tile blocks of the image (tile = 1: pixels),
         blocks numbered row-major over ceil(W / tile) columns."""
-        cam = self.ctx.camera
-        W, H = cam.width, cam.height
-        w = -(-W // tile)
         p = pixels.size
-        per_chunk = max(1, PATHS_PER_CHUNK // max(int(k), 1))
+        k = max(int(k), 1)
+        per_chunk = max(1, PATHS_PER_CHUNK // k)
         acc_w = np.zeros((p, 25))
         acc_1 = np.zeros((p, 25))
         tot_w = np.zeros(p)
@@ -119,39 +139,38 @@ class CovarianceTracer:
         done = np.zeros(p, bool)
         paths = 0
         n_chunks = -(-p // per_chunk)
-        for c in range(n_chunks):
-            if cancel is not None and cancel():
-                break
-            rows = np.arange(c * per_chunk, min(p, (c + 1) * per_chunk))
-            smp = stratified_samples(np.full(rows.size, int(k)), pixels[rows], w, rng, self.dims,
-                                     self.scene.shutter_curve)
-            spx = smp.px
-            if tile > 1:           # block coordinates -> image pixels, the edge blocks clipped
-                b = np.floor(spx)
-                lo = b * tile
-                ext = np.minimum(lo + tile, np.array([W, H], np.float64)) - lo
-                spx = lo + (spx - b) * ext
-            S, e, o, d, m, r, ob = self.paths(spx, smp.lens, smp.time, rng)
-            kk = int(k)            # paths come grouped by pixel, k each: sum by reshaping
-            flat = S.reshape(-1, 25)
-            ok = np.all(np.isfinite(flat), axis=1)
-            e = np.where(ok & np.isfinite(e), np.maximum(e, 0.0), 0.0)
-            flat = np.where(ok[:, None], flat, 0.0)
-            acc_w[rows] += (e[:, None] * flat).reshape(-1, kk, 25).sum(1)
-            acc_1[rows] += flat.reshape(-1, kk, 25).sum(1)
-            tot_w[rows] += e.reshape(-1, kk).sum(1)
-            tot_1[rows] += ok.reshape(-1, kk).sum(1)
-            occ[rows] += o.reshape(-1, kk).sum(1)
-            coc[rows] += d.reshape(-1, kk).sum(1)
-            mot[rows] += m.reshape(-1, kk).sum(1)
-            mir[rows] += r.reshape(-1, kk).sum(1)
-            ob = ob.reshape(-1, kk)
-            omin[rows] = np.minimum(omin[rows], ob.min(1))
-            omax[rows] = np.maximum(omax[rows], ob.max(1))
-            done[rows] = True
-            paths += len(smp)
-            if progress is not None:
-                progress((c + 1) / n_chunks)
+        seeds = rng.integers(0, 2 ** 63, n_chunks)
+        workers = max(1, int(workers))
+        pending = deque()
+        stopped = False
+        with ThreadPoolExecutor(workers, thread_name_prefix="covblur-covariance") as pool:
+            c = 0
+            while True:
+                while not stopped and c < n_chunks and len(pending) < workers:
+                    if cancel is not None and cancel():
+                        stopped = True
+                        break
+                    rows = np.arange(c * per_chunk, min(p, (c + 1) * per_chunk))
+                    pending.append((rows, pool.submit(self._chunk, pixels[rows], k, tile, seeds[c])))
+                    c += 1
+                if not pending:
+                    break
+                rows, future = pending.popleft()
+                s = future.result()
+                acc_w[rows] += s.acc_w
+                acc_1[rows] += s.acc_1
+                tot_w[rows] += s.tot_w
+                tot_1[rows] += s.tot_1
+                occ[rows] += s.occ
+                coc[rows] += s.coc
+                mot[rows] += s.mot
+                mir[rows] += s.mir
+                omin[rows] = np.minimum(omin[rows], s.omin)
+                omax[rows] = np.maximum(omax[rows], s.omax)
+                done[rows] = True
+                paths += rows.size * k
+                if progress is not None:
+                    progress((c - len(pending)) / n_chunks)
         weighted = tot_w > 0
         S = np.where(weighted[:, None], acc_w / np.where(weighted, tot_w, 1.0)[:, None],
                      acc_1 / np.maximum(tot_1, 1.0)[:, None])
@@ -160,6 +179,31 @@ class CovarianceTracer:
         n = np.maximum(np.where(done, float(k), 1.0), 1.0)
         return CovarianceField(S=S, weight=tot_w, occluded=occ / n, defocus=coc / n, motion=mot / n,
                                mirror=mir / n, silhouette=done & (omax > omin), paths=paths, done=done)
+
+    def _chunk(self, blocks, k, tile, seed) -> "_ChunkSums":
+        """K paths for each of the flat block indices ``blocks`` (n,), drawn from a generator
+        seeded by ``seed``; their per-block sums. Runs in a worker thread: reads the tables only."""
+        cam = self.ctx.camera
+        W, H = cam.width, cam.height
+        rng = np.random.default_rng(int(seed))
+        smp = stratified_samples(np.full(blocks.size, k), blocks, -(-W // tile), rng, self.dims,
+                                 self.scene.shutter_curve)
+        spx = smp.px
+        if tile > 1:           # block coordinates -> image pixels, the edge blocks clipped
+            b = np.floor(spx)
+            lo = b * tile
+            ext = np.minimum(lo + tile, np.array([W, H], np.float64)) - lo
+            spx = lo + (spx - b) * ext
+        S, e, o, d, m, r, ob = self.paths(spx, smp.lens, smp.time, rng)
+        flat = S.reshape(-1, 25)   # paths come grouped by block, k each: sum by reshaping
+        ok = np.all(np.isfinite(flat), axis=1)
+        e = np.where(ok & np.isfinite(e), np.maximum(e, 0.0), 0.0)
+        flat = np.where(ok[:, None], flat, 0.0)
+        ob = ob.reshape(-1, k)
+        return _ChunkSums(acc_w=(e[:, None] * flat).reshape(-1, k, 25).sum(1), acc_1=flat.reshape(-1, k, 25).sum(1),
+                          tot_w=e.reshape(-1, k).sum(1), tot_1=ok.reshape(-1, k).sum(1),
+                          occ=o.reshape(-1, k).sum(1), coc=d.reshape(-1, k).sum(1), mot=m.reshape(-1, k).sum(1),
+                          mir=r.reshape(-1, k).sum(1), omin=ob.min(1), omax=ob.max(1))
 
     def paths(self, px, lens, time, rng):
         """Covariances of N camera samples: px (N, 2), lens (N, 2), time (N,). Returns (S (N, 5, 5)
@@ -179,7 +223,7 @@ class CovarianceTracer:
         mirror = np.zeros(n)
         miss = ~surf.valid
         if ctx.lights.world_lit and np.any(miss):
-            weight[miss] = ctx.lights.world_radiance(d[miss]) @ LUMA
+            weight[miss] = _luma(ctx.lights.world_radiance(d[miss]))
         h = np.flatnonzero(surf.valid)
         if h.size == 0:
             return S, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
@@ -190,9 +234,9 @@ class CovarianceTracer:
         ls = lights.sample(ctx.lights, rows.p, t, rng.random((h.size, 2)), rng.random(h.size))
         f, _ = materials.eval_shading(sh, ls.wi)
         inv_pdf = np.where(ls.pdf > 0, 1.0 / np.where(ls.pdf > 0, ls.pdf, 1.0), 0.0)
-        e = (f * ls.radiance * inv_pdf[:, None]) @ LUMA
+        e = _luma(f * ls.radiance * inv_pdf[:, None])
         if ctx.has_emission:
-            e = e + materials.emission(scene, rows.material) @ LUMA
+            e = e + _luma(materials.emission(scene, rows.material))
         weight[h] = np.where(np.isfinite(e), e, 0.0)
 
         Sl, ex, ey, seg_a, seg_len = self._light(ls, rows.p, t)
@@ -216,7 +260,7 @@ class CovarianceTracer:
         occluded[h] = (o1 | o2).astype(np.float64)
         coc[h] = self._coc(depth)
         motion[h] = self._screen_motion(rows.p, surf.velocity[h], t)
-        mirror[h] = (sh.mirror & (sh.ks @ LUMA > GLOSSY_SHARE_MIN * ((sh.kd + sh.ks) @ LUMA))).astype(np.float64)
+        mirror[h] = (sh.mirror & (_luma(sh.ks) > GLOSSY_SHARE_MIN * _luma(sh.kd + sh.ks))).astype(np.float64)
         return S, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
 
     # ---- pieces of a path -------------------------------------------------------------------
@@ -312,7 +356,7 @@ class CovarianceTracer:
     def _lobes(self, sh):
         """Angular lobe spectra (n, 2, 2): GGX (or mirror) where the specular share of the albedo
         exceeds GLOSSY_SHARE_MIN (the sharper lobe bounds the bandwidth), Lambert otherwise."""
-        ld, ls_ = sh.kd @ LUMA, sh.ks @ LUMA
+        ld, ls_ = _luma(sh.kd), _luma(sh.ks)
         glossy = ls_ > GLOSSY_SHARE_MIN * np.maximum(ld + ls_, 1e-300)
         rough = np.sqrt(np.maximum(sh.alpha, 0.0))
         B = np.where(glossy[:, None, None], cv.brdf_ggx(rough), cv.brdf_diffuse(rough.shape[0]))
@@ -420,8 +464,12 @@ class CovarianceTracer:
         return np.where((d0 > 0) & (d1 > 0) & np.isfinite(m), m, 0.0)
 
 
-def _dot(a, b):
-    return np.einsum("ij,ij->i", a, b)
+def _luma(rgb):
+    """(N,) luminance of (N, 3) linear RGB (column arithmetic: no multi-threaded BLAS call)."""
+    return geometry.dot_rows(rgb, LUMA)
+
+
+_dot = geometry.dot_rows
 
 
 def _unit(a):

@@ -256,3 +256,30 @@ def test_every_light_sample_of_a_radiance_sample_is_stratified(monkeypatch):
     r = core.render(scene, RenderSettings(spp=4, covariance_paths=2, light_samples=3))
     assert np.isfinite(r.image).all() and seen
     assert all(shape is not None and shape[1:] == (3, 3) for shape in seen)  # (N, k, 3), k = 3
+
+
+def test_image_and_passes_do_not_depend_on_the_thread_count(monkeypatch):
+    """Chunks are traced two at a time on threads but seeded per chunk and summed in chunk order."""
+    import core.adaptive as adaptive
+    import core.covariance_pass as covariance_pass
+
+    monkeypatch.setattr(adaptive, "SAMPLES_PER_CHUNK", 1024)      # several chunks in both passes
+    monkeypatch.setattr(covariance_pass, "PATHS_PER_CHUNK", 64)
+    scene = defocus_motion_scene(24, 16)
+    one, two = (core.render(scene, RenderSettings(spp=8, covariance_paths=4, seed=5, threads=t)) for t in (1, 2))
+    assert one.stats["samples"] == two.stats["samples"] == 8 * 24 * 16
+    np.testing.assert_array_equal(one.image, two.image)
+    for p in PASSES:
+        np.testing.assert_array_equal(one.passes[p], two.passes[p], err_msg=p)
+    other = core.render(scene, RenderSettings(spp=8, covariance_paths=4, seed=6, threads=2))
+    assert not np.array_equal(one.image, other.image)
+
+
+def test_vector_pass_follows_the_uniform_renderers_convention():
+    """Blender's (previous - current, current - next) over the shutter, as core.uniform: the box
+    moving right (+x in the image) gives negative X and Z channels in both modes."""
+    scene = defocus_motion_scene(24, 16)
+    uni = core.render(scene, RenderSettings(mode="uniform", spp=16, seed=1)).passes["Vector"].reshape(-1, 4)
+    ada = core.render(scene, RenderSettings(spp=16, covariance_paths=4, seed=1)).passes["Vector"].reshape(-1, 4)
+    assert uni[:, 0].sum() < -10 and uni[:, 2].sum() < -10
+    np.testing.assert_allclose(ada.sum(0)[[0, 2]], uni.sum(0)[[0, 2]], rtol=0.2)
