@@ -4,7 +4,11 @@ Per pixel: eq. 23's density in the scene's active subspace, eq. 24's filter, the
 determinants over each footprint (section 6.4), and the pixels that are not filtered:
   - confluence pixels (occlusion, defocus and motion all present: paper section 8) and pixels
     seeing mostly perfect mirrors, whose one-bounce covariance cannot see what they reflect, get
-    plain stratified sampling at the mean budget and the narrowest filter ("sharp");
+    plain stratified sampling at the mean budget and a small isotropic filter of SHARP_FILTER_STD
+    ("sharp"): reconstruct's per-pixel level choice keeps or narrows it from the samples, and it
+    measured better than the narrowest filter (equal-spp relMSE ratio adaptive/uniform at 160x90,
+    32 spp, seeds 1-3: helicopter 0.773 -> 0.720, snooker 0.505 -> 0.445; 1 px and wider lost on
+    the helicopter's rotor);
   - at silhouettes (the pixel's covariance paths hit different objects) the filter is capped by
     the lens and motion blur of the edge, which the per-surface covariances do not see.
 The budget is shared in proportion to density^DENSITY_EXPONENT rather than to eq. 23's density
@@ -19,12 +23,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import density as dn
-from .reconstruct import MIN_FILTER_STD, clamp_filter, max_filter
+from .reconstruct import clamp_filter, max_filter
 
 CONFLUENCE_PIXELS = 1.0        # px: defocus radius and motion length that count as "present"
 CONFLUENCE_OCCLUDED = 0.25     # fraction of a pixel's covariance paths that met an occluder
 EDGE_COC_STD = 0.5             # filter std cap at silhouettes per px of circle-of-confusion radius
 EDGE_MOTION_STD = 0.29         # ... per px of motion length (std of a box: 1 / sqrt(12))
+SHARP_FILTER_STD = 0.7        # px: the filter of the sharp (confluence, mirror) pixels
 MIRROR_SHARE = 0.5             # fraction of paths on perfect mirrors above which a pixel is not filtered
 DENSITY_EXPONENT = 0.5         # budget shares follow density^0.5 (module docstring)
 DENSITY_FLOOR = 1e-6           # unclamped density floor (relative allocation needs positives)
@@ -69,5 +74,5 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float)
     F[edge] = clamp_filter(F[edge], np.minimum(cap[edge], window))
     sharp = conf.copy()
     sharp[pixels] |= field.mirror >= MIRROR_SHARE
-    F[sharp] = np.eye(2) * MIN_FILTER_STD ** 2
+    F[sharp] = clamp_filter(np.eye(2) * SHARP_FILTER_STD ** 2, window)
     return Plan(S=S, density=dens, weight=dens ** DENSITY_EXPONENT, F=F, confluence=conf, sharp=sharp)

@@ -15,7 +15,9 @@ import numpy as np
 MIN_FILTER_STD = 0.4      # px: the narrowest filter (about a box pixel filter's std of 0.29)
 FOOTPRINT_SIGMAS = 2.0    # footprint ellipse and gather cut-off, in filter standard deviations
 NARROW_SCALES = (0.6, 0.35, 0.2)   # std ratios of the narrower levels of ``reconstruct``
-NARROW_BIAS = 3.0         # wide-vs-narrow difference allowed, in units of the pixel mean's variance
+BIAS_SMOOTH = 1           # px: half-width of the box averaging the squared-bias estimates
+BIAS_SIGNIFICANCE = 2.0   # a squared-bias increment counts beyond this many of its noise std
+ALBEDO_FLOOR = 0.05       # demodulation: darker albedo (misses, black surfaces) counts as this
 
 
 def clamp_filter(cov: np.ndarray, window) -> np.ndarray:
@@ -236,6 +238,25 @@ class SampleGrid:
                                    for c in range(self.value.shape[1])], -1)
         return self._sums
 
+    def sample_variance(self) -> np.ndarray:
+        """(P,) float64 unbiased per-sample variance of each pixel's values, averaged over the
+        channels; pixels with fewer than 2 samples take the mean over their 3 x 3 neighbours that
+        have 2 or more (0 if none)."""
+        n = self.counts.astype(np.float64)
+        pix = np.repeat(np.arange(self.width * self.height), self.counts)
+        sq = np.zeros(n.size)
+        for c in range(self.value.shape[1]):
+            sq += np.bincount(pix, np.square(self.value[:, c], dtype=np.float64), n.size)
+        mean2 = np.sum(np.square(self.sums()), -1)
+        var = np.maximum(sq - mean2 / np.maximum(n, 1.0), 0.0) / np.maximum(n - 1.0, 1.0) / self.value.shape[1]
+        ok = n >= 2
+        if not ok.all():
+            shape = (self.height, self.width)
+            num = _box_mean(np.where(ok, var, 0.0).reshape(shape), 1, "constant").ravel()
+            den = _box_mean(ok.astype(np.float64).reshape(shape), 1, "constant").ravel()
+            var = np.where(ok, var, num / np.maximum(den, 1e-12))
+        return var
+
     def box(self) -> np.ndarray:
         """(H, W, C) plain per-pixel means (zero where a pixel has no sample)."""
         n = np.maximum(self.counts, 1)[:, None]
@@ -257,9 +278,17 @@ def gather(grid: SampleGrid, cov: np.ndarray) -> np.ndarray:
       narrowest member's footprint reaches p (isotropic test).
     cov: (H, W, 2, 2) clamped filters in px^2. Returns (H, W, C) float64; a pixel whose weights
     vanish falls back to its own samples' mean (zero if it has none)."""
+    return gather_moments(grid, cov)[0]
+
+
+def gather_moments(grid: SampleGrid, cov: np.ndarray, sample_var: np.ndarray | None = None):
+    """``gather`` and the variance of its result: (mean (H, W, C) float64, variance (H, W)
+    float64), the variance sum_q w_q^2 n_q v_q / (sum_q w_q n_q)^2 over the gathered pixels q
+    (n_q samples of per-sample variance v_q = ``sample_var`` (P,), zero if None)."""
     w, h = grid.width, grid.height
     nc = grid.value.shape[1]
     counts = grid.counts
+    vs = counts * (np.zeros(w * h) if sample_var is None else np.asarray(sample_var, np.float64).ravel())
     c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
     inv = _inverse2(c)
     radius = footprint_radius(c)
@@ -267,10 +296,12 @@ def gather(grid: SampleGrid, cov: np.ndarray) -> np.ndarray:
     sums = grid.sums()
     acc = np.zeros((w * h, nc))
     wsum = np.zeros(w * h)
+    vacc = np.zeros(w * h)
     # level 0: the pixel's own samples with weight 1, neighbours' at their centres
     own = level == 0
     wsum[own] += counts[own]
     acc[own] += sums[own]
+    vacc[own] += vs[own]
     small = np.where(level[:, None, None] == 0, c, MIN_FILTER_STD ** 2 * np.eye(2))
     for dx, dy, p, q, inv_p in _Neighbours(small, w, h).pairs(mutual=False):
         if (dx == 0 and dy == 0):
@@ -280,21 +311,26 @@ def gather(grid: SampleGrid, cov: np.ndarray) -> np.ndarray:
         wq = np.exp(-0.5 * _quad(inv_p, dx, dy))
         wsum[p] += wq * counts[q]
         acc[p] += wq[:, None] * sums[q]
+        vacc[p] += wq * wq * vs[q]
     for k in range(1, int(level.max(initial=0)) + 1):
         p = np.flatnonzero(level == k)
         if p.size:
-            _gather_blocks(grid, sums, radius, inv, p, 2 ** k, acc, wsum)
+            _gather_blocks(grid, sums, vs, radius, inv, p, 2 ** k, acc, wsum, vacc)
     out = acc / np.maximum(wsum, 1e-300)[:, None]
+    ws = np.maximum(wsum, 1e-300)
+    var = vacc / ws / ws
     weak = wsum < 1e-12
     if np.any(weak):
-        out[weak] = sums[weak] / np.maximum(counts[weak], 1)[:, None]
-    return out.reshape(h, w, nc)
+        n = np.maximum(counts[weak], 1)
+        out[weak] = sums[weak] / n[:, None]
+        var[weak] = vs[weak] / n ** 2
+    return out.reshape(h, w, nc), var.reshape(h, w)
 
 
 LEVEL0_RADIUS = 4.0   # px (blocks at coarser levels): widest footprint gathered pixel by pixel
 
 
-def _gather_blocks(grid, sums, radius, inv, p, b, acc, wsum):
+def _gather_blocks(grid, sums, vs, radius, inv, p, b, acc, wsum, vacc):
     """Add to pixels ``p`` (flat) the Gaussian-weighted sums of the b x b blocks of samples in
     their footprints (see ``gather``), each block weighted at its member pixels' centres averaged
     by sample count."""
@@ -302,29 +338,77 @@ def _gather_blocks(grid, sums, radius, inv, p, b, acc, wsum):
     block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, grid.counts, b, w, h)
     nb = bw * bh
     bsum = np.stack([np.bincount(block_of_pixel, sums[:, k] * member, nb) for k in range(sums.shape[1])], -1)
+    bvs = np.bincount(block_of_pixel, vs * member, nb)
     for sel, q, quad in _block_neighbours(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
         wq = np.exp(-0.5 * quad)
         wsum[p[sel]] += wq * bcount[q]
         acc[p[sel]] += wq[:, None] * bsum[q]
+        vacc[p[sel]] += wq * wq * bvs[q]
 
 
-def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray, window) -> np.ndarray:
-    """Gather with the filters ``cov`` (H, W, 2, 2) px^2 and with filters NARROW_SCALES times as
-    wide (std); each pixel keeps the widest result that differs from every narrower one by at most
-    NARROW_BIAS times ``mean_var`` (H, W), the variance of the pixel's own mean (averaged over
-    channels): a wider filter's bias then exceeds what it saves in variance. Measured: relMSE
-    0.0022 -> 0.0010 on the helicopter at 32 spp, 0.022 -> 0.019 on the defocus-and-motion scene at
-    16, with one level at 0.5; three levels (0.6, 0.35, 0.2) instead of one cut the edge-spectrum
-    bias floor (equal-spp ratio adaptive/uniform over 3 seeds at 96x54, 32 spp: occluder_shadow
-    14.6 -> 1.37, spheres 3.9 -> 1.07, helicopter 0.74 -> 0.68), where a global narrower eq. 24
-    filter did as well on those but lost the defocused regions' gain (0.56 -> 0.89).
-    ``window``: the filter_window std cap (px). Returns (H, W, 3) float64."""
-    levels = [gather(grid, cov)] + [gather(grid, clamp_filter(cov * s ** 2, window)) for s in NARROW_SCALES]
-    noise = NARROW_BIAS * mean_var
-    out = levels[-1]
-    for i in range(len(levels) - 2, -1, -1):
-        ok = np.ones(mean_var.shape, bool)
-        for j in range(i + 1, len(levels)):
-            ok &= np.mean((levels[i] - levels[j]) ** 2, axis=-1) <= noise
-        out = np.where(ok[..., None], levels[i], out)
-    return out
+def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None = None, window=8.0,
+                albedo: np.ndarray | None = None) -> np.ndarray:
+    """The adaptive renderer's image (H, W, C) float64 from its samples ``grid`` and filters ``cov``
+    (H, W, 2, 2) px^2 (``window``: the filter_window std cap, px). ``mean_var`` (H, W): the
+    variance of each pixel's mean, or None to estimate it from the samples (always done with
+    ``albedo``, on the demodulated samples).
+
+    1. Albedo demodulation (``albedo`` (H, W, C), the Albedo pass: each pixel's mean reflectance
+       over its own samples): every sample is divided by its pixel's albedo (floored at
+       ALBEDO_FLOOR), the gather runs on the demodulated values and the result is multiplied by
+       the pixel's albedo again. A texture edge then no longer lies in what is filtered (it is
+       put back at pixel resolution), and the within-pixel texture variation, which the pixel's
+       albedo shares sample for sample, leaves the noise. For one pixel's own samples it is exact.
+    2. Levels: gathers with ``cov`` and with NARROW_SCALES times as wide filters (std), each with
+       the variance of its mean (``gather_moments``, from the pixels' sample variances).
+    3. Per pixel the level of least estimated squared error V_i + b_i^2. The squared bias
+       grows level by level: b_i^2 = sum over k >= i of the increments (L_k - L_k+1)^2 less their
+       expected noise e_k = V_k+1 - V_k, each averaged over a (2 BIAS_SMOOTH + 1)^2 box (bias is
+       spatially coherent, the noise of one pixel's difference is not), less BIAS_SIGNIFICANCE
+       times the std of that average without bias (sqrt(2) e_k / (2 BIAS_SMOOTH + 1), as for
+       independent Gaussian differences) and floored at zero; the narrowest level counts its
+       variance only. Without the significance margin 6% of a flat region's pixels leave the
+       wide level on noise alone (blotches). Adjacent levels differ by little noise, so the
+       increments are estimated far better than a wide level's difference from the noisy
+       narrowest one. See docs/math.md for the measurements behind each step."""
+    w, h = grid.width, grid.height
+    npx = w * h
+    if albedo is None:
+        g, m = grid, None
+    else:
+        m = np.maximum(np.asarray(albedo, np.float64).reshape(npx, -1), ALBEDO_FLOOR)
+        if m.shape[1] != grid.value.shape[1]:
+            raise ValueError(f"albedo has {m.shape[1]} channels, the samples {grid.value.shape[1]}")
+        m = np.where(np.isfinite(m), m, 1.0)
+        g = SampleGrid(grid.px, grid.value / m[np.repeat(np.arange(npx), grid.counts)], grid.start, w, h)
+    if m is None and mean_var is not None:
+        var = np.asarray(mean_var, np.float64).ravel() * grid.counts
+    else:
+        var = g.sample_variance()
+    covs = [cov] + [clamp_filter(cov * s ** 2, window) for s in NARROW_SCALES]
+    levels = [gather_moments(g, c, var) for c in covs]
+    L = np.stack([a for a, _ in levels])                 # (n, H, W, C)
+    V = np.stack([b for _, b in levels])                 # (n, H, W)
+    n = len(levels) - 1
+    noise = np.maximum(V[1:] - V[:n], 0.0)              # E (L_i - L_i+1)^2 without bias
+    inc = np.mean((L[:n] - L[1:]) ** 2, axis=-1) - noise
+    sd = np.sqrt(2.0) / (2 * BIAS_SMOOTH + 1)            # std of a box mean of noise^2 / noise
+    inc = np.maximum(np.stack([_box_mean(x, BIAS_SMOOTH) - BIAS_SIGNIFICANCE * sd * _box_mean(e, BIAS_SMOOTH)
+                               for x, e in zip(inc, noise)]), 0.0)
+    bias2 = np.cumsum(inc[::-1], axis=0)[::-1]           # level i: increments i .. n-1
+    err = np.concatenate([V[:n] + bias2, V[n:]])
+    pick = np.argmin(err, axis=0)                        # ties keep the widest
+    out = np.take_along_axis(L, pick[None, ..., None], 0)[0]
+    return out if m is None else out * m.reshape(h, w, -1)
+
+
+def _box_mean(a: np.ndarray, r: int, mode: str = "edge") -> np.ndarray:
+    """Mean of (H, W) ``a`` over (2r + 1)^2 boxes, padded with np.pad ``mode`` ("edge": replicated,
+    "constant": zeros)."""
+    if r <= 0:
+        return a
+    p = np.pad(a, r, mode=mode)
+    c = np.zeros((p.shape[0] + 1, p.shape[1] + 1))
+    c[1:, 1:] = p.cumsum(0).cumsum(1)
+    k = 2 * r + 1
+    return (c[k:, k:] - c[:-k, k:] - c[k:, :-k] + c[:-k, :-k]) / (k * k)

@@ -128,9 +128,9 @@ def test_fig16_shadow_of_a_comb_needs_samples_and_a_coarse_grid_oversamples():
 
 
 def test_reconstruction_keeps_the_widest_unbiased_filter_level():
-    """A sharp vertical edge under wide filters (std 4 px): next to the edge the cascade of
-    narrower levels (reconstruct.NARROW_SCALES) removes the wide filter's smear; far from it the
-    wide, least noisy level is kept."""
+    """A sharp vertical edge under wide filters (std 4 px): next to the edge the per-pixel choice
+    among narrower levels (reconstruct.NARROW_SCALES) removes the wide filter's smear; far from
+    it the wide, least noisy level is (nearly everywhere) kept."""
     from core import adaptive
     from core.reconstruct import gather, reconstruct
 
@@ -152,4 +152,7 @@ def test_reconstruction_keeps_the_widest_unbiased_filter_level():
     err_wide = np.abs(wide - exact)[:, near].mean()
     assert err_out < 0.1 * err_wide
     far = np.r_[0:6, 26:32]
-    assert np.allclose(out[:, far], wide[:, far])
+    assert np.mean(np.isclose(out[:, far], wide[:, far]).all(-1)) > 0.9
+    err_far = np.abs(out - exact)[:, far].mean()
+    assert err_far < 1.3 * np.abs(wide - exact)[:, far].mean()
+    assert err_far < 0.5 * np.abs(sgrid.box() - exact)[:, far].mean()

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from core.reconstruct import (FOOTPRINT_SIGMAS, MIN_FILTER_STD, SampleGrid, clamp_filter, filter_params,
-                              gather, max_filter)
+                              gather, gather_moments, max_filter, reconstruct)
 
 
 def _random_filters(rng, h, w, smax=3.0):
@@ -132,3 +132,98 @@ def test_max_filter_of_wide_footprints_picks_reachable_higher_keys():
     assert np.all(src[near] == 20 * w + 24)                            # the spike spreads nearby
     assert np.all(np.hypot(xs - gx.ravel(), ys - gy.ravel()) <= FOOTPRINT_SIGMAS * 6 + 8)
     assert not np.any(src[np.arange(h * w) != 5 * w + 5] == 5 * w + 5)  # the narrow one reaches no one
+
+
+def test_gather_moments_variance_matches_brute_force():
+    rng = np.random.default_rng(11)
+    h, w = 8, 10
+    grid, px, value, pixel = _random_grid(rng, h, w)
+    cov = _random_filters(rng, h, w, smax=1.9)          # footprints within LEVEL0_RADIUS
+    v = rng.uniform(0.1, 2.0, h * w)                     # per-sample variance of each pixel
+    mean, var = gather_moments(grid, cov, v)
+    np.testing.assert_allclose(mean, gather(grid, cov), rtol=1e-12)
+    n = grid.counts
+    want = np.zeros((h, w))
+    for y in range(h):
+        for x in range(w):
+            num, den = 0.0, 0.0
+            for qy in range(h):
+                for qx in range(w):
+                    d = np.array([qx - x, qy - y], float)
+                    if (qx, qy) != (x, y) and not (_inside(cov[y, x], d) and _inside(cov[qy, qx], d)):
+                        continue
+                    wt = np.exp(-0.5 * d @ np.linalg.solve(cov[y, x], d))
+                    q = qy * w + qx
+                    num += wt * wt * n[q] * v[q]
+                    den += wt * n[q]
+            want[y, x] = num / den ** 2 if den > 1e-12 else 0.0
+    np.testing.assert_allclose(var, want, rtol=1e-9, atol=1e-15)
+
+
+def test_sample_variance_per_pixel_and_neighbour_fallback():
+    rng = np.random.default_rng(12)
+    h, w = 6, 7
+    grid, px, value, pixel = _random_grid(rng, h, w, max_count=6)
+    got = grid.sample_variance()
+    n = grid.counts
+    for p in np.flatnonzero(n >= 2):
+        np.testing.assert_allclose(got[p], np.var(value[pixel == p], axis=0, ddof=1).mean(), rtol=1e-9)
+    few = np.flatnonzero(n < 2)
+    assert few.size > 0
+    for p in few:                                         # mean of its 3 x 3 neighbours with >= 2
+        y, x = divmod(p, w)
+        nb = [qy * w + qx for qy in range(max(y - 1, 0), min(y + 2, h)) for qx in range(max(x - 1, 0), min(x + 2, w))]
+        nb = [q for q in nb if n[q] >= 2]
+        if nb:
+            assert got[p] == pytest.approx(np.mean(got[nb]), rel=1e-9)
+
+
+def _edge_samples(rng, w, h, spp, noise):
+    pix = np.repeat(np.arange(w * h), spp)
+    px = np.stack([pix % w, pix // w], -1) + rng.random((pix.size, 2))
+    return pix, px
+
+
+def test_reconstruct_keeps_edges_and_smooths_flat_regions():
+    """A sharp edge under 3 px filters: the per-pixel level choice removes most of the wide
+    filter's smear near the edge, and far from it stays close to the wide filter's error, far
+    below the box filter's."""
+    rng = np.random.default_rng(0)
+    w, h, spp = 32, 24, 16
+    pix, px = _edge_samples(rng, w, h, spp, 0.3)
+    truth = np.where(px[:, :1] < 16, 0.1, 1.0) * np.ones((1, 3))
+    grid = SampleGrid.from_samples(px, truth * (1 + 0.3 * rng.standard_normal((pix.size, 1))), pix, w, h)
+    F = np.broadcast_to(np.eye(2) * 9.0, (h, w, 2, 2))
+    out = reconstruct(grid, F, None, 8.0)
+    wide = gather(grid, F)
+    exact = np.where(np.arange(w) + 0.5 < 16, 0.1, 1.0)[None, :, None] * np.ones((h, w, 3))
+    edge = (slice(4, 20), slice(13, 19))
+    flat = (slice(4, 20), slice(22, 30))
+    err = lambda a, r: np.abs(a[r] - exact[r]).mean()
+    assert err(out, edge) < 0.5 * err(wide, edge)
+    assert err(out, flat) < 1.5 * err(wide, flat)
+    assert err(out, flat) < 0.4 * err(grid.box(), flat)
+
+
+def test_albedo_demodulation_removes_texture_from_the_filter():
+    """Radiance = checker albedo (4 px squares, sub-pixel edges) x smooth irradiance, with noise;
+    wide filters everywhere. With the Albedo pass (each pixel's mean albedo over its own samples)
+    the reconstruction keeps the texture; without it the filter smears it."""
+    rng = np.random.default_rng(1)
+    w, h, spp = 32, 24, 16
+    pix, px = _edge_samples(rng, w, h, spp, 0.0)
+    alb = np.where((np.floor((px[:, 0] + 0.5) / 4) + np.floor(px[:, 1] / 4)) % 2 == 0, 0.2, 0.9)
+    irr = 1.0 + 0.5 * np.sin(px[:, 0] / 9.0)
+    value = (alb * irr * (1 + 0.2 * rng.standard_normal(pix.size)))[:, None] * np.ones(3)
+    grid = SampleGrid.from_samples(px, value, pix, w, h)
+    n = np.bincount(pix, minlength=w * h)
+    albedo = (np.bincount(pix, alb, w * h) / n)[:, None] * np.ones(3)
+    truth = SampleGrid.from_samples(px, (alb * irr)[:, None] * np.ones(3), pix, w, h).box()
+    F = np.broadcast_to(np.eye(2) * 4.0, (h, w, 2, 2))
+    plain = reconstruct(grid, F, None, 8.0)
+    demod = reconstruct(grid, F, None, 8.0, albedo=albedo.reshape(h, w, 3))
+    err = lambda a: np.mean((a - truth) ** 2)
+    assert err(demod) < 0.3 * err(plain)
+    assert err(demod) < 0.3 * err(grid.box())
+    with pytest.raises(ValueError, match="channels"):
+        reconstruct(grid, F, None, 8.0, albedo=np.ones((h, w, 2)))

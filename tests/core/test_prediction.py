@@ -1,0 +1,28 @@
+"""prediction.plan: which pixels are sharp (confluence, mirrors) and what filter they get."""
+from types import SimpleNamespace
+
+import numpy as np
+
+from core.prediction import SHARP_FILTER_STD, plan
+
+
+def test_sharp_pixels_get_the_small_isotropic_filter_and_others_eq24():
+    w, h = 6, 4
+    npx = w * h
+    pixels = np.arange(npx)
+    S = np.zeros((npx, 5, 5))
+    S[:, 0, 0] = S[:, 1, 1] = 1e-4                      # smooth image content: wide eq. 24 filters
+    field = SimpleNamespace(S=S, occluded=np.zeros(npx), defocus=np.zeros(npx), motion=np.zeros(npx),
+                            mirror=np.zeros(npx), silhouette=np.zeros(npx, bool))
+    field.occluded[0], field.defocus[0], field.motion[0] = 0.5, 2.0, 2.0   # confluence
+    field.mirror[5] = 0.9                                                  # a mirror pixel
+    mask = np.array([True, True, True, True, True])
+    pl = plan(field, pixels, mask, (w, h), 8.0)
+    assert pl.confluence[0] and pl.confluence.sum() == 1
+    assert pl.sharp[0] and pl.sharp[5] and pl.sharp.sum() == 2
+    for p in (0, 5):
+        np.testing.assert_allclose(pl.F[p], np.eye(2) * SHARP_FILTER_STD ** 2)
+    others = np.flatnonzero(~pl.sharp)
+    assert np.all(np.linalg.eigvalsh(pl.F[others])[:, 0] > 4 * SHARP_FILTER_STD ** 2)
+    small = plan(field, pixels, mask, (w, h), 0.5)       # a filter_window below the sharp std caps it
+    assert np.linalg.eigvalsh(small.F[0]).max() <= 0.5 ** 2 + 1e-12
