@@ -349,48 +349,71 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
     time = np.broadcast_to(np.asarray(time, np.float64), (n,))
     dir = np.asarray(dir, np.float64)
     valid = hits.tri >= 0
+    idx = np.flatnonzero(valid)
+    every = idx.size == n
+    h = _hit_rows(scene, hits, idx if not every else slice(None), time, dir, motion)
+    if every:
+        return h
     out = Surface(p=np.zeros((n, 3)), ng=np.zeros((n, 3)), ns=np.zeros((n, 3)), uv=np.zeros((n, 2)),
                   material=np.full(n, -1, np.int32), obj=np.full(n, -1, np.int32),
                   tri=np.full(n, -1, np.int64), velocity=np.zeros((n, 3)), front=np.zeros(n, bool),
                   offset=np.zeros(n), t=np.where(valid, hits.t, np.inf), valid=valid)
-    idx = np.flatnonzero(valid)
-    if idx.size == 0:
-        return out
+    if idx.size:
+        for f in fields(Surface):  # loop over the fields
+            if f.name not in ("t", "valid"):
+                getattr(out, f.name)[idx] = getattr(h, f.name)
+    return out
+
+
+def _hit_rows(scene, hits, idx, time, dir, motion):
+    """The Surface of hit rows ``idx`` (sorted indices of hits, or slice(None) when every ray
+    hit) of ``surface``'s arguments, with one row per element of ``idx``."""
+    tri = hits.tri[idx]
+    n = tri.shape[0]
+    u, v = hits.u[idx], hits.v[idx]
     table = getattr(hits, "triangles", None)
     if table is None:  # every hit evaluated from the keys
-        kind = np.full(idx.size, _DEFORMING, np.int8)
+        kind = np.full(n, _DEFORMING, np.int8)
     else:
-        tri = hits.tri[idx]
         kind = np.where(table.still[tri], _STILL, np.where(table.deforming[tri], _DEFORMING, _RIGID))
     present = np.flatnonzero(np.bincount(kind, minlength=3))
-    groups = [(idx, present[0])] if present.size == 1 else [(idx[kind == k], k) for k in present]
-    for rows, k in groups:  # loop over (at most three) kinds of hits
-        tri = hits.tri[rows]
-        u = hits.u[rows].astype(np.float64)
-        v = hits.v[rows].astype(np.float64)
-        w = np.stack([1.0 - u - v, u, v], axis=1)                    # (n, 3) corner weights
+    vel = np.zeros((n, 3))
+    if present.size == 1:
+        groups = [(slice(None), present[0])]
+    else:
+        groups = [(np.flatnonzero(kind == k), k) for k in present]
+        p, ng, nrm, extent = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty(n)
+    for rows, k in groups:  # loop over (at most three) kinds of hits: position, normals, extent
+        tr, ur, vr = tri[rows], u[rows], v[rows]
+        w = np.stack([1.0 - ur - vr, ur, vr], axis=1)               # (n, 3) corner weights
         if k == _STILL:
-            p, ng, nrm, extent = _still_rows(table, tri, u, v, w)
+            part = _still_rows(table, tr, ur, vr, w)
         else:
             motion = motion if motion is not None else MotionKeys(scene.object_xform)
-            p, ng, nrm, extent, out.velocity[rows] = _moving_rows(scene, motion, tri, time[rows], w,
-                                                                  rigid=k == _RIGID)
-        # (sign products and a masked fallback: broadcast np.where on (n, 3) is slow)
-        front = dot_rows(ng, np.take(dir, rows, axis=0)) < 0
-        ng = ng * np.where(front, 1.0, -1.0)[:, None]
-        ns_len = np.sqrt(dot_rows(nrm, nrm))
-        ns = nrm / np.maximum(ns_len, 1e-300)[:, None]
-        flat = np.flatnonzero(~(ns_len > 1e-12))
-        if flat.size:  # no usable shading normal: the geometric one
-            ns[flat] = ng[flat]
-        ns *= np.where(dot_rows(ns, ng) < 0, -1.0, 1.0)[:, None]
-        out.p[rows], out.ng[rows], out.ns[rows], out.front[rows] = p, ng, ns, front
-        out.uv[rows] = np.einsum("nc,nci->ni", w, np.take(scene.corner_uvs, tri, axis=0).astype(np.float64))
-        out.material[rows] = scene.tri_material[tri]
-        out.obj[rows] = scene.tri_object[tri]
-        out.tri[rows] = tri
-        out.offset[rows] = ray_offset(p, extent)
-    return out
+            t_rows = time[idx][rows] if isinstance(idx, np.ndarray) else time[rows]
+            *part, vel[rows] = _moving_rows(scene, motion, tr, t_rows, w, rigid=k == _RIGID)
+        if present.size == 1:
+            p, ng, nrm, extent = part
+        else:
+            p[rows], ng[rows], nrm[rows], extent[rows] = part
+    d = dir if not isinstance(idx, np.ndarray) else np.take(dir, idx, axis=0)
+    # (sign products and a masked fallback: broadcast np.where on (n, 3) is slow)
+    front = dot_rows(ng, d) < 0
+    ng = ng * np.where(front, 1.0, -1.0)[:, None]
+    ns_len = np.sqrt(dot_rows(nrm, nrm))
+    ns = nrm * (1.0 / np.maximum(ns_len, 1e-300))[:, None]
+    flat = np.flatnonzero(~(ns_len > 1e-12))
+    if flat.size:  # no usable shading normal: the geometric one
+        ns[flat] = ng[flat]
+    ns *= np.where(dot_rows(ns, ng) < 0, -1.0, 1.0)[:, None]
+    uvs = np.take(scene.corner_uvs, tri, axis=0)                     # (n, 3, 2) float32
+    uv = np.empty((n, 2))
+    w0 = 1.0 - u - v
+    for i in range(2):  # loop over the two columns
+        uv[:, i] = w0 * uvs[:, 0, i] + u * uvs[:, 1, i] + v * uvs[:, 2, i]
+    return Surface(p=p, ng=ng, ns=ns, uv=uv, material=np.take(scene.tri_material, tri).astype(np.int32),
+                   obj=np.take(scene.tri_object, tri).astype(np.int32), tri=tri, velocity=vel, front=front,
+                   offset=ray_offset(p, extent), t=hits.t[idx], valid=np.ones(n, bool))
 
 
 def _still_rows(table, tri, u, v, w):
