@@ -28,11 +28,21 @@ def clamp_filter(cov: np.ndarray, window) -> np.ndarray:
     c = 0.5 * (c + np.swapaxes(c, -1, -2))
     bad = ~np.all(np.isfinite(c), axis=(-1, -2))
     c = np.where(bad[..., None, None], 0.0, c)
-    w, v = np.linalg.eigh(c)
     lo = MIN_FILTER_STD ** 2
     hi = np.maximum(np.asarray(window, np.float64), MIN_FILTER_STD) ** 2
-    w = np.clip(w, lo, np.asarray(hi)[..., None] if np.ndim(hi) else hi)
-    return np.einsum("...ik,...k,...jk->...ij", v, w, v)
+    # closed-form eigen-decomposition of the symmetric 2 x 2: eigenvalues mid -+ rad, the larger
+    # one's unit eigenvector (cos t, sin t) with t = atan2(2 b, a - d) / 2
+    a, b, d = c[..., 0, 0], c[..., 0, 1], c[..., 1, 1]
+    mid, rad = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
+    t = 0.5 * np.arctan2(2.0 * b, a - d)
+    big = np.clip(mid + rad, lo, hi)
+    small = np.clip(mid - rad, lo, hi)
+    cs, sn = np.cos(t), np.sin(t)
+    out = np.empty(c.shape)
+    out[..., 0, 0] = big * cs * cs + small * sn * sn
+    out[..., 1, 1] = big * sn * sn + small * cs * cs
+    out[..., 0, 1] = out[..., 1, 0] = (big - small) * cs * sn
+    return out
 
 
 def filter_params(cov: np.ndarray) -> np.ndarray:
@@ -48,8 +58,10 @@ def filter_params(cov: np.ndarray) -> np.ndarray:
 
 def footprint_radius(cov: np.ndarray) -> np.ndarray:
     """(...,) px: radius of the circle enclosing each footprint ellipse."""
-    w = np.linalg.eigvalsh(np.asarray(cov, np.float64))
-    return FOOTPRINT_SIGMAS * np.sqrt(np.maximum(w[..., 1], 0.0))
+    c = np.asarray(cov, np.float64)
+    a, b, d = c[..., 0, 0], 0.5 * (c[..., 0, 1] + c[..., 1, 0]), c[..., 1, 1]
+    top = 0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b)    # larger eigenvalue, closed form
+    return FOOTPRINT_SIGMAS * np.sqrt(np.maximum(top, 0.0))
 
 
 def _inverse2(c: np.ndarray) -> np.ndarray:
@@ -163,23 +175,38 @@ def _blocks(radius, counts, b, w, h):
     return block_of_pixel, (bw, bh), member, bcount, cx, cy, reach
 
 
-def _block_neighbours(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
-    """Yield (sel, q, quad) for pixels ``p`` and the blocks q around them whose (count-weighted)
-    centre lies in p's footprint and whose narrowest member reaches p."""
-    x0, y0 = (p % w) // b, (p // w) // b
-    cpx, cpy = p % w + 0.5, p // w + 0.5
-    half_diag = b / np.sqrt(2.0)
+def _block_neighbours(p, rad, b, w, bw, bh, cx, cy, bcount, reach, inv):
+    """Yield (sel, q, quad) for pixels ``p`` (footprint radii ``rad``) and the blocks q around them
+    whose (count-weighted) centre lies in p's footprint and whose narrowest member reaches p. An
+    offset of (ox, oy) blocks puts a block's centre at least b (|o| - 1) + 1 px away per axis, so
+    each offset visits only the pixels (sorted by radius) whose footprint reaches that far. The
+    block grid is padded by the offset span with empty blocks, so no bounds test is needed."""
+    order = np.argsort(-rad, kind="stable")
+    p = p[order]
+    neg = -rad[order]
     span = int(np.ceil(LEVEL0_RADIUS)) + 1
+    pw = bw + 2 * span
+    pad = lambda a, fill: np.pad(a.reshape(bh, bw), span, constant_values=fill).ravel()
+    ok = bcount > 0
+    pcx, pcy = pad(cx, 0.0), pad(cy, 0.0)
+    reach2 = pad(np.where(ok, (reach + b / np.sqrt(2.0)) ** 2, -1.0), -1.0)   # -1: empty, never kept
+    unpad = pad(np.arange(bw * bh), -1)
+    base = ((p // w) // b + span) * pw + (p % w) // b + span
+    cpx, cpy = p % w + 0.5, p // w + 0.5
+    ia, ib, id_ = inv[p, 0], 2.0 * inv[p, 1], inv[p, 2]
+    s2 = FOOTPRINT_SIGMAS ** 2
     for oy in range(-span, span + 1):
         for ox in range(-span, span + 1):
-            bx, by = x0 + ox, y0 + oy
-            sel = np.flatnonzero((bx >= 0) & (bx < bw) & (by >= 0) & (by < bh))
-            q = by[sel] * bw + bx[sel]
-            ex, ey = cx[q] - cpx[sel], cy[q] - cpy[sel]
-            quad = _quad(inv[p[sel]], ex, ey)
-            keep = (quad <= FOOTPRINT_SIGMAS ** 2) & (bcount[q] > 0) & (reach[q] + half_diag >= np.hypot(ex, ey))
-            if np.any(keep):
-                yield sel[keep], q[keep], quad[keep]
+            near = np.hypot(max(abs(ox) - 1, 0) * b + (ox != 0), max(abs(oy) - 1, 0) * b + (oy != 0))
+            k = int(np.searchsorted(neg, -near, side="right"))   # pixels with radius >= near
+            if k == 0:
+                continue
+            q = base[:k] + (oy * pw + ox)
+            ex, ey = pcx[q] - cpx[:k], pcy[q] - cpy[:k]
+            quad = ia[:k] * ex * ex + ib[:k] * ex * ey + id_[:k] * ey * ey
+            keep = np.flatnonzero((quad <= s2) & (reach2[q] >= ex * ex + ey * ey))
+            if keep.size:
+                yield order[keep], unpad[q[keep]], quad[keep]
 
 
 def _max_blocks(k, radius, inv, p, b, w, h, best, src):
@@ -194,7 +221,7 @@ def _max_blocks(k, radius, inv, p, b, w, h, best, src):
     starts = np.flatnonzero(np.r_[True, blocks[1:] != blocks[:-1]])
     first = np.full(nb, -1)
     first[blocks[starts]] = order[starts]
-    for sel, q, _ in _block_neighbours(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
+    for sel, q, _ in _block_neighbours(p, radius[p], b, w, bw, bh, cx, cy, bcount, reach, inv):
         pp = p[sel]
         better = bkey[q] > best[pp]
         pp, q = pp[better], q[better]
@@ -215,6 +242,7 @@ class SampleGrid:
     width: int
     height: int
     _sums: np.ndarray | None = field(default=None, repr=False)
+    _squares: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
     def from_samples(cls, px: np.ndarray, value: np.ndarray, pixel: np.ndarray, width: int,
@@ -233,22 +261,34 @@ class SampleGrid:
     def sums(self) -> np.ndarray:
         """(P, C) float64 per-pixel sums of the sample values (computed once, then cached)."""
         if self._sums is None:
-            pix = np.repeat(np.arange(self.width * self.height), self.counts)
-            self._sums = np.stack([np.bincount(pix, self.value[:, c], self.width * self.height)
-                                   for c in range(self.value.shape[1])], -1)
+            self._sums, self._squares = self._segment_sums()
         return self._sums
 
-    def sample_variance(self) -> np.ndarray:
-        """(P,) float64 unbiased per-sample variance of each pixel's values, averaged over the
-        channels; pixels with fewer than 2 samples take the mean over their 3 x 3 neighbours that
-        have 2 or more (0 if none)."""
+    def square_sums(self) -> np.ndarray:
+        """(P, C) float64 per-pixel sums of the squared sample values (cached with ``sums``)."""
+        self.sums()
+        return self._squares
+
+    def _segment_sums(self):
+        n = self.counts
+        x = np.asarray(self.value, np.float64)
+        out = np.zeros((n.size, x.shape[1]))
+        sq = np.zeros((n.size, x.shape[1]))
+        nz = np.flatnonzero(n > 0)          # consecutive non-empty rows of the CSR are contiguous
+        if nz.size:
+            out[nz] = np.add.reduceat(x, self.start[nz], axis=0)
+            sq[nz] = np.add.reduceat(x * x, self.start[nz], axis=0)
+        return out, sq
+
+    def sample_variance(self, scale: np.ndarray | None = None) -> np.ndarray:
+        """(P,) float64 unbiased per-sample variance of each pixel's values (divided by the
+        per-pixel ``scale`` (P, C) if given), averaged over the channels; pixels with fewer than 2
+        samples take the mean over their 3 x 3 neighbours that have 2 or more (0 if none)."""
         n = self.counts.astype(np.float64)
-        pix = np.repeat(np.arange(self.width * self.height), self.counts)
-        sq = np.zeros(n.size)
-        for c in range(self.value.shape[1]):
-            sq += np.bincount(pix, np.square(self.value[:, c], dtype=np.float64), n.size)
-        mean2 = np.sum(np.square(self.sums()), -1)
-        var = np.maximum(sq - mean2 / np.maximum(n, 1.0), 0.0) / np.maximum(n - 1.0, 1.0) / self.value.shape[1]
+        var = np.maximum(self.square_sums() - np.square(self.sums()) / np.maximum(n, 1.0)[:, None], 0.0)
+        if scale is not None:
+            var = var / np.square(scale)
+        var = var.mean(axis=1) / np.maximum(n - 1.0, 1.0)
         ok = n >= 2
         if not ok.all():
             shape = (self.height, self.width)
@@ -285,64 +325,68 @@ def gather_moments(grid: SampleGrid, cov: np.ndarray, sample_var: np.ndarray | N
     """``gather`` and the variance of its result: (mean (H, W, C) float64, variance (H, W)
     float64), the variance sum_q w_q^2 n_q v_q / (sum_q w_q n_q)^2 over the gathered pixels q
     (n_q samples of per-sample variance v_q = ``sample_var`` (P,), zero if None)."""
-    w, h = grid.width, grid.height
-    nc = grid.value.shape[1]
     counts = grid.counts
-    vs = counts * (np.zeros(w * h) if sample_var is None else np.asarray(sample_var, np.float64).ravel())
-    c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
-    inv = _inverse2(c)
-    radius = footprint_radius(c)
-    level = _levels(radius)
-    sums = grid.sums()
-    acc = np.zeros((w * h, nc))
-    wsum = np.zeros(w * h)
-    vacc = np.zeros(w * h)
-    # level 0: the pixel's own samples with weight 1, neighbours' at their centres
-    own = level == 0
-    wsum[own] += counts[own]
-    acc[own] += sums[own]
-    vacc[own] += vs[own]
-    small = np.where(level[:, None, None] == 0, c, MIN_FILTER_STD ** 2 * np.eye(2))
-    for dx, dy, p, q, inv_p in _Neighbours(small, w, h).pairs(mutual=False):
-        if (dx == 0 and dy == 0):
-            continue
-        keep = (level[p] == 0) & (_quad(inv[q], dx, dy) <= FOOTPRINT_SIGMAS ** 2)
-        p, q, inv_p = p[keep], q[keep], inv_p[keep]
-        wq = np.exp(-0.5 * _quad(inv_p, dx, dy))
-        wsum[p] += wq * counts[q]
-        acc[p] += wq[:, None] * sums[q]
-        vacc[p] += wq * wq * vs[q]
-    for k in range(1, int(level.max(initial=0)) + 1):
-        p = np.flatnonzero(level == k)
-        if p.size:
-            _gather_blocks(grid, sums, vs, radius, inv, p, 2 ** k, acc, wsum, vacc)
-    out = acc / np.maximum(wsum, 1e-300)[:, None]
-    ws = np.maximum(wsum, 1e-300)
-    var = vacc / ws / ws
-    weak = wsum < 1e-12
-    if np.any(weak):
-        n = np.maximum(counts[weak], 1)
-        out[weak] = sums[weak] / n[:, None]
-        var[weak] = vs[weak] / n ** 2
-    return out.reshape(h, w, nc), var.reshape(h, w)
+    vs = counts * (np.zeros(counts.size) if sample_var is None else np.asarray(sample_var, np.float64).ravel())
+    return _gather_levels(grid.sums(), counts, vs, grid.width, grid.height, [cov])[0]
+
+
+def _gather_levels(sums, counts, vs, w, h, covs):
+    """``gather_moments`` for each filter image of ``covs`` (list of (H, W, 2, 2)) on per-pixel
+    sums (P, C), counts (P,) and variance sums vs (P,) (n_q v_q): a list of (mean (H, W, C),
+    variance (H, W))."""
+    nc = sums.shape[1]
+    data = np.concatenate([sums, counts[:, None].astype(np.float64)], axis=1)   # (P, C + 1)
+    out = []
+    for cov in covs:
+        c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
+        inv = _inverse2(c)
+        radius = footprint_radius(c)
+        level = _levels(radius)
+        acc = np.zeros((w * h, nc + 1))
+        vacc = np.zeros(w * h)
+        own = level == 0            # level 0: the pixel's own samples with weight 1, neighbours'
+        acc[own] += data[own]       # at their centres
+        vacc[own] += vs[own]
+        small = np.where(own[:, None, None], c, MIN_FILTER_STD ** 2 * np.eye(2))
+        for dx, dy, p, q, inv_p in _Neighbours(small, w, h).pairs(mutual=False):
+            if (dx == 0 and dy == 0):
+                continue
+            keep = np.flatnonzero(own[p] & (_quad(inv[q], dx, dy) <= FOOTPRINT_SIGMAS ** 2))
+            p, q = p[keep], q[keep]
+            wq = np.exp(-0.5 * _quad(inv_p[keep], dx, dy))
+            acc[p] += wq[:, None] * data[q]
+            vacc[p] += wq * wq * vs[q]
+        for k in range(1, int(level.max(initial=0)) + 1):
+            p = np.flatnonzero(level == k)
+            if p.size:
+                _gather_blocks(data, vs, w, h, radius, inv, p, 2 ** k, acc, vacc)
+        wsum = acc[:, nc]
+        ws = np.maximum(wsum, 1e-300)
+        mean = acc[:, :nc] / ws[:, None]
+        var = vacc / ws / ws
+        weak = wsum < 1e-12
+        if np.any(weak):
+            n = np.maximum(counts[weak], 1)
+            mean[weak] = sums[weak] / n[:, None]
+            var[weak] = vs[weak] / n ** 2
+        out.append((mean.reshape(h, w, nc), var.reshape(h, w)))
+    return out
 
 
 LEVEL0_RADIUS = 4.0   # px (blocks at coarser levels): widest footprint gathered pixel by pixel
 
 
-def _gather_blocks(grid, sums, vs, radius, inv, p, b, acc, wsum, vacc):
+def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc):
     """Add to pixels ``p`` (flat) the Gaussian-weighted sums of the b x b blocks of samples in
     their footprints (see ``gather``), each block weighted at its member pixels' centres averaged
-    by sample count."""
-    w, h = grid.width, grid.height
-    block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, grid.counts, b, w, h)
+    by sample count. data: (P, C + 1) sums and counts; acc (P, C + 1), vacc (P,) accumulators."""
+    block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, data[:, -1], b, w, h)
     nb = bw * bh
-    bsum = np.stack([np.bincount(block_of_pixel, sums[:, k] * member, nb) for k in range(sums.shape[1])], -1)
+    bdata = np.stack([np.bincount(block_of_pixel, data[:, k] * member, nb) for k in range(data.shape[1])], -1)
     bvs = np.bincount(block_of_pixel, vs * member, nb)
-    for sel, q, quad in _block_neighbours(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
+    for sel, q, quad in _block_neighbours(p, radius[p], b, w, bw, bh, cx, cy, bcount, reach, inv):
         wq = np.exp(-0.5 * quad)
-        wsum[p[sel]] += wq * bcount[q]
-        acc[p[sel]] += wq[:, None] * bsum[q]
+        acc[p[sel]] += wq[:, None] * bdata[q]
         vacc[p[sel]] += wq * wq * bvs[q]
 
 
@@ -373,20 +417,22 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None =
        narrowest one. See docs/math.md for the measurements behind each step."""
     w, h = grid.width, grid.height
     npx = w * h
+    counts = grid.counts
+    sums = grid.sums()
     if albedo is None:
-        g, m = grid, None
-    else:
+        m = None
+    else:        # the gather sees only per-pixel sums, so dividing them divides every sample
         m = np.maximum(np.asarray(albedo, np.float64).reshape(npx, -1), ALBEDO_FLOOR)
-        if m.shape[1] != grid.value.shape[1]:
-            raise ValueError(f"albedo has {m.shape[1]} channels, the samples {grid.value.shape[1]}")
+        if m.shape[1] != sums.shape[1]:
+            raise ValueError(f"albedo has {m.shape[1]} channels, the samples {sums.shape[1]}")
         m = np.where(np.isfinite(m), m, 1.0)
-        g = SampleGrid(grid.px, grid.value / m[np.repeat(np.arange(npx), grid.counts)], grid.start, w, h)
+        sums = sums / m
     if m is None and mean_var is not None:
-        var = np.asarray(mean_var, np.float64).ravel() * grid.counts
+        var = np.asarray(mean_var, np.float64).ravel() * counts
     else:
-        var = g.sample_variance()
+        var = grid.sample_variance(m)
     covs = [cov] + [clamp_filter(cov * s ** 2, window) for s in NARROW_SCALES]
-    levels = [gather_moments(g, c, var) for c in covs]
+    levels = _gather_levels(sums, counts, counts * var, w, h, covs)
     L = np.stack([a for a, _ in levels])                 # (n, H, W, C)
     V = np.stack([b for _, b in levels])                 # (n, H, W)
     n = len(levels) - 1
