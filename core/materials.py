@@ -47,12 +47,28 @@ class Shading:
 
 def frame(n: np.ndarray):
     """Orthonormal tangents (t, b) (N, 3) completing unit normals ``n`` (N, 3) (Duff et al. 2017)."""
-    sign = np.where(n[:, 2] >= 0.0, 1.0, -1.0)
-    a = -1.0 / (sign + n[:, 2])
-    c = n[:, 0] * n[:, 1] * a
-    t = np.stack([1.0 + sign * n[:, 0] * n[:, 0] * a, sign * c, -sign * n[:, 0]], axis=1)
-    b = np.stack([c, sign + n[:, 1] * n[:, 1] * a, -n[:, 1]], axis=1)
+    nx, ny, nz = n[:, 0], n[:, 1], n[:, 2]
+    sign = np.where(nz >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + nz)
+    c = nx * ny * a
+    t = np.empty_like(n)
+    b = np.empty_like(n)
+    t[:, 0] = 1.0 + sign * nx * nx * a
+    t[:, 1] = sign * c
+    t[:, 2] = -sign * nx
+    b[:, 0] = c
+    b[:, 1] = sign + ny * ny * a
+    b[:, 2] = -ny
     return t, b
+
+
+def _local(v, t, b, n):
+    """(N, 3) components of world vectors ``v`` (N, 3) in the frames (t, b, n)."""
+    out = np.empty_like(v)
+    out[:, 0] = _dot(v, t)
+    out[:, 1] = _dot(v, b)
+    out[:, 2] = _dot(v, n)
+    return out
 
 
 _dot = dot_rows
@@ -61,7 +77,7 @@ _dot = dot_rows
 def _safe_unit(v, fallback):
     length = np.sqrt(_dot(v, v))
     ok = np.isfinite(length) & (length > _TINY)
-    out = v / np.where(ok, length, 1.0)[:, None]
+    out = v * (1.0 / np.where(ok, length, 1.0))[:, None]
     bad = np.flatnonzero(~ok)
     if bad.size:  # (a masked fallback: broadcast np.where on (n, 3) is slow)
         out[bad] = fallback if np.ndim(fallback) == 1 else fallback[bad]
@@ -72,11 +88,14 @@ def lobe_colours(scene, material, uv):
     """Weighted lobe colours (kd, ks) (N, 3) float64 and alpha (N,) for materials (N,) int at
     ``uv`` (N, 2): kd = (1 - w) * diffuse * texture, ks = w * specular."""
     m = np.asarray(material, np.int64)
-    w = scene.mat_specular_weight[m].astype(np.float64)[:, None]
-    kd = scene.mat_diffuse[m] * textures.lookup(scene, scene.mat_diffuse_tex[m], uv) * (1.0 - w)
-    ks = scene.mat_specular[m] * w
-    rough = scene.mat_roughness[m].astype(np.float64)
-    return kd, ks, rough * rough
+    w = np.asarray(scene.mat_specular_weight, np.float64)[:, None]   # per-material tables, gathered
+    kd = np.take(scene.mat_diffuse * (1.0 - w), m, axis=0)
+    tex = np.take(scene.mat_diffuse_tex, m)
+    if np.any(tex >= 0):
+        kd *= textures.lookup(scene, tex, uv)
+    ks = np.take(scene.mat_specular * w, m, axis=0)
+    rough = np.asarray(scene.mat_roughness, np.float64)
+    return kd, ks, np.take(rough * rough, m)
 
 
 def prepare(scene, surf, wo: np.ndarray) -> Shading:
@@ -84,12 +103,11 @@ def prepare(scene, surf, wo: np.ndarray) -> Shading:
     material) seen from unit directions ``wo`` (N, 3) world space."""
     n = _safe_unit(np.asarray(surf.ns, np.float64), np.asarray(surf.ng, np.float64))
     t, b = frame(n)
-    wo = np.asarray(wo, np.float64)
-    wo_l = np.stack([_dot(wo, t), _dot(wo, b), _dot(wo, n)], axis=1)
+    wo_l = _local(np.asarray(wo, np.float64), t, b, n)
     kd, ks, alpha = lobe_colours(scene, surf.material, surf.uv)
     ld, ls = dot_rows(kd, LUMA), dot_rows(ks, LUMA)
     total = ld + ls
-    p_spec = np.where(total > 0, ls / np.where(total > 0, total, 1.0), 0.0)
+    p_spec = np.divide(ls, total, out=np.zeros_like(ls), where=total > 0)
     return Shading(t=t, b=b, n=n, ng=np.asarray(surf.ng, np.float64), wo_l=wo_l, kd=kd, ks=ks,
                    alpha=alpha, mirror=alpha < MIRROR_ALPHA, p_spec=p_spec)
 
@@ -112,9 +130,9 @@ def _eval_local(sh: Shading, wi_l: np.ndarray, wi: np.ndarray):
     """(f cos (N, 3), pdf (N,)) of the non-delta lobes for local directions ``wi_l``."""
     cos_i = wi_l[:, 2]
     ok = (cos_i > 0) & (_dot(wi, sh.ng) > 0)  # Lambert, as Cycles, ignores the viewer's side of ns
-    ci = np.where(ok, cos_i, 0.0)
-    f = sh.kd * (ci / np.pi)[:, None]
-    pdf = (1.0 - sh.p_spec) * ci / np.pi
+    ci = np.where(ok, cos_i, 0.0) * (1.0 / np.pi)
+    f = sh.kd * ci[:, None]
+    pdf = (1.0 - sh.p_spec) * ci
     glossy = ok & (sh.wo_l[:, 2] > 0) & ~sh.mirror & (sh.p_spec > 0)
     if np.any(glossy):
         g = np.flatnonzero(glossy)
@@ -132,14 +150,17 @@ def eval_shading(sh: Shading, wi: np.ndarray):
     """BSDF times cosine for world directions ``wi`` (N, 3): returns (f cos (N, 3) float64,
     pdf (N,) solid-angle density of ``sample_shading`` excluding delta lobes)."""
     wi = np.asarray(wi, np.float64)
-    wi_l = np.stack([_dot(wi, sh.t), _dot(wi, sh.b), _dot(wi, sh.n)], axis=1)
-    return _eval_local(sh, wi_l, wi)
+    return _eval_local(sh, _local(wi, sh.t, sh.b, sh.n), wi)
 
 
 def _cosine_hemisphere(u):
     r = np.sqrt(u[:, 0])
     phi = 2.0 * np.pi * u[:, 1]
-    return np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(1.0 - u[:, 0], 0.0))], axis=1)
+    out = np.empty((u.shape[0], 3))
+    np.multiply(r, np.cos(phi), out=out[:, 0])
+    np.multiply(r, np.sin(phi), out=out[:, 1])
+    np.sqrt(np.maximum(1.0 - u[:, 0], 0.0), out=out[:, 2])
+    return out
 
 
 def _ggx_vndf(wo_l, alpha, u):
@@ -179,9 +200,12 @@ def sample_shading(sh: Shading, u: np.ndarray, u_lobe: np.ndarray):
     if np.any(delta):
         d = np.flatnonzero(delta)
         wi_l[d] = sh.wo_l[d] * np.array([-1.0, -1.0, 1.0])
-    wi = wi_l[:, 0:1] * sh.t + wi_l[:, 1:2] * sh.b + wi_l[:, 2:3] * sh.n
+    wi = np.empty_like(wi_l)
+    x, y, z = wi_l[:, 0], wi_l[:, 1], wi_l[:, 2]
+    for c in range(3):  # loop over the world axes: wi = x t + y b + z n
+        wi[:, c] = x * sh.t[:, c] + y * sh.b[:, c] + z * sh.n[:, c]
     f, pdf = _eval_local(sh, wi_l, wi)
-    weight = np.where((pdf > 0)[:, None], f / np.where(pdf > 0, pdf, 1.0)[:, None], 0.0)
+    weight = f * np.divide(1.0, pdf, out=np.zeros_like(pdf), where=pdf > 0)[:, None]
     if np.any(delta):
         ok = (wi_l[d, 2] > 0) & (sh.wo_l[d, 2] > 0) & (_dot(wi[d], sh.ng[d]) > 0)
         weight[d] = np.where(ok[:, None], sh.ks[d] / np.maximum(sh.p_spec[d], _TINY)[:, None], 0.0)
