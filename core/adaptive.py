@@ -145,7 +145,8 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         rgb = sgrid.box()
     else:
         albedo = (passes.albedo / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
-        rgb = reconstruct(sgrid, pl.F.reshape(h, w, 2, 2), None, window, albedo=albedo)
+        normal = (passes.normal / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
+        rgb = reconstruct(sgrid, pl.F.reshape(h, w, 2, 2), None, window, albedo=albedo, normal=normal)
     stats["reconstruction"] = _time.perf_counter() - t
     report("reconstruction", 1.0)
     ctx.accel.close()

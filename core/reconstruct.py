@@ -18,6 +18,7 @@ NARROW_SCALES = (0.6, 0.35, 0.2)   # std ratios of the narrower levels of ``reco
 BIAS_SMOOTH = 1           # px: half-width of the box averaging the squared-bias estimates
 BIAS_SIGNIFICANCE = 2.0   # a squared-bias increment counts beyond this many of its noise std
 ALBEDO_FLOOR = 0.05       # demodulation: darker albedo (misses, black surfaces) counts as this
+NORMAL_STD = 0.2          # edge-stopping: std of the Gaussian weight on the Normal pass difference
 
 
 def clamp_filter(cov: np.ndarray, window) -> np.ndarray:
@@ -330,10 +331,11 @@ def gather_moments(grid: SampleGrid, cov: np.ndarray, sample_var: np.ndarray | N
     return _gather_levels(grid.sums(), counts, vs, grid.width, grid.height, [cov])[0]
 
 
-def _gather_levels(sums, counts, vs, w, h, covs):
+def _gather_levels(sums, counts, vs, w, h, covs, guide=None):
     """``gather_moments`` for each filter image of ``covs`` (list of (H, W, 2, 2)) on per-pixel
     sums (P, C), counts (P,) and variance sums vs (P,) (n_q v_q): a list of (mean (H, W, C),
-    variance (H, W))."""
+    variance (H, W)). ``guide`` (P, G): every weight is multiplied by exp(-|g_p - g_q|^2 / 2),
+    g_q a block's count-weighted mean guide at the block levels (cross-bilateral)."""
     nc = sums.shape[1]
     data = np.concatenate([sums, counts[:, None].astype(np.float64)], axis=1)   # (P, C + 1)
     out = []
@@ -353,13 +355,16 @@ def _gather_levels(sums, counts, vs, w, h, covs):
                 continue
             keep = np.flatnonzero(own[p] & (_quad(inv[q], dx, dy) <= FOOTPRINT_SIGMAS ** 2))
             p, q = p[keep], q[keep]
-            wq = np.exp(-0.5 * _quad(inv_p[keep], dx, dy))
+            e = _quad(inv_p[keep], dx, dy)
+            if guide is not None:
+                e = e + np.sum((guide[p] - guide[q]) ** 2, axis=1)
+            wq = np.exp(-0.5 * e)
             acc[p] += wq[:, None] * data[q]
             vacc[p] += wq * wq * vs[q]
         for k in range(1, int(level.max(initial=0)) + 1):
             p = np.flatnonzero(level == k)
             if p.size:
-                _gather_blocks(data, vs, w, h, radius, inv, p, 2 ** k, acc, vacc)
+                _gather_blocks(data, vs, w, h, radius, inv, p, 2 ** k, acc, vacc, guide)
         wsum = acc[:, nc]
         ws = np.maximum(wsum, 1e-300)
         mean = acc[:, :nc] / ws[:, None]
@@ -376,22 +381,29 @@ def _gather_levels(sums, counts, vs, w, h, covs):
 LEVEL0_RADIUS = 4.0   # px (blocks at coarser levels): widest footprint gathered pixel by pixel
 
 
-def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc):
+def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc, guide=None):
     """Add to pixels ``p`` (flat) the Gaussian-weighted sums of the b x b blocks of samples in
     their footprints (see ``gather``), each block weighted at its member pixels' centres averaged
-    by sample count. data: (P, C + 1) sums and counts; acc (P, C + 1), vacc (P,) accumulators."""
+    by sample count (and by the guide, see ``_gather_levels``). data: (P, C + 1) sums and counts;
+    acc (P, C + 1), vacc (P,) accumulators."""
     block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, data[:, -1], b, w, h)
     nb = bw * bh
     bdata = np.stack([np.bincount(block_of_pixel, data[:, k] * member, nb) for k in range(data.shape[1])], -1)
     bvs = np.bincount(block_of_pixel, vs * member, nb)
+    if guide is not None:
+        wc = data[:, -1] * member
+        bg = np.stack([np.bincount(block_of_pixel, guide[:, k] * wc, nb) for k in range(guide.shape[1])], -1)
+        bg /= np.maximum(bdata[:, -1], 1e-300)[:, None]
     for sel, q, quad in _block_neighbours(p, radius[p], b, w, bw, bh, cx, cy, bcount, reach, inv):
+        if guide is not None:
+            quad = quad + np.sum((guide[p[sel]] - bg[q]) ** 2, axis=1)
         wq = np.exp(-0.5 * quad)
         acc[p[sel]] += wq[:, None] * bdata[q]
         vacc[p[sel]] += wq * wq * bvs[q]
 
 
 def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None = None, window=8.0,
-                albedo: np.ndarray | None = None) -> np.ndarray:
+                albedo: np.ndarray | None = None, normal: np.ndarray | None = None) -> np.ndarray:
     """The adaptive renderer's image (H, W, C) float64 from its samples ``grid`` and filters ``cov``
     (H, W, 2, 2) px^2 (``window``: the filter_window std cap, px). ``mean_var`` (H, W): the
     variance of each pixel's mean, or None to estimate it from the samples (always done with
@@ -404,7 +416,11 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None =
        put back at pixel resolution), and the within-pixel texture variation, which the pixel's
        albedo shares sample for sample, leaves the noise. For one pixel's own samples it is exact.
     2. Levels: gathers with ``cov`` and with NARROW_SCALES times as wide filters (std), each with
-       the variance of its mean (``gather_moments``, from the pixels' sample variances).
+       the variance of its mean (``gather_moments``, from the pixels' sample variances). With
+       ``normal`` (H, W, 3), the Normal pass (mean shading normal of the pixel's samples, 0 for
+       misses), every weight is also multiplied by exp(-|n_p - n_q|^2 / (2 NORMAL_STD^2)), a
+       cross-bilateral edge stop at silhouettes and creases that the eq. 24 filter cannot see
+       (blurred by defocus and motion as the radiance is, like the Albedo pass).
     3. Per pixel the level of least estimated squared error V_i + b_i^2. The squared bias
        grows level by level: b_i^2 = sum over k >= i of the increments (L_k - L_k+1)^2 less their
        expected noise e_k = V_k+1 - V_k, each averaged over a (2 BIAS_SMOOTH + 1)^2 box (bias is
@@ -432,7 +448,13 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None =
     else:
         var = grid.sample_variance(m)
     covs = [cov] + [clamp_filter(cov * s ** 2, window) for s in NARROW_SCALES]
-    levels = _gather_levels(sums, counts, counts * var, w, h, covs)
+    guide = None
+    if normal is not None:
+        guide = np.asarray(normal, np.float64).reshape(npx, -1) / NORMAL_STD
+        if guide.shape[1] != 3:
+            raise ValueError(f"normal must be (H, W, 3), got {np.shape(normal)}")
+        guide = np.where(np.isfinite(guide), guide, 0.0)
+    levels = _gather_levels(sums, counts, counts * var, w, h, covs, guide)
     L = np.stack([a for a, _ in levels])                 # (n, H, W, C)
     V = np.stack([b for _, b in levels])                 # (n, H, W)
     n = len(levels) - 1

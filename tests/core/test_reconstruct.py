@@ -227,3 +227,30 @@ def test_albedo_demodulation_removes_texture_from_the_filter():
     assert err(demod) < 0.3 * err(grid.box())
     with pytest.raises(ValueError, match="channels"):
         reconstruct(grid, F, None, 8.0, albedo=np.ones((h, w, 2)))
+
+
+def test_normal_guide_stops_the_filter_at_a_silhouette():
+    """Two surfaces of one albedo meeting along x = 16 (a silhouette: a bright one facing the
+    camera, a dark one seen edge-on), wide 4 px filters, noisy samples. The Normal pass guide keeps
+    each side's samples on its side: near the edge the result is much closer to the truth, and
+    with equal normals everywhere the guide changes nothing."""
+    rng = np.random.default_rng(2)
+    w, h, spp = 32, 24, 8
+    pix, px = _edge_samples(rng, w, h, spp, 0.0)
+    right = px[:, 0] >= 16.0
+    value = (np.where(right, 1.0, 0.1) * (1 + 0.3 * rng.standard_normal(pix.size)))[:, None] * np.ones(3)
+    grid = SampleGrid.from_samples(px, value, pix, w, h)
+    n = np.bincount(pix, minlength=w * h)
+    normal = np.stack([np.bincount(pix, right * 1.0, w * h), np.zeros(w * h),
+                       np.bincount(pix, ~right * 1.0, w * h)], -1) / n[:, None]
+    F = np.broadcast_to(np.eye(2) * 16.0, (h, w, 2, 2))
+    truth = SampleGrid.from_samples(px, np.where(right, 1.0, 0.1)[:, None] * np.ones(3), pix, w, h).box()
+    plain = reconstruct(grid, F, None, 8.0)
+    guided = reconstruct(grid, F, None, 8.0, normal=normal.reshape(h, w, 3))
+    near = (slice(2, 22), slice(12, 20))
+    err = lambda a: np.sqrt(np.mean((a[near] - truth[near]) ** 2))
+    assert err(guided) < 0.5 * err(plain)
+    same = reconstruct(grid, F, None, 8.0, normal=np.ones((h, w, 3)))
+    np.testing.assert_allclose(same, plain, rtol=1e-12)
+    with pytest.raises(ValueError, match="normal"):
+        reconstruct(grid, F, None, 8.0, normal=np.ones((h, w, 2)))
