@@ -225,7 +225,8 @@ def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, dead
 class _Chunk:
     """Per-sample values of one traced chunk: px (N, 2) image positions, est (N, 3) radiance
     (non-finite replaced by 0), pixel (N,) flat pixel; of the hit samples: hit_pixel (H,),
-    depth (H,) m, albedo (H, 3), normal (H, 3); vector (H, 4) px, or None without motion."""
+    depth (H,) m, albedo (H, 3), normal (H, 3); of the hit samples that can have motion (None
+    without motion): vec_pixel (V,), vector (V, 4) px."""
 
     px: np.ndarray
     est: np.ndarray
@@ -234,6 +235,7 @@ class _Chunk:
     depth: np.ndarray
     albedo: np.ndarray
     normal: np.ndarray
+    vec_pixel: np.ndarray | None
     vector: np.ndarray | None
 
 
@@ -250,17 +252,20 @@ def _trace_chunk(ctx, key, counts, pix) -> _Chunk:
     th = smp.time[hit]
     p = np.take(surf.p, hit, axis=0)
     _, dep = cam.project(p, th)
-    vector = None
+    vec_pixel = vector = None
     if scene.has_motion:    # (p(0) - p(0.5), p(0.5) - p(1)), y up: uniform's Vector convention
         v = np.take(surf.velocity, hit, axis=0)
-        q0, _ = cam.project(p - v * th[:, None], np.zeros(hit.size))
-        qc, _ = cam.project(p + v * (0.5 - th)[:, None], np.full(hit.size, 0.5))
-        q1, _ = cam.project(p + v * (1.0 - th)[:, None], np.ones(hit.size))
+        # a still camera sees still points at one place all shutter long: their vector is 0
+        m = np.arange(hit.size) if cam.moving else np.flatnonzero(np.any(v != 0.0, axis=1))
+        v, pm, tm = np.take(v, m, axis=0), np.take(p, m, axis=0), th[m]
+        q0, _ = cam.project(pm - v * tm[:, None], np.zeros(m.size))
+        qc, _ = cam.project(pm + v * (0.5 - tm)[:, None], np.full(m.size, 0.5))
+        q1, _ = cam.project(pm + v * (1.0 - tm)[:, None], np.ones(m.size))
         mv = np.concatenate([q0 - qc, qc - q1], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
-        vector = np.where(np.isfinite(mv), mv, 0.0)
+        vec_pixel, vector = smp.pixel[hit[m]], np.where(np.isfinite(mv), mv, 0.0)
     return _Chunk(px=smp.px, est=est, pixel=smp.pixel, hit_pixel=smp.pixel[hit],
                   depth=np.where(dep > 0, dep, MISS_DEPTH), albedo=materials.albedo(scene, surf.rows(hit)),
-                  normal=np.take(surf.ns, hit, axis=0), vector=vector)
+                  normal=np.take(surf.ns, hit, axis=0), vec_pixel=vec_pixel, vector=vector)
 
 
 class _SampleStore:
@@ -326,7 +331,7 @@ class _PassAccumulator:
             self.normal[:, k] += np.bincount(hp, c.normal[:, k], npx)
         if c.vector is not None:
             for k in range(4):
-                self.vector[:, k] += np.bincount(hp, c.vector[:, k], npx)
+                self.vector[:, k] += np.bincount(c.vec_pixel, c.vector[:, k], npx)
 
     def result(self, w, h, done):
         inv = np.where(self.count > 0, 1.0 / np.maximum(self.count, 1), 0.0)[:, None]

@@ -35,6 +35,8 @@ class OcclusionGrid:
         self.index = index
         self.cov = cov
         self.hits = hits
+        # index with a border of empty voxels: clipped march coordinates need no inside test
+        self._padded = np.pad(index, 1, constant_values=-1).reshape(-1)
 
     @property
     def occupied(self) -> int:
@@ -149,24 +151,21 @@ class OcclusionGrid:
         k = int(cnt.sum())
         if k == 0:
             return
-        lr = np.repeat(np.arange(rows.size), cnt)       # rows are contiguous: local row index
-        rep = lr + rows[0]
-        first = np.cumsum(cnt) - cnt
-        local = (np.arange(k) - first[lr]).astype(np.float32) + np.float32(0.5)
+        lr = np.repeat(np.arange(rows.size, dtype=np.int32), cnt)   # rows are contiguous: local row
+        first = (np.cumsum(cnt) - cnt).astype(np.float32)            # (< 2^24: exact in float32)
+        local = np.arange(k, dtype=np.float32) - first[lr] + np.float32(0.5)
         step = ((f1[rows] - f0[rows]) / np.maximum(cnt, 1)).astype(np.float32)
         g = f0[rows].astype(np.float32)[lr] + local * step[lr]
-        flat = np.zeros(k, np.int64)
-        inside = np.ones(k, bool)
+        flat = np.zeros(k, np.int32)
         for ax in range(3):   # three axes, not points (float32: voxel units stay small)
             n_ax = int(self.shape[ax])
             c = np.floor(q0[rows, ax].astype(np.float32)[lr] + g * dq[rows, ax].astype(np.float32)[lr])
-            c = np.clip(c, -1, n_ax)
-            inside &= (c >= 0) & (c < n_ax)
-            flat = flat * n_ax + c.astype(np.int64)
-        g = g.astype(np.float64)
-        row = self.index.reshape(-1)[np.where(inside, flat, 0)]
-        hit = inside & (row >= 0)
-        row, rep, g = row[hit], rep[hit], g[hit]
+            np.clip(c, -1, n_ax, out=c)                  # -1 and n_ax: the empty border
+            flat *= n_ax + 2
+            flat += c.astype(np.int32) + 1
+        row = self._padded[flat]
+        hit = np.flatnonzero(row >= 0)
+        row, rep, g = row[hit], lr[hit] + rows[0], g[hit].astype(np.float64)
         if row.size == 0:
             return
         c = self.cov[row]
