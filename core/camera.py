@@ -55,9 +55,11 @@ class Camera:
     def tan_plane(self, px) -> np.ndarray:
         """(N, 2) tan-space image-plane coordinates (x right, y up) of pixel positions px (N, 2)."""
         px = np.asarray(px, np.float64)
-        tx = (px[:, 0] - 0.5 * self.width + self._shift_px[0]) * self._q
-        ty = (0.5 * self.height - px[:, 1]) * self._qy + self._shift_px[1] * self._q
-        return np.stack([tx, ty], axis=1)
+        out = np.empty((px.shape[0], 2))
+        np.multiply(px[:, 0] - (0.5 * self.width - self._shift_px[0]), self._q, out=out[:, 0])
+        np.multiply(0.5 * self.height - px[:, 1], self._qy, out=out[:, 1])
+        out[:, 1] += self._shift_px[1] * self._q
+        return out
 
     def lens_point(self, lens) -> np.ndarray:
         """(N, 2) camera-space lens positions in metres for lens samples (N, 2) in [0, 1)^2."""
@@ -76,14 +78,14 @@ class Camera:
         d = np.empty((tp.shape[0], 3))
         d[:, :2] = tp
         d[:, 2] = -1.0
-        cos = 1.0 / np.sqrt(dot_rows(d, d))
+        cos = 1.0 / np.sqrt(tp[:, 0] * tp[:, 0] + tp[:, 1] * tp[:, 1] + 1.0)
         org = np.zeros_like(d)
         if self.aperture_radius > 0:
             lp = self.lens_point(lens)
             org[:, :2] = lp
             # focus point d * focus_distance, divided by focus_distance to stay finite at huge values
             d[:, :2] -= lp / self.focus_distance
-        return org, d / np.sqrt(dot_rows(d, d))[:, None], cos
+        return org, d * (1.0 / np.sqrt(dot_rows(d, d)))[:, None], cos
 
     # ---- world rays ----------------------------------------------------------------------
     def rays(self, px, lens, time):
@@ -99,7 +101,7 @@ class Camera:
             a, b = self.motion.lin0[0], self.motion.trans[0, 0]
             org_w = transform_rows(org, a, b)
             dir_w = transform_rows(d, a)
-        return org_w, dir_w / np.sqrt(dot_rows(dir_w, dir_w))[:, None]
+        return org_w, dir_w * (1.0 / np.sqrt(dot_rows(dir_w, dir_w)))[:, None]
 
     def clip_tmax(self, px) -> np.ndarray:
         """(N,) ray length from ``rays``' origins to the far clip plane (Cycles' cliplength / cos)."""
@@ -148,12 +150,15 @@ def _concentric_disk(u) -> np.ndarray:
     a = 2.0 * u[:, 0] - 1.0
     b = 2.0 * u[:, 1] - 1.0
     big_a = np.abs(a) > np.abs(b)
-    r = np.where(big_a, a, b)
-    safe_a = np.where(a == 0, 1.0, a)
-    safe_b = np.where(b == 0, 1.0, b)
-    phi = np.where(big_a, (np.pi / 4) * (b / safe_a), (np.pi / 2) - (np.pi / 4) * (a / safe_b))
-    phi = np.where((a == 0) & (b == 0), 0.0, phi)
-    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
+    r = np.where(big_a, a, b)                       # the larger coordinate (0 only at the centre)
+    ratio = np.divide(np.where(big_a, b, a), r, out=np.zeros_like(r), where=r != 0)
+    ratio *= np.pi / 4
+    phi = np.where(big_a, ratio, (np.pi / 2) - ratio)
+    phi[r == 0] = 0.0
+    out = np.empty((u.shape[0], 2))
+    np.multiply(r, np.cos(phi), out=out[:, 0])
+    np.multiply(r, np.sin(phi), out=out[:, 1])
+    return out
 
 
 def _polygon_sample(corners: int, rotation: float, u) -> np.ndarray:

@@ -399,6 +399,9 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
     li = l if one is None else one
     c, ex_all, ey_all, zn_all, A_all, z_all = lt.geometry(li, time if full else time[rows])
     kind = lt.type[li]
+    if one is not None and full and _same_block(int(kind), LIGHT_RECT):  # one area light for all
+        return LightSample(*_sample_area(lt, one, p, u, sel, c, ex_all, ey_all, zn_all, A_all),
+                           np.zeros(n, bool), light)
     w_r = np.zeros((len(rows), 3))
     w_r[:, 2] = 1.0
     d_r = np.zeros(len(rows))
@@ -459,10 +462,14 @@ def _sample_area(lt, l, p, u, sel, c, ex, ey, zn, A):
     if not np.all(rect):
         dx, dy = _concentric(u)
         sx, sy = np.where(rect, sx, dx), np.where(rect, sy, dy)
-    q = c + sx[:, None] * ex + sy[:, None] * ey
-    v = q - p
+    if c.ndim == 1:  # one light: the point q - p by columns
+        v = np.empty_like(p)
+        for i in range(3):  # loop over the three coordinates
+            v[:, i] = (c[i] + sx * ex[i] + sy * ey[i]) - p[:, i]
+    else:
+        v = (c + sx[:, None] * ex + sy[:, None] * ey) - p
     dd = _norm(v)
-    wv = v / np.where(dd > 0, dd, 1.0)[:, None]
+    wv = v * (1.0 / np.where(dd > 0, dd, 1.0))[:, None]
     cos_l = _dotb(wv, zn)  # > 0: the point is on the emitting side (light emits along -zn)
     ok = (A > _TINY) & (dd > 0) & (cos_l > 1e-9) & np.isfinite(dd)
     # wv is finite; rows with pdf 0 are never used
