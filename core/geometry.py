@@ -378,24 +378,19 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
         kind = np.where(table.still[tri], _STILL, np.where(table.deforming[tri], _DEFORMING, _RIGID))
     present = np.flatnonzero(np.bincount(kind, minlength=3))
     vel = np.zeros((n, 3))
-    if present.size == 1:
-        groups = [(slice(None), present[0])]
+    if present[0] == _STILL:  # still rows (the table holds zeros for the others): every row at once
+        p, ng, nrm, extent = _still_rows(table, tri, u, v)
+        groups = [(np.flatnonzero(kind == k), k) for k in present[1:]]
     else:
-        groups = [(np.flatnonzero(kind == k), k) for k in present]
         p, ng, nrm, extent = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty(n)
-    for rows, k in groups:  # loop over (at most three) kinds of hits: position, normals, extent
+        groups = [(np.flatnonzero(kind == k), k) for k in present]
+    for rows, k in groups:  # loop over (at most two) kinds of moving hits: position, normals, extent
         tr, ur, vr = tri[rows], u[rows], v[rows]
         w = np.stack([1.0 - ur - vr, ur, vr], axis=1)               # (n, 3) corner weights
-        if k == _STILL:
-            part = _still_rows(table, tr, ur, vr, w)
-        else:
-            motion = motion if motion is not None else MotionKeys(scene.object_xform)
-            t_rows = time[idx][rows] if isinstance(idx, np.ndarray) else time[rows]
-            *part, vel[rows] = _moving_rows(scene, motion, tr, t_rows, w, rigid=k == _RIGID)
-        if present.size == 1:
-            p, ng, nrm, extent = part
-        else:
-            p[rows], ng[rows], nrm[rows], extent[rows] = part
+        motion = motion if motion is not None else MotionKeys(scene.object_xform)
+        t_rows = time[idx][rows] if isinstance(idx, np.ndarray) else time[rows]
+        p[rows], ng[rows], nrm[rows], extent[rows], vel[rows] = _moving_rows(scene, motion, tr, t_rows, w,
+                                                                             rigid=k == _RIGID)
     d = dir if not isinstance(idx, np.ndarray) else np.take(dir, idx, axis=0)
     # (sign products and a masked fallback: broadcast np.where on (n, 3) is slow)
     front = dot_rows(ng, d) < 0
@@ -416,14 +411,22 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
                    offset=ray_offset(p, extent), t=hits.t[idx], valid=np.ones(n, bool))
 
 
-def _still_rows(table, tri, u, v, w):
+def _still_rows(table, tri, u, v):
     """Position, unit geometric normal (winding side), world shading normal (not normalised)
-    and extent (n, 3) / (n,) of hits on still triangles, from the TriangleTable."""
+    and extent (n, 3) / (n,) of hits on triangles ``tri`` (n,) at barycentrics u, v (n,), from
+    the TriangleTable (zeros for triangles that are not still)."""
     def take(a):  # np.take: several times faster than a[tri] for 2-D rows
         return np.take(a, tri, axis=0)
 
-    p = take(table.p0) + u[:, None] * take(table.e1) + v[:, None] * take(table.e2)
-    nrm = np.einsum("nc,nci->ni", w, take(table.normals).astype(np.float64))
+    uc, vc = u[:, None], v[:, None]
+    p = take(table.p0)
+    p += uc * take(table.e1)
+    p += vc * take(table.e2)
+    c = take(table.normals)                                          # (n, 3, 3) float32
+    nrm = np.empty_like(p)
+    w0 = 1.0 - u - v
+    for i in range(3):  # loop over the three columns
+        nrm[:, i] = w0 * c[:, 0, i] + u * c[:, 1, i] + v * c[:, 2, i]
     return p, take(table.ng), nrm, take(table.extent)
 
 
