@@ -378,7 +378,7 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
         kind = np.where(table.still[tri], _STILL, np.where(table.deforming[tri], _DEFORMING, _RIGID))
     present = np.flatnonzero(np.bincount(kind, minlength=3))
     vel = np.zeros((n, 3))
-    if present[0] == _STILL:  # still rows (the table holds zeros for the others): every row at once
+    if present.size and present[0] == _STILL:  # still rows (the table holds zeros for the others): every row at once
         p, ng, nrm, extent = _still_rows(table, tri, u, v)
         groups = [(np.flatnonzero(kind == k), k) for k in present[1:]]
     else:
