@@ -249,3 +249,29 @@ def test_row_helpers_match_matrix_products():
     np.testing.assert_allclose(dot_rows(b, x), x @ b, rtol=1e-13)
     np.testing.assert_allclose(transform_rows(x, a, b), x @ a.T + b, rtol=1e-13, atol=1e-15)
     np.testing.assert_allclose(transform_rows(x, a), x @ a.T, rtol=1e-13, atol=1e-15)
+
+
+def test_surface_of_a_mixed_batch_equals_the_surfaces_of_its_rays():
+    v, f, _ = box_mesh(1, 1, 1)
+    b = SceneBuilder(4, 4, 3)
+    m0, m1 = b.material(), b.material(diffuse=(1, 0, 0))
+    pv, pf, puv = plane_mesh(4, 4)
+    b.mesh(pv, pf, m0, uvs=puv)                                                   # still
+    b.mesh(v, f, m1, xform=[translate(0.4 * k, 0, 1) @ rotate((0, 0, 1), 0.3 * k) for k in range(3)])  # rigid
+    b.mesh(pv, pf, m1, uvs=puv, vertex_keys=np.stack([pv + [5, 0, 0.2 * k] for k in range(3)]))  # deforming
+    scene = b.build()
+    rng = np.random.default_rng(4)
+    n = 200
+    org = np.column_stack([rng.uniform(-2, 8, n), rng.uniform(-2.5, 2.5, n), np.full(n, 6.0)])
+    d = np.column_stack([rng.normal(0, 0.05, (n, 2)), -np.ones(n)])
+    t = rng.random(n)
+    acc, h, s = _trace(scene, org, d, t)
+    kinds = np.where(h.tri < 0, -1, scene.tri_object[np.maximum(h.tri, 0)])
+    assert {-1, 0, 1, 2} <= set(kinds.tolist())
+    for i in range(n):  # reference: one ray at a time (a single kind per batch)
+        one = surface(scene, acc.intersect(org[i:i + 1], d[i:i + 1], t[i:i + 1]), t[i:i + 1], d[i:i + 1], acc.motion)
+        for name in ("p", "ng", "ns", "uv", "velocity", "offset", "t"):
+            np.testing.assert_allclose(getattr(s, name)[i], getattr(one, name)[0], rtol=1e-12, atol=1e-12)
+        for name in ("material", "obj", "tri", "front", "valid"):
+            assert getattr(s, name)[i] == getattr(one, name)[0]
+    assert np.all(s.material[kinds < 0] == -1) and np.all(s.t[kinds < 0] == np.inf)
