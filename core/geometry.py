@@ -214,6 +214,20 @@ def dot_rows(a, b) -> np.ndarray:
     return a[:, 0] * b[..., 0] + a[:, 1] * b[..., 1] + a[:, 2] * b[..., 2]
 
 
+def put_rows(out, rows, values) -> None:
+    """``out[rows] = values`` for (N, k) ``out`` and (len(rows), k) ``values``, column by column:
+    NumPy's scatter of 2-D rows is several times slower than k 1-D scatters."""
+    for c in range(out.shape[1]):  # loop over the k columns
+        out[:, c][rows] = values[:, c]
+
+
+def add_rows(out, rows, values) -> None:
+    """``out[rows] += values`` (distinct ``rows``) column by column, as ``put_rows``."""
+    for c in range(out.shape[1]):  # loop over the k columns
+        col = out[:, c]
+        col[rows] += values[:, c]
+
+
 def transform_rows(x, a, b=None) -> np.ndarray:
     """(N, 3) ``x @ a.T + b`` for points or vectors x (N, 3) under one matrix a (3, 3) and
     offset b (3,) (None: vectors), by column arithmetic (no multi-threaded BLAS, see
@@ -274,12 +288,16 @@ class Surface:
         return self.p + (side * self.offset)[:, None] * self.ng
 
     def spawn_rows(self, r, direction, p=None) -> np.ndarray:
-        """``spawn`` for rows ``r`` only: (len(r), 3) origins towards ``direction`` (len(r), 3);
-        ``p`` is ``self.p[r]`` when the caller has already gathered it."""
-        ng = np.take(self.ng, r, axis=0)
+        """``spawn`` for rows ``r`` only (sorted distinct row indices, as ``np.flatnonzero``
+        gives): (len(r), 3) origins towards ``direction`` (len(r), 3); ``p`` is ``self.p[r]``
+        when the caller has already gathered it."""
+        every = r.size == self.p.shape[0]  # sorted distinct rows: all of them
+        ng = self.ng if every else np.take(self.ng, r, axis=0)
         side = np.where(dot_rows(ng, direction) >= 0, 1.0, -1.0)
-        p = np.take(self.p, r, axis=0) if p is None else p
-        return p + (side * self.offset[r])[:, None] * ng
+        if p is None:
+            p = self.p if every else np.take(self.p, r, axis=0)
+        side *= self.offset if every else self.offset[r]
+        return p + side[:, None] * ng
 
     def rows(self, idx) -> "Surface":
         """The Surface of rows ``idx``: sorted distinct row indices (as ``np.flatnonzero`` gives);
@@ -361,7 +379,11 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
     if idx.size:
         for f in fields(Surface):  # loop over the fields
             if f.name not in ("t", "valid"):
-                getattr(out, f.name)[idx] = getattr(h, f.name)
+                a = getattr(out, f.name)
+                if a.ndim == 2:
+                    put_rows(a, idx, getattr(h, f.name))
+                else:
+                    a[idx] = getattr(h, f.name)
     return out
 
 
@@ -389,8 +411,9 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
         w = np.stack([1.0 - ur - vr, ur, vr], axis=1)               # (n, 3) corner weights
         motion = motion if motion is not None else MotionKeys(scene.object_xform)
         t_rows = time[idx][rows] if isinstance(idx, np.ndarray) else time[rows]
-        p[rows], ng[rows], nrm[rows], extent[rows], vel[rows] = _moving_rows(scene, motion, tr, t_rows, w,
-                                                                             rigid=k == _RIGID)
+        mp, mng, mnrm, extent[rows], mvel = _moving_rows(scene, motion, tr, t_rows, w, rigid=k == _RIGID)
+        for a, b in ((p, mp), (ng, mng), (nrm, mnrm), (vel, mvel)):  # loop over four fields
+            put_rows(a, rows, b)
     d = dir if not isinstance(idx, np.ndarray) else np.take(dir, idx, axis=0)
     # (sign products and a masked fallback: broadcast np.where on (n, 3) is slow)
     front = dot_rows(ng, d) < 0

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import textures
-from .geometry import MotionKeys, dot_rows, world_corners
+from .geometry import MotionKeys, dot_rows, put_rows, world_corners
 from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
 
 WORLD = -2  # light index used for the world in LightSample.light
@@ -433,7 +433,9 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
 
     if full:
         return LightSample(w_r, d_r, L_r, pdf_r, dl_r, light)
-    wi[rows], dist[rows], rad[rows], pdf[rows], delta[rows] = w_r, d_r, L_r, pdf_r, dl_r
+    put_rows(wi, rows, w_r)
+    put_rows(rad, rows, L_r)
+    dist[rows], pdf[rows], delta[rows] = d_r, pdf_r, dl_r
     return LightSample(wi, dist, rad, pdf, delta, light)
 
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import textures
-from .geometry import dot_rows
+from .geometry import add_rows, dot_rows, put_rows
 
 MIRROR_ALPHA = 1e-4
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -141,7 +141,7 @@ def _eval_local(sh: Shading, wi_l: np.ndarray, wi: np.ndarray):
         d = _ggx_d(h[:, 2], a)
         lo, li = _ggx_lambda(wo_g, a), _ggx_lambda(wi_g, a)
         co = wo_g[:, 2]
-        f[g] += np.take(sh.ks, g, axis=0) * (d / (4.0 * co * (1.0 + lo + li)))[:, None]
+        add_rows(f, g, np.take(sh.ks, g, axis=0) * (d / (4.0 * co * (1.0 + lo + li)))[:, None])
         pdf[g] += sh.p_spec[g] * d / (4.0 * co * (1.0 + lo))
     return f, pdf
 
@@ -195,11 +195,11 @@ def sample_shading(sh: Shading, u: np.ndarray, u_lobe: np.ndarray):
     glossy = spec & ~sh.mirror
     if np.any(glossy):
         g = np.flatnonzero(glossy)
-        wi_l[g] = _ggx_vndf(np.take(sh.wo_l, g, axis=0), sh.alpha[g], np.take(u, g, axis=0))
+        put_rows(wi_l, g, _ggx_vndf(np.take(sh.wo_l, g, axis=0), sh.alpha[g], np.take(u, g, axis=0)))
     delta = spec & sh.mirror
     if np.any(delta):
         d = np.flatnonzero(delta)
-        wi_l[d] = sh.wo_l[d] * np.array([-1.0, -1.0, 1.0])
+        put_rows(wi_l, d, np.take(sh.wo_l, d, axis=0) * np.array([-1.0, -1.0, 1.0]))
     wi = np.empty_like(wi_l)
     x, y, z = wi_l[:, 0], wi_l[:, 1], wi_l[:, 2]
     for c in range(3):  # loop over the world axes: wi = x t + y b + z n
@@ -207,8 +207,9 @@ def sample_shading(sh: Shading, u: np.ndarray, u_lobe: np.ndarray):
     f, pdf = _eval_local(sh, wi_l, wi)
     weight = f * np.divide(1.0, pdf, out=np.zeros_like(pdf), where=pdf > 0)[:, None]
     if np.any(delta):
-        ok = (wi_l[d, 2] > 0) & (sh.wo_l[d, 2] > 0) & (_dot(wi[d], sh.ng[d]) > 0)
-        weight[d] = np.where(ok[:, None], sh.ks[d] / np.maximum(sh.p_spec[d], _TINY)[:, None], 0.0)
+        ok = (wi_l[d, 2] > 0) & (sh.wo_l[d, 2] > 0) & (_dot(np.take(wi, d, axis=0), np.take(sh.ng, d, axis=0)) > 0)
+        put_rows(weight, d, np.where(ok[:, None], np.take(sh.ks, d, axis=0) / np.maximum(sh.p_spec[d], _TINY)[:, None],
+                                     0.0))
         pdf[d] = 0.0
     return wi, weight, pdf, delta
 

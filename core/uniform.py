@@ -85,12 +85,13 @@ def _trace_shading(ctx: TraceContext, px, lens, time, rng, u_light=None, u_bsdf=
     out = np.zeros((n, 3))
     miss = ~surf.valid
     if lt.world_lit and np.any(miss):
-        out[miss] = lt.world_radiance(d[miss])
+        m = np.flatnonzero(miss)
+        geometry.put_rows(out, m, lt.world_radiance(np.take(d, m, axis=0)))
     h = np.flatnonzero(surf.valid)
     if h.size == 0:
         return out, surf, d, None
     if ctx.has_emission:
-        out[h] += materials.emission(scene, surf.material[h])
+        geometry.add_rows(out, h, materials.emission(scene, surf.material[h]))
     s = surf.rows(h)
     sh = materials.prepare(scene, s, -np.take(d, h, axis=0))
     lit = np.flatnonzero(_positive(sh.kd) | _positive(sh.ks))
@@ -98,7 +99,7 @@ def _trace_shading(ctx: TraceContext, px, lens, time, rng, u_light=None, u_bsdf=
         rows = h[lit]
         ul = None if u_light is None else np.take(u_light, rows, axis=0)
         ub = None if u_bsdf is None else np.take(u_bsdf, rows, axis=0)
-        out[rows] += _direct(ctx, s.rows(lit), _sub(sh, lit), time[rows], rng, ul, ub)
+        geometry.add_rows(out, rows, _direct(ctx, s.rows(lit), _sub(sh, lit), time[rows], rng, ul, ub))
     return out, surf, d, sh
 
 
@@ -141,7 +142,11 @@ def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
             pl = ls.pdf[r]
             kpl2 = (k * pl) ** 2
             w = np.where(ls.delta[r], 1.0, kpl2 / np.maximum(kpl2 + pb[r] ** 2, 1e-300))
-            acc[r] += np.take(contrib, r, axis=0) * np.where(blocked, 0.0, w / (k * pl))[:, None]
+            add = np.take(contrib, r, axis=0) * np.where(blocked, 0.0, w / (k * pl))[:, None]
+            if j == 0:  # acc is still zero there
+                geometry.put_rows(acc, r, add)
+            else:
+                geometry.add_rows(acc, r, add)
     # BSDF sample
     if u_bsdf is not None:
         wi, weight, pb, delta = materials.sample_shading(sh, u_bsdf[:, :2], u_bsdf[:, 2])
@@ -150,20 +155,24 @@ def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
     use = _positive(weight)
     if np.any(use):
         r = np.flatnonzero(use)
+        if not ctx.has_emission:
+            # no emissive surface: find the lights first, then test only those crossings
+            every = r.size == n
+            wr, tr = (wi, t) if every else (np.take(wi, r, axis=0), t[r])
+            org = s.spawn_rows(r, wr)
+            for mask, le, pl, tl in lights.hit_emission(lt, org, wr, tr, np.full(r.size, np.inf)):
+                m = np.flatnonzero(mask)
+                reach = np.where(np.isfinite(tl[m]), tl[m] * (1.0 - 1e-6), _FAR)
+                seen = ~ctx.accel.occluded(np.take(org, m, axis=0), np.take(wr, m, axis=0), tr[m], reach)
+                m = m[seen]
+                rm = r[m]
+                kpl2 = (k * pl[m]) ** 2
+                w = np.where(delta[rm], 1.0, pb[rm] ** 2 / np.maximum(pb[rm] ** 2 + kpl2, 1e-300))
+                geometry.add_rows(acc, rm, np.take(weight, rm, axis=0) * le[m] * w[:, None])
+            return acc
         wi, weight = np.take(wi, r, axis=0), np.take(weight, r, axis=0)
         pb, delta, tr = pb[r], delta[r], t[r]
         org = s.spawn_rows(r, wi)
-        if not ctx.has_emission:
-            # no emissive surface: find the lights first, then test only those crossings
-            for mask, le, pl, tl in lights.hit_emission(lt, org, wi, tr, np.full(r.size, np.inf)):
-                m = np.flatnonzero(mask)
-                reach = np.where(np.isfinite(tl[m]), tl[m] * (1.0 - 1e-6), _FAR)
-                seen = ~ctx.accel.occluded(np.take(org, m, axis=0), np.take(wi, m, axis=0), tr[m], reach)
-                m = m[seen]
-                kpl2 = (k * pl[m]) ** 2
-                w = np.where(delta[m], 1.0, pb[m] ** 2 / np.maximum(pb[m] ** 2 + kpl2, 1e-300))
-                acc[r[m]] += weight[m] * le[m] * w[:, None]
-            return acc
         # emissive surfaces: the closest hit tells which emitter (if any) the ray sees
         hits = ctx.accel.intersect(org, wi, tr)
         tmax = np.where(hits.tri >= 0, hits.t, np.inf)
@@ -174,11 +183,11 @@ def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
             pl = lt.emitter_pdf(tri, wi[got], hits.t[got], tr[got])
             kpl2 = (k * pl) ** 2
             w = np.where(delta[got], 1.0, pb[got] ** 2 / np.maximum(pb[got] ** 2 + kpl2, 1e-300))
-            acc[r[got]] += weight[got] * le * w[:, None]
+            geometry.add_rows(acc, r[got], np.take(weight, got, axis=0) * le * w[:, None])
         for mask, le, pl, _ in lights.hit_emission(lt, org, wi, tr, tmax):
             kpl2 = (k * pl) ** 2
             w = np.where(delta, 1.0, pb ** 2 / np.maximum(pb ** 2 + kpl2, 1e-300))
-            acc[r] += np.where(mask[:, None], weight * le * w[:, None], 0.0)
+            geometry.add_rows(acc, r, np.where(mask[:, None], weight * le * w[:, None], 0.0))
     return acc
 
 
