@@ -211,7 +211,12 @@ def dot_rows(a, b) -> np.ndarray:
     (``a @ v`` on long arrays runs multi-threaded in OpenBLAS), and faster than einsum."""
     if a.ndim == 1:
         a, b = b, a
-    return a[:, 0] * b[..., 0] + a[:, 1] * b[..., 1] + a[:, 2] * b[..., 2]
+    if b.ndim == 1:
+        return a[:, 0] * b[0] + a[:, 1] * b[1] + a[:, 2] * b[2]
+    prod = a * b  # one contiguous product, then two strided sums (same order as column products)
+    out = prod[:, 0] + prod[:, 1]
+    out += prod[:, 2]
+    return out
 
 
 def put_rows(out, rows, values) -> None:

@@ -34,17 +34,29 @@ def lookup(scene, tex: np.ndarray, uv: np.ndarray) -> np.ndarray:
     x1 = (x0 + 1) % w
     y1 = (y0 + 1) % h
     base = scene.tex_offset[t]
-    pix = scene.tex_pixels
     r0 = base + y0 * w
     r1 = base + y1 * w
+    with np.errstate(invalid="ignore", over="ignore"):  # inf texels: handled below
+        val = _bilinear(scene.tex_pixels, r0 + x0, r0 + x1, r1 + x0, r1 + x1, fx, fy, False)
+    # a non-finite texel makes its rows non-finite: only those are read again, such texels as black
+    bad = np.flatnonzero(~np.isfinite(val[:, 0] + val[:, 1] + val[:, 2]))
+    if bad.size:
+        val[bad] = _bilinear(scene.tex_pixels, (r0 + x0)[bad], (r0 + x1)[bad], (r1 + x0)[bad],
+                             (r1 + x1)[bad], fx[bad], fy[bad], True)
+    out[has] = val
+    return out
+
+
+def _bilinear(pix, i00, i01, i10, i11, fx, fy, sanitise) -> np.ndarray:
+    """(n, 3) bilinear blend of texels ``pix`` rows i00 .. i11 (n,) with weights fx, fy (n, 1);
+    sanitise: read NaN/inf texels as 0."""
     def texel(i):
         v = np.take(pix, i, axis=0)
-        return np.where(np.isfinite(v), v, 0.0)  # NaN/inf texels read as black
+        return np.where(np.isfinite(v), v, 0.0) if sanitise else v
 
-    top = texel(r0 + x0) * (1.0 - fx) + texel(r0 + x1) * fx
-    bot = texel(r1 + x0) * (1.0 - fx) + texel(r1 + x1) * fx
-    out[has] = top * (1.0 - fy) + bot * fy
-    return out
+    top = texel(i00) * (1.0 - fx) + texel(i01) * fx
+    bot = texel(i10) * (1.0 - fx) + texel(i11) * fx
+    return top * (1.0 - fy) + bot * fy
 
 
 def direction_to_equirect(d: np.ndarray) -> np.ndarray:
