@@ -200,7 +200,8 @@ class Accel:
         v = np.zeros(n)
         for g in self.groups:
             for rays, o_l, d_l in self._rays_for(g, org, dir, time, best, valid, dots):
-                res = self._run(g.bvhs[rays[0]], o_l, d_l, best[rays[1]], "INTERSECT")
+                lim = best if rays[1].size == n else best[rays[1]]  # (the rays are distinct)
+                res = self._run(g.bvhs[rays[0]], o_l, d_l, lim, "INTERSECT")
                 prim = res["primID"]
                 hit = prim >= 0
                 idx = rays[1][hit]
@@ -274,7 +275,9 @@ class Accel:
         org32 = np.ascontiguousarray(org, np.float32)
         dir32 = np.ascontiguousarray(dir, np.float32)
         t32 = tmax.astype(np.float32)
-        t32 = np.where(t32.astype(np.float64) > tmax, np.nextafter(t32, np.float32(0)), t32)  # round down
+        # round down: the float32 just below for the values rounded up (t32 is finite and >= 0,
+        # and > 0 wherever it rounded up, so one step down is one less in its bit pattern)
+        t32.view(np.int32)[...] -= t32 > tmax
         n = org32.shape[0]
         chunks = min(self.threads, max(1, n // _MIN_CHUNK))
         output = 1 if query == "INTERSECT" else 0
