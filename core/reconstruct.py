@@ -14,10 +14,11 @@ import numpy as np
 
 MIN_FILTER_STD = 0.4      # px: the narrowest filter (about a box pixel filter's std of 0.29)
 FOOTPRINT_SIGMAS = 2.0    # footprint ellipse and gather cut-off, in filter standard deviations
-NARROW_SCALES = (0.6, 0.35, 0.2)   # std ratios of the narrower levels of ``reconstruct``
+NARROW_SCALES = (0.55, 0.3)        # std ratios of the narrower levels of ``reconstruct``
 BIAS_SMOOTH = 1           # px: half-width of the box averaging the squared-bias estimates
 BIAS_SIGNIFICANCE = 2.0   # a squared-bias increment counts beyond this many of its noise std
 ALBEDO_FLOOR = 0.05       # demodulation: darker albedo (misses, black surfaces) counts as this
+ALBEDO_NOISE_SHARE = 0.1  # share of the demodulated relative variance taken as the Albedo pass's
 NORMAL_STD = 0.2          # edge-stopping: std of the Gaussian weight on the Normal pass difference
 
 
@@ -328,24 +329,27 @@ def gather_moments(grid: SampleGrid, cov: np.ndarray, sample_var: np.ndarray | N
     (n_q samples of per-sample variance v_q = ``sample_var`` (P,), zero if None)."""
     counts = grid.counts
     vs = counts * (np.zeros(counts.size) if sample_var is None else np.asarray(sample_var, np.float64).ravel())
-    return _gather_levels(grid.sums(), counts, vs, grid.width, grid.height, [cov])[0]
+    data = np.concatenate([grid.sums(), counts[:, None].astype(np.float64)], axis=1)
+    mean, var = _gather_levels(data, vs[:, None], grid.width, grid.height, [cov])[0]
+    return mean.reshape(grid.height, grid.width, -1), var.reshape(grid.height, grid.width)
 
 
-def _gather_levels(sums, counts, vs, w, h, covs, guide=None):
-    """``gather_moments`` for each filter image of ``covs`` (list of (H, W, 2, 2)) on per-pixel
-    sums (P, C), counts (P,) and variance sums vs (P,) (n_q v_q): a list of (mean (H, W, C),
-    variance (H, W)). ``guide`` (P, G): every weight is multiplied by exp(-|g_p - g_q|^2 / 2),
-    g_q a block's count-weighted mean guide at the block levels (cross-bilateral)."""
-    nc = sums.shape[1]
-    data = np.concatenate([sums, counts[:, None].astype(np.float64)], axis=1)   # (P, C + 1)
+def _gather_levels(data, vs, w, h, covs, guide=None):
+    """The gather of ``gather_moments`` for each filter image of ``covs`` (list of (H, W, 2, 2)) on
+    per-pixel columns ``data`` (P, K) (sums of K - 1 quantities over each pixel's samples, then
+    the sample count) and variance sums ``vs`` (P, J) (n_q v_q of J quantities): a list of
+    (means (P, K - 1), variances (P, J)); a pixel whose weights vanish keeps its own mean.
+    ``guide`` (P, G): every weight is multiplied by exp(-|g_p - g_q|^2 / 2), g_q a block's
+    count-weighted mean guide at the block levels (cross-bilateral)."""
+    counts = data[:, -1]
     out = []
     for cov in covs:
         c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
         inv = _inverse2(c)
         radius = footprint_radius(c)
         level = _levels(radius)
-        acc = np.zeros((w * h, nc + 1))
-        vacc = np.zeros(w * h)
+        acc = np.zeros(data.shape)
+        vacc = np.zeros(vs.shape)
         own = level == 0            # level 0: the pixel's own samples with weight 1, neighbours'
         acc[own] += data[own]       # at their centres
         vacc[own] += vs[own]
@@ -360,21 +364,21 @@ def _gather_levels(sums, counts, vs, w, h, covs, guide=None):
                 e = e + np.sum((guide[p] - guide[q]) ** 2, axis=1)
             wq = np.exp(-0.5 * e)
             acc[p] += wq[:, None] * data[q]
-            vacc[p] += wq * wq * vs[q]
+            vacc[p] += (wq * wq)[:, None] * vs[q]
         for k in range(1, int(level.max(initial=0)) + 1):
             p = np.flatnonzero(level == k)
             if p.size:
                 _gather_blocks(data, vs, w, h, radius, inv, p, 2 ** k, acc, vacc, guide)
-        wsum = acc[:, nc]
+        wsum = acc[:, -1]
         ws = np.maximum(wsum, 1e-300)
-        mean = acc[:, :nc] / ws[:, None]
-        var = vacc / ws / ws
+        mean = acc[:, :-1] / ws[:, None]
+        var = vacc / ws[:, None] / ws[:, None]
         weak = wsum < 1e-12
         if np.any(weak):
             n = np.maximum(counts[weak], 1)
-            mean[weak] = sums[weak] / n[:, None]
-            var[weak] = vs[weak] / n ** 2
-        out.append((mean.reshape(h, w, nc), var.reshape(h, w)))
+            mean[weak] = data[weak, :-1] / n[:, None]
+            var[weak] = vs[weak] / (n * n)[:, None]
+        out.append((mean, var))
     return out
 
 
@@ -384,12 +388,12 @@ LEVEL0_RADIUS = 4.0   # px (blocks at coarser levels): widest footprint gathered
 def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc, guide=None):
     """Add to pixels ``p`` (flat) the Gaussian-weighted sums of the b x b blocks of samples in
     their footprints (see ``gather``), each block weighted at its member pixels' centres averaged
-    by sample count (and by the guide, see ``_gather_levels``). data: (P, C + 1) sums and counts;
-    acc (P, C + 1), vacc (P,) accumulators."""
+    by sample count (and by the guide, see ``_gather_levels``). data (P, K), vs (P, J) as there;
+    acc (P, K), vacc (P, J) accumulators."""
     block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, data[:, -1], b, w, h)
     nb = bw * bh
     bdata = np.stack([np.bincount(block_of_pixel, data[:, k] * member, nb) for k in range(data.shape[1])], -1)
-    bvs = np.bincount(block_of_pixel, vs * member, nb)
+    bvs = np.stack([np.bincount(block_of_pixel, vs[:, k] * member, nb) for k in range(vs.shape[1])], -1)
     if guide is not None:
         wc = data[:, -1] * member
         bg = np.stack([np.bincount(block_of_pixel, guide[:, k] * wc, nb) for k in range(guide.shape[1])], -1)
@@ -399,28 +403,35 @@ def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc, guide=None):
             quad = quad + np.sum((guide[p[sel]] - bg[q]) ** 2, axis=1)
         wq = np.exp(-0.5 * quad)
         acc[p[sel]] += wq[:, None] * bdata[q]
-        vacc[p[sel]] += wq * wq * bvs[q]
+        vacc[p[sel]] += (wq * wq)[:, None] * bvs[q]
 
 
 def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None = None, window=8.0,
-                albedo: np.ndarray | None = None, normal: np.ndarray | None = None) -> np.ndarray:
+                albedo: np.ndarray | None = None, normal: np.ndarray | None = None,
+                albedo_var: np.ndarray | None = None) -> np.ndarray:
     """The adaptive renderer's image (H, W, C) float64 from its samples ``grid`` and filters ``cov``
     (H, W, 2, 2) px^2 (``window``: the filter_window std cap, px). ``mean_var`` (H, W): the
     variance of each pixel's mean, or None to estimate it from the samples (always done with
     ``albedo``, on the demodulated samples).
 
     1. Albedo demodulation (``albedo`` (H, W, C), the Albedo pass: each pixel's mean reflectance
-       over its own samples): every sample is divided by its pixel's albedo (floored at
-       ALBEDO_FLOOR), the gather runs on the demodulated values and the result is multiplied by
-       the pixel's albedo again. A texture edge then no longer lies in what is filtered (it is
-       put back at pixel resolution), and the within-pixel texture variation, which the pixel's
-       albedo shares sample for sample, leaves the noise. For one pixel's own samples it is exact.
+       over its own samples): every sample is divided by its pixel's albedo m_p (floored at
+       ALBEDO_FLOOR), the demodulated radiance E is reconstructed (steps 2-3), and so is the
+       albedo itself (the same gathers on m_p n_p), each choosing its own level; the image is
+       their product. A sharp texture edge then no longer lies in what is filtered for E, and
+       the within-pixel texture variation, which m_p shares sample for sample, leaves E's noise;
+       where the texture is blurred (defocus, motion) and the pass noisy, the albedo's own level
+       choice filters it. That choice needs the albedo's per-sample variance within each pixel,
+       ``albedo_var`` (H, W, C); without it, it is taken as ALBEDO_NOISE_SHARE of the
+       demodulated radiance's relative variance, times m_p^2 (too low where the albedo's
+       variation dominates the samples' variance).
     2. Levels: gathers with ``cov`` and with NARROW_SCALES times as wide filters (std), each with
-       the variance of its mean (``gather_moments``, from the pixels' sample variances). With
-       ``normal`` (H, W, 3), the Normal pass (mean shading normal of the pixel's samples, 0 for
-       misses), every weight is also multiplied by exp(-|n_p - n_q|^2 / (2 NORMAL_STD^2)), a
-       cross-bilateral edge stop at silhouettes and creases that the eq. 24 filter cannot see
-       (blurred by defocus and motion as the radiance is, like the Albedo pass).
+       the variance of its mean (``gather_moments``, from the pixels' sample variances), and the
+       pixels' own means (the box filter) as the narrowest level (its variance from ``_pooled``). With ``normal`` (H, W, 3), the
+       Normal pass (mean shading normal of the pixel's samples, 0 for misses), every weight is
+       also multiplied by exp(-|n_p - n_q|^2 / (2 NORMAL_STD^2)), a cross-bilateral edge stop at
+       silhouettes and creases that the eq. 24 filter cannot see (blurred by defocus and motion
+       as the radiance is, like the Albedo pass).
     3. Per pixel the level of least estimated squared error V_i + b_i^2. The squared bias
        grows level by level: b_i^2 = sum over k >= i of the increments (L_k - L_k+1)^2 less their
        expected noise e_k = V_k+1 - V_k, each averaged over a (2 BIAS_SMOOTH + 1)^2 box (bias is
@@ -434,19 +445,8 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None =
     w, h = grid.width, grid.height
     npx = w * h
     counts = grid.counts
+    n1 = counts[:, None].astype(np.float64)
     sums = grid.sums()
-    if albedo is None:
-        m = None
-    else:        # the gather sees only per-pixel sums, so dividing them divides every sample
-        m = np.maximum(np.asarray(albedo, np.float64).reshape(npx, -1), ALBEDO_FLOOR)
-        if m.shape[1] != sums.shape[1]:
-            raise ValueError(f"albedo has {m.shape[1]} channels, the samples {sums.shape[1]}")
-        m = np.where(np.isfinite(m), m, 1.0)
-        sums = sums / m
-    if m is None and mean_var is not None:
-        var = np.asarray(mean_var, np.float64).ravel() * counts
-    else:
-        var = grid.sample_variance(m)
     covs = [cov] + [clamp_filter(cov * s ** 2, window) for s in NARROW_SCALES]
     guide = None
     if normal is not None:
@@ -454,20 +454,69 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None =
         if guide.shape[1] != 3:
             raise ValueError(f"normal must be (H, W, 3), got {np.shape(normal)}")
         guide = np.where(np.isfinite(guide), guide, 0.0)
-    levels = _gather_levels(sums, counts, counts * var, w, h, covs, guide)
-    L = np.stack([a for a, _ in levels])                 # (n, H, W, C)
-    V = np.stack([b for _, b in levels])                 # (n, H, W)
-    n = len(levels) - 1
-    noise = np.maximum(V[1:] - V[:n], 0.0)              # E (L_i - L_i+1)^2 without bias
-    inc = np.mean((L[:n] - L[1:]) ** 2, axis=-1) - noise
+    if albedo is None:
+        if mean_var is not None:
+            var = np.asarray(mean_var, np.float64).ravel() * counts
+        else:
+            var = grid.sample_variance()
+        levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, covs, guide)
+        levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))
+        L = np.stack([a for a, _ in levels])
+        return _least_error(L, np.stack([b[:, 0] for _, b in levels]), w, h).reshape(h, w, -1)
+    m = np.maximum(np.asarray(albedo, np.float64).reshape(npx, -1), ALBEDO_FLOOR)
+    if m.shape[1] != sums.shape[1]:
+        raise ValueError(f"albedo has {m.shape[1]} channels, the samples {sums.shape[1]}")
+    m = np.where(np.isfinite(m), m, 1.0)
+    nc = m.shape[1]
+    vd = grid.sample_variance(m)         # the gather sees only per-pixel sums: dividing them
+    own = np.mean(sums / m / np.maximum(n1, 1.0), axis=1)          # divides every sample
+    if albedo_var is None:
+        va = ALBEDO_NOISE_SHARE * np.mean(m * m, axis=1) * vd / np.maximum(own * own, ALBEDO_FLOOR ** 2)
+    else:
+        va = np.mean(np.asarray(albedo_var, np.float64).reshape(npx, -1), axis=1)
+        va = np.where(np.isfinite(va), np.maximum(va, 0.0), 0.0)
+    data = np.concatenate([sums / m, m * n1, n1], 1)
+    levels = _gather_levels(data, np.stack([counts * vd, counts * va], 1), w, h, covs, guide)
+    pooled = np.stack([_pooled(vd, counts, w, h), _pooled(va, counts, w, h)], 1)
+    levels.append(_box_level(data[:, :-1], counts, pooled))
+    E = _least_error(np.stack([a[:, :nc] for a, _ in levels]), np.stack([b[:, 0] for _, b in levels]), w, h)
+    A = _least_error(np.stack([a[:, nc:] for a, _ in levels]), np.stack([b[:, 1] for _, b in levels]), w, h)
+    return (E * A).reshape(h, w, -1)
+
+
+def _pooled(var, counts, w, h):
+    """max(v_p, mean of v over the 3 x 3 pixels with 2 or more samples) (P,): the box level's
+    per-sample variance, so that a pixel whose few samples happen to agree (v_p ~ 0) does not
+    look noiseless."""
+    ok = counts >= 2
+    shape = (h, w)
+    num = _box_mean(np.where(ok, var, 0.0).reshape(shape), 1, "constant").ravel()
+    den = _box_mean(ok.astype(np.float64).reshape(shape), 1, "constant").ravel()
+    return np.maximum(var, num / np.maximum(den, 1e-12))
+
+
+def _box_level(sums, counts, var):
+    """The pixels' own means (P, K) and their variances (P, J) from sums (P, K), counts (P,) and
+    per-sample variances var (P, J): the narrowest level of ``reconstruct``."""
+    n = np.maximum(counts, 1).astype(np.float64)[:, None]
+    return sums / n, var / n
+
+
+def _least_error(L: np.ndarray, V: np.ndarray, w: int, h: int) -> np.ndarray:
+    """Per pixel the level of least estimated squared error (``reconstruct``, step 3) among L
+    (n, P, C) (widest first) with variances V (n, P): (P, C)."""
+    n = L.shape[0] - 1
+    L4 = L.reshape(n + 1, h, w, -1)
+    V3 = V.reshape(n + 1, h, w)
+    noise = np.maximum(V3[1:] - V3[:n], 0.0)            # E (L_i - L_i+1)^2 without bias
+    inc = np.mean((L4[:n] - L4[1:]) ** 2, axis=-1) - noise
     sd = np.sqrt(2.0) / (2 * BIAS_SMOOTH + 1)            # std of a box mean of noise^2 / noise
     inc = np.maximum(np.stack([_box_mean(x, BIAS_SMOOTH) - BIAS_SIGNIFICANCE * sd * _box_mean(e, BIAS_SMOOTH)
                                for x, e in zip(inc, noise)]), 0.0)
     bias2 = np.cumsum(inc[::-1], axis=0)[::-1]           # level i: increments i .. n-1
-    err = np.concatenate([V[:n] + bias2, V[n:]])
-    pick = np.argmin(err, axis=0)                        # ties keep the widest
-    out = np.take_along_axis(L, pick[None, ..., None], 0)[0]
-    return out if m is None else out * m.reshape(h, w, -1)
+    err = np.concatenate([V3[:n] + bias2, V3[n:]])
+    pick = np.argmin(err, axis=0).ravel()                # ties keep the widest
+    return np.take_along_axis(L, pick[None, :, None], 0)[0]
 
 
 def _box_mean(a: np.ndarray, r: int, mode: str = "edge") -> np.ndarray:

@@ -254,3 +254,24 @@ def test_normal_guide_stops_the_filter_at_a_silhouette():
     np.testing.assert_allclose(same, plain, rtol=1e-12)
     with pytest.raises(ValueError, match="normal"):
         reconstruct(grid, F, None, 8.0, normal=np.ones((h, w, 2)))
+
+
+def test_albedo_of_a_blurred_texture_is_filtered_too():
+    """A texture blurred far below the pixel (each sample sees either albedo, 0.2 or 0.9, at
+    random: a defocused checker), 4 samples per pixel, wide filters: the Albedo pass is noisy, and
+    given the albedo's per-sample variance the reconstruction filters it like the radiance
+    instead of putting its noise back."""
+    rng = np.random.default_rng(4)
+    w, h, spp = 32, 24, 4
+    pix, px = _edge_samples(rng, w, h, spp, 0.0)
+    alb = np.where(rng.random(pix.size) < 0.5, 0.2, 0.9)
+    value = (alb * (1 + 0.1 * rng.standard_normal(pix.size)))[:, None] * np.ones(3)
+    grid = SampleGrid.from_samples(px, value, pix, w, h)
+    albedo = (np.bincount(pix, alb, w * h) / spp)[:, None] * np.ones(3)
+    var = (np.bincount(pix, alb * alb, w * h) - spp * albedo[:, 0] ** 2) / (spp - 1)
+    F = np.broadcast_to(np.eye(2) * 4.0, (h, w, 2, 2))
+    out = reconstruct(grid, F, None, 8.0, albedo=albedo.reshape(h, w, 3),
+                      albedo_var=(var[:, None] * np.ones(3)).reshape(h, w, 3))
+    err = lambda a: np.mean((a - 0.55) ** 2)
+    assert err(out) < 0.2 * err(grid.box())
+    assert err(out) < 2.0 * err(reconstruct(grid, F, None, 8.0))
