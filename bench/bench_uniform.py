@@ -7,6 +7,8 @@ extension (``--blend sample_blends/snooker.blend``, needs bpy). For each repeat:
 1. ``render_uniform`` (``--spp`` samples per pixel, passes included) with every ``Accel.intersect``
    and ``Accel.occluded`` call recorded (origins, directions, times, limits): radiance samples per
    second and the rays actually cast per sample;
+   the process CPU seconds over the wall seconds of set-up and render are printed beside ("cores
+   busy": on a shared machine it shows whether the render had both cores);
 2. the recorded calls replayed on the same ``Accel``, in the same batches, each split over all
    ``--threads`` (0 = one per core): the ray-casting limit (motion-aware: per-ray transforms
    into object space, culling and slicing included), and the time inside ``Accel._run``
@@ -53,7 +55,7 @@ STAGES = [  # (label, module or class, function name): cumulative seconds under 
     ("BSDF sampling", materials, "sample_shading"),
     ("lights hit by BSDF rays", lights, "hit_emission"),
     ("direct lighting (all)", uniform, "_direct"),
-    ("radiance (all)", uniform, "_trace"),
+    ("radiance (all)", uniform, "_trace_shading"),
 ]
 
 
@@ -120,12 +122,15 @@ def measure(scene, settings, repeat):
     out = []
     for _ in range(repeat):
         with RayLog() as log:
+            cpu, wall = os.times(), time.perf_counter()
             res = uniform.render_uniform(scene, settings, None, None)
+            cpu, wall = [b - a for a, b in zip(cpu, os.times())], time.perf_counter() - wall
         t_render = res.stats["render"]
         threads = settings.threads if settings.threads > 0 else (os.cpu_count() or 1)
         t_cast, t_embree = log.replay(threads)
         n = res.stats["samples"]
         out.append(dict(samples=n, render=t_render, setup=res.stats["setup"], cast=t_cast, embree=t_embree,
+                        cpu=cpu[0] + cpu[1], wall=wall,
                         rays=log.rays(), primary=log.rays("intersect"), occl=log.rays("occluded"),
                         calls=len(log.calls), image=res.image))
         del log
@@ -145,8 +150,8 @@ def stage_profile(scene, settings):
         pix = np.arange(i, min(i + per, w * h))
         prof.enable()
         smp = sampling.stratified_samples(np.full(pix.size, spp), pix, w, rng, scene.active_dims(),
-                                          scene.shutter_curve)
-        uniform.radiance(ctx, smp.px, smp.lens, smp.time, rng)
+                                          scene.shutter_curve, ctx.light_samples)
+        uniform.radiance(ctx, smp.px, smp.lens, smp.time, rng, smp.light, smp.bsdf)
         prof.disable()
     wall = time.perf_counter() - t
     ctx.accel.close()
@@ -175,7 +180,8 @@ def report(name, scene, settings, runs):
           f"depth of field {bool(scene.has_lens)}")
     for r in runs:
         n = r["samples"]
-        print(f"  render {r['render']:.3f} s: {n / r['render'] / 1e6:.3f} M samples/s; "
+        print(f"  render {r['render']:.3f} s ({r['cpu'] / r['wall']:.2f} cores busy over set-up and render): "
+              f"{n / r['render'] / 1e6:.3f} M samples/s; "
               f"{r['rays'] / n:.3f} rays/sample ({r['primary'] / n:.3f} closest-hit, {r['occl'] / n:.3f} "
               f"occlusion, {r['calls']} calls); ray casting alone {r['cast']:.3f} s "
               f"({n / r['cast'] / 1e6:.3f} M samples/s, embreex run {r['embree']:.3f} s); "
