@@ -354,17 +354,16 @@ def _gather_levels(data, vs, w, h, covs, guide=None):
         acc[own] += data[own]       # at their centres
         vacc[own] += vs[own]
         small = np.where(own[:, None, None], c, MIN_FILTER_STD ** 2 * np.eye(2))
+        ps, qs, es = [], [], []
         for dx, dy, p, q, inv_p in _Neighbours(small, w, h).pairs(mutual=False):
             if (dx == 0 and dy == 0):
                 continue
             keep = np.flatnonzero(own[p] & (_quad(inv[q], dx, dy) <= FOOTPRINT_SIGMAS ** 2))
-            p, q = p[keep], q[keep]
-            e = _quad(inv_p[keep], dx, dy)
-            if guide is not None:
-                e = e + np.sum((guide[p] - guide[q]) ** 2, axis=1)
-            wq = np.exp(-0.5 * e)
-            acc[p] += wq[:, None] * data[q]
-            vacc[p] += (wq * wq)[:, None] * vs[q]
+            ps.append(p[keep])
+            qs.append(q[keep])
+            es.append(_quad(inv_p[keep], dx, dy))
+        if ps:
+            _scatter(acc, vacc, np.concatenate(ps), np.concatenate(qs), np.concatenate(es), data, vs, guide, guide)
         for k in range(1, int(level.max(initial=0)) + 1):
             p = np.flatnonzero(level == k)
             if p.size:
@@ -398,12 +397,25 @@ def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc, guide=None):
         wc = data[:, -1] * member
         bg = np.stack([np.bincount(block_of_pixel, guide[:, k] * wc, nb) for k in range(guide.shape[1])], -1)
         bg /= np.maximum(bdata[:, -1], 1e-300)[:, None]
-    for sel, q, quad in _block_neighbours(p, radius[p], b, w, bw, bh, cx, cy, bcount, reach, inv):
-        if guide is not None:
-            quad = quad + np.sum((guide[p[sel]] - bg[q]) ** 2, axis=1)
-        wq = np.exp(-0.5 * quad)
-        acc[p[sel]] += wq[:, None] * bdata[q]
-        vacc[p[sel]] += (wq * wq)[:, None] * bvs[q]
+    found = list(_block_neighbours(p, radius[p], b, w, bw, bh, cx, cy, bcount, reach, inv))
+    if found:
+        _scatter(acc, vacc, np.concatenate([p[sel] for sel, _, _ in found]), np.concatenate([q for _, q, _ in found]),
+                 np.concatenate([e for _, _, e in found]), bdata, bvs, guide, None if guide is None else bg)
+
+
+def _scatter(acc, vacc, p, q, e, data, vs, guide_p, guide_q):
+    """acc[p] += w data[q], vacc[p] += w^2 vs[q] summed over pairs (p (N,), q (N,)) with
+    w = exp(-e / 2) (times the guide weight exp(-|guide_p[p] - guide_q[q]|^2 / 2))."""
+    if guide_p is not None:
+        e = e + np.sum((guide_p[p] - guide_q[q]) ** 2, axis=1)
+    wq = np.exp(-0.5 * e)
+    n = acc.shape[0]
+    dq = data[q]
+    for k in range(acc.shape[1]):
+        acc[:, k] += np.bincount(p, wq * dq[:, k], n)
+    ww = wq * wq
+    for k in range(vacc.shape[1]):
+        vacc[:, k] += np.bincount(p, ww * vs[q, k], n)
 
 
 def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None = None, window=8.0,
