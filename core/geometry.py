@@ -58,6 +58,13 @@ class MotionKeys:
             perp = q1 - q0 * c[..., None]
             self.seg_perp = perp / np.maximum(np.linalg.norm(perp, axis=-1, keepdims=True), 1e-300)
             self.seg_lerp = c > 0.9995
+            # slerp turns about a fixed world axis at a constant rate: q(f) q0* = (cos th f, sin th f a)
+            # with a = vec(perp q0*); angular velocity 2 th a per key segment, times (M - 1) per
+            # shutter unit (used by ``rates``; the linear-interpolation segments are not slerp)
+            w0, v0 = q0[..., :1], q0[..., 1:]
+            pw, pv = self.seg_perp[..., :1], self.seg_perp[..., 1:]
+            axis = w0 * pv - pw * v0 - np.cross(pv, v0)
+            self.seg_omega = (2.0 * (self.m - 1)) * self.seg_theta[..., None] * axis
 
     def _prepare(self, time, index):
         time = np.asarray(time, np.float64).reshape(-1)
@@ -150,10 +157,12 @@ class MotionKeys:
         (A (N, 3, 3), b (N, 3), Ainv (N, 3, 3))."""
         return self._evaluate(time, index, inverse=True)
 
-    def rates(self, time, index=None):
+    def rates(self, time, index=None, a=None):
         """Time derivatives (dA/dt (N, 3, 3), db/dt (N, 3)) per shutter unit of ``at`` inside
-        each time's key segment (one-sided at keys): the translation's exactly, the linear
-        part's by a central difference (zero for still and purely translating transforms)."""
+        each time's key segment (one-sided at keys): the translation's exactly; the linear
+        part's exactly as w x A for a slerp segment with the same S at both keys (w its constant
+        angular velocity), else by a central difference (zero for still and purely translating
+        transforms). ``a``: ``at(time, index)[0]`` if already computed."""
         time, index, moving = self._prepare(time, index)
         da = np.zeros((time.size, 3, 3))
         db = np.zeros((time.size, 3))
@@ -163,6 +172,16 @@ class MotionKeys:
         seg, _ = _segment(time[moving], self.m)
         db[moving] = (self.trans[i, seg + 1] - self.trans[i, seg]) * (self.m - 1)
         turning = moving[~self.lin_static[i]]
+        if turning.size:
+            it = index[turning]
+            ts, _ = _segment(time[turning], self.m)
+            spin = self.rest_static[it] & ~_at_keys(self.seg_lerp, it, ts)
+            if spin.any():
+                rows = turning[spin]
+                w = _at_keys(self.seg_omega, it[spin], ts[spin])         # (n, 3)
+                ar = np.take(a, rows, axis=0) if a is not None else self._evaluate(time[rows], index[rows])[0]
+                da[rows] = np.stack([_cross(w, ar[:, :, j]) for j in range(3)], axis=2)  # loop over columns
+                turning = turning[~spin]
         if turning.size:
             tr, it = time[turning], index[turning]
             lo, hi = _segment_bounds(tr, self.m)
@@ -476,7 +495,7 @@ def _moving_rows(scene, motion, tri, t, w, rigid=False):
     e2 = np.einsum("nij,nj->ni", a, local[:, 2] - local[:, 0])
     ng = _normalize(_cross(e1, e2) * _mirror_sign(a)[:, None])      # mirrors keep the outside
     # dp/dt = A' x + A x' + b' inside the key segment (one-sided at keys)
-    da, db = motion.rates(t, obj)
+    da, db = motion.rates(t, obj, a)
     vel = apply(da, db, x)
     if rate is not None:
         vel += np.einsum("nij,nj->ni", a, np.einsum("nc,nci->ni", w, rate))

@@ -275,3 +275,26 @@ def test_surface_of_a_mixed_batch_equals_the_surfaces_of_its_rays():
         for name in ("material", "obj", "tri", "front", "valid"):
             assert getattr(s, name)[i] == getattr(one, name)[0]
     assert np.all(s.material[kinds < 0] == -1) and np.all(s.t[kinds < 0] == np.inf)
+
+
+def test_rates_match_central_differences_of_the_interpolated_transform():
+    rng = np.random.default_rng(11)
+    keys = [_random_keys(rng, 3) for _ in range(3)]
+    keys.append(np.stack([rotate((1, 2, 3), 3.5 * k) @ scale(2.0, 1.0, 0.5) for k in range(3)]))   # > 180 deg
+    keys.append(np.stack([rotate((0, 0, 1), 0.01 * k) for k in range(3)]))          # linear-interpolation segments
+    keys.append(np.stack([rotate((0, 1, 0), 1.0 * k) @ scale(1 + 0.5 * k, 1, 1) for k in range(3)]))  # S varies
+    mk = MotionKeys(np.stack(keys))
+    assert mk.seg_lerp[4].all() and not mk.rest_static[5]
+    n = 400
+    t = np.clip(rng.random(n), 0.01, 0.99)
+    t = np.where(np.abs(t - 0.5) < 0.01, 0.45, t)  # away from the key in the middle
+    for o in range(mk.k):
+        idx = np.full(n, o)
+        da, db = mk.rates(t, idx)
+        a, _ = mk.at(t, idx)
+        np.testing.assert_array_equal(mk.rates(t, idx, a)[0], da)
+        h = 1e-6
+        ap, bp = mk.at(t + h, idx)
+        am, bm = mk.at(t - h, idx)
+        np.testing.assert_allclose(da, (ap - am) / (2 * h), atol=1e-6 * (1 + np.abs(da).max()))
+        np.testing.assert_allclose(db, (bp - bm) / (2 * h), atol=1e-6 * (1 + np.abs(db).max()))
