@@ -33,7 +33,8 @@ from .result import Result
 from .sampling import stratified_samples
 from .uniform import MISS_DEPTH, TraceContext, trace
 
-SAMPLES_PER_CHUNK = 16384      # radiance samples per chunk (cancel / progress / deadline granularity)
+SAMPLES_PER_CHUNK = 32768      # radiance samples per chunk (cancel / progress / deadline granularity;
+#                                larger chunks keep two threads busier outside the GIL)
 TIME_RESERVE = 0.1             # share of a time budget kept for reconstruction and bookkeeping
 FLOAT32_MAX = 3.0e38
 STAGE_SPAN = {"setup": (0.0, 0.05), "covariance": (0.05, 0.25), "density": (0.25, 0.3),

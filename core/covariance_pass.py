@@ -29,7 +29,7 @@ from .sampling import stratified_samples
 from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
-PATHS_PER_CHUNK = 8192           # covariance paths traced at once (cancel / progress granularity)
+PATHS_PER_CHUNK = 16384          # covariance paths traced at once (cancel / progress granularity)
 GLOSSY_SHARE_MIN = 0.1           # specular share of the albedo above which the GGX lobe band-limits
 TEXTURE_TILES = 4                # tiles per texture side whose spectrum covariance is tabulated
 ENV_TILES = 16                   # tiles per side of the world map's angular spectrum table
@@ -478,14 +478,22 @@ def _unit(a):
 
 def _angular_velocity(a0, a1, dt):
     """(n, 3) angular velocity (rad per unit time) turning the rotations of linear maps a0 into a1
-    (n, 3, 3) over dt (n,): the axial vector of the skew part of a1 a0^-1."""
-    det = np.linalg.det(a0)
+    (n, 3, 3) over dt (n,): the axial vector of the skew part of rel = a1 a0^-1 (a0 = I where
+    singular), with a0^-1 = [c0 c1 c2] / det by cofactors (closed form: LAPACK's batched inverse
+    costs ~2 us per matrix), so rel[i, k] = a1[i] . c_k / det."""
+    c = [np.cross(a0[:, 1], a0[:, 2]), np.cross(a0[:, 2], a0[:, 0]), np.cross(a0[:, 0], a0[:, 1])]
+    det = _dot(a0[:, 0], c[0])
     safe = np.abs(det) > 1e-300
-    a0 = np.where(safe[:, None, None], a0, np.eye(3))
-    rel = a1 @ np.linalg.inv(a0)
-    k = 0.5 * (rel - np.swapaxes(rel, 1, 2))
-    w = np.stack([k[:, 2, 1], k[:, 0, 2], k[:, 1, 0]], -1)
-    return w / np.maximum(dt, 1e-12)[:, None]
+    if not safe.all():
+        for k in range(3):
+            c[k] = np.where(safe[:, None], c[k], np.eye(3)[k])
+        det = np.where(safe, det, 1.0)
+
+    def rel(i, k):
+        return _dot(a1[:, i], c[k])
+
+    w = 0.5 * np.stack([rel(2, 1) - rel(1, 2), rel(0, 2) - rel(2, 0), rel(1, 0) - rel(0, 1)], -1)
+    return w / (det * np.maximum(dt, 1e-12))[:, None]
 
 
 def _environment(tiles, wi, ex, ey):

@@ -318,3 +318,27 @@ def test_light_leave_matches_exact_geometry(left_handed):
     S_exact = J.T @ S_l @ J
     assert np.abs(S[0] - S_exact).max() <= RTOL * np.abs(S_exact).max()
     assert np.allclose(np.cross(ex[0], ey[0]), d)
+
+
+def test_angular_velocity_of_scaled_rotations_and_singular_maps():
+    """The covariance pass's spin: the rotation between two scaled rotations about an axis over dt,
+    whatever the (shared) scale; a singular first map is taken as the identity (finite output)."""
+    from core.covariance_pass import _angular_velocity
+
+    def rot(axis, angle):
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+    rng = np.random.default_rng(4)
+    axes = np.array([unit(rng.normal(size=3)) for _ in range(6)])
+    rates = rng.uniform(0.5, 3.0, 6)
+    dt = np.full(6, 1e-3)
+    scale = np.diag([2.0, 0.5, 3.0])
+    a0 = np.stack([rot(a, 0.7) @ scale for a in axes])
+    a1 = np.stack([rot(a, r * 1e-3) @ rot(a, 0.7) @ scale for a, r in zip(axes, rates)])
+    np.testing.assert_allclose(_angular_velocity(a0, a1, dt), axes * rates[:, None], rtol=1e-5)
+    a0[0] = 0.0
+    w = _angular_velocity(a0, a1, dt)
+    assert np.all(np.isfinite(w))
+    expect = 0.5 * np.array([a1[0, 2, 1] - a1[0, 1, 2], a1[0, 0, 2] - a1[0, 2, 0], a1[0, 1, 0] - a1[0, 0, 1]]) / 1e-3
+    np.testing.assert_allclose(w[0], expect, rtol=1e-12)
