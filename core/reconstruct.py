@@ -355,10 +355,12 @@ def _gather_levels(data, vs, w, h, covs, guide=None):
         vacc[own] += vs[own]
         small = np.where(own[:, None, None], c, MIN_FILTER_STD ** 2 * np.eye(2))
         ps, qs, es = [], [], []
+        i0, i1, i2 = np.ascontiguousarray(inv.T)
         for dx, dy, p, q, inv_p in _Neighbours(small, w, h).pairs(mutual=False):
             if (dx == 0 and dy == 0):
                 continue
-            keep = np.flatnonzero(own[p] & (_quad(inv[q], dx, dy) <= FOOTPRINT_SIGMAS ** 2))
+            quad_q = i0[q] * (dx * dx) + i1[q] * (2 * dx * dy) + i2[q] * (dy * dy)
+            keep = np.flatnonzero(own[p] & (quad_q <= FOOTPRINT_SIGMAS ** 2))
             ps.append(p[keep])
             qs.append(q[keep])
             es.append(_quad(inv_p[keep], dx, dy))
@@ -405,17 +407,20 @@ def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc, guide=None):
 
 def _scatter(acc, vacc, p, q, e, data, vs, guide_p, guide_q):
     """acc[p] += w data[q], vacc[p] += w^2 vs[q] summed over pairs (p (N,), q (N,)) with
-    w = exp(-e / 2) (times the guide weight exp(-|guide_p[p] - guide_q[q]|^2 / 2))."""
+    w = exp(-e / 2) (times the guide weight exp(-|guide_p[p] - guide_q[q]|^2 / 2)). Column by
+    column on 1D arrays: gathers and bincounts of contiguous rows."""
     if guide_p is not None:
-        e = e + np.sum((guide_p[p] - guide_q[q]) ** 2, axis=1)
+        e = e.copy()
+        for gp, gq in zip(np.ascontiguousarray(guide_p.T), np.ascontiguousarray(guide_q.T)):
+            d = gp[p] - gq[q]
+            e += d * d
     wq = np.exp(-0.5 * e)
     n = acc.shape[0]
-    dq = data[q]
-    for k in range(acc.shape[1]):
-        acc[:, k] += np.bincount(p, wq * dq[:, k], n)
+    for k, col in enumerate(np.ascontiguousarray(data.T)):
+        acc[:, k] += np.bincount(p, wq * col[q], n)
     ww = wq * wq
-    for k in range(vacc.shape[1]):
-        vacc[:, k] += np.bincount(p, ww * vs[q, k], n)
+    for k, col in enumerate(np.ascontiguousarray(vs.T)):
+        vacc[:, k] += np.bincount(p, ww * col[q], n)
 
 
 def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None = None, window=8.0,
