@@ -138,6 +138,7 @@ class CovarianceTracer:
         omax = np.full(p, np.iinfo(np.int64).min)
         done = np.zeros(p, bool)
         paths = 0
+        per_chunk = max(1, -(-p // max(-(-p // per_chunk), 1)))   # equal chunks: threads finish together
         n_chunks = -(-p // per_chunk)
         seeds = rng.integers(0, 2 ** 63, n_chunks)
         workers = max(1, int(workers))

@@ -151,39 +151,53 @@ class OcclusionGrid:
         k = int(cnt.sum())
         if k == 0:
             return
+        # per-segment values spread over its samples by np.repeat (several times faster than a[lr])
         lr = np.repeat(np.arange(rows.size, dtype=np.int32), cnt)   # rows are contiguous: local row
         first = (np.cumsum(cnt) - cnt).astype(np.float32)            # (< 2^24: exact in float32)
-        local = np.arange(k, dtype=np.float32) - first[lr] + np.float32(0.5)
-        step = ((f1[rows] - f0[rows]) / np.maximum(cnt, 1)).astype(np.float32)
-        g = f0[rows].astype(np.float32)[lr] + local * step[lr]
+        i = np.arange(k, dtype=np.float32) - np.repeat(first, cnt)   # sample index along the segment
+        step = (f1[rows] - f0[rows]) / np.maximum(cnt, 1)            # segment fraction per sample
+        mid = f0[rows] + 0.5 * step
         flat = np.zeros(k, np.int32)
         for ax in range(3):   # three axes, not points (float32: voxel units stay small)
             n_ax = int(self.shape[ax])
-            c = np.floor(q0[rows, ax].astype(np.float32)[lr] + g * dq[rows, ax].astype(np.float32)[lr])
-            np.clip(c, -1, n_ax, out=c)                  # -1 and n_ax: the empty border
+            # voxel coordinate of sample i, plus 1 for the padded border: start + i * increment
+            start = (q0[rows, ax] + mid * dq[rows, ax] + 1.0).astype(np.float32)
+            c = np.repeat(start, cnt) + i * np.repeat((step * dq[rows, ax]).astype(np.float32), cnt)
+            np.clip(c, 0, n_ax + 1, out=c)                # 0 and n_ax + 1: the empty border
             flat *= n_ax + 2
-            flat += c.astype(np.int32) + 1
+            flat += c.astype(np.int32)
         row = self._padded[flat]
         hit = np.flatnonzero(row >= 0)
-        row, rep, g = row[hit], lr[hit] + rows[0], g[hit].astype(np.float64)
+        row, r_hit = row[hit], lr[hit]
+        g = mid[r_hit] + i[hit] * step[r_hit]             # fraction along the segment
+        rep = r_hit + rows[0]
         if row.size == 0:
             return
-        c = self.cov[row]
+        c = np.take(self.cov.reshape(-1, 9), row, axis=0)
         for normal, dist in ((ends[0], g), (ends[1], 1.0 - g)):
             if normal is None:
                 continue
-            close = np.flatnonzero(dist < near[rep])
+            close = np.flatnonzero(dist < np.take(near, rep))
             if close.size:
-                nn = normal[rep[close]]
-                P = np.eye(3) - nn[:, :, None] * nn[:, None, :]
-                c[close] = P @ c[close] @ P
-        c = c.reshape(-1, 9)
+                c[close] = _project_out(np.take(c, close, axis=0), np.take(normal, np.take(rep, close), axis=0))
         n = total.shape[0]
         for j in range(9):
             total[:, j] += np.bincount(rep, c[:, j], n)
         wgt = c[:, 0] + c[:, 4] + c[:, 8]
         pos += np.bincount(rep, wgt * g, n)
         weight += np.bincount(rep, wgt, n)
+
+
+def _project_out(c, nn):
+    """(n, 9) flattened P C P with P = I - nn nn^T, for symmetric C (n, 9) and unit nn (n, 3):
+    C - n u^T - u n^T + (n . u) n n^T with u = C n (column arithmetic)."""
+    u = [c[:, 3 * i] * nn[:, 0] + c[:, 3 * i + 1] * nn[:, 1] + c[:, 3 * i + 2] * nn[:, 2] for i in range(3)]
+    s = u[0] * nn[:, 0] + u[1] * nn[:, 1] + u[2] * nn[:, 2]
+    out = np.empty_like(c)
+    for i in range(3):      # nine entries, not points
+        for j in range(3):
+            out[:, 3 * i + j] = c[:, 3 * i + j] - nn[:, i] * u[j] - u[i] * nn[:, j] + s * nn[:, i] * nn[:, j]
+    return out
 
 
 def _empty() -> OcclusionGrid:

@@ -92,3 +92,15 @@ def test_empty_and_degenerate_scenes():
     g = OcclusionGrid.build(b.build(), 8, np.random.default_rng(0))
     N, s = g.march(np.array([[0, 0, np.inf], [-1, 0.1, 0.0]]), np.array([[0, 0, 1.0], [1, 0.1, 0.0]]))
     assert np.all(np.isfinite(N)) and np.all(np.isfinite(s))
+
+
+def test_project_out_is_the_projector_sandwich():
+    from core.occlusion_grid import _project_out
+
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(50, 3, 3))
+    c = a @ np.swapaxes(a, 1, 2)
+    n = rng.normal(size=(50, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    P = np.eye(3) - n[:, :, None] * n[:, None, :]
+    np.testing.assert_allclose(_project_out(c.reshape(-1, 9), n).reshape(-1, 3, 3), P @ c @ P, atol=1e-12)
