@@ -136,7 +136,7 @@ def max_filter(key: np.ndarray, cov: np.ndarray) -> np.ndarray:
     k = np.where(np.isfinite(key), key, np.inf).ravel()
     c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
     radius = footprint_radius(c)
-    level = _levels(radius)
+    level = _levels(c)
     best = k.copy()
     src = np.arange(h * w)
     small = np.where(level[:, None, None] == 0, c, MIN_FILTER_STD ** 2 * np.eye(2))
@@ -153,10 +153,20 @@ def max_filter(key: np.ndarray, cov: np.ndarray) -> np.ndarray:
     return src
 
 
-def _levels(radius):
-    """Pyramid level (P,) int of each footprint: 0 up to LEVEL0_RADIUS px, then blocks of 2^k."""
-    return np.where(radius <= LEVEL0_RADIUS, 0,
-                    np.ceil(np.log2(np.maximum(radius, 1e-9) / LEVEL0_RADIUS))).astype(np.int64)
+def _levels(cov):
+    """Pyramid level (P,) int of each footprint of filters ``cov`` (P, 2, 2): 0 (pixel by pixel)
+    up to an effective radius of LEVEL0_RADIUS px, then blocks of 2^k. The effective radius is
+    the geometric mean of the footprint's semi-axes (the short one counted at least 1 /
+    BLOCK_ANISOTROPY of the long one), so an elongated footprint keeps blocks small enough to
+    resolve its short axis: blocks sized by the long axis alone flattened a motion-blurred floor's
+    vertical gradient (test scene equal-spp ratio 0.692 -> 0.592, snooker 0.444 -> 0.425,
+    helicopter 0.663 -> 0.657; 1.5 x the block cost on snooker)."""
+    c = np.asarray(cov, np.float64)
+    a, b, d = c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]
+    mid, rad = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
+    big, small = mid + rad, np.maximum(mid - rad, (mid + rad) / BLOCK_ANISOTROPY ** 2)
+    r = FOOTPRINT_SIGMAS * (np.maximum(big, 0.0) * np.maximum(small, 0.0)) ** 0.25
+    return np.where(r <= LEVEL0_RADIUS, 0, np.ceil(np.log2(np.maximum(r, 1e-9) / LEVEL0_RADIUS))).astype(np.int64)
 
 
 def _blocks(radius, counts, b, w, h):
@@ -186,7 +196,7 @@ def _block_neighbours(p, rad, b, w, bw, bh, cx, cy, bcount, reach, inv):
     order = np.argsort(-rad, kind="stable")
     p = p[order]
     neg = -rad[order]
-    span = int(np.ceil(LEVEL0_RADIUS)) + 1
+    span = int(np.ceil(rad.max(initial=0.0) / b)) + 1
     pw = bw + 2 * span
     pad = lambda a, fill: np.pad(a.reshape(bh, bw), span, constant_values=fill).ravel()
     ok = bcount > 0
@@ -347,7 +357,7 @@ def _gather_levels(data, vs, w, h, covs, guide=None):
         c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
         inv = _inverse2(c)
         radius = footprint_radius(c)
-        level = _levels(radius)
+        level = _levels(c)
         acc = np.zeros(data.shape)
         vacc = np.zeros(vs.shape)
         own = level == 0            # level 0: the pixel's own samples with weight 1, neighbours'
@@ -384,6 +394,7 @@ def _gather_levels(data, vs, w, h, covs, guide=None):
 
 
 LEVEL0_RADIUS = 4.0   # px (blocks at coarser levels): widest footprint gathered pixel by pixel
+BLOCK_ANISOTROPY = 4.0   # _levels: footprints more elongated than this count as this elongated
 
 
 def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc, guide=None):

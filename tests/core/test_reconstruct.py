@@ -275,3 +275,17 @@ def test_albedo_of_a_blurred_texture_is_filtered_too():
     err = lambda a: np.mean((a - 0.55) ** 2)
     assert err(out) < 0.2 * err(grid.box())
     assert err(out) < 2.0 * err(reconstruct(grid, F, None, 8.0))
+
+
+def test_elongated_wide_filters_keep_their_short_axis():
+    """An 8 x 1 px filter (motion blur along x) over a vertical gradient: the block levels must
+    resolve the 1 px axis (blocks sized by the long axis alone gave steps of about a row)."""
+    rng = np.random.default_rng(7)
+    h, w = 40, 64
+    counts = rng.integers(1, 5, h * w)
+    pixel = np.repeat(np.arange(h * w), counts)
+    px = np.stack([pixel % w + rng.random(pixel.size), pixel // w + rng.random(pixel.size)], -1)
+    grid = SampleGrid.from_samples(px, px[:, 1:2].copy(), pixel, w, h)      # value = image y
+    got = gather(grid, np.broadcast_to(np.diag([64.0, 1.0]), (h, w, 2, 2)))[..., 0]
+    err = np.abs(got - (np.arange(h) + 0.5)[:, None])[8:-8, 18:-18]
+    assert err.mean() < 0.2 and err.max() < 0.5
