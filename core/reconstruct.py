@@ -79,7 +79,7 @@ def _quad(inv: np.ndarray, dx, dy):
 
 class _Neighbours:
     """Pairs (p, q = p + d) of pixels for each integer offset d, such that q lies in p's footprint
-    (and, with ``mutual``, p lies in q's footprint). Built once per filter image."""
+    (callers test whether p lies in q's). Built once per filter image."""
 
     def __init__(self, cov: np.ndarray, width: int, height: int):
         self.w, self.h = int(width), int(height)
@@ -97,31 +97,25 @@ class _Neighbours:
         self.offsets = np.stack([dx[keep][by_norm], dy[keep][by_norm]], -1)
         self.norms = norm[keep][by_norm]
 
-    def pairs(self, mutual: bool):
-        """Yield (dx, dy, p (k,), q (k,), inv_p (k, 3)) flat pixel indices (and p's inverse
-        filters) for every offset."""
+    def pairs(self):
+        """Yield (dx, dy, p (k,), q (k,), quad (k,)) flat pixel indices and d^T F_p^-1 d for every
+        offset. The image is padded by the widest radius, so a table lookup replaces bounds tests."""
         neg = -self.sorted_radius
-        xs, ys = self.order % self.w, self.order // self.w
-        inv_sorted = self.inv[self.order]
+        rmax = int(np.ceil(self.sorted_radius[0])) if neg.size else 0
+        pw = self.w + 2 * rmax
+        unpad = np.pad(np.arange(self.w * self.h).reshape(self.h, self.w), rmax, constant_values=-1).ravel()
+        base = (self.order // self.w + rmax) * pw + self.order % self.w + rmax
+        i0, i1, i2 = np.ascontiguousarray(self.inv[self.order].T)
         s2 = FOOTPRINT_SIGMAS ** 2
         for (dx, dy), n in zip(self.offsets, self.norms):
             k = int(np.searchsorted(neg, -n, side="right"))  # pixels with radius >= |d|
             if k == 0:
                 continue
-            x = xs[:k] + dx
-            y = ys[:k] + dy
-            ok = (x >= 0) & (x < self.w) & (y >= 0) & (y < self.h)
-            inv_p = inv_sorted[:k]
-            if dx or dy:
-                ok &= (inv_p[:, 0] * (dx * dx) + inv_p[:, 1] * (2 * dx * dy) + inv_p[:, 2] * (dy * dy)) <= s2
-            idx = np.flatnonzero(ok)
-            q = y[idx] * self.w + x[idx]
-            if mutual and (dx or dy):
-                iq = self.inv[q]
-                both = (iq[:, 0] * (dx * dx) + iq[:, 1] * (2 * dx * dy) + iq[:, 2] * (dy * dy)) <= s2
-                idx, q = idx[both], q[both]
+            q = unpad[base[:k] + (dy * pw + dx)]
+            quad = i0[:k] * (dx * dx) + i1[:k] * (2 * dx * dy) + i2[:k] * (dy * dy)
+            idx = np.flatnonzero((q >= 0) & (quad <= s2))
             if idx.size:
-                yield int(dx), int(dy), self.order[idx], q, inv_p[idx]
+                yield int(dx), int(dy), self.order[idx], q[idx], quad[idx]
 
 
 def max_filter(key: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -141,7 +135,7 @@ def max_filter(key: np.ndarray, cov: np.ndarray) -> np.ndarray:
     src = np.arange(h * w)
     small = np.where(level[:, None, None] == 0, c, MIN_FILTER_STD ** 2 * np.eye(2))
     inv = _inverse2(c)
-    for dx, dy, p, q, _ in _Neighbours(small, w, h).pairs(mutual=False):
+    for dx, dy, p, q, _ in _Neighbours(small, w, h).pairs():
         ok = (level[p] == 0) & (k[q] > best[p]) & (_quad(inv[q], dx, dy) <= FOOTPRINT_SIGMAS ** 2)
         p, q = p[ok], q[ok]
         best[p] = k[q]
@@ -366,14 +360,14 @@ def _gather_levels(data, vs, w, h, covs, guide=None):
         small = np.where(own[:, None, None], c, MIN_FILTER_STD ** 2 * np.eye(2))
         ps, qs, es = [], [], []
         i0, i1, i2 = np.ascontiguousarray(inv.T)
-        for dx, dy, p, q, inv_p in _Neighbours(small, w, h).pairs(mutual=False):
+        for dx, dy, p, q, quad_p in _Neighbours(small, w, h).pairs():
             if (dx == 0 and dy == 0):
                 continue
             quad_q = i0[q] * (dx * dx) + i1[q] * (2 * dx * dy) + i2[q] * (dy * dy)
             keep = np.flatnonzero(own[p] & (quad_q <= FOOTPRINT_SIGMAS ** 2))
             ps.append(p[keep])
             qs.append(q[keep])
-            es.append(_quad(inv_p[keep], dx, dy))
+            es.append(quad_p[keep])
         if ps:
             _scatter(acc, vacc, np.concatenate(ps), np.concatenate(qs), np.concatenate(es), data, vs, guide, guide)
         for k in range(1, int(level.max(initial=0)) + 1):
