@@ -33,8 +33,9 @@ from .result import Result
 from .sampling import stratified_samples
 from .uniform import MISS_DEPTH, TraceContext, trace
 
-SAMPLES_PER_CHUNK = 32768      # radiance samples per chunk (cancel / progress / deadline granularity;
-#                                larger chunks keep two threads busier outside the GIL)
+SAMPLES_PER_CHUNK = 32768      # radiance samples per chunk at 1 light sample, scaled by 2 / (1 + k)
+#                                for k (cancel / progress / deadline granularity; larger chunks keep
+#                                two threads busier outside the GIL)
 TIME_RESERVE = 0.1             # share of a time budget kept for reconstruction and bookkeeping
 FLOAT32_MAX = 3.0e38
 STAGE_SPAN = {"setup": (0.0, 0.05), "covariance": (0.05, 0.25), "density": (0.25, 0.3),
@@ -192,8 +193,8 @@ def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, dead
     if todo.size == 0:
         return got, False
     cum = np.cumsum(extra[todo])
-    bounds = np.searchsorted(cum, np.arange(SAMPLES_PER_CHUNK, cum[-1] + SAMPLES_PER_CHUNK, SAMPLES_PER_CHUNK),
-                             side="right")
+    per = max(1, int(SAMPLES_PER_CHUNK * 2 / (1 + ctx.light_samples)))   # rays per chunk as uniform's
+    bounds = np.searchsorted(cum, np.arange(per, cum[-1] + per, per), side="right")
     bounds = np.unique(np.concatenate([[0], np.minimum(np.maximum(bounds, 1), todo.size), [todo.size]]))
     n_chunks = len(bounds) - 1
     seed = int(settings.seed)

@@ -283,3 +283,24 @@ def test_vector_pass_follows_the_uniform_renderers_convention():
     ada = core.render(scene, RenderSettings(spp=16, covariance_paths=4, seed=1)).passes["Vector"].reshape(-1, 4)
     assert uni[:, 0].sum() < -10 and uni[:, 2].sum() < -10
     np.testing.assert_allclose(ada.sum(0)[[0, 2]], uni.sum(0)[[0, 2]], rtol=0.2)
+
+
+@pytest.mark.parametrize("stage", ["covariance", "sampling"])
+def test_cancel_in_a_stage_returns_within_a_second(stage):
+    """Two chunks are in flight at a time: cancel still stops the render promptly."""
+    import time
+
+    scene = defocus_motion_scene(48, 32)
+    seen, stamps = [], []
+
+    def cancel():
+        if any(s == stage for s, _ in seen):
+            stamps.append(time.perf_counter())
+            return True
+        return False
+
+    r = core.render(scene, RenderSettings(spp=64, covariance_paths=64), progress=lambda s, f: seen.append((s, f)),
+                    cancel=cancel)
+    assert r.cancelled and stamps and time.perf_counter() - stamps[0] < 1.0
+    assert r.stats.get("samples", 0) < 64 * 48 * 32
+    assert np.all(np.isfinite(r.image))
