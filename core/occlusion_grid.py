@@ -20,7 +20,7 @@ MAX_SURFACE_SAMPLES = 2_000_000
 MIN_SURFACE_SAMPLES = 4096
 NEAR_END = 2.0                # voxels from a surface end within which its own normal is projected out
 STEP = 1.0                    # march step in voxel sizes
-POINTS_PER_CHUNK = 4_000_000  # march points processed at once (memory bound)
+POINTS_PER_CHUNK = 262_144    # march points processed at once (cache-sized temporaries)
 
 
 class OcclusionGrid:
