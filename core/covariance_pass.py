@@ -349,10 +349,11 @@ class CovarianceTracer:
         width = np.clip(np.where(np.isfinite(edge), edge, cell), EDGE_MIN_REL * cell, cell)
         occ = np.trace(N, axis1=1, axis2=2) - _dot(np.cross(ex, ey), np.einsum("nij,nj->ni", N, np.cross(ex, ey)))
         occ = occ > OCCLUSION_MIN
-        C = cv.occlusion_matrix(N, ex, ey, width)
-        S = cv.travel(S, s * length)
-        S = cv.add_spatial(S, np.where(occ[:, None, None], C, 0.0))
-        return cv.travel(S, (1.0 - s) * length), occ
+        C = np.moveaxis(cv.occlusion_matrix(N, ex, ey, width), 0, -1) * occ   # (2, 2, n)
+        X = cv.to_internal(S)       # one copy; travel, blocker, travel in place
+        cv._travel(X, cv._distance(s * length))
+        X[0:2, 0:2] += C
+        return cv.from_internal(cv._travel(X, cv._distance((1.0 - s) * length))), occ
 
     def _lobes(self, sh):
         """Angular lobe spectra (n, 2, 2): GGX (or mirror) where the specular share of the albedo
