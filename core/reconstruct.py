@@ -4,7 +4,16 @@ Every pixel p has a 2D Gaussian filter with covariance F_p (pixels^2, image axes
 Its footprint is the ellipse d^T F_p^-1 d <= FOOTPRINT_SIGMAS^2 around the pixel centre. Both the
 max filter on determinants and the gather visit, for each integer offset d in a window, all pixels
 whose footprint reaches that far (pixels sorted by footprint radius, so each offset touches only a
-prefix): a Python loop over offsets, never over pixels or samples.
+prefix): a Python loop over offsets, never over pixels or samples; the pairs found are summed with
+one bincount per column. The gather works on per-pixel sums only (a pixel's samples are weighted
+at its centre; wide footprints gather blocks of pixels), so its cost does not grow with the
+sample count.
+
+``reconstruct`` is the renderer's image: the eq. 24 filter and narrower versions of it, each
+pixel keeping the one of least estimated error (variance from the samples, squared bias from the
+differences between adjacent widths), the Albedo pass demodulated out of what is filtered and
+the Normal pass as a cross-bilateral edge stop. Measurements behind each step: docs/math.md
+section 3.
 """
 from __future__ import annotations
 
