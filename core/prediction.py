@@ -14,7 +14,12 @@ determinants over each footprint (section 6.4), and the pixels that are not filt
 The budget is shared in proportion to density^DENSITY_EXPONENT rather than to eq. 23's density
 itself: at budgets far below the predicted Nyquist rates, proportional shares starve the smooth
 regions (measured: relMSE 0.0031 -> 0.0023 on the helicopter and 0.026 -> 0.021 on the
-defocus-and-motion test scene at 16 spp).
+defocus-and-motion test scene at 16 spp; exponents 0 / 0.25 / 0.75 lost on the sample scenes).
+Silhouette pixels get SILHOUETTE_WEIGHT times that share: their per-surface covariance does not
+see the edge, and reconstruct's normal guide keeps their filter from borrowing across it, so
+their own samples count more (equal-spp ratio adaptive/uniform at 160x90, 32 spp, seeds 1-6,
+back to back: helicopter 0.654 -> 0.620, snooker 0.437 -> 0.369; defocus-and-motion test scene
+(48x32, 16 spp) 0.583 -> 0.558; 1.5 / 3 / 4 did less well on seeds 1-3, 0.5 worse everywhere).
 """
 from __future__ import annotations
 
@@ -32,6 +37,7 @@ EDGE_MOTION_STD = 0.29         # ... per px of motion length (std of a box: 1 / 
 SHARP_FILTER_STD = 0.7        # px: the filter of the sharp (confluence, mirror) pixels
 MIRROR_SHARE = 0.5             # fraction of paths on perfect mirrors above which a pixel is not filtered
 DENSITY_EXPONENT = 0.5         # budget shares follow density^0.5 (module docstring)
+SILHOUETTE_WEIGHT = 2.0        # budget share multiplier of silhouette pixels (module docstring)
 DENSITY_FLOOR = 1e-6           # unclamped density floor (relative allocation needs positives)
 DENSITY_CEIL = 1e12
 
@@ -75,4 +81,5 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float)
     sharp = conf.copy()
     sharp[pixels] |= field.mirror >= MIRROR_SHARE
     F[sharp] = clamp_filter(np.eye(2) * SHARP_FILTER_STD ** 2, window)
-    return Plan(S=S, density=dens, weight=dens ** DENSITY_EXPONENT, F=F, confluence=conf, sharp=sharp)
+    weight = dens ** DENSITY_EXPONENT * np.where(edge, SILHOUETTE_WEIGHT, 1.0)
+    return Plan(S=S, density=dens, weight=weight, F=F, confluence=conf, sharp=sharp)

@@ -26,3 +26,18 @@ def test_sharp_pixels_get_the_small_isotropic_filter_and_others_eq24():
     assert np.all(np.linalg.eigvalsh(pl.F[others])[:, 0] > 4 * SHARP_FILTER_STD ** 2)
     small = plan(field, pixels, mask, (w, h), 0.5)       # a filter_window below the sharp std caps it
     assert np.linalg.eigvalsh(small.F[0]).max() <= 0.5 ** 2 + 1e-12
+
+
+def test_silhouette_pixels_get_a_larger_budget_share():
+    from core.prediction import SILHOUETTE_WEIGHT
+    w, h = 6, 4
+    npx = w * h
+    S = np.zeros((npx, 5, 5))
+    S[:, 0, 0] = S[:, 1, 1] = 1e-2
+    field = SimpleNamespace(S=S, occluded=np.zeros(npx), defocus=np.zeros(npx), motion=np.zeros(npx),
+                            mirror=np.zeros(npx), silhouette=np.zeros(npx, bool))
+    field.silhouette[7] = True
+    pl = plan(field, np.arange(npx), np.array([True, True, False, False, False]), (w, h), 8.0)
+    assert SILHOUETTE_WEIGHT > 1
+    np.testing.assert_allclose(pl.weight[7], SILHOUETTE_WEIGHT * pl.weight[8])
+    np.testing.assert_allclose(pl.weight[np.arange(npx) != 7], pl.weight[8])
