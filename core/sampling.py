@@ -63,45 +63,49 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
     group = np.repeat(np.arange(counts.size, dtype=np.int64), counts)
     n_total = group.size
     start = np.cumsum(counts) - counts
-    seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)[group]  # per pixel
+    seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)  # per pixel
     s = (np.arange(n_total, dtype=np.int64) - start[group]).astype(np.uint32)
     if counts.size and counts.min() == counts.max():  # one count for every pixel: scalars
         n = np.uint32(counts[0])
         m = _grid_columns(counts[:1]).astype(np.uint32)[0]
+        spread = _Spread(None, int(n))
     else:
         n = counts[group].astype(np.uint32)     # samples in this sample's pixel
         m = _grid_columns(counts)[group].astype(np.uint32)
+        spread = _Spread(group, 0)
     pixel = pixel_index[group]
 
     px = np.full((n_total, 2), 0.5)
     if dims[0] or dims[1]:
-        px = _masked(_multi_jitter(s, n, m, seeds[:, 0], rng), dims[:2])
+        px = _masked(_multi_jitter(s, n, m, seeds[:, 0], rng, spread), dims[:2])
     px[:, 0] += pixel % width
     px[:, 1] += pixel // width
 
     lens = np.full((n_total, 2), 0.5)
     if dims[2] or dims[3]:
-        s_lens = _permute(s, n, seeds[:, 1])
-        lens = _masked(_multi_jitter(s_lens, n, m, seeds[:, 1] * np.uint32(0x68E31DA4), rng), dims[2:4])
+        s_lens = _permute(s, n, seeds[:, 1], spread)
+        lens = _masked(_multi_jitter(s_lens, n, m, seeds[:, 1] * np.uint32(0x68E31DA4), rng, spread), dims[2:4])
 
     time = np.full(n_total, 0.5)
     if dims[4]:
-        u = (_permute(s, n, seeds[:, 2]) + rng.random(n_total)) / np.maximum(n, 1)
+        u = (_permute(s, n, seeds[:, 2], spread) + rng.random(n_total)) / np.maximum(n, 1)
         time = u if curve is None else shutter_time(u, curve)
-    light, bsdf = _shading_dims(s, counts, group, n, m, max(1, int(light_samples)), rng)
+    light, bsdf = _shading_dims(s, counts, group, n, m, max(1, int(light_samples)), rng, spread)
     return Samples(px=px, lens=lens, time=time, pixel=pixel, light=light, bsdf=bsdf)
 
 
-def _shading_dims(s, counts, group, n, m, k, rng):
+def _shading_dims(s, counts, group, n, m, k, rng, spread):
     """Per-pixel stratified light (N, k, 3) and BSDF (N, 3) random numbers for samples ``s`` of
-    ``n`` (grid columns ``m``) in pixels ``group``; see the module docstring."""
+    ``n`` (grid columns ``m``) in pixels ``group`` (``spread``: their _Spread); see the module
+    docstring."""
     n_total = s.size
-    seeds = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)[group]
+    seeds = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)  # per pixel
     bsdf = np.empty((n_total, 3))
-    bsdf[:, :2] = _multi_jitter(_permute(s, n, seeds[:, 0]), n, m, seeds[:, 0] * np.uint32(0x2C1B3C6D), rng)
-    bsdf[:, 2] = _latin(_permute(s, n, seeds[:, 1]), n, rng)
+    bsdf[:, :2] = _multi_jitter(_permute(s, n, seeds[:, 0], spread), n, m, seeds[:, 0] * np.uint32(0x2C1B3C6D),
+                                rng, spread)
+    bsdf[:, 2] = _latin(_permute(s, n, seeds[:, 1], spread), n, rng)
     if k == 1:
-        sk, nk, mk, rows = s, n, m, slice(None)
+        sk, nk, mk, spread_k = s, n, m, spread
     else:  # light sample j of camera sample s is sample j * n + s of the pixel's n * k
         sk = (s[:, None] + np.arange(k, dtype=np.uint32) * np.asarray(n, np.uint32)[..., None]).reshape(-1)
         nk = np.asarray(n, np.uint32) * np.uint32(k)
@@ -110,11 +114,12 @@ def _shading_dims(s, counts, group, n, m, k, rng):
             mk = _grid_columns(counts * k)[group].astype(np.uint32).repeat(k)
         else:
             mk = _grid_columns(counts[:1] * k).astype(np.uint32)[0]
-        rows = np.repeat(np.arange(n_total), k)
+        spread_k = _Spread(None if nk.ndim == 0 else np.repeat(group, k), int(nk) if nk.ndim == 0 else 0)
     light = np.empty((n_total * k, 3))
-    sd = seeds[rows]
-    light[:, :2] = _multi_jitter(_permute(sk, nk, sd[:, 2]), nk, mk, sd[:, 2] * np.uint32(0x297A2D39), rng)
-    light[:, 2] = _latin(_permute(sk, nk, sd[:, 3]), nk, rng)
+    sd = seeds
+    light[:, :2] = _multi_jitter(_permute(sk, nk, sd[:, 2], spread_k), nk, mk, sd[:, 2] * np.uint32(0x297A2D39), rng,
+                                 spread_k)
+    light[:, 2] = _latin(_permute(sk, nk, sd[:, 3], spread_k), nk, rng)
     return light.reshape(n_total, k, 3), bsdf
 
 
@@ -163,17 +168,18 @@ def _grid_columns(counts: np.ndarray) -> np.ndarray:
     return m
 
 
-def _multi_jitter(s, n, m, seed, rng) -> np.ndarray:
+def _multi_jitter(s, n, m, seed, rng, spread) -> np.ndarray:
     """(N, 2) in [0, 1)^2: sample ``s`` (uint32) of ``n`` in an m x k multi-jittered pattern
-    (k = n / m), shuffled per pixel ``seed`` as Kensler's correlated multi-jittered sampling
-    (Pixar technical memo 13-01): one sample per grid cell and per 1/n stratum of each axis."""
+    (k = n / m), shuffled per pixel ``seed`` (P,) (``spread``: the pixels' _Spread to samples)
+    as Kensler's correlated multi-jittered sampling (Pixar technical memo 13-01): one sample per
+    grid cell and per 1/n stratum of each axis."""
     k = n // np.maximum(m, 1)
     if np.ndim(m) == 0 and m & (m - 1) == 0:  # one power-of-two column count: masks and shifts
         i, j = s & (m - 1), s >> np.uint32(int(m).bit_length() - 1)
     else:
         i, j = s % m, s // m
-    sx = _permute(i, m, seed * np.uint32(0xA511E9B3))
-    sy = _permute(j, k, seed * np.uint32(0x63D83595))
+    sx = _permute(i, m, seed * np.uint32(0xA511E9B3), spread)
+    sy = _permute(j, k, seed * np.uint32(0x63D83595), spread)
     r = rng.random((s.size, 2))
     out = np.empty((s.size, 2))
     top = np.nextafter(1.0, 0.0)
@@ -186,12 +192,26 @@ def _multi_jitter(s, n, m, seed, rng) -> np.ndarray:
     return out
 
 
-def _permute(i, length, p) -> np.ndarray:
+class _Spread:
+    """Per-pixel values (P,) to per-sample values (N,): pixel ``group[j]`` for sample j, or with
+    group None ``n`` consecutive samples for each pixel."""
+
+    def __init__(self, group, n):
+        self.group, self.n = group, n
+
+    def __call__(self, a) -> np.ndarray:
+        return np.repeat(a, self.n) if self.group is None else np.take(a, self.group)
+
+
+def _permute(i, length, p, spread=None) -> np.ndarray:
     """(N,) uint32: element ``i`` of a pseudo-random permutation of [0, length) chosen by ``p``
-    (all uint32 arrays), by Kensler's hash with cycle walking; no sorting."""
+    (all uint32 arrays; ``p`` per pixel (P,) and spread to the elements by ``spread`` if given),
+    by Kensler's hash with cycle walking; no sorting."""
     i = np.asarray(i, np.uint32)
     length = np.asarray(length, np.uint32)  # (N,) or one length for every element
     p = np.asarray(p, np.uint32)
+    if spread is not None and length.ndim:  # per-element lengths: per-element keys
+        p, spread = spread(p), None
     w = np.maximum(length, 1) - np.uint32(1)
     for shift in (1, 2, 4, 8, 16):
         w = w | (w >> np.uint32(shift))
@@ -199,7 +219,9 @@ def _permute(i, length, p) -> np.ndarray:
     # xors and right shifts of masked values), so it runs in the narrowest unsigned type holding w
     top = int(w.max()) if w.size else 0
     dt = np.uint8 if top < 1 << 8 else np.uint16 if top < 1 << 16 else np.uint32
-    keys = _round_keys(p, dt)
+    keys = _round_keys(p, dt)  # derived per pixel in the narrow type, then spread to the elements
+    if spread is not None:
+        keys = tuple(spread(k) for k in keys)
     wd = w.astype(dt)
     x = _permute_round(i.astype(dt), wd, keys)
     if length.ndim == 0 and int(length) == top + 1:  # a power of two: no cycle walking, shift by a mask
@@ -214,7 +236,7 @@ def _permute(i, length, p) -> np.ndarray:
         bad = bad[xb >= rows(length, bad)]
     ln = np.maximum(length, 1)
     x = x.astype(np.uint32)
-    x += p % ln
+    x += p % ln if spread is None else spread(p % ln)
     return np.where(x >= ln, x - ln, x)
 
 
