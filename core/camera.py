@@ -50,6 +50,9 @@ class Camera:
         self.pixels_per_tan = 1.0 / self._q
         self.motion = MotionKeys(scene.cam_xform)
         self.moving = not bool(self.motion.static[0])
+        # a still camera turned without scale keeps unit directions unit (no renormalisation)
+        lin = self.motion.lin0[0]
+        self._rotation0 = not self.moving and bool(np.allclose(lin.T @ lin, np.eye(3), rtol=0.0, atol=1e-12))
 
     # ---- image plane ---------------------------------------------------------------------
     def tan_plane(self, px) -> np.ndarray:
@@ -88,9 +91,10 @@ class Camera:
         return org, d * (1.0 / np.sqrt(dot_rows(d, d)))[:, None], cos
 
     # ---- world rays ----------------------------------------------------------------------
-    def rays(self, px, lens, time):
+    def rays(self, px, lens, time, with_tmax: bool = False):
         """World-space camera rays: px (N, 2) pixels, lens (N, 2) in [0, 1)^2, time (N,) in [0, 1].
-        Returns org (N, 3) float64 (on the near clip plane) and dir (N, 3) float64 unit."""
+        Returns org (N, 3) float64 (on the near clip plane) and dir (N, 3) float64 unit, and with
+        ``with_tmax`` also ``clip_tmax(px)`` (N,)."""
         org, d, cos = self.rays_camera(px, lens)
         org = org + (self.clip[0] / cos)[:, None] * d
         if self.moving:
@@ -101,7 +105,11 @@ class Camera:
             a, b = self.motion.lin0[0], self.motion.trans[0, 0]
             org_w = transform_rows(org, a, b)
             dir_w = transform_rows(d, a)
-        return org_w, dir_w * (1.0 / np.sqrt(dot_rows(dir_w, dir_w)))[:, None]
+        if not self._rotation0:
+            dir_w *= (1.0 / np.sqrt(dot_rows(dir_w, dir_w)))[:, None]
+        if with_tmax:
+            return org_w, dir_w, (self.clip[1] - self.clip[0]) / cos
+        return org_w, dir_w
 
     def clip_tmax(self, px) -> np.ndarray:
         """(N,) ray length from ``rays``' origins to the far clip plane (Cycles' cliplength / cos)."""

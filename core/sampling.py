@@ -136,6 +136,8 @@ def shutter_time(u, curve) -> np.ndarray:
     w = np.asarray(curve, np.float64).reshape(-1)
     if w.size < 2 or not np.all(np.isfinite(w)) or w.min() < 0 or w.sum() <= 0:
         raise ValueError("shutter curve needs at least 2 finite non-negative weights with a positive sum")
+    if w.min() == w.max():  # a box: the identity
+        return u
     h = 1.0 / (w.size - 1)
     area = 0.5 * h * (w[:-1] + w[1:])
     cdf = np.concatenate([[0.0], np.cumsum(area)])

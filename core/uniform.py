@@ -79,8 +79,8 @@ def _trace_shading(ctx: TraceContext, px, lens, time, rng, u_light=None, u_bsdf=
     scene, lt = ctx.scene, ctx.lights
     n = px.shape[0]
     time = np.broadcast_to(np.asarray(time, np.float64), (n,))
-    org, d = ctx.camera.rays(px, lens, time)
-    hits = ctx.accel.intersect(org, d, time, ctx.camera.clip_tmax(px))
+    org, d, tmax = ctx.camera.rays(px, lens, time, with_tmax=True)
+    hits = ctx.accel.intersect(org, d, time, tmax)
     surf = geometry.surface(scene, hits, time, d, ctx.motion)
     out = np.zeros((n, 3))
     miss = ~surf.valid
