@@ -2,7 +2,7 @@
 
 Usage:
     .venv/bin/python bench/bench_adaptive.py [--scenes snooker helicopter] [--scale 0.25]
-        [--spp 32] [--paths 16] [--tile T] [--ref-spp 256] [--out /tmp/covblur_bench_adaptive]
+        [--spp 32] [--paths 16] [--tile T] [--ref-spp 256] [--repeat 1] [--out /tmp/covblur_bench_adaptive]
 
 Per scene: export the sample .blend through the extension (cached as <out>/<scene>.npz), render a
 converged uniform reference (``--ref-spp``, its own seed; cached in <out>), one adaptive render at ``--spp`` mean
@@ -10,8 +10,9 @@ samples per pixel and ``--paths`` covariance paths per pixel (per ``--tile`` til
 uniform renders timed at two budgets to fit time = a + b * spp, and a uniform render at the spp that
 fit predicts for the adaptive render's wall time (equal time). Also renders the same scene as a
 pinhole still (aperture 0, first motion key only) to show the cost falling with the active dims.
-relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels. Prints a table and writes
-<out>/results.md.
+relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels. ``--repeat N`` renders every
+timed configuration N times and keeps the fastest run (renders are deterministic for a seed, so only
+the times differ: use it on a shared machine). Prints a table and writes <out>/results.md.
 """
 from __future__ import annotations
 
@@ -69,10 +70,16 @@ def pinhole_still(scene: Scene) -> Scene:
                          cam_xform=scene.cam_xform[:1])
 
 
-def timed(scene, **kw):
-    t = time.perf_counter()
-    r = core.render(scene, RenderSettings(**kw))
-    return r, time.perf_counter() - t
+def timed(scene, repeat=1, **kw):
+    """(Result, seconds) of the fastest of ``repeat`` renders with RenderSettings(**kw)."""
+    best = None
+    for _ in range(max(1, int(repeat))):
+        t = time.perf_counter()
+        r = core.render(scene, RenderSettings(**kw))
+        t = time.perf_counter() - t
+        if best is None or t < best[1]:
+            best = (r, t)
+    return best
 
 
 def bench(name, args, out):
@@ -88,21 +95,22 @@ def bench(name, args, out):
         np.save(ref_path, ref)
         print(f"  reference {args.ref_spp} spp: {t_ref:.1f} s", file=sys.stderr)
     tile = {} if args.tile is None else dict(covariance_tile=args.tile)
-    ada, t_ada = timed(scene, spp=args.spp, covariance_paths=args.paths, seed=1, **tile)
+    rep = dict(repeat=args.repeat)
+    ada, t_ada = timed(scene, spp=args.spp, covariance_paths=args.paths, seed=1, **rep, **tile)
     e_ada = relmse(ada.image[..., :3], ref)
     # uniform time model from two budgets, then equal time
     lo, hi = max(1, args.spp // 8), max(2, args.spp // 2)
-    _, t_lo = timed(scene, mode="uniform", spp=lo, seed=2)
-    _, t_hi = timed(scene, mode="uniform", spp=hi, seed=2)
+    _, t_lo = timed(scene, mode="uniform", spp=lo, seed=2, **rep)
+    _, t_hi = timed(scene, mode="uniform", spp=hi, seed=2, **rep)
     b = (t_hi - t_lo) / (hi - lo)
     a = t_lo - b * lo
     spp_eq = max(1, int(round((t_ada - a) / max(b, 1e-9))))
-    uni, t_uni = timed(scene, mode="uniform", spp=spp_eq, seed=1)
+    uni, t_uni = timed(scene, mode="uniform", spp=spp_eq, seed=1, **rep)
     e_uni = relmse(uni.image[..., :3], ref)
     uni_same, _ = timed(scene, mode="uniform", spp=args.spp, seed=1)
     e_same = relmse(uni_same.image[..., :3], ref)
     still = pinhole_still(scene)
-    ada_still, t_still = timed(still, spp=args.spp, covariance_paths=args.paths, seed=1, **tile)
+    ada_still, t_still = timed(still, spp=args.spp, covariance_paths=args.paths, seed=1, **rep, **tile)
     st = ada.stats
     total = st["total"]
     row = dict(scene=name, res=f"{w}x{h}", spp=args.spp, paths=f"{args.paths}/{ada.stats['covariance_tile']}", total=total,
@@ -124,6 +132,7 @@ def main(argv=None):
     ap.add_argument("--paths", type=int, default=16)
     ap.add_argument("--tile", type=int, default=None, help="covariance_tile (default: the setting's)")
     ap.add_argument("--ref-spp", type=int, default=256)
+    ap.add_argument("--repeat", type=int, default=1, help="renders per timed configuration, fastest kept")
     ap.add_argument("--out", default=str(pathlib.Path(tempfile.gettempdir()) / "covblur_bench_adaptive"))
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out)
