@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import MotionKeys, apply, dot_rows, transform_rows
+from .geometry import MotionKeys, apply, dot_rows, scale_rows, transform_rows
 from .scene import FIT_AUTO, FIT_HORIZONTAL, FIT_VERTICAL
 
 
@@ -88,7 +88,7 @@ class Camera:
             org[:, :2] = lp
             # focus point d * focus_distance, divided by focus_distance to stay finite at huge values
             d[:, :2] -= lp / self.focus_distance
-        return org, d * (1.0 / np.sqrt(dot_rows(d, d)))[:, None], cos
+        return org, scale_rows(d, 1.0 / np.sqrt(dot_rows(d, d)), out=d), cos
 
     # ---- world rays ----------------------------------------------------------------------
     def rays(self, px, lens, time, with_tmax: bool = False):
@@ -96,7 +96,7 @@ class Camera:
         Returns org (N, 3) float64 (on the near clip plane) and dir (N, 3) float64 unit, and with
         ``with_tmax`` also ``clip_tmax(px)`` (N,)."""
         org, d, cos = self.rays_camera(px, lens)
-        org = org + (self.clip[0] / cos)[:, None] * d
+        org = org + scale_rows(d, self.clip[0] / cos)
         if self.moving:
             a, b = self.motion.at(np.broadcast_to(np.asarray(time, np.float64), (org.shape[0],)))
             org_w = apply(a, b, org)
@@ -106,7 +106,7 @@ class Camera:
             org_w = transform_rows(org, a, b)
             dir_w = transform_rows(d, a)
         if not self._rotation0:
-            dir_w *= (1.0 / np.sqrt(dot_rows(dir_w, dir_w)))[:, None]
+            scale_rows(dir_w, 1.0 / np.sqrt(dot_rows(dir_w, dir_w)), out=dir_w)
         if with_tmax:
             return org_w, dir_w, (self.clip[1] - self.clip[0]) / cos
         return org_w, dir_w

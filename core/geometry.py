@@ -238,6 +238,16 @@ def dot_rows(a, b) -> np.ndarray:
     return out
 
 
+def scale_rows(a, s, out=None) -> np.ndarray:
+    """(N, k) rows of ``a`` (N, k) times ``s`` (N,), column by column (into ``out`` if given, which
+    may be ``a``): twice as fast as the broadcast ``a * s[:, None]``, whose inner loop runs over
+    only k elements."""
+    out = np.empty(a.shape, np.result_type(a, s)) if out is None else out
+    for c in range(a.shape[1]):  # loop over the k columns
+        np.multiply(a[:, c], s, out=out[:, c])
+    return out
+
+
 def put_rows(out, rows, values) -> None:
     """``out[rows] = values`` for (N, k) ``out`` and (len(rows), k) ``values``, column by column:
     NumPy's scatter of 2-D rows is several times slower than k 1-D scatters."""
@@ -308,8 +318,10 @@ class Surface:
     def spawn(self, direction) -> np.ndarray:
         """(N, 3) origins for rays leaving the surface towards ``direction`` (N, 3): p pushed by
         ``offset`` along ng on the side ``direction`` points to."""
-        side = np.where(dot_rows(self.ng, direction) >= 0, 1.0, -1.0)
-        return self.p + (side * self.offset)[:, None] * self.ng
+        side = (dot_rows(self.ng, direction) >= 0) * 2.0 - 1.0
+        out = scale_rows(self.ng, side * self.offset)
+        out += self.p
+        return out
 
     def spawn_rows(self, r, direction, p=None) -> np.ndarray:
         """``spawn`` for rows ``r`` only (sorted distinct row indices, as ``np.flatnonzero``
@@ -317,11 +329,13 @@ class Surface:
         when the caller has already gathered it."""
         every = r.size == self.p.shape[0]  # sorted distinct rows: all of them
         ng = self.ng if every else np.take(self.ng, r, axis=0)
-        side = np.where(dot_rows(ng, direction) >= 0, 1.0, -1.0)
+        side = (dot_rows(ng, direction) >= 0) * 2.0 - 1.0  # +-1 (a sign product: no branches)
         if p is None:
             p = self.p if every else np.take(self.p, r, axis=0)
         side *= self.offset if every else self.offset[r]
-        return p + side[:, None] * ng
+        out = scale_rows(ng, side)
+        out += p
+        return out
 
     def rows(self, idx) -> "Surface":
         """The Surface of rows ``idx``: sorted distinct row indices (as ``np.flatnonzero`` gives);
@@ -441,13 +455,13 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
     d = dir if not isinstance(idx, np.ndarray) else np.take(dir, idx, axis=0)
     # (sign products and a masked fallback: broadcast np.where on (n, 3) is slow)
     front = dot_rows(ng, d) < 0
-    ng = ng * np.where(front, 1.0, -1.0)[:, None]
+    ng = scale_rows(ng, front * 2.0 - 1.0)
     ns_len = np.sqrt(dot_rows(nrm, nrm))
-    ns = nrm * (1.0 / np.maximum(ns_len, 1e-300))[:, None]
+    ns = scale_rows(nrm, 1.0 / np.maximum(ns_len, 1e-300))
     flat = np.flatnonzero(~(ns_len > 1e-12))
     if flat.size:  # no usable shading normal: the geometric one
         ns[flat] = ng[flat]
-    ns *= np.where(dot_rows(ns, ng) < 0, -1.0, 1.0)[:, None]
+    scale_rows(ns, 1.0 - (dot_rows(ns, ng) < 0) * 2.0, out=ns)
     uvs = np.take(scene.corner_uvs, tri, axis=0)                     # (n, 3, 2) float32
     uv = np.empty((n, 2))
     w0 = 1.0 - u - v

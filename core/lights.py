@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import textures
-from .geometry import MotionKeys, dot_rows, put_rows, world_corners
+from .geometry import MotionKeys, dot_rows, put_rows, scale_rows, world_corners
 from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
 
 WORLD = -2  # light index used for the world in LightSample.light
@@ -471,7 +471,7 @@ def _sample_area(lt, l, p, u, sel, c, ex, ey, zn, A):
     else:
         v = (c + sx[:, None] * ex + sy[:, None] * ey) - p
     dd = _norm(v)
-    wv = v * (1.0 / np.where(dd > 0, dd, 1.0))[:, None]
+    wv = scale_rows(v, 1.0 / np.where(dd > 0, dd, 1.0), out=v)
     cos_l = _dotb(wv, zn)  # > 0: the point is on the emitting side (light emits along -zn)
     ok = (A > _TINY) & (dd > 0) & (cos_l > 1e-9) & np.isfinite(dd)
     # wv is finite; rows with pdf 0 are never used

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import textures
-from .geometry import add_rows, dot_rows, put_rows
+from .geometry import add_rows, dot_rows, put_rows, scale_rows
 
 MIRROR_ALPHA = 1e-4
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -77,7 +77,7 @@ _dot = dot_rows
 def _safe_unit(v, fallback):
     length = np.sqrt(_dot(v, v))
     ok = np.isfinite(length) & (length > _TINY)
-    out = v * (1.0 / np.where(ok, length, 1.0))[:, None]
+    out = scale_rows(v, 1.0 / np.where(ok, length, 1.0))
     bad = np.flatnonzero(~ok)
     if bad.size:  # (a masked fallback: broadcast np.where on (n, 3) is slow)
         out[bad] = fallback if np.ndim(fallback) == 1 else fallback[bad]
@@ -130,8 +130,9 @@ def _eval_local(sh: Shading, wi_l: np.ndarray, wi: np.ndarray):
     """(f cos (N, 3), pdf (N,)) of the non-delta lobes for local directions ``wi_l``."""
     cos_i = wi_l[:, 2]
     ok = (cos_i > 0) & (_dot(wi, sh.ng) > 0)  # Lambert, as Cycles, ignores the viewer's side of ns
-    ci = np.where(ok, cos_i, 0.0) * (1.0 / np.pi)
-    f = sh.kd * ci[:, None]
+    ci = cos_i * ok  # (cos_i is finite: a sign product, no branches)
+    ci *= 1.0 / np.pi
+    f = scale_rows(sh.kd, ci)
     pdf = (1.0 - sh.p_spec) * ci
     glossy = ok & (sh.wo_l[:, 2] > 0) & ~sh.mirror & (sh.p_spec > 0)
     if np.any(glossy):
@@ -205,7 +206,7 @@ def sample_shading(sh: Shading, u: np.ndarray, u_lobe: np.ndarray):
     for c in range(3):  # loop over the world axes: wi = x t + y b + z n
         wi[:, c] = x * sh.t[:, c] + y * sh.b[:, c] + z * sh.n[:, c]
     f, pdf = _eval_local(sh, wi_l, wi)
-    weight = f * np.divide(1.0, pdf, out=np.zeros_like(pdf), where=pdf > 0)[:, None]
+    weight = scale_rows(f, np.divide(1.0, pdf, out=np.zeros_like(pdf), where=pdf > 0))
     if np.any(delta):
         ok = (wi_l[d, 2] > 0) & (sh.wo_l[d, 2] > 0) & (_dot(np.take(wi, d, axis=0), np.take(sh.ng, d, axis=0)) > 0)
         put_rows(weight, d, np.where(ok[:, None], np.take(sh.ks, d, axis=0) / np.maximum(sh.p_spec[d], _TINY)[:, None],

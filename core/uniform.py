@@ -130,19 +130,22 @@ def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
             # shadow rays aim from the offset origin at the sampled point and stop short of it
             fin = np.isfinite(dist)
             if fin.all():  # points on lights only (no sun or world sample)
-                target = pr + wi * dist[:, None]
+                target = geometry.scale_rows(wi, dist)
+                target += pr
                 seg = target - org
             else:
                 target = pr + wi * np.where(fin, dist, 0.0)[:, None]
                 seg = np.where(fin[:, None], target - org, wi)
             seg_len = np.sqrt(geometry.dot_rows(seg, seg))
-            sdir = seg / np.where(seg_len > 0, seg_len, 1.0)[:, None]
+            sdir = geometry.scale_rows(seg, 1.0 / np.where(seg_len > 0, seg_len, 1.0))
             tmax = np.where(fin, seg_len - 2.0 * geometry.ray_offset(target), _FAR)
             blocked = ctx.accel.occluded(org, sdir, t[r], np.maximum(tmax, 0.0))
             pl = ls.pdf[r]
             kpl2 = (k * pl) ** 2
             w = np.where(ls.delta[r], 1.0, kpl2 / np.maximum(kpl2 + pb[r] ** 2, 1e-300))
-            add = np.take(contrib, r, axis=0) * np.where(blocked, 0.0, w / (k * pl))[:, None]
+            wl = w / (k * pl)  # finite (pl > 0): masked by a product, no branches
+            wl *= ~blocked
+            add = geometry.scale_rows(np.take(contrib, r, axis=0), wl)
             if j == 0:  # acc is still zero there
                 geometry.put_rows(acc, r, add)
             else:
