@@ -141,13 +141,10 @@ def stage_profile(scene, settings):
     """cProfile of one sequential ``uniform.radiance`` pass over the image (uniform's chunking)."""
     ctx = uniform.TraceContext(scene, settings)
     w, h = (int(v) for v in scene.resolution)
-    spp = int(settings.spp)
-    per = max(1, (uniform.SAMPLES_PER_CHUNK * 2 // (1 + ctx.light_samples)) // spp)
     prof = cProfile.Profile()
     t = time.perf_counter()
-    for ci, i in enumerate(range(0, w * h, per)):
+    for ci, (pix, spp) in enumerate(uniform.chunk_pixels(np.arange(w * h), int(settings.spp), ctx.light_samples)):
         rng = np.random.default_rng([int(settings.seed), ci])
-        pix = np.arange(i, min(i + per, w * h))
         prof.enable()
         smp = sampling.stratified_samples(np.full(pix.size, spp), pix, w, rng, scene.active_dims(),
                                           scene.shutter_curve, ctx.light_samples)

@@ -30,8 +30,10 @@ from .camera import Camera
 from .result import Result
 from .sampling import stratified_samples
 
-SAMPLES_PER_CHUNK = 32768  # camera samples per chunk at 1 light sample (chunks are the unit of
-#                            seeding: a fixed partition keeps renders reproducible)
+SAMPLES_PER_CHUNK = 16384  # camera samples per chunk at 1 light sample (chunks are the unit of
+#                            seeding: a fixed partition keeps renders reproducible); the arrays of
+#                            a chunk of this size stay in a core's L2 cache (measured cheaper per
+#                            sample than 32768 on the bench scene)
 MISS_DEPTH = 1e10
 _FAR = 1e30
 
@@ -221,6 +223,22 @@ def _region(scene, region):
     return x0, y0, x1, y1
 
 
+def chunk_pixels(pixels, spp: int, light_samples: int) -> list:
+    """The fixed partition of a uniform render into chunks: (pixels (n,) int64, samples per pixel)
+    pairs covering ``spp`` samples of each of ``pixels`` (P,), about SAMPLES_PER_CHUNK * 2 /
+    (1 + light_samples) camera samples each (rays in a chunk: camera, BSDF and shadow rays). A
+    pixel's samples come in passes of at most that many (huge spp still cancels promptly); each
+    pass is cut into an even number of chunks of equal size, so two workers stay busy to the end
+    (the partition does not depend on the thread count)."""
+    budget = max(1, int(SAMPLES_PER_CHUNK * 2 / (1 + light_samples)))
+    passes = [min(budget, spp - k) for k in range(0, spp, budget)]
+    per_chunk = max(1, budget // passes[0])
+    count = -(-len(pixels) // per_chunk)
+    count += count % 2
+    per_chunk = max(1, -(-len(pixels) // count))
+    return [(pixels[i:i + per_chunk], c) for c in passes for i in range(0, len(pixels), per_chunk)]
+
+
 @dataclass
 class _Chunk:
     """Per-sample values of one rendered chunk, for the accumulation into the image and passes:
@@ -297,12 +315,7 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     xs, ys = np.meshgrid(np.arange(x0, x1), np.arange(y0, y1))
     pixels = (ys * w + xs).reshape(-1).astype(np.int64)
     spp = int(settings.spp)
-    rays = 1 + ctx.light_samples  # BSDF ray + shadow rays per camera sample, besides the camera ray
-    budget = max(1, int(SAMPLES_PER_CHUNK * 2 / rays))  # camera samples per chunk
-    # a pixel's samples come in passes of at most ``budget`` (huge spp still cancels promptly)
-    passes = [min(budget, spp - k) for k in range(0, spp, budget)]
-    per_chunk = max(1, budget // passes[0])
-    chunks = [(pixels[i:i + per_chunk], c) for c in passes for i in range(0, len(pixels), per_chunk)]
+    chunks = chunk_pixels(pixels, spp, ctx.light_samples)
     dims = scene.active_dims()
     moving = bool(scene.has_motion)
     npx = w * h
