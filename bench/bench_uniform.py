@@ -15,11 +15,15 @@ extension (``--blend sample_blends/snooker.blend``, needs bpy). For each repeat:
    (float32 conversion and embreex's ``run``: the plain embree limit);
 3. ratio = replay seconds / render seconds = samples/s / (samples/s the ray casting alone allows).
 
-Then one sequential pass of ``uniform.radiance`` over the same image under cProfile prints the
-cumulative seconds of the renderer's stages. Target (issue 4): ratio >= 0.5.
+Then ``--cpu-repeat`` renders with one thread (``threads=1``: one chunk at a time, embree on the
+calling thread) measure the process CPU seconds per render (set-up excluded, best of the repeats;
+wall clock on a shared machine is noisy, CPU time much less) and, inside them, the thread CPU
+seconds of the Accel queries and of embreex's ``run``: the rest is the NumPy part the ratio is
+about. Last, one sequential pass of ``uniform.radiance`` over the same image under cProfile prints
+the cumulative seconds of the renderer's stages. Target (issue 4): ratio >= 0.5.
 
     .venv/bin/python bench/bench_uniform.py [--spp 4] [--repeat 3] [--threads 0] [--light-samples 1]
-                                            [--blend sample_blends/snooker.blend]
+                                            [--cpu-repeat 3] [--blend sample_blends/snooker.blend]
 """
 from __future__ import annotations
 
@@ -89,9 +93,10 @@ class RayLog:
 
     def replay(self, threads):
         """Cast the recorded calls again, in order, each query split over ``threads`` threads
-        (the render may have traced two chunks at once with fewer threads per query); returns
-        (seconds, seconds inside Accel._run)."""
-        run = accel.Accel._run
+        (the render may have traced two chunks at once with fewer threads per query; batches of
+        a few thousand rays are split too); returns (seconds, seconds inside Accel._run)."""
+        run, min_chunk = accel.Accel._run, accel._MIN_CHUNK
+        accel._MIN_CHUNK = min(min_chunk, 2048)
         spent = [0.0]
         accels = {id(c[0]): c[0] for c in self.calls}
         kept = {k: a.threads for k, a in accels.items()}
@@ -111,7 +116,7 @@ class RayLog:
                 getattr(acc, kind)(org, dir, tm, tmax)
             return time.perf_counter() - t, spent[0]
         finally:
-            accel.Accel._run = run
+            accel.Accel._run, accel._MIN_CHUNK = run, min_chunk
             for k, a in accels.items():
                 a.threads = kept[k]
                 a.close()
@@ -135,6 +140,45 @@ def measure(scene, settings, repeat):
                         calls=len(log.calls), image=res.image))
         del log
     return out
+
+
+def one_thread_cpu(scene, settings, repeat):
+    """Best-of-``repeat`` CPU seconds of one-thread renders: (render, Accel queries, embreex run),
+    the render's set-up (TraceContext: BVH builds) excluded."""
+    spent = {"setup": 0.0, "query": 0.0, "run": 0.0}
+    orig = uniform.TraceContext, accel.Accel.intersect, accel.Accel.occluded, accel.Accel._run
+
+    def timed(name, fn):
+        def wrapper(*a, **k):
+            t = time.thread_time()
+            try:
+                return fn(*a, **k)
+            finally:
+                spent[name] += time.thread_time() - t
+        return wrapper
+
+    class TimedContext(orig[0]):
+        def __init__(self, *a, **k):
+            t = time.process_time()
+            super().__init__(*a, **k)
+            spent["setup"] += time.process_time() - t
+
+    one = RenderSettings(**{**vars(settings), "threads": 1})
+    best = None
+    uniform.TraceContext = TimedContext
+    accel.Accel.intersect, accel.Accel.occluded = timed("query", orig[1]), timed("query", orig[2])
+    accel.Accel._run = timed("run", orig[3])
+    try:
+        for _ in range(repeat):
+            spent.update(setup=0.0, query=0.0, run=0.0)
+            t = time.process_time()
+            uniform.render_uniform(scene, one, None, None)
+            cpu = (time.process_time() - t - spent["setup"], spent["query"], spent["run"])
+            best = cpu if best is None or cpu[0] < best[0] else best
+    finally:
+        uniform.TraceContext = orig[0]
+        accel.Accel.intersect, accel.Accel.occluded, accel.Accel._run = orig[1:]
+    return best
 
 
 def stage_profile(scene, settings):
@@ -219,6 +263,7 @@ def main(argv=None):
     ap.add_argument("--light-samples", type=int, default=1)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--blend", action="append", default=[], help=".blend to export and measure too")
+    ap.add_argument("--cpu-repeat", type=int, default=3, help="one-thread renders for the CPU seconds (0: none)")
     ap.add_argument("--no-profile", action="store_true")
     args = ap.parse_args(argv)
     settings = RenderSettings(mode="uniform", spp=args.spp, seed=args.seed, threads=args.threads,
@@ -229,6 +274,13 @@ def main(argv=None):
     for name, scene in scenes:
         runs = measure(scene, settings, args.repeat)
         report(name, scene, settings, runs)
+        if args.cpu_repeat > 0:
+            cpu, query, run = one_thread_cpu(scene, settings, args.cpu_repeat)
+            n = runs[0]["samples"]
+            print(f"  one thread (best of {args.cpu_repeat}): {cpu:.3f} CPU s per render "
+                  f"({n / cpu / 1e6:.3f} M samples per CPU second); Accel queries {query:.3f} s "
+                  f"(embreex run {run:.3f} s), the rest (NumPy) {cpu - query:.3f} s; "
+                  f"queries / total {query / cpu:.2f}")
         if not args.no_profile:
             stage_profile(scene, settings)
         results[name] = runs
