@@ -11,9 +11,13 @@ sample count.
 
 ``reconstruct`` is the renderer's image: the eq. 24 filter and narrower versions of it, each
 pixel keeping the one of least estimated error (variance from the samples, squared bias from the
-differences between adjacent widths), the Albedo pass demodulated out of what is filtered and
-the Normal pass as a cross-bilateral edge stop. Measurements behind each step: docs/math.md
-section 3.
+differences between adjacent widths), the Albedo pass demodulated out of what is filtered, and
+two cross-bilateral edge stops: the Normal pass (silhouettes, creases) and the log of a 3 x 3
+low-pass of the demodulated radiance itself, with a tolerance widened by the low-pass's own noise
+(shadow edges and highlights, which neither the covariance nor the passes see; equal-spp relMSE
+ratio adaptive/uniform, 160x90, 32 spp, seeds 1-3: helicopter 0.669 -> 0.554, snooker
+0.395 -> 0.367, defocus-and-motion test scene 0.587 -> 0.590). Measurements behind each step:
+docs/math.md section 3.
 """
 from __future__ import annotations
 
@@ -29,6 +33,9 @@ BIAS_SIGNIFICANCE = 2.0   # a squared-bias increment counts beyond this many of 
 ALBEDO_FLOOR = 0.05       # demodulation: darker albedo (misses, black surfaces) counts as this
 ALBEDO_NOISE_SHARE = 0.1  # share of the demodulated relative variance taken as the Albedo pass's
 NORMAL_STD = 0.2          # edge-stopping: std of the Gaussian weight on the Normal pass difference
+RADIANCE_GUIDE_STD = 0.1  # edge-stopping on the log of the 3 x 3 low-pass of what is filtered ...
+RADIANCE_GUIDE_NOISE = 8.0  # ... widened by this many times the low-pass's relative variance
+RADIANCE_GUIDE_EPS = 0.02   # ... log(value + this): dark pixels' relative noise stays bounded
 
 
 def clamp_filter(cov: np.ndarray, window) -> np.ndarray:
@@ -352,7 +359,8 @@ def _gather_levels(data, vs, w, h, covs, guide=None):
     per-pixel columns ``data`` (P, K) (sums of K - 1 quantities over each pixel's samples, then
     the sample count) and variance sums ``vs`` (P, J) (n_q v_q of J quantities): a list of
     (means (P, K - 1), variances (P, J)); a pixel whose weights vanish keeps its own mean.
-    ``guide`` (P, G): every weight is multiplied by exp(-|g_p - g_q|^2 / 2), g_q a block's
+    ``guide`` (values g (P, G), inverse tolerances t: G entries, each a float or (P,)): every
+    weight of a pair (p, q) is multiplied by exp(-sum_k t_pk (g_pk - g_qk)^2 / 2), g_q a block's
     count-weighted mean guide at the block levels (cross-bilateral)."""
     counts = data[:, -1]
     out = []
@@ -378,7 +386,8 @@ def _gather_levels(data, vs, w, h, covs, guide=None):
             qs.append(q[keep])
             es.append(quad_p[keep])
         if ps:
-            _scatter(acc, vacc, np.concatenate(ps), np.concatenate(qs), np.concatenate(es), data, vs, guide, guide)
+            _scatter(acc, vacc, np.concatenate(ps), np.concatenate(qs), np.concatenate(es), data, vs, guide,
+                     None if guide is None else guide[0])
         for k in range(1, int(level.max(initial=0)) + 1):
             p = np.flatnonzero(level == k)
             if p.size:
@@ -411,7 +420,7 @@ def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc, guide=None):
     bvs = np.stack([np.bincount(block_of_pixel, vs[:, k] * member, nb) for k in range(vs.shape[1])], -1)
     if guide is not None:
         wc = data[:, -1] * member
-        bg = np.stack([np.bincount(block_of_pixel, guide[:, k] * wc, nb) for k in range(guide.shape[1])], -1)
+        bg = np.stack([np.bincount(block_of_pixel, col * wc, nb) for col in guide[0].T], -1)
         bg /= np.maximum(bdata[:, -1], 1e-300)[:, None]
     found = list(_block_neighbours(p, radius[p], b, w, bw, bh, cx, cy, bcount, reach, inv))
     if found:
@@ -421,13 +430,15 @@ def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc, guide=None):
 
 def _scatter(acc, vacc, p, q, e, data, vs, guide_p, guide_q):
     """acc[p] += w data[q], vacc[p] += w^2 vs[q] summed over pairs (p (N,), q (N,)) with
-    w = exp(-e / 2) (times the guide weight exp(-|guide_p[p] - guide_q[q]|^2 / 2)). Column by
-    column on 1D arrays: gathers and bincounts of contiguous rows."""
+    w = exp(-e / 2) (times the guide weight exp(-sum_k t_pk (g_pk - h_qk)^2 / 2) for guide_p =
+    (g (P, G), t as in ``_gather_levels``) and guide_q = h (Q, G)). Column by column on 1D
+    arrays: gathers and bincounts of contiguous rows."""
     if guide_p is not None:
         e = e.copy()
-        for gp, gq in zip(np.ascontiguousarray(guide_p.T), np.ascontiguousarray(guide_q.T)):
+        g, t = guide_p
+        for gp, tp, gq in zip(np.ascontiguousarray(g.T), t, np.ascontiguousarray(guide_q.T)):
             d = gp[p] - gq[q]
-            e += d * d
+            e += (tp[p] if np.ndim(tp) else tp) * (d * d)
     wq = np.exp(-0.5 * e)
     n = acc.shape[0]
     for k, col in enumerate(np.ascontiguousarray(data.T)):
@@ -439,7 +450,7 @@ def _scatter(acc, vacc, p, q, e, data, vs, guide_p, guide_q):
 
 def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None = None, window=8.0,
                 albedo: np.ndarray | None = None, normal: np.ndarray | None = None,
-                albedo_var: np.ndarray | None = None) -> np.ndarray:
+                albedo_var: np.ndarray | None = None, radiance_guide: bool = True) -> np.ndarray:
     """The adaptive renderer's image (H, W, C) float64 from its samples ``grid`` and filters ``cov``
     (H, W, 2, 2) px^2 (``window``: the filter_window std cap, px). ``mean_var`` (H, W): the
     variance of each pixel's mean, or None to estimate it from the samples (always done with
@@ -462,7 +473,10 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None =
        Normal pass (mean shading normal of the pixel's samples, 0 for misses), every weight is
        also multiplied by exp(-|n_p - n_q|^2 / (2 NORMAL_STD^2)), a cross-bilateral edge stop at
        silhouettes and creases that the eq. 24 filter cannot see (blurred by defocus and motion
-       as the radiance is, like the Albedo pass).
+       as the radiance is, like the Albedo pass). With ``radiance_guide`` (default), the log of
+       the 3 x 3 low-pass of the filtered values is a further guide (``_guides``): it stops the
+       filter at shadow edges and highlights, within a tolerance that grows with the low-pass's
+       own noise.
     3. Per pixel the level of least estimated squared error V_i + b_i^2. The squared bias
        grows level by level: b_i^2 = sum over k >= i of the increments (L_k - L_k+1)^2 less their
        expected noise e_k = V_k+1 - V_k, each averaged over a (2 BIAS_SMOOTH + 1)^2 box (bias is
@@ -479,17 +493,18 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None =
     n1 = counts[:, None].astype(np.float64)
     sums = grid.sums()
     covs = [cov] + [clamp_filter(cov * s ** 2, window) for s in NARROW_SCALES]
-    guide = None
+    nguide = None
     if normal is not None:
-        guide = np.asarray(normal, np.float64).reshape(npx, -1) / NORMAL_STD
-        if guide.shape[1] != 3:
+        nguide = np.asarray(normal, np.float64).reshape(npx, -1)
+        if nguide.shape[1] != 3:
             raise ValueError(f"normal must be (H, W, 3), got {np.shape(normal)}")
-        guide = np.where(np.isfinite(guide), guide, 0.0)
+        nguide = np.where(np.isfinite(nguide), nguide, 0.0)
     if albedo is None:
         if mean_var is not None:
             var = np.asarray(mean_var, np.float64).ravel() * counts
         else:
             var = grid.sample_variance()
+        guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
         levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, covs, guide)
         levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))
         L = np.stack([a for a, _ in levels])
@@ -507,12 +522,38 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None =
         va = np.mean(np.asarray(albedo_var, np.float64).reshape(npx, -1), axis=1)
         va = np.where(np.isfinite(va), np.maximum(va, 0.0), 0.0)
     data = np.concatenate([sums / m, m * n1, n1], 1)
+    guide = _guides(nguide, data[:, :nc], counts, counts * vd, w, h, radiance_guide)
     levels = _gather_levels(data, np.stack([counts * vd, counts * va], 1), w, h, covs, guide)
     pooled = np.stack([_pooled(vd, counts, w, h), _pooled(va, counts, w, h)], 1)
     levels.append(_box_level(data[:, :-1], counts, pooled))
     E = _least_error(np.stack([a[:, :nc] for a, _ in levels]), np.stack([b[:, 0] for _, b in levels]), w, h)
     A = _least_error(np.stack([a[:, nc:] for a, _ in levels]), np.stack([b[:, 1] for _, b in levels]), w, h)
     return (E * A).reshape(h, w, -1)
+
+
+def _guides(normal, sums, counts, vsum, w, h, radiance=True):
+    """The gather's edge-stopping guide (values (P, G), inverse tolerances) of
+    ``reconstruct``: the Normal pass ``normal`` (P, 3) or None (tolerance NORMAL_STD), and the log
+    of the 3 x 3 low-pass of what is filtered, from its per-pixel ``sums`` (P, C) (channel mean),
+    ``counts`` (P,) and variance sums ``vsum`` (P,) (n_q v_q): g = log(l + RADIANCE_GUIDE_EPS),
+    l = sum_q s_q / sum_q n_q over the 3 x 3 pixels, with tolerance^2 RADIANCE_GUIDE_STD^2 +
+    RADIANCE_GUIDE_NOISE var(l) / (l + eps)^2, var(l) = sum_q n_q v_q / (sum_q n_q)^2, so that a
+    difference within the low-pass's own noise does not stop the filter (``radiance`` False:
+    the Normal pass only; None without either)."""
+    if not radiance:
+        return None if normal is None else (normal, [1.0 / NORMAL_STD ** 2] * 3)
+    n = counts.astype(np.float64).reshape(h, w)
+    k = 9.0                                     # _box_mean divides by the box's pixel count
+    tot = _box_mean(n, 1, "constant") * k
+    low = _box_mean(np.mean(sums, axis=1).reshape(h, w), 1, "constant") * k / np.maximum(tot, 1e-12)
+    var = _box_mean(np.asarray(vsum, np.float64).reshape(h, w), 1, "constant") * k / np.maximum(tot, 1e-12) ** 2
+    low = np.where(np.isfinite(low), np.maximum(low, 0.0), 0.0).ravel()
+    var = np.where(np.isfinite(var), var, 0.0).ravel()
+    g = np.log(low + RADIANCE_GUIDE_EPS)
+    t = 1.0 / (RADIANCE_GUIDE_STD ** 2 + RADIANCE_GUIDE_NOISE * var / (low + RADIANCE_GUIDE_EPS) ** 2)
+    if normal is None:
+        return g[:, None], [t]
+    return np.concatenate([normal, g[:, None]], 1), [1.0 / NORMAL_STD ** 2] * 3 + [t]
 
 
 def _pooled(var, counts, w, h):

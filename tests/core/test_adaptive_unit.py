@@ -130,7 +130,8 @@ def test_fig16_shadow_of_a_comb_needs_samples_and_a_coarse_grid_oversamples():
 def test_reconstruction_keeps_the_widest_unbiased_filter_level():
     """A sharp vertical edge under wide filters (std 4 px): next to the edge the per-pixel choice
     among narrower levels (reconstruct.NARROW_SCALES) removes the wide filter's smear; far from
-    it the wide, least noisy level is (nearly everywhere) kept."""
+    it the wide, least noisy level is (nearly everywhere) kept (the level choice alone: without the
+    radiance guide, whose edge stop has its own test in test_reconstruct.py)."""
     from core import adaptive
     from core.reconstruct import gather, reconstruct
 
@@ -144,7 +145,7 @@ def test_reconstruction_keeps_the_widest_unbiased_filter_level():
     store.add(px, rgb, pix)
     F = np.broadcast_to(np.eye(2) * 16.0, (h, w, 2, 2)).copy()
     sgrid = store.grid(w, h)
-    out = reconstruct(sgrid, F, store.mean_variance(w, h), 8.0)
+    out = reconstruct(sgrid, F, store.mean_variance(w, h), 8.0, radiance_guide=False)
     wide = gather(sgrid, F)
     exact = np.where(np.arange(w) + 0.5 < 16.0, 0.1, 1.0)[None, :, None]
     near = np.r_[12:15, 17:20]       # 1 to 3 px from the edge (a single 0.5 level leaves ~40%)

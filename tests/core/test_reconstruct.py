@@ -245,15 +245,42 @@ def test_normal_guide_stops_the_filter_at_a_silhouette():
                        np.bincount(pix, ~right * 1.0, w * h)], -1) / n[:, None]
     F = np.broadcast_to(np.eye(2) * 16.0, (h, w, 2, 2))
     truth = SampleGrid.from_samples(px, np.where(right, 1.0, 0.1)[:, None] * np.ones(3), pix, w, h).box()
-    plain = reconstruct(grid, F, None, 8.0)
-    guided = reconstruct(grid, F, None, 8.0, normal=normal.reshape(h, w, 3))
+    plain = reconstruct(grid, F, None, 8.0, radiance_guide=False)
+    guided = reconstruct(grid, F, None, 8.0, normal=normal.reshape(h, w, 3), radiance_guide=False)
     near = (slice(2, 22), slice(12, 20))
     err = lambda a: np.sqrt(np.mean((a[near] - truth[near]) ** 2))
     assert err(guided) < 0.5 * err(plain)
-    same = reconstruct(grid, F, None, 8.0, normal=np.ones((h, w, 3)))
+    same = reconstruct(grid, F, None, 8.0, normal=np.ones((h, w, 3)), radiance_guide=False)
     np.testing.assert_allclose(same, plain, rtol=1e-12)
     with pytest.raises(ValueError, match="normal"):
         reconstruct(grid, F, None, 8.0, normal=np.ones((h, w, 2)))
+
+
+def test_radiance_guide_stops_the_filter_at_a_shadow_edge_and_not_on_noise():
+    """One surface (one normal, one albedo) lit 1.0 for x >= 16 and 0.1 left of it (a shadow
+    edge), wide 4 px filters, noisy samples: the low-pass radiance guide keeps each side's
+    samples on its side (much closer to the truth near the edge). On a flat, noisy image it
+    changes little: the tolerance grows with the low-pass's own noise."""
+    rng = np.random.default_rng(5)
+    w, h, spp = 32, 24, 8
+    pix, px = _edge_samples(rng, w, h, spp, 0.0)
+    right = px[:, 0] >= 16.0
+    value = (np.where(right, 1.0, 0.1) * (1 + 0.3 * rng.standard_normal(pix.size)))[:, None] * np.ones(3)
+    grid = SampleGrid.from_samples(px, value, pix, w, h)
+    F = np.broadcast_to(np.eye(2) * 16.0, (h, w, 2, 2))
+    normal = np.broadcast_to([0.0, 0.0, 1.0], (h, w, 3))
+    truth = SampleGrid.from_samples(px, np.where(right, 1.0, 0.1)[:, None] * np.ones(3), pix, w, h).box()
+    near = (slice(2, 22), slice(12, 20))
+    rms = lambda a, t: float(np.sqrt(np.mean((a - t) ** 2)))
+    plain = reconstruct(grid, F, None, 8.0, normal=normal, radiance_guide=False)
+    guided = reconstruct(grid, F, None, 8.0, normal=normal)
+    assert rms(guided[near], truth[near]) < 0.5 * rms(plain[near], truth[near])
+    flat = SampleGrid.from_samples(px, (0.5 * (1 + 0.5 * rng.standard_normal(pix.size)))[:, None] * np.ones(3), pix, w, h)
+    inner = (slice(4, 20), slice(4, 28))
+    e_plain = rms(reconstruct(flat, F, None, 8.0, normal=normal, radiance_guide=False)[inner], 0.5)
+    e_guided = rms(reconstruct(flat, F, None, 8.0, normal=normal)[inner], 0.5)
+    assert e_guided < 1.3 * e_plain
+    assert e_guided < 0.3 * rms(flat.box()[inner], 0.5)
 
 
 def test_albedo_of_a_blurred_texture_is_filtered_too():
