@@ -401,15 +401,24 @@ def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surfa
     time from the scene's keys (vertex keys interpolated linearly, transforms as ``MotionKeys``).
     ``motion``: MotionKeys(scene.object_xform) if already built (``Accel.motion``). Hits on
     still triangles are read from ``hits.triangles`` (a TriangleTable) when it is set."""
+    idx, h = hit_surface(scene, hits, time, dir, motion)
+    return h if idx.size == hits.t.shape[0] else expand_surface(h, idx, hits)
+
+
+def hit_surface(scene, hits, time, dir, motion: "MotionKeys | None" = None):
+    """``surface`` of the rays that hit only: (idx (H,) int64 sorted rows of ``hits`` with a hit,
+    Surface (H rows) of those rows); ``expand_surface`` gives ``surface``'s N rows."""
     n = hits.t.shape[0]
     time = np.broadcast_to(np.asarray(time, np.float64), (n,))
     dir = np.asarray(dir, np.float64)
+    idx = np.flatnonzero(hits.tri >= 0)
+    return idx, _hit_rows(scene, hits, idx if idx.size < n else slice(None), time, dir, motion)
+
+
+def expand_surface(h, idx, hits) -> Surface:
+    """The N-row Surface of ``hits`` from ``hit_surface``'s (idx, h): misses zero and not valid."""
+    n = hits.t.shape[0]
     valid = hits.tri >= 0
-    idx = np.flatnonzero(valid)
-    every = idx.size == n
-    h = _hit_rows(scene, hits, idx if not every else slice(None), time, dir, motion)
-    if every:
-        return h
     out = Surface(p=np.zeros((n, 3)), ng=np.zeros((n, 3)), ns=np.zeros((n, 3)), uv=np.zeros((n, 2)),
                   material=np.full(n, -1, np.int32), obj=np.full(n, -1, np.int32),
                   tri=np.full(n, -1, np.int64), velocity=np.zeros((n, 3)), front=np.zeros(n, bool),

@@ -72,37 +72,35 @@ def trace(ctx: TraceContext, px, lens, time, rng, u_light=None, u_bsdf=None):
     u_light (N, k', 3), u_bsdf (N, 3): the stratified light and BSDF random numbers of the
     samples (``sampling.Samples.light`` / ``.bsdf``); light samples beyond k' and missing
     arrays (None) draw from ``rng``."""
-    out, surf, d, _ = _trace_shading(ctx, px, lens, time, rng, u_light, u_bsdf)
-    return out, surf, d
+    out, (h, s, hits), d, _ = _trace_shading(ctx, px, lens, time, rng, u_light, u_bsdf)
+    return out, s if h.size == len(out) else geometry.expand_surface(s, h, hits), d
 
 
 def _trace_shading(ctx: TraceContext, px, lens, time, rng, u_light=None, u_bsdf=None):
-    """As ``trace``, plus the materials.Shading of the hit rows (``surf.valid``), or None."""
+    """As ``trace``, with the first hits as (h (H,) rows that hit, Surface of those rows, the
+    accel.Hits), plus the materials.Shading of the rows h, or None."""
     scene, lt = ctx.scene, ctx.lights
     n = px.shape[0]
     time = np.broadcast_to(np.asarray(time, np.float64), (n,))
     org, d, tmax = ctx.camera.rays(px, lens, time, with_tmax=True)
     hits = ctx.accel.intersect(org, d, time, tmax)
-    surf = geometry.surface(scene, hits, time, d, ctx.motion)
+    h, s = geometry.hit_surface(scene, hits, time, d, ctx.motion)
     out = np.zeros((n, 3))
-    miss = ~surf.valid
-    if lt.world_lit and np.any(miss):
-        m = np.flatnonzero(miss)
+    if lt.world_lit and h.size < n:
+        m = np.flatnonzero(hits.tri < 0)
         geometry.put_rows(out, m, lt.world_radiance(np.take(d, m, axis=0)))
-    h = np.flatnonzero(surf.valid)
     if h.size == 0:
-        return out, surf, d, None
+        return out, (h, s, hits), d, None
     if ctx.has_emission:
-        geometry.add_rows(out, h, materials.emission(scene, surf.material[h]))
-    s = surf.rows(h)
-    sh = materials.prepare(scene, s, -np.take(d, h, axis=0))
+        geometry.add_rows(out, h, materials.emission(scene, s.material))
+    sh = materials.prepare(scene, s, -(d if h.size == n else np.take(d, h, axis=0)))
     lit = np.flatnonzero(_positive(sh.kd) | _positive(sh.ks))
     if lit.size:
         rows = h[lit]
         ul = None if u_light is None else np.take(u_light, rows, axis=0)
         ub = None if u_bsdf is None else np.take(u_bsdf, rows, axis=0)
         geometry.add_rows(out, rows, _direct(ctx, s.rows(lit), _sub(sh, lit), time[rows], rng, ul, ub))
-    return out, surf, d, sh
+    return out, (h, s, hits), d, sh
 
 
 def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
@@ -265,23 +263,22 @@ def _render_chunk(ctx, seed, ci, pixels, spp, dims, moving) -> _Chunk:
     rng = np.random.default_rng(np.random.SeedSequence([seed, ci]))
     smp = stratified_samples(np.full(len(pixels), spp), pixels, w, rng, dims, scene.shutter_curve,
                              ctx.light_samples)
-    est, surf, _, sh = _trace_shading(ctx, smp.px, smp.lens, smp.time, rng, smp.light, smp.bsdf)
+    est, (hit, surf, _), _, sh = _trace_shading(ctx, smp.px, smp.lens, smp.time, rng, smp.light, smp.bsdf)
     bad = int(np.count_nonzero(~np.isfinite(est)))
     out = _Chunk(pixel=smp.pixel, est=_finite(est), bad=bad)
-    hit = np.flatnonzero(surf.valid)
     if hit.size == 0:
         return out
     hp = smp.pixel[hit]
     th = smp.time[hit]
-    p = np.take(surf.p, hit, axis=0)
+    p = surf.p  # (the Surface of the hit rows)
     if cam.moving:
         dep = geometry.dot_rows(p - cam.position(th), cam.forward(th))
     else:
         dep = geometry.dot_rows(p - cam.position(np.zeros(1))[0], cam.forward(np.zeros(1))[0])
     out.hit_pixel, out.depth = hp, np.where(dep > 0, dep, MISS_DEPTH)
-    out.albedo, out.normal = sh.kd + sh.ks, np.take(surf.ns, hit, axis=0)  # albedo as materials.albedo
+    out.albedo, out.normal = sh.kd + sh.ks, surf.ns  # albedo as materials.albedo
     if moving:
-        v = np.take(surf.velocity, hit, axis=0)
+        v = surf.velocity
         # a still camera sees still points at the same place all shutter long: only moving
         # points can have a non-zero vector
         m = np.flatnonzero(_positive(np.abs(v))) if not cam.moving else np.arange(hit.size)
