@@ -361,6 +361,7 @@ class TriangleTable:
     applied (not normalised), extent (T,) float64 bound of the world vertex coordinates (as
     ``surface`` computes it for ``ray_offset``). deforming (T,) bool: some vertex of the
     triangle moves between keys (else hits on a moving triangle skip the vertex interpolation).
+    kind (T,) int8: _STILL, _DEFORMING or _RIGID (moving transform, still vertices).
     motion: MotionKeys(scene.object_xform) if already built."""
 
     _BLOCK = 1 << 18  # triangles per construction block (bounded temporaries)
@@ -375,11 +376,13 @@ class TriangleTable:
         self.p0, self.e1, self.e2, self.ng = (np.zeros((n_t, 3)) for _ in range(4))
         self.normals = np.zeros((n_t, 3, 3), np.float32)
         self.extent = np.zeros(n_t)
+        self.kind = np.where(self.deforming, _DEFORMING, _RIGID).astype(np.int8)
         if n_t == 0 or scene.object_xform.shape[0] == 0:
             return
         motion = motion if motion is not None else MotionKeys(scene.object_xform)
         finite = np.isfinite(pos[0]).all(axis=1)
         self.still = motion.static[obj] & ~self.deforming & finite[tv].all(axis=1)
+        self.kind[self.still] = _STILL
         ids_all = np.flatnonzero(self.still)
         for i in range(0, ids_all.size, self._BLOCK):  # loop over blocks of triangles, not rays
             ids = ids_all[i:i + self._BLOCK]
@@ -444,7 +447,7 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
     if table is None:  # every hit evaluated from the keys
         kind = np.full(n, _DEFORMING, np.int8)
     else:
-        kind = np.where(table.still[tri], _STILL, np.where(table.deforming[tri], _DEFORMING, _RIGID))
+        kind = np.take(table.kind, tri)
     present = np.flatnonzero(np.bincount(kind, minlength=3))
     vel = np.zeros((n, 3))
     if present.size and present[0] == _STILL:  # still rows (the table holds zeros for the others): every row at once

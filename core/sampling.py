@@ -60,26 +60,27 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
     if counts.size and counts.max() >= 2 ** 31:
         raise ValueError("at most 2^31 - 1 samples per pixel")
     dims = np.ones(5, bool) if dims is None else np.asarray(dims, bool)
-    group = np.repeat(np.arange(counts.size, dtype=np.int64), counts)
-    n_total = group.size
-    start = np.cumsum(counts) - counts
     seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)  # per pixel
-    s = (np.arange(n_total, dtype=np.int64) - start[group]).astype(np.uint32)
     if counts.size and counts.min() == counts.max():  # one count for every pixel: scalars
         n = np.uint32(counts[0])
         m = _grid_columns(counts[:1]).astype(np.uint32)[0]
-        spread = _Spread(None, int(n))
+        group, spread = None, _Spread(None, int(n))
+        s = np.tile(np.arange(int(n), dtype=np.uint32), counts.size)  # sample index in its pixel
     else:
+        group = np.repeat(np.arange(counts.size, dtype=np.int64), counts)
+        start = np.cumsum(counts) - counts
+        s = (np.arange(group.size, dtype=np.int64) - start[group]).astype(np.uint32)
         n = counts[group].astype(np.uint32)     # samples in this sample's pixel
         m = _grid_columns(counts)[group].astype(np.uint32)
         spread = _Spread(group, 0)
-    pixel = pixel_index[group]
+    n_total = s.size
+    pixel = spread(pixel_index)
 
     px = np.full((n_total, 2), 0.5)
     if dims[0] or dims[1]:
         px = _masked(_multi_jitter(s, n, m, seeds[:, 0], rng, spread), dims[:2])
-    px[:, 0] += pixel % width
-    px[:, 1] += pixel // width
+    px[:, 0] += spread(pixel_index % width)
+    px[:, 1] += spread(pixel_index // width)
 
     lens = np.full((n_total, 2), 0.5)
     if dims[2] or dims[3]:
@@ -96,8 +97,8 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
 
 def _shading_dims(s, counts, group, n, m, k, rng, spread):
     """Per-pixel stratified light (N, k, 3) and BSDF (N, 3) random numbers for samples ``s`` of
-    ``n`` (grid columns ``m``) in pixels ``group`` (``spread``: their _Spread); see the module
-    docstring."""
+    ``n`` (grid columns ``m``) in pixels ``group`` (None when every pixel has n samples;
+    ``spread``: their _Spread); see the module docstring."""
     n_total = s.size
     seeds = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)  # per pixel
     bsdf = np.empty((n_total, 3))
