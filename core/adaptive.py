@@ -10,8 +10,11 @@ Stages (names passed to ``progress``):
                    weights), in rounds when a time budget or an error target decides the total
   "reconstruction" reconstruct.reconstruct: Gaussian gather with each pixel's filter at several
                    widths, the widest unbiased one kept
-Which pixels are filtered, and how wide, is prediction.plan's (see there). A cancel request is honoured
-between chunks (well under a second each); the partial image then uses box-filtered samples.
+Which pixels are filtered, and how wide, is prediction.plan's (see there). The covariance pass and
+the sampling stage trace two chunks at once on threads (settings.threads > 1; each ray query with half
+the ray-tracing threads), as core.uniform does: chunks are seeded by their index and summed in
+chunk order, so the image does not depend on the thread count. A cancel request is honoured before
+each chunk is started (well under a second each); the partial image then uses box-filtered samples.
 """
 from __future__ import annotations
 
