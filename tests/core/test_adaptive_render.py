@@ -194,7 +194,7 @@ def test_bias_check_keeps_edges_sharp_and_flat_regions_smooth():
     store = _SampleStore(h * w)
     store.add(px, value, pixel)
     F = np.broadcast_to(np.eye(2) * 9.0, (h, w, 2, 2))                 # 3 px filters everywhere
-    out = reconstruct(store.grid(w, h), F, store.mean_variance(w, h), 8.0)
+    out = reconstruct(store.grid(w, h), F, store.mean_variance(w, h), 8.0, radiance_guide=False)  # level choice alone
     from core.reconstruct import gather
     wide = gather(store.grid(w, h), F)
     ref = np.where(np.arange(w) + 0.5 < 16, 0.1, 1.0)[None, :, None] * np.ones((h, w, 3))
