@@ -226,8 +226,9 @@ def chunk_pixels(pixels, spp: int, light_samples: int) -> list:
     pairs covering ``spp`` samples of each of ``pixels`` (P,), about SAMPLES_PER_CHUNK * 2 /
     (1 + light_samples) camera samples each (rays in a chunk: camera, BSDF and shadow rays). A
     pixel's samples come in passes of at most that many (huge spp still cancels promptly); each
-    pass is cut into an even number of chunks of equal size, so two workers stay busy to the end
-    (the partition does not depend on the thread count)."""
+    pass is cut into chunks of equal size (the last one smaller), an even number of them where
+    the rounding allows, so two workers stay busy to the end (the partition does not depend on
+    the thread count)."""
     budget = max(1, int(SAMPLES_PER_CHUNK * 2 / (1 + light_samples)))
     passes = [min(budget, spp - k) for k in range(0, spp, budget)]
     per_chunk = max(1, budget // passes[0])

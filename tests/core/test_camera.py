@@ -116,6 +116,17 @@ def test_near_and_far_clip():
     np.testing.assert_allclose(depth, 0.5)
     end = org + cam.clip_tmax(px)[:, None] * d
     np.testing.assert_allclose(-end[:, 2], 20.0)
+    org2, d2, tmax = cam.rays(px, np.full((2, 2), 0.5), np.zeros(2), with_tmax=True)
+    np.testing.assert_array_equal(tmax, cam.clip_tmax(px))
+    np.testing.assert_array_equal(org2, org) and np.testing.assert_array_equal(d2, d)
+
+
+@pytest.mark.parametrize("xform", [look_at((1, -3, 2), (0, 0, 0.5)), look_at((1, -3, 2), (0, 0, 0.5)) @ np.diag([2.0, 0.5, 3.0, 1.0])])
+def test_ray_directions_are_unit_under_rotated_and_scaled_cameras(xform):
+    cam = Camera(_scene(xform=xform, fstop=2.8, focus_distance=3.0))
+    rng = np.random.default_rng(5)
+    org, d = cam.rays(rng.random((300, 2)) * [64, 36], rng.random((300, 2)), np.zeros(300))
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-14)
 
 
 def test_camera_motion_interpolates_translation_and_slerps_rotation():

@@ -249,6 +249,11 @@ def test_row_helpers_match_matrix_products():
     np.testing.assert_allclose(dot_rows(b, x), x @ b, rtol=1e-13)
     np.testing.assert_allclose(transform_rows(x, a, b), x @ a.T + b, rtol=1e-13, atol=1e-15)
     np.testing.assert_allclose(transform_rows(x, a), x @ a.T, rtol=1e-13, atol=1e-15)
+    from core.geometry import scale_rows
+    s = rng.normal(size=50)
+    np.testing.assert_array_equal(scale_rows(x, s), x * s[:, None])
+    inplace = x.copy()
+    assert scale_rows(inplace, s, out=inplace) is inplace and np.array_equal(inplace, x * s[:, None])
 
 
 def test_surface_of_a_mixed_batch_equals_the_surfaces_of_its_rays():
@@ -275,6 +280,14 @@ def test_surface_of_a_mixed_batch_equals_the_surfaces_of_its_rays():
         for name in ("material", "obj", "tri", "front", "valid"):
             assert getattr(s, name)[i] == getattr(one, name)[0]
     assert np.all(s.material[kinds < 0] == -1) and np.all(s.t[kinds < 0] == np.inf)
+    # the hit rows alone (uniform's path): the same rows, and expanded back the same Surface
+    from core.geometry import expand_surface, hit_surface
+    idx, rows = hit_surface(scene, h, t, d, acc.motion)
+    np.testing.assert_array_equal(idx, np.flatnonzero(kinds >= 0))
+    full = expand_surface(rows, idx, h)
+    for name in ("p", "ng", "ns", "uv", "velocity", "offset", "t", "material", "obj", "tri", "front", "valid"):
+        np.testing.assert_array_equal(getattr(rows, name), getattr(s, name)[idx])
+        np.testing.assert_array_equal(getattr(full, name), getattr(s, name))
 
 
 def test_rates_match_central_differences_of_the_interpolated_transform():

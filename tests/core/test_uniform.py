@@ -241,6 +241,23 @@ def test_several_light_samples_per_sample_are_unbiased():
     assert _relmse(four, one) < 2e-3
 
 
+@pytest.mark.parametrize("n_pixels,spp,k", [(57600, 4, 1), (57600, 4, 3), (1, 1, 1), (9, 1, 1), (1000, 100000, 1)])
+def test_chunks_cover_every_sample_once_in_about_equal_even_parts(n_pixels, spp, k):
+    pixels = np.arange(n_pixels) + 7
+    chunks = uniform.chunk_pixels(pixels, spp, k)
+    counts = np.zeros(n_pixels, np.int64)
+    for pix, c in chunks:
+        counts[pix - 7] += c
+    assert np.all(counts == spp)
+    budget = uniform.SAMPLES_PER_CHUNK * 2 / (1 + k)
+    passes = {}
+    for pix, c in chunks:
+        assert pix.size * c <= budget or pix.size == 1
+        passes.setdefault(c, []).append(pix.size)
+    for sizes in passes.values():  # per pass: equal chunks (the last may be smaller), even count if several
+        assert max(sizes) == min(sizes[:-1] or sizes) and (len(sizes) % 2 == 0 or len(sizes) == 1)
+
+
 def test_more_samples_per_pixel_than_a_chunk_holds_are_split_in_passes(monkeypatch):
     scene = _convergence_scene()
     ref = _render(scene, spp=96, seed=3).image
