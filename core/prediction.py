@@ -4,11 +4,15 @@ Per pixel: eq. 23's density in the scene's active subspace, eq. 24's filter, the
 determinants over each footprint (section 6.4), and the pixels that are not filtered:
   - confluence pixels (occlusion, defocus and motion all present: paper section 8) and pixels
     seeing mostly perfect mirrors, whose one-bounce covariance cannot see what they reflect, get
-    plain stratified sampling at the mean budget and a small isotropic filter of SHARP_FILTER_STD
-    ("sharp"): reconstruct's per-pixel level choice keeps or narrows it from the samples, and it
-    measured better than the narrowest filter (equal-spp relMSE ratio adaptive/uniform at 160x90,
-    32 spp, seeds 1-3: helicopter 0.773 -> 0.720, snooker 0.505 -> 0.445; 1 px and wider lost on
-    the helicopter's rotor);
+    plain stratified sampling at the mean budget ("sharp"). Confluence pixels get a small
+    isotropic filter of SHARP_FILTER_STD: reconstruct's per-pixel level choice keeps or narrows
+    it from the samples, and it measured better than the narrowest filter (equal-spp relMSE
+    ratio adaptive/uniform at 160x90, 32 spp, seeds 1-3: helicopter 0.773 -> 0.720, snooker
+    0.505 -> 0.445; 1 px and wider lost on the helicopter's rotor). Mirror pixels keep their
+    eq. 24 filter: since reconstruct's radiance and normal guides stop it at what the mirror
+    shows, that beat the SHARP_FILTER_STD one (snooker, seeds 1-6: 0.361 -> 0.350, better on 5
+    of 6 seeds; the other scenes have no mirror pixels; taking them out of the sharp pixels,
+    budget by density too, gave 0.343 but won only 3 of 6 seeds);
   - at silhouettes (the pixel's covariance paths hit different objects) the filter is capped by
     the lens and motion blur of the edge, which the per-surface covariances do not see.
 The budget is shared in proportion to density^DENSITY_EXPONENT rather than to eq. 23's density
@@ -34,7 +38,7 @@ CONFLUENCE_PIXELS = 1.0        # px: defocus radius and motion length that count
 CONFLUENCE_OCCLUDED = 0.25     # fraction of a pixel's covariance paths that met an occluder
 EDGE_COC_STD = 0.5             # filter std cap at silhouettes per px of circle-of-confusion radius
 EDGE_MOTION_STD = 0.29         # ... per px of motion length (std of a box: 1 / sqrt(12))
-SHARP_FILTER_STD = 0.7        # px: the filter of the sharp (confluence, mirror) pixels
+SHARP_FILTER_STD = 0.7        # px: the filter of the confluence pixels
 MIRROR_SHARE = 0.5             # fraction of paths on perfect mirrors above which a pixel is not filtered
 DENSITY_EXPONENT = 0.5         # budget shares follow density^0.5 (module docstring)
 SILHOUETTE_WEIGHT = 2.0        # budget share multiplier of silhouette pixels (module docstring)
@@ -47,7 +51,8 @@ class Plan:
     """Per-pixel plan over the whole image (row-major pixel index y * W + x; outside the region:
     zero covariance). S (NPX, 5, 5) the max filter's covariance; density (NPX,) eq. 23 samples per
     pixel (unclamped); weight (NPX,) budget shares for allocate; F (NPX, 2, 2) px^2 filters;
-    confluence, sharp (NPX,) bool (sharp includes confluence)."""
+    confluence, sharp (NPX,) bool: sharp pixels (confluence and mirror pixels) are sampled at the
+    mean budget, confluence pixels filtered with SHARP_FILTER_STD."""
     S: np.ndarray
     density: np.ndarray
     weight: np.ndarray
@@ -78,8 +83,8 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float)
     cap = np.full(npx, window)
     cap[pixels] = np.maximum(field.defocus * EDGE_COC_STD, field.motion * EDGE_MOTION_STD)
     F[edge] = clamp_filter(F[edge], np.minimum(cap[edge], window))
+    F[conf] = clamp_filter(np.eye(2) * SHARP_FILTER_STD ** 2, window)
     sharp = conf.copy()
     sharp[pixels] |= field.mirror >= MIRROR_SHARE
-    F[sharp] = clamp_filter(np.eye(2) * SHARP_FILTER_STD ** 2, window)
     weight = dens ** DENSITY_EXPONENT * np.where(edge, SILHOUETTE_WEIGHT, 1.0)
     return Plan(S=S, density=dens, weight=weight, F=F, confluence=conf, sharp=sharp)

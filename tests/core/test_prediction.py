@@ -1,4 +1,5 @@
-"""prediction.plan: which pixels are sharp (confluence, mirrors) and what filter they get."""
+"""prediction.plan: which pixels are sharp (confluence, mirrors: mean budget), and what filter
+they get (confluence: the small isotropic one)."""
 from types import SimpleNamespace
 
 import numpy as np
@@ -6,7 +7,7 @@ import numpy as np
 from core.prediction import SHARP_FILTER_STD, plan
 
 
-def test_sharp_pixels_get_the_small_isotropic_filter_and_others_eq24():
+def test_confluence_pixels_get_the_small_isotropic_filter_and_others_eq24():
     w, h = 6, 4
     npx = w * h
     pixels = np.arange(npx)
@@ -20,9 +21,8 @@ def test_sharp_pixels_get_the_small_isotropic_filter_and_others_eq24():
     pl = plan(field, pixels, mask, (w, h), 8.0)
     assert pl.confluence[0] and pl.confluence.sum() == 1
     assert pl.sharp[0] and pl.sharp[5] and pl.sharp.sum() == 2
-    for p in (0, 5):
-        np.testing.assert_allclose(pl.F[p], np.eye(2) * SHARP_FILTER_STD ** 2)
-    others = np.flatnonzero(~pl.sharp)
+    np.testing.assert_allclose(pl.F[0], np.eye(2) * SHARP_FILTER_STD ** 2)
+    others = np.flatnonzero(~pl.confluence)          # the mirror pixel keeps its eq. 24 filter
     assert np.all(np.linalg.eigvalsh(pl.F[others])[:, 0] > 4 * SHARP_FILTER_STD ** 2)
     small = plan(field, pixels, mask, (w, h), 0.5)       # a filter_window below the sharp std caps it
     assert np.linalg.eigvalsh(small.F[0]).max() <= 0.5 ** 2 + 1e-12
