@@ -90,6 +90,14 @@ class CovarianceTracer:
         self.scene = scene = ctx.scene
         self.grid = grid
         self.K_obj = curvature.shape_operators(scene) if scene.n_triangles else np.zeros((0, 3, 3))
+        # world shape operators of the triangles of still objects, once (moving ones per path)
+        obj = np.asarray(scene.tri_object, np.int64)
+        self.tri_still = (np.ones(obj.size, bool) if ctx.motion is None else ctx.motion.static[obj])
+        self.K_world = np.zeros_like(self.K_obj)
+        s = np.flatnonzero(self.tri_still & np.any(self.K_obj != 0, axis=(1, 2)))
+        if s.size:
+            lin = np.eye(3)[None].repeat(s.size, 0) if ctx.motion is None else ctx.motion.lin0[obj[s]]
+            self.K_world[s] = curvature.to_world(self.K_obj[s], lin)
         self.tex_tiles = [_texture_tiles(scene.texture(i)) for i in range(scene.tex_shape.shape[0])]
         world = int(scene.world_tex)
         self.env_tiles = (_texture_tiles(scene.texture(world), ENV_TILES)
@@ -364,17 +372,15 @@ class CovarianceTracer:
         B = np.where(glossy[:, None, None], cv.brdf_ggx(rough), cv.brdf_diffuse(rough.shape[0]))
         return np.where(sh.mirror[:, None, None] & glossy[:, None, None], cv.brdf_mirror(rough.shape[0]), B)
 
-    def _object_linear(self, rows, t):
-        if self.ctx.motion is None:
-            return np.broadcast_to(np.eye(3), (t.size, 3, 3))
-        a, _ = self.ctx.motion.at(t, rows.obj)
-        return a
-
     def _shape(self, rows, t):
-        K = self.K_obj[rows.tri]
-        if not np.any(K):
-            return None
-        return curvature.to_world(K, self._object_linear(rows, t))
+        """World shape operators (n, 3, 3) at the hits, or None where no triangle is curved."""
+        tri = rows.tri
+        K = np.take(self.K_world, tri, axis=0)
+        moving = np.flatnonzero(~self.tri_still[tri])
+        if moving.size:
+            a, _ = self.ctx.motion.at(t[moving], rows.obj[moving])
+            K[moving] = curvature.to_world(np.take(self.K_obj, tri[moving], axis=0), a)
+        return K if np.any(K) else None
 
     def _texture(self, rows, t):
         """World tangent-plane texture spectrum (n, 3, 3) or None when nothing is textured."""
