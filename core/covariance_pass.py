@@ -99,6 +99,16 @@ class CovarianceTracer:
             lin = np.eye(3)[None].repeat(s.size, 0) if ctx.motion is None else ctx.motion.lin0[obj[s]]
             self.K_world[s] = curvature.to_world(self.K_obj[s], lin)
         self.tex_tiles = [_texture_tiles(scene.texture(i)) for i in range(scene.tex_shape.shape[0])]
+        # surface uv derivatives of textured triangles that do not move, once (moving ones per path)
+        n_tri = int(scene.n_triangles)
+        self.uv_still = np.zeros(n_tri, bool)
+        self.dpdu, self.dpdv = np.zeros((n_tri, 3)), np.zeros((n_tri, 3))
+        if n_tri and scene.tex_shape.shape[0]:
+            tex = np.flatnonzero(scene.mat_diffuse_tex[scene.tri_material] >= 0)
+            moves = np.any(scene.positions != scene.positions[:1], axis=(0, 2))           # (V,)
+            tex = tex[self.tri_still[tex] & ~moves[scene.tri_vertices[tex]].any(axis=1)]
+            self.uv_still[tex] = True
+            self.dpdu[tex], self.dpdv[tex] = self._uv_derivatives(tex, np.zeros(tex.size))
         world = int(scene.world_tex)
         self.env_tiles = (_texture_tiles(scene.texture(world), ENV_TILES)
                           if world >= 0 and ctx.lights.world_lit else None)
@@ -395,13 +405,18 @@ class CovarianceTracer:
         for i in np.unique(tex[r]):  # loop over textures, not paths
             sel = tex[r] == i
             C[sel] = _tile_lookup(self.tex_tiles[i], rows.uv[r[sel]])
-        dpdu, dpdv = self._uv_derivatives(rows, r, t[r])
+        tri = rows.tri[r]
+        dpdu, dpdv = np.take(self.dpdu, tri, axis=0), np.take(self.dpdv, tri, axis=0)
+        m = np.flatnonzero(~self.uv_still[tri])
+        if m.size:
+            dpdu[m], dpdv[m] = self._uv_derivatives(tri[m], t[r[m]])
         out[r] = ch.texture_world(C, dpdu, dpdv)
         return np.where(np.isfinite(out), out, 0.0)
 
-    def _uv_derivatives(self, rows, r, t):
+    def _uv_derivatives(self, tri, t):
+        """World surface derivatives (dp/du, dp/dv) (n, 3) of triangles ``tri`` (n,) at times t (n,)
+        (0 where the uv map is degenerate)."""
         scene = self.scene
-        tri = rows.tri[r]
         verts = geometry.world_corners(scene, self.ctx.motion, tri, t)
         uv = scene.corner_uvs[tri].astype(np.float64)
         e1, e2 = verts[:, 1] - verts[:, 0], verts[:, 2] - verts[:, 0]
