@@ -310,14 +310,22 @@ class CovarianceTracer:
         _, ax, ay, az = lt.frames(li, t[r])
         area = (kind == LIGHT_RECT) | (kind == LIGHT_DISK)
         if np.any(area):
-            a = r[area]
-            la = np.linalg.norm(ax[area], axis=1)
-            lb = np.linalg.norm(ay[area], axis=1)
-            sx = np.maximum(size[area, 0] * la, 1e-9 * self.scene_size)
-            sy = np.maximum(size[area, 1] * lb, 1e-9 * self.scene_size)
-            S0 = np.where((kind[area] == LIGHT_RECT)[:, None, None], cv.light_rect(sx, sy), cv.light_disk(sx, sy))
-            S[a], ex[a], ey[a] = ch.light_leave(S0, ax[area] / la[:, None], ay[area] / lb[:, None],
-                                                _unit(-az[area]), d[a])
+            every = r.size == n and area.all()          # the common case: no row gathers
+            q = slice(None) if every else area
+            la = np.sqrt(_dot(ax[q], ax[q]))
+            lb = np.sqrt(_dot(ay[q], ay[q]))
+            sx = np.maximum(size[q, 0] * la, 1e-9 * self.scene_size)
+            sy = np.maximum(size[q, 1] * lb, 1e-9 * self.scene_size)
+            rect = kind[q] == LIGHT_RECT
+            S0 = (cv.light_rect(sx, sy) if rect.all() else cv.light_disk(sx, sy) if not rect.any() else
+                  np.where(rect[:, None, None], cv.light_rect(sx, sy), cv.light_disk(sx, sy)))
+            out = ch.light_leave(S0, ax[q] / la[:, None], ay[q] / lb[:, None], _unit(-az[q]),
+                                 d if every else d[r[area]])
+            if every:
+                S, ex, ey = out
+            else:
+                a = r[area]
+                S[a], ex[a], ey[a] = out
         point = (kind == LIGHT_POINT) | (kind == LIGHT_SPOT)
         if np.any(point):
             q = r[point]
