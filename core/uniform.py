@@ -97,9 +97,13 @@ def _trace_shading(ctx: TraceContext, px, lens, time, rng, u_light=None, u_bsdf=
     lit = np.flatnonzero(_positive(sh.kd) | _positive(sh.ks))
     if lit.size:
         rows = h[lit]
-        ul = None if u_light is None else np.take(u_light, rows, axis=0)
-        ub = None if u_bsdf is None else np.take(u_bsdf, rows, axis=0)
-        geometry.add_rows(out, rows, _direct(ctx, s.rows(lit), _sub(sh, lit), time[rows], rng, ul, ub))
+        def take(a):  # (rows are sorted and distinct: every row is the array itself)
+            return a if a is None or rows.size == n else np.take(a, rows, axis=0)
+        lo = _direct(ctx, s.rows(lit), _sub(sh, lit), take(time), rng, take(u_light), take(u_bsdf))
+        if rows.size == n:
+            out += lo
+        else:
+            geometry.add_rows(out, rows, lo)
     return out, (h, s, hits), d, sh
 
 
@@ -269,8 +273,8 @@ def _render_chunk(ctx, seed, ci, pixels, spp, dims, moving) -> _Chunk:
     out = _Chunk(pixel=smp.pixel, est=_finite(est), bad=bad)
     if hit.size == 0:
         return out
-    hp = smp.pixel[hit]
-    th = smp.time[hit]
+    every = hit.size == len(smp)
+    hp, th = (smp.pixel, smp.time) if every else (smp.pixel[hit], smp.time[hit])
     p = surf.p  # (the Surface of the hit rows)
     if cam.moving:
         dep = geometry.dot_rows(p - cam.position(th), cam.forward(th))
