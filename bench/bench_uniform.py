@@ -23,7 +23,8 @@ about. Last, one sequential pass of ``uniform.radiance`` over the same image und
 the cumulative seconds of the renderer's stages. Target (issue 4): ratio >= 0.5.
 
     .venv/bin/python bench/bench_uniform.py [--spp 4] [--repeat 3] [--threads 0] [--light-samples 1]
-                                            [--cpu-repeat 3] [--blend sample_blends/snooker.blend]
+                                            [--cpu-repeat 3] [--samples-per-chunk 16384]
+                                            [--blend sample_blends/snooker.blend]
 """
 from __future__ import annotations
 
@@ -264,8 +265,12 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--blend", action="append", default=[], help=".blend to export and measure too")
     ap.add_argument("--cpu-repeat", type=int, default=3, help="one-thread renders for the CPU seconds (0: none)")
+    ap.add_argument("--samples-per-chunk", type=int, default=0,
+                    help="override uniform.SAMPLES_PER_CHUNK (0: the module's)")
     ap.add_argument("--no-profile", action="store_true")
     args = ap.parse_args(argv)
+    if args.samples_per_chunk > 0:
+        uniform.SAMPLES_PER_CHUNK = args.samples_per_chunk
     settings = RenderSettings(mode="uniform", spp=args.spp, seed=args.seed, threads=args.threads,
                               light_samples=args.light_samples)
     scenes = [("bench_tracer", bench_scene())]
