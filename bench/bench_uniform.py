@@ -53,7 +53,7 @@ STAGES = [  # (label, module or class, function name): cumulative seconds under 
     ("closest-hit queries", accel.Accel, "intersect"),
     ("occlusion queries", accel.Accel, "occluded"),
     ("  embreex run (both)", accel.Accel, "_run"),
-    ("surface points", geometry, "surface"),
+    ("surface points", geometry, "hit_surface"),
     ("shading set-up", materials, "prepare"),
     ("light sampling", lights, "sample"),
     ("BSDF evaluation", materials, "eval_shading"),
