@@ -18,12 +18,17 @@ determinants over each footprint (section 6.4), and the pixels that are not filt
 The budget is shared in proportion to density^DENSITY_EXPONENT rather than to eq. 23's density
 itself: at budgets far below the predicted Nyquist rates, proportional shares starve the smooth
 regions (measured: relMSE 0.0031 -> 0.0023 on the helicopter and 0.026 -> 0.021 on the
-defocus-and-motion test scene at 16 spp; exponents 0 / 0.25 / 0.75 lost on the sample scenes).
+defocus-and-motion test scene at 16 spp; exponents 0 / 0.25 / 0.75 lost to 0.5 on the sample
+scenes). With reconstruct's radiance guide, 0.42 beat 0.5 on all three scenes (equal-spp ratio,
+seeds 1-6 back to back: helicopter 0.556 -> 0.520, snooker 0.350 -> 0.331, test scene 0.557 ->
+0.548; 0.35: 0.490 / 0.363 / 0.526, lost on the snooker scene in 5 of 6 seeds).
 Silhouette pixels get SILHOUETTE_WEIGHT times that share: their per-surface covariance does not
 see the edge, and reconstruct's normal guide keeps their filter from borrowing across it, so
 their own samples count more (equal-spp ratio adaptive/uniform at 160x90, 32 spp, seeds 1-6,
 back to back: helicopter 0.654 -> 0.620, snooker 0.437 -> 0.369; defocus-and-motion test scene
-(48x32, 16 spp) 0.583 -> 0.558; 1.5 / 3 / 4 did less well on seeds 1-3, 0.5 worse everywhere).
+(48x32, 16 spp) 0.583 -> 0.558; 1.5 / 3 / 4 did less well on seeds 1-3, 0.5 worse everywhere;
+with the radiance guide and exponent 0.42, 1.5 against 2: helicopter 0.504 / 0.520, snooker
+0.357 / 0.331, test scene 0.524 / 0.548, seeds 1-6, kept at 2).
 """
 from __future__ import annotations
 
@@ -40,7 +45,7 @@ EDGE_COC_STD = 0.5             # filter std cap at silhouettes per px of circle-
 EDGE_MOTION_STD = 0.29         # ... per px of motion length (std of a box: 1 / sqrt(12))
 SHARP_FILTER_STD = 0.7        # px: the filter of the confluence pixels
 MIRROR_SHARE = 0.5             # fraction of paths on perfect mirrors above which a pixel is not filtered
-DENSITY_EXPONENT = 0.5         # budget shares follow density^0.5 (module docstring)
+DENSITY_EXPONENT = 0.42        # budget shares follow density^0.42 (module docstring)
 SILHOUETTE_WEIGHT = 2.0        # budget share multiplier of silhouette pixels (module docstring)
 DENSITY_FLOOR = 1e-6           # unclamped density floor (relative allocation needs positives)
 DENSITY_CEIL = 1e12

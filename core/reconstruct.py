@@ -548,7 +548,7 @@ def _guides(normal, sums, counts, vsum, w, h, radiance=True):
     low = _box_mean(np.mean(sums, axis=1).reshape(h, w), 1, "constant") * k / np.maximum(tot, 1e-12)
     var = _box_mean(np.asarray(vsum, np.float64).reshape(h, w), 1, "constant") * k / np.maximum(tot, 1e-12) ** 2
     low = np.where(np.isfinite(low), np.maximum(low, 0.0), 0.0).ravel()
-    var = np.where(np.isfinite(var), var, 0.0).ravel()
+    var = np.where(np.isfinite(var), np.maximum(var, 0.0), 0.0).ravel()   # box sums: round-off < 0
     g = np.log(low + RADIANCE_GUIDE_EPS)
     t = 1.0 / (RADIANCE_GUIDE_STD ** 2 + RADIANCE_GUIDE_NOISE * var / (low + RADIANCE_GUIDE_EPS) ** 2)
     if normal is None:

@@ -316,3 +316,28 @@ def test_elongated_wide_filters_keep_their_short_axis():
     got = gather(grid, np.broadcast_to(np.diag([64.0, 1.0]), (h, w, 2, 2)))[..., 0]
     err = np.abs(got - (np.arange(h) + 0.5)[:, None])[8:-8, 18:-18]
     assert err.mean() < 0.2 and err.max() < 0.5
+
+
+def test_radiance_guide_survives_a_huge_firefly():
+    """A firefly among tiny variances: the guide's box sums lose the small variances to round-off
+    (negative without the clamp, which could flip the tolerance's sign and overflow the weights).
+    The tolerance stays at least RADIANCE_GUIDE_STD, and a reconstruction with a 3e15 sample stays
+    finite and, far from it, close to 1."""
+    from core.reconstruct import RADIANCE_GUIDE_STD, _guides
+    rng = np.random.default_rng(0)
+    w, h = 64, 48
+    vsum = rng.random(w * h) * 1e-6
+    vsum[:4 * w] = 0.0
+    vsum[5 * w + 5] = 1e15 * np.pi
+    _, (t,) = _guides(None, np.zeros((w * h, 3)), np.full(w * h, 8), vsum, w, h)
+    assert np.all(t > 0) and t.max() <= 1.0 / RADIANCE_GUIDE_STD ** 2
+    spp = 4
+    pix = np.repeat(np.arange(w * h), spp)
+    px = np.stack([pix % w, pix // w], -1) + rng.random((pix.size, 2))
+    value = (1.0 + 1e-3 * rng.standard_normal(pix.size))[:, None] * np.ones(3)
+    value[(5 * w + 5) * spp] = 1e15 * np.pi
+    grid = SampleGrid.from_samples(px, value, pix, w, h)
+    F = np.broadcast_to(np.eye(2) * 36.0, (h, w, 2, 2))
+    out = reconstruct(grid, F, None, 8.0, normal=np.broadcast_to([0.0, 0.0, 1.0], (h, w, 3)))
+    assert np.all(np.isfinite(out))
+    assert np.abs(out[20:, 20:] - 1.0).max() < 0.01
