@@ -272,8 +272,9 @@ class CovarianceTracer:
         N2, s2 = self.grid.march(rows.p, lens_pt, n_a=rows.ng)
         Sr, o2 = self._travel_occluded(Sr, ex, ey, N2, s2, dist, px_size * (1.0 - s2))
         Sr = self._camera_motion(Sr, ex, ey, t)
-        A, _ = cam.to_world(t)
-        Sc = ch.camera_lens(Sr, ex, ey, A, cam.focus_distance, cam.aperture_radius,
+        A, _ = cam.to_world(t if cam.moving else t[:1])
+        Sc = ch.camera_lens(Sr, ex, ey, A if cam.moving else A[0],     # a still camera: one rotation
+                            cam.focus_distance, cam.aperture_radius,
                             np.array([cam.pixels_per_tan, cam.pixels_per_tan * cam.pixel_aspect]))
         S[h] = Sc
         occluded[h] = (o1 | o2).astype(np.float64)
