@@ -64,15 +64,14 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
     if counts.size and counts.min() == counts.max():  # one count for every pixel: scalars
         n = np.uint32(counts[0])
         m = _grid_columns(counts[:1]).astype(np.uint32)[0]
-        group, spread = None, _Spread(None, int(n))
+        spread = _Spread(None, int(n))
         s = np.tile(np.arange(int(n), dtype=np.uint32), counts.size)  # sample index in its pixel
     else:
-        group = np.repeat(np.arange(counts.size, dtype=np.int64), counts)
+        spread = _Spread(counts, 0)
         start = np.cumsum(counts) - counts
-        s = (np.arange(group.size, dtype=np.int64) - start[group]).astype(np.uint32)
-        n = counts[group].astype(np.uint32)     # samples in this sample's pixel
-        m = _grid_columns(counts)[group].astype(np.uint32)
-        spread = _Spread(group, 0)
+        s = (np.arange(int(counts.sum()), dtype=np.int64) - spread(start)).astype(np.uint32)
+        n = spread(counts.astype(np.uint32))     # samples in this sample's pixel
+        m = spread(_grid_columns(counts).astype(np.uint32))
     n_total = s.size
     pixel = spread(pixel_index)
 
@@ -91,14 +90,14 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
     if dims[4]:
         u = (_permute(s, n, seeds[:, 2], spread) + rng.random(n_total)) / np.maximum(n, 1)
         time = u if curve is None else shutter_time(u, curve)
-    light, bsdf = _shading_dims(s, counts, group, n, m, max(1, int(light_samples)), rng, spread)
+    light, bsdf = _shading_dims(s, counts, n, m, max(1, int(light_samples)), rng, spread)
     return Samples(px=px, lens=lens, time=time, pixel=pixel, light=light, bsdf=bsdf)
 
 
-def _shading_dims(s, counts, group, n, m, k, rng, spread):
+def _shading_dims(s, counts, n, m, k, rng, spread):
     """Per-pixel stratified light (N, k, 3) and BSDF (N, 3) random numbers for samples ``s`` of
-    ``n`` (grid columns ``m``) in pixels ``group`` (None when every pixel has n samples;
-    ``spread``: their _Spread); see the module docstring."""
+    ``n`` (grid columns ``m``) of the pixels with ``counts`` samples (``spread``: their _Spread);
+    see the module docstring."""
     n_total = s.size
     seeds = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)  # per pixel
     bsdf = np.empty((n_total, 3))
@@ -112,10 +111,11 @@ def _shading_dims(s, counts, group, n, m, k, rng, spread):
         nk = np.asarray(n, np.uint32) * np.uint32(k)
         if nk.ndim:
             nk = np.repeat(nk, k)
-            mk = _grid_columns(counts * k)[group].astype(np.uint32).repeat(k)
+            spread_k = _Spread(counts * k, 0)
+            mk = spread_k(_grid_columns(counts * k).astype(np.uint32))
         else:
             mk = _grid_columns(counts[:1] * k).astype(np.uint32)[0]
-        spread_k = _Spread(None if nk.ndim == 0 else np.repeat(group, k), int(nk) if nk.ndim == 0 else 0)
+            spread_k = _Spread(None, int(nk))
     light = np.empty((n_total * k, 3))
     sd = seeds
     light[:, :2] = _multi_jitter(_permute(sk, nk, sd[:, 2], spread_k), nk, mk, sd[:, 2] * np.uint32(0x297A2D39), rng,
@@ -196,14 +196,15 @@ def _multi_jitter(s, n, m, seed, rng, spread) -> np.ndarray:
 
 
 class _Spread:
-    """Per-pixel values (P,) to per-sample values (N,): pixel ``group[j]`` for sample j, or with
-    group None ``n`` consecutive samples for each pixel."""
+    """Per-pixel values (P,) to per-sample values (N,): ``counts[i]`` (P,) consecutive samples for
+    pixel i, or with counts None ``n`` for each pixel (np.repeat: several times faster than a
+    gather by a per-sample pixel index)."""
 
-    def __init__(self, group, n):
-        self.group, self.n = group, n
+    def __init__(self, counts, n):
+        self.reps = n if counts is None else counts
 
     def __call__(self, a) -> np.ndarray:
-        return np.repeat(a, self.n) if self.group is None else np.take(a, self.group)
+        return np.repeat(a, self.reps)
 
 
 def _permute(i, length, p, spread=None) -> np.ndarray:
