@@ -37,6 +37,7 @@ class OcclusionGrid:
         self.hits = hits
         # index with a border of empty voxels: clipped march coordinates need no inside test
         self._padded = np.pad(index, 1, constant_values=-1).reshape(-1)
+        self._cov9 = np.ascontiguousarray(np.asarray(cov, np.float64).reshape(-1, 9).T)   # (9, K)
 
     @property
     def occupied(self) -> int:
@@ -101,102 +102,117 @@ class OcclusionGrid:
         i.e. per voxel crossed; s (N,) float64 in [0, 1]: their mean position along the segment,
         weighted by trace, 0.5 where none)."""
         a = np.asarray(a, np.float64)
-        b = np.asarray(b, np.float64)
         n = a.shape[0]
-        total = np.zeros((n, 9))
+        ends = [(None if e is None else np.ascontiguousarray(np.asarray(e, np.float64).T)) for e in (n_a, n_b)]
+        total, s = self.march_components(np.ascontiguousarray(a.T),
+                                         np.ascontiguousarray(np.asarray(b, np.float64).T), *ends)
+        return np.ascontiguousarray(total.T).reshape(n, 3, 3), s
+
+    def march_components(self, a: np.ndarray, b: np.ndarray, n_a=None, n_b=None):
+        """``march`` on component-first arrays: a, b (3, N) float64 world, n_a, n_b None or
+        (3, N) unit normals. Returns (N_cov (9, N) float64, row-major 3x3 entries first; s (N,))."""
+        n = a.shape[1]
+        total = np.zeros((9, n))
         pos = np.zeros(n)
         weight = np.zeros(n)
         if self.occupied == 0 or n == 0:
-            return total.reshape(n, 3, 3), np.full(n, 0.5)
-        bad = ~(np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1))
-        a = np.where(bad[:, None], 0.0, a)
-        b = np.where(bad[:, None], a, b)      # non-finite segments meet nothing
-        length = np.linalg.norm(b - a, axis=1)
-        f0, f1 = self._clip_to_grid(a, b)
+            return total, np.full(n, 0.5)
+        bad = ~(np.isfinite(a).all(axis=0) & np.isfinite(b).all(axis=0))
+        if bad.any():                             # non-finite segments meet nothing
+            a = np.where(bad, 0.0, a)
+            b = np.where(bad, a, b)
+        d = b - a
+        length = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        f0, f1 = self._clip_to_grid(a, d)
         span = np.maximum(f1 - f0, 0.0) * length
         steps = np.where(np.isfinite(span), np.ceil(span / (STEP * self.cell)), 0).astype(np.int64)
         steps = np.minimum(steps, int(4 * self.shape.sum() / STEP))
-        q0 = (a - self.origin) / self.cell
-        dq = (b - a) / self.cell
+        q0 = (a - self.origin[:, None]) / self.cell
+        dq = d / self.cell
         near = NEAR_END * self.cell / np.maximum(length, 1e-300)   # as a fraction of the segment
-        ends = [(None if e is None else np.asarray(e, np.float64)) for e in (n_a, n_b)]
         cum = np.cumsum(steps)
         start = 0
         while start < n:
             base = cum[start - 1] if start else 0
-            stop = max(int(np.searchsorted(cum, base + POINTS_PER_CHUNK, side="right")), start + 1)
-            rows = np.arange(start, min(stop, n))
-            self._march_chunk(rows, q0, dq, f0, f1, steps, near, ends, total, pos, weight)
+            stop = min(max(int(np.searchsorted(cum, base + POINTS_PER_CHUNK, side="right")), start + 1), n)
+            self._march_chunk(start, stop, q0, dq, f0, f1, steps, near, (n_a, n_b), total, pos, weight)
             start = stop
         s = np.where(weight > 0, pos / np.maximum(weight, 1e-300), 0.5)
-        return (total * STEP).reshape(n, 3, 3), s
+        total *= STEP
+        return total, s
 
-    def _clip_to_grid(self, a, b):
-        """Parameters (tmin, tmax) (N,) of the part of segments a + t (b - a), t in [0, 1], inside
-        the grid's box (slab test); tmin >= tmax where the segment misses the box."""
+    def _clip_to_grid(self, a, d):
+        """Parameters (tmin, tmax) (N,) of the part of segments a + t d (a, d (3, N)), t in [0, 1],
+        inside the grid's box (slab test, axis by axis); tmin >= tmax where the segment misses it."""
         lo = self.origin
         hi = self.origin + self.shape * self.cell
-        d = b - a
-        moving = d != 0
-        safe = np.where(moving, d, 1.0)
-        t0 = (lo - a) / safe
-        t1 = (hi - a) / safe
-        inside = (a >= lo) & (a <= hi)
-        tmin = np.where(moving, np.minimum(t0, t1), np.where(inside, -np.inf, np.inf)).max(axis=1)
-        tmax = np.where(moving, np.maximum(t0, t1), np.where(inside, np.inf, -np.inf)).min(axis=1)
+        tmin = tmax = None
+        for k in range(3):   # three axes, not rows
+            moving = d[k] != 0
+            safe = np.where(moving, d[k], 1.0)
+            t0 = (lo[k] - a[k]) / safe
+            t1 = (hi[k] - a[k]) / safe
+            inside = (a[k] >= lo[k]) & (a[k] <= hi[k])
+            near = np.where(moving, np.minimum(t0, t1), np.where(inside, -np.inf, np.inf))
+            far = np.where(moving, np.maximum(t0, t1), np.where(inside, np.inf, -np.inf))
+            tmin = near if tmin is None else np.maximum(tmin, near)
+            tmax = far if tmax is None else np.minimum(tmax, far)
         return np.clip(tmin, 0.0, 1.0), np.clip(tmax, 0.0, 1.0)
 
-    def _march_chunk(self, rows, q0, dq, f0, f1, steps, near, ends, total, pos, weight):
-        cnt = steps[rows]
+    def _march_chunk(self, lo, hi, q0, dq, f0, f1, steps, near, ends, total, pos, weight):
+        """Segments lo:hi of a march (component-first arrays, see march_components)."""
+        cnt = steps[lo:hi]
         k = int(cnt.sum())
         if k == 0:
             return
         # per-segment values spread over its samples by np.repeat (several times faster than a[lr])
-        lr = np.repeat(np.arange(rows.size, dtype=np.int32), cnt)   # rows are contiguous: local row
+        lr = np.repeat(np.arange(hi - lo, dtype=np.int32), cnt)      # local row of each sample
         first = (np.cumsum(cnt) - cnt).astype(np.float32)            # (< 2^24: exact in float32)
         i = np.arange(k, dtype=np.float32) - np.repeat(first, cnt)   # sample index along the segment
-        step = (f1[rows] - f0[rows]) / np.maximum(cnt, 1)            # segment fraction per sample
-        mid = f0[rows] + 0.5 * step
+        step = (f1[lo:hi] - f0[lo:hi]) / np.maximum(cnt, 1)          # segment fraction per sample
+        mid = f0[lo:hi] + 0.5 * step
         flat = np.zeros(k, np.int32)
         for ax in range(3):   # three axes, not points (float32: voxel units stay small)
             n_ax = int(self.shape[ax])
             # voxel coordinate of sample i, plus 1 for the padded border: start + i * increment
-            start = (q0[rows, ax] + mid * dq[rows, ax] + 1.0).astype(np.float32)
-            c = np.repeat(start, cnt) + i * np.repeat((step * dq[rows, ax]).astype(np.float32), cnt)
+            start = (q0[ax, lo:hi] + mid * dq[ax, lo:hi] + 1.0).astype(np.float32)
+            c = np.repeat((step * dq[ax, lo:hi]).astype(np.float32), cnt)
+            c *= i
+            c += np.repeat(start, cnt)
             np.clip(c, 0, n_ax + 1, out=c)                # 0 and n_ax + 1: the empty border
             flat *= n_ax + 2
             flat += c.astype(np.int32)
         row = self._padded[flat]
         hit = np.flatnonzero(row >= 0)
+        if hit.size == 0:
+            return
         row, r_hit = row[hit], lr[hit]
         g = mid[r_hit] + i[hit] * step[r_hit]             # fraction along the segment
-        rep = r_hit + rows[0]
-        if row.size == 0:
-            return
-        c = np.take(self.cov.reshape(-1, 9), row, axis=0)
+        rep = r_hit + lo
+        c = np.take(self._cov9, row, axis=1)              # (9, hits)
         for normal, dist in ((ends[0], g), (ends[1], 1.0 - g)):
             if normal is None:
                 continue
             close = np.flatnonzero(dist < np.take(near, rep))
             if close.size:
-                c[close] = _project_out(np.take(c, close, axis=0), np.take(normal, np.take(rep, close), axis=0))
-        n = total.shape[0]
+                c[:, close] = _project_out(np.take(c, close, axis=1), np.take(normal, np.take(rep, close), axis=1))
+        n = total.shape[1]
         for j in range(9):
-            total[:, j] += np.bincount(rep, c[:, j], n)
-        wgt = c[:, 0] + c[:, 4] + c[:, 8]
+            total[j] += np.bincount(rep, c[j], n)
+        wgt = c[0] + c[4] + c[8]
         pos += np.bincount(rep, wgt * g, n)
         weight += np.bincount(rep, wgt, n)
 
 
 def _project_out(c, nn):
-    """(n, 9) flattened P C P with P = I - nn nn^T, for symmetric C (n, 9) and unit nn (n, 3):
-    C - n u^T - u n^T + (n . u) n n^T with u = C n (column arithmetic)."""
-    u = [c[:, 3 * i] * nn[:, 0] + c[:, 3 * i + 1] * nn[:, 1] + c[:, 3 * i + 2] * nn[:, 2] for i in range(3)]
-    s = u[0] * nn[:, 0] + u[1] * nn[:, 1] + u[2] * nn[:, 2]
+    """(9, n) row-major entries of P C P with P = I - nn nn^T, for symmetric C (9, n) and unit
+    nn (3, n): C - n u^T - u n^T + (n . u) n n^T with u = C n (component arithmetic)."""
+    u = [c[3 * i] * nn[0] + c[3 * i + 1] * nn[1] + c[3 * i + 2] * nn[2] for i in range(3)]
+    s = u[0] * nn[0] + u[1] * nn[1] + u[2] * nn[2]
     out = np.empty_like(c)
     for i in range(3):      # nine entries, not points
         for j in range(3):
-            out[:, 3 * i + j] = c[:, 3 * i + j] - nn[:, i] * u[j] - u[i] * nn[:, j] + s * nn[:, i] * nn[:, j]
+            out[3 * i + j] = c[3 * i + j] - nn[i] * u[j] - u[i] * nn[j] + s * nn[i] * nn[j]
     return out
 
 

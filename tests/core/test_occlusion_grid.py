@@ -103,4 +103,4 @@ def test_project_out_is_the_projector_sandwich():
     n = rng.normal(size=(50, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     P = np.eye(3) - n[:, :, None] * n[:, None, :]
-    np.testing.assert_allclose(_project_out(c.reshape(-1, 9), n).reshape(-1, 3, 3), P @ c @ P, atol=1e-12)
+    np.testing.assert_allclose(_project_out(c.reshape(-1, 9).T, n.T).T.reshape(-1, 3, 3), P @ c @ P, atol=1e-12)
