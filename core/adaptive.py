@@ -99,7 +99,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     budget_spp = float(settings.spp) * p
     pilot = (settings.time_budget is not None)
     total = float(max(lo, 1) * p) if pilot else budget_spp
-    # confluence pixels: plain stratified sampling at the mean budget (scaled with the rounds)
+    # mirror pixels: plain stratified sampling at the mean budget (scaled with the rounds)
     fixed = np.full(p, -1, np.int64)
     acc = _SampleStore(npx)
     passes = _PassAccumulator(npx)
@@ -171,7 +171,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     out["Confluence"] = pl.confluence.reshape(h, w, 1).astype(np.float32)
     stats["total"] = _time.perf_counter() - t0
     stats["confluence_pixels"] = int(pl.confluence.sum())
-    stats["unfiltered_pixels"] = int(pl.sharp.sum())
+    stats["mirror_pixels"] = int(pl.sharp.sum())
     return Result(image=image, passes=out, stats=stats, cancelled=cancelled, warnings=warnings)
 
 

@@ -2,10 +2,13 @@
 
 Per pixel: eq. 23's density in the scene's active subspace, eq. 24's filter, the max filter on
 determinants over each footprint (section 6.4), and the pixels that are not filtered:
-  - confluence pixels (occlusion, defocus and motion all present: paper section 8) and pixels
-    seeing mostly perfect mirrors, whose one-bounce covariance cannot see what they reflect, get
-    plain stratified sampling at the mean budget ("sharp"). Confluence pixels get a small
-    isotropic filter of SHARP_FILTER_STD: reconstruct's per-pixel level choice keeps or narrows
+  - confluence pixels (occlusion, defocus and motion all present: paper section 8) keep the
+    budget share of their density, stratified, with a small isotropic filter of SHARP_FILTER_STD
+    instead of a wide one (sampling them at the mean budget instead measured worse: equal-spp
+    ratio, seeds 1-6: snooker 0.331 against 0.304, helicopter 0.520 against 0.481, test scene
+    0.548 against 0.549); pixels seeing mostly perfect mirrors, whose one-bounce covariance cannot
+    see what they reflect, get plain stratified sampling at the mean budget ("sharp"). The
+    confluence filter: reconstruct's per-pixel level choice keeps or narrows
     it from the samples, and it measured better than the narrowest filter (equal-spp relMSE
     ratio adaptive/uniform at 160x90, 32 spp, seeds 1-3: helicopter 0.773 -> 0.720, snooker
     0.505 -> 0.445; 1 px and wider lost on the helicopter's rotor). Mirror pixels keep their
@@ -56,8 +59,8 @@ class Plan:
     """Per-pixel plan over the whole image (row-major pixel index y * W + x; outside the region:
     zero covariance). S (NPX, 5, 5) the max filter's covariance; density (NPX,) eq. 23 samples per
     pixel (unclamped); weight (NPX,) budget shares for allocate; F (NPX, 2, 2) px^2 filters;
-    confluence, sharp (NPX,) bool: sharp pixels (confluence and mirror pixels) are sampled at the
-    mean budget, confluence pixels filtered with SHARP_FILTER_STD."""
+    confluence (NPX,) bool: filtered with SHARP_FILTER_STD; sharp (NPX,) bool: mirror pixels,
+    sampled at the mean budget."""
     S: np.ndarray
     density: np.ndarray
     weight: np.ndarray
@@ -89,7 +92,7 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float)
     cap[pixels] = np.maximum(field.defocus * EDGE_COC_STD, field.motion * EDGE_MOTION_STD)
     F[edge] = clamp_filter(F[edge], np.minimum(cap[edge], window))
     F[conf] = clamp_filter(np.eye(2) * SHARP_FILTER_STD ** 2, window)
-    sharp = conf.copy()
-    sharp[pixels] |= field.mirror >= MIRROR_SHARE
+    sharp = np.zeros(npx, bool)
+    sharp[pixels] = field.mirror >= MIRROR_SHARE
     weight = dens ** DENSITY_EXPONENT * np.where(edge, SILHOUETTE_WEIGHT, 1.0)
     return Plan(S=S, density=dens, weight=weight, F=F, confluence=conf, sharp=sharp)

@@ -1,5 +1,5 @@
-"""prediction.plan: which pixels are sharp (confluence, mirrors: mean budget), and what filter
-they get (confluence: the small isotropic one)."""
+"""prediction.plan: which pixels are sharp (mirrors: mean budget), and what filter they get
+(confluence: the small isotropic one)."""
 from types import SimpleNamespace
 
 import numpy as np
@@ -20,7 +20,7 @@ def test_confluence_pixels_get_the_small_isotropic_filter_and_others_eq24():
     mask = np.array([True, True, True, True, True])
     pl = plan(field, pixels, mask, (w, h), 8.0)
     assert pl.confluence[0] and pl.confluence.sum() == 1
-    assert pl.sharp[0] and pl.sharp[5] and pl.sharp.sum() == 2
+    assert pl.sharp[5] and pl.sharp.sum() == 1                # confluence keeps its density's share
     np.testing.assert_allclose(pl.F[0], np.eye(2) * SHARP_FILTER_STD ** 2)
     others = np.flatnonzero(~pl.confluence)          # the mirror pixel keeps its eq. 24 filter
     assert np.all(np.linalg.eigvalsh(pl.F[others])[:, 0] > 4 * SHARP_FILTER_STD ** 2)
