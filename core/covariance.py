@@ -345,6 +345,15 @@ def _positive(name, a):
     return a
 
 
+def _area_light(sx, sy):
+    """Internal (5, 5, n) spectrum of rect / disk lights of sizes sx, sy (n,) (as light_rect)."""
+    sx, sy = _positive("light size_x", sx), _positive("light size_y", sy)
+    X = np.zeros((5, 5) + sx.shape)
+    X[0, 0] = LIGHT_SIZE_GAIN / sx ** 2
+    X[1, 1] = LIGHT_SIZE_GAIN / sy ** 2
+    return X
+
+
 def light_rect(size_x, size_y):
     """Rectangle light in its own frame (ex along size_x), emission side: spatial 0.5/size^2
     (cycles/m), no angular or time content. Leave obliquely with unproject(S, cos_emission)."""

@@ -98,6 +98,7 @@ class CovarianceTracer:
         if s.size:
             lin = np.eye(3)[None].repeat(s.size, 0) if ctx.motion is None else ctx.motion.lin0[obj[s]]
             self.K_world[s] = curvature.to_world(self.K_obj[s], lin)
+        self.K_world3 = np.ascontiguousarray(np.moveaxis(self.K_world, 0, -1))     # (3, 3, T)
         self.tex_tiles = [_texture_tiles(scene.texture(i)) for i in range(scene.tex_shape.shape[0])]
         # surface uv derivatives of textured triangles that do not move, once (moving ones per path)
         n_tri = int(scene.n_triangles)
@@ -213,20 +214,21 @@ class CovarianceTracer:
             lo = b * tile
             ext = np.minimum(lo + tile, np.array([W, H], np.float64)) - lo
             spx = lo + (spx - b) * ext
-        S, e, o, d, m, r, ob = self.paths(spx, smp.lens, smp.time, rng)
-        flat = S.reshape(-1, 25)   # paths come grouped by block, k each: sum by reshaping
-        ok = np.all(np.isfinite(flat), axis=1)
+        X, e, o, d, m, r, ob = self.paths(spx, smp.lens, smp.time, rng)
+        flat = X.reshape(25, -1)   # paths come grouped by block, k each: sum by reshaping
+        ok = np.isfinite(flat).all(axis=0)
         e = np.where(ok & np.isfinite(e), np.maximum(e, 0.0), 0.0)
-        flat = np.where(ok[:, None], flat, 0.0)
+        if not ok.all():
+            flat = np.where(ok, flat, 0.0)
         ob = ob.reshape(-1, k)
-        return _ChunkSums(acc_w=(e[:, None] * flat).reshape(-1, k, 25).sum(1), acc_1=flat.reshape(-1, k, 25).sum(1),
+        return _ChunkSums(acc_w=_block_sums(flat * e, k), acc_1=_block_sums(flat, k),
                           tot_w=e.reshape(-1, k).sum(1), tot_1=ok.reshape(-1, k).sum(1),
                           occ=o.reshape(-1, k).sum(1), coc=d.reshape(-1, k).sum(1), mot=m.reshape(-1, k).sum(1),
                           mir=r.reshape(-1, k).sum(1), omin=ob.min(1), omax=ob.max(1))
 
     def paths(self, px, lens, time, rng):
-        """Covariances of N camera samples: px (N, 2), lens (N, 2), time (N,). Returns (S (N, 5, 5)
-        over (px, py, u, v, t), weight (N,) luminance, occluded (N,) 0/1, coc (N,) px, motion (N,)
+        """Covariances of N camera samples: px (N, 2), lens (N, 2), time (N,). Returns (X (5, 5, N)
+        over (px, py, u, v, t) in core.covariance's matrix-first layout, weight (N,) luminance, occluded (N,) 0/1, coc (N,) px, motion (N,)
         px, mirror (N,) 0/1, object hit (N,) int, -1 on misses). Misses carry a zero covariance weighted by the world's luminance."""
         ctx, scene, cam = self.ctx, self.scene, self.ctx.camera
         n = px.shape[0]
@@ -234,7 +236,7 @@ class CovarianceTracer:
         org, d = cam.rays(px, lens, time)
         hits = ctx.accel.intersect(org, d, time, cam.clip_tmax(px))
         surf = geometry.surface(scene, hits, time, d, ctx.motion)
-        S = np.zeros((n, 5, 5))
+        X = np.zeros((5, 5, n))
         weight = np.zeros(n)
         occluded = np.zeros(n)
         coc = np.zeros(n)
@@ -245,7 +247,7 @@ class CovarianceTracer:
             weight[miss] = _luma(ctx.lights.world_radiance(d[miss]))
         h = np.flatnonzero(surf.valid)
         if h.size == 0:
-            return S, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
+            return X, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
         t = time[h]
         rows = surf.rows(h)
         wo = -d[h]
@@ -258,52 +260,65 @@ class CovarianceTracer:
             e = e + _luma(materials.emission(scene, rows.material))
         weight[h] = np.where(np.isfinite(e), e, 0.0)
 
-        Sl, ex, ey, seg_a, seg_len = self._light(ls, rows.p, t)
-        Sl = self._light_motion(Sl, ex, ey, ls, rows.p, t)
+        # from here on component-first: covariances (5, 5, n), vectors (3, n) (contiguous rows)
+        p3, ng3 = _vec(rows.p), _vec(rows.ng)
+        Xh, ex, ey, seg_a, seg_len = self._light(ls, p3, t)
+        Xh = self._light_motion(Xh, ex, ey, ls, rows.p, t)
         _, depth = cam.project(rows.p, t)
         px_size = np.maximum(depth, 0.0) / cam.pixels_per_tan       # m per pixel at the receiver
-        N1, s1 = self.grid.march(seg_a, rows.p, n_b=rows.ng)
-        Sl, o1 = self._travel_occluded(Sl, ex, ey, N1, s1, seg_len, px_size)
-        Sr, ex, ey = ch.reflect(Sl, ex, ey, rows.ns, wo, self._lobes(sh), shape_op=self._shape(rows, t),
-                                texture=self._texture(rows, t), velocity=self._velocity(rows),
-                                spin=self._spin(rows, t))
-        lens_pt = self._lens_points(lens[h], t)
-        dist = np.linalg.norm(lens_pt - rows.p, axis=1)
-        N2, s2 = self.grid.march(rows.p, lens_pt, n_a=rows.ng)
-        Sr, o2 = self._travel_occluded(Sr, ex, ey, N2, s2, dist, px_size * (1.0 - s2))
-        Sr = self._camera_motion(Sr, ex, ey, t)
+        N1, s1 = self.grid.march_components(seg_a, p3, n_b=ng3)
+        o1 = self._travel_occluded(Xh, ex, ey, N1, s1, seg_len, px_size)
+
+        def mat3(a):
+            return None if a is None else np.ascontiguousarray(np.moveaxis(a, 0, -1))
+        Xh, ex, ey = ch._reflect(Xh, ex, ey, _vec(rows.ns), ch._unit(_vec(wo)),
+                                 np.moveaxis(self._lobes(sh), 0, -1), self._shape(rows, t),
+                                 mat3(self._texture(rows, t)),
+                                 None if self._velocity(rows) is None else _vec(rows.velocity),
+                                 _opt_vec(self._spin(rows, t)))
+        lens_pt = _vec(self._lens_points(lens[h], t))
+        dl = lens_pt - p3
+        dist = np.sqrt(dl[0] * dl[0] + dl[1] * dl[1] + dl[2] * dl[2])
+        N2, s2 = self.grid.march_components(p3, lens_pt, n_a=ng3)
+        o2 = self._travel_occluded(Xh, ex, ey, N2, s2, dist, px_size * (1.0 - s2))
+        self._camera_motion(Xh, ex, ey, t)
         A, _ = cam.to_world(t if cam.moving else t[:1])
-        Sc = ch.camera_lens(Sr, ex, ey, A if cam.moving else A[0],     # a still camera: one rotation
-                            cam.focus_distance, cam.aperture_radius,
-                            np.array([cam.pixels_per_tan, cam.pixels_per_tan * cam.pixel_aspect]))
-        S[h] = Sc
+        Xh = ch._camera_lens(Xh, ex, ey, A if cam.moving else A[0],     # a still camera: one rotation
+                             cam.focus_distance, cam.aperture_radius,
+                             np.array([cam.pixels_per_tan, cam.pixels_per_tan * cam.pixel_aspect]))
+        if h.size == n:
+            X = Xh
+        else:
+            X.reshape(25, n)[:, h] = Xh.reshape(25, -1)
         occluded[h] = (o1 | o2).astype(np.float64)
         coc[h] = self._coc(depth)
         motion[h] = self._screen_motion(rows.p, surf.velocity[h], t)
         mirror[h] = (sh.mirror & (_luma(sh.ks) > GLOSSY_SHARE_MIN * _luma(sh.kd + sh.ks))).astype(np.float64)
-        return S, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
+        return X, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
 
     # ---- pieces of a path -------------------------------------------------------------------
     def _light(self, ls, p, t):
-        """Light covariance in the leaving ray's frame and the light end of the first segment:
-        (S (n, 5, 5), ex, ey (n, 3), segment start (n, 3), travel length (n,))."""
+        """Light covariance in the leaving ray's frame and the light end of the first segment, for
+        shading points p (3, n): (X (5, 5, n), ex, ey (3, n), segment start (3, n), travel length (n,))."""
         lt = self.ctx.lights
-        n = p.shape[0]
-        d = -ls.wi                                   # light -> surface
-        S = np.zeros((n, 5, 5))
-        ex, ey = ch.any_frame(d)
+        n = p.shape[1]
+        wi = _vec(ls.wi)
+        d = -wi                                      # light -> surface
+        X = np.zeros((5, 5, n))
+        ex, ey = ch._any_frame(d)
         far = 2.0 * self.scene_size
         length = np.where(np.isfinite(ls.dist) & (ls.dist > 0), ls.dist, far)
-        start = p + ls.wi * length[:, None]
-        travel = np.linalg.norm(start - p, axis=1)
+        start = p + wi * length
+        st = start - p
+        travel = np.sqrt(st[0] * st[0] + st[1] * st[1] + st[2] * st[2])
         idx = ls.light
         world = idx == lights.WORLD
         if self.env_tiles is not None and np.any(world):
             q = np.flatnonzero(world)
-            S[q, 2:4, 2:4] = _environment(self.env_tiles, ls.wi[q], ex[q], ey[q])
+            X[2:4, 2:4][..., q] = np.moveaxis(_environment(self.env_tiles, ls.wi[q], ex[:, q].T, ey[:, q].T), 0, -1)
         real = idx >= 0
         if not np.any(real):
-            return S, ex, ey, start, travel
+            return X, ex, ey, start, travel
         r = np.flatnonzero(real)
         li = idx[r]
         kind = lt.type[li]
@@ -317,16 +332,13 @@ class CovarianceTracer:
             lb = np.sqrt(_dot(ay[q], ay[q]))
             sx = np.maximum(size[q, 0] * la, 1e-9 * self.scene_size)
             sy = np.maximum(size[q, 1] * lb, 1e-9 * self.scene_size)
-            rect = kind[q] == LIGHT_RECT
-            S0 = (cv.light_rect(sx, sy) if rect.all() else cv.light_disk(sx, sy) if not rect.any() else
-                  np.where(rect[:, None, None], cv.light_rect(sx, sy), cv.light_disk(sx, sy)))
-            out = ch.light_leave(S0, ax[q] / la[:, None], ay[q] / lb[:, None], _unit(-az[q]),
-                                 d if every else d[r[area]])
+            out = ch._light_leave(cv._area_light(sx, sy), _vec(ax[q] / la[:, None]), _vec(ay[q] / lb[:, None]),
+                                  _vec(_unit(-az[q])), ch._unit(d if every else d[:, r[area]]))
             if every:
-                S, ex, ey = out
+                X, ex, ey = out
             else:
                 a = r[area]
-                S[a], ex[a], ey[a] = out
+                X[..., a], ex[:, a], ey[:, a] = out
         point = (kind == LIGHT_POINT) | (kind == LIGHT_SPOT)
         if np.any(point):
             q = r[point]
@@ -335,22 +347,25 @@ class CovarianceTracer:
             Sp = np.where(spot[:, None, None],
                           cv.light_spot(size[point, 0], lt.spot[li[point], 0], lt.spot[li[point], 1], floor),
                           cv.light_point(size[point, 0], floor))
-            S[q], ex[q], ey[q] = ch.point_leave(Sp, d[q])
+            X[..., q] = np.moveaxis(Sp, 0, -1)
+            ex[:, q], ey[:, q] = ch._any_frame(ch._unit(d[:, q]))
         sun = kind == LIGHT_SUN
         if np.any(sun):
             q = r[sun]
-            S[q], ex[q], ey[q] = ch.point_leave(cv.light_sun(size[sun, 0]), d[q])  # angular only
-        return S, ex, ey, start, travel
+            X[..., q] = np.moveaxis(cv.light_sun(size[sun, 0]), 0, -1)     # angular only
+            ex[:, q], ey[:, q] = ch._any_frame(ch._unit(d[:, q]))
+        return X, ex, ey, start, travel
 
-    def _light_motion(self, S, ex, ey, ls, p, t):
-        """Moving lights: the emitted field leaves the light's moving frame (eq. 5)."""
+    def _light_motion(self, X, ex, ey, ls, p, t):
+        """Moving lights: the emitted field X (5, 5, n) (frame ex, ey (3, n)) leaves the light's
+        moving frame (eq. 5); p (n, 3). Returns X, changed in place."""
         lt = self.ctx.lights
         if lt.motion is None or np.all(lt.motion.static):
-            return S
+            return X
         r = np.flatnonzero((ls.light >= 0) & np.isfinite(ls.dist))
         r = r[~lt.motion.static[ls.light[r]]]
         if r.size == 0:
-            return S
+            return X
         li = ls.light[r]
         q = p[r] + ls.wi[r] * ls.dist[r][:, None]
         tm, tp = np.clip(t[r] - MOTION_H, 0, 1), np.clip(t[r] + MOTION_H, 0, 1)
@@ -361,26 +376,37 @@ class CovarianceTracer:
         c1, a1, b1, z1 = lt.frames(li, tp)
         q0 = c0 + np.einsum("nij,nj->ni", np.stack([a0, b0, z0], -1), local)
         q1 = c1 + np.einsum("nij,nj->ni", np.stack([a1, b1, z1], -1), local)
-        v = (q1 - q0) / np.maximum(tp - tm, 1e-12)[:, None]
-        out = S.copy()
-        out[r] = cv.from_moving_frame(S[r], np.stack([_dot(v, ex[r]), _dot(v, ey[r])], -1), np.zeros((r.size, 2)))
-        return out
+        v = _vec((q1 - q0) / np.maximum(tp - tm, 1e-12)[:, None])
+        Xr = np.take(X, r, axis=2)
+        cv._motion(Xr, -ch._dot(v, ex[:, r]), -ch._dot(v, ey[:, r]), 0.0, 0.0)   # from the moving frame
+        X[..., r] = Xr
+        return X
 
-    def _travel_occluded(self, S, ex, ey, N, s, length, edge):
-        """Travel ``length`` (n,) with the blocker of summed normal moments N (n, 3, 3) added at the
-        fraction s of the way, its edges sharp down to ``edge`` (n,) metres (the pixel footprint
-        there) or the voxel size, whichever is smaller: a coarse grid then marks more of the image
-        as occluded (oversampling, as the paper notes) rather than blurring shadows.
-        Returns (S, occluded (n,) bool)."""
+    def _travel_occluded(self, X, ex, ey, N, s, length, edge):
+        """Travel ``length`` (n,) of X (5, 5, n) in place, frame ex, ey (3, n), with the blocker of
+        summed normal moments N (9, n) (occlusion_grid.march_components) added at the fraction s
+        of the way, its edges sharp down to ``edge`` (n,) metres (the pixel footprint there) or
+        the voxel size, whichever is smaller: a coarse grid then marks more of the image as
+        occluded (oversampling, as the paper notes) rather than blurring shadows.
+        Returns occluded (n,) bool."""
         cell = self.grid.cell
         width = np.clip(np.where(np.isfinite(edge), edge, cell), EDGE_MIN_REL * cell, cell)
-        occ = np.trace(N, axis1=1, axis2=2) - _dot(np.cross(ex, ey), np.einsum("nij,nj->ni", N, np.cross(ex, ey)))
-        occ = occ > OCCLUSION_MIN
-        C = np.moveaxis(cv.occlusion_matrix(N, ex, ey, width), 0, -1) * occ   # (2, 2, n)
-        X = cv.to_internal(S)       # one copy; travel, blocker, travel in place
+        d = ch._cross(ex, ey)
+        nd = [N[3 * i] * d[0] + N[3 * i + 1] * d[1] + N[3 * i + 2] * d[2] for i in range(3)]
+        occ = (N[0] + N[4] + N[8]) - (d[0] * nd[0] + d[1] * nd[1] + d[2] * nd[2]) > OCCLUSION_MIN
+        # blocker E N E^T / (2 pi width)^2 on the frame's rows E = (ex, ey) (cv.occlusion_matrix)
+        nx = [N[3 * i] * ex[0] + N[3 * i + 1] * ex[1] + N[3 * i + 2] * ex[2] for i in range(3)]
+        ny = [N[3 * i] * ey[0] + N[3 * i + 1] * ey[1] + N[3 * i + 2] * ey[2] for i in range(3)]
+        den = (2.0 * np.pi * width) ** 2
+        den = np.where(occ, den, np.inf)                          # no blocker where not occluded
+        off = 0.5 * (ch._dot(ex, ny) + ch._dot(ey, nx)) / den
         cv._travel(X, cv._distance(s * length))
-        X[0:2, 0:2] += C
-        return cv.from_internal(cv._travel(X, cv._distance((1.0 - s) * length))), occ
+        X[0, 0] += ch._dot(ex, nx) / den
+        X[1, 1] += ch._dot(ey, ny) / den
+        X[0, 1] += off
+        X[1, 0] += off
+        cv._travel(X, cv._distance((1.0 - s) * length))
+        return occ
 
     def _lobes(self, sh):
         """Angular lobe spectra (n, 2, 2): GGX (or mirror) where the specular share of the albedo
@@ -392,13 +418,14 @@ class CovarianceTracer:
         return np.where(sh.mirror[:, None, None] & glossy[:, None, None], cv.brdf_mirror(rough.shape[0]), B)
 
     def _shape(self, rows, t):
-        """World shape operators (n, 3, 3) at the hits, or None where no triangle is curved."""
+        """World shape operators at the hits, component-first (3, 3, n), or None where no
+        triangle is curved."""
         tri = rows.tri
-        K = np.take(self.K_world, tri, axis=0)
+        K = np.take(self.K_world3, tri, axis=2)
         moving = np.flatnonzero(~self.tri_still[tri])
         if moving.size:
             a, _ = self.ctx.motion.at(t[moving], rows.obj[moving])
-            K[moving] = curvature.to_world(np.take(self.K_obj, tri[moving], axis=0), a)
+            K[..., moving] = np.moveaxis(curvature.to_world(np.take(self.K_obj, tri[moving], axis=0), a), 0, -1)
         return K if np.any(K) else None
 
     def _texture(self, rows, t):
@@ -460,21 +487,20 @@ class CovarianceTracer:
         a, b = cam.to_world(t)
         return geometry.apply(a, b, org)
 
-    def _camera_motion(self, S, ex, ey, t):
-        """A moving camera: into its frame (translation of the lens and turn of its axes)."""
+    def _camera_motion(self, X, ex, ey, t):
+        """A moving camera: X (5, 5, n) in place into its frame (translation of the lens and turn
+        of its axes); ex, ey (3, n)."""
         cam = self.ctx.camera
         if not cam.moving:
-            return S
+            return X
         tm, tp = np.clip(t - MOTION_H, 0, 1), np.clip(t + MOTION_H, 0, 1)
         a0, b0 = cam.to_world(tm)
         a1, b1 = cam.to_world(tp)
         span = np.maximum(tp - tm, 1e-12)[:, None]
-        v = (b1 - b0) / span
-        w = _angular_velocity(a0, a1, tp - tm)
-        d = np.cross(ex, ey)
-        r = np.cross(w, d)
-        return cv.to_moving_frame(S, np.stack([_dot(v, ex), _dot(v, ey)], -1),
-                                  np.stack([_dot(r, ex), _dot(r, ey)], -1))
+        v = _vec((b1 - b0) / span)
+        w = _vec(_angular_velocity(a0, a1, tp - tm))
+        r = ch._cross(w, ch._cross(ex, ey))
+        return cv._motion(X, ch._dot(v, ex), ch._dot(v, ey), ch._dot(r, ex), ch._dot(r, ey))
 
     def _coc(self, depth):
         """Circle-of-confusion radius (px) of points at camera-space depth (n,)."""
@@ -502,6 +528,24 @@ def _luma(rgb):
 
 
 _dot = geometry.dot_rows
+
+
+def _vec(a):
+    """(n, 3) rows -> contiguous component-first (3, n) float64."""
+    return np.ascontiguousarray(np.asarray(a, np.float64).T)
+
+
+def _opt_vec(a):
+    return None if a is None else _vec(a)
+
+
+def _block_sums(flat, k):
+    """(n, 25) sums of flat (25, n k) over consecutive groups of k paths, accumulated path by path."""
+    g = flat.reshape(25, -1, k)
+    acc = g[:, :, 0].copy()
+    for j in range(1, k):    # k paths, not blocks
+        acc += g[:, :, j]
+    return acc.T
 
 
 def _unit(a):
