@@ -346,12 +346,9 @@ def _positive(name, a):
 
 
 def _area_light(sx, sy):
-    """Internal (5, 5, n) spectrum of rect / disk lights of sizes sx, sy (n,) (as light_rect)."""
+    """The two non-zero entries (S_xx, S_yy) of light_rect / light_disk of sizes sx, sy (n,)."""
     sx, sy = _positive("light size_x", sx), _positive("light size_y", sy)
-    X = np.zeros((5, 5) + sx.shape)
-    X[0, 0] = LIGHT_SIZE_GAIN / sx ** 2
-    X[1, 1] = LIGHT_SIZE_GAIN / sy ** 2
-    return X
+    return LIGHT_SIZE_GAIN / sx ** 2, LIGHT_SIZE_GAIN / sy ** 2
 
 
 def light_rect(size_x, size_y):

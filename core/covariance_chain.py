@@ -81,17 +81,22 @@ def _axis(cand, fallback, d):
     return out
 
 
-def _rotate_to(X, ex, ey, target):
-    """Rotate X and its frame about d so ex lies along target's part normal to d (unchanged where
-    that part vanishes)."""
+def _turn(ex, ey, target):
+    """(cos, sin) (N,) of the turn about d bringing ex along target's part normal to d (1, 0
+    where that part vanishes)."""
     tx, ty = _dot(target, ex), _dot(target, ey)
     h = np.hypot(tx, ty)
     ok = h > DEGENERATE_SIN
     if ok.all():
-        c, s = tx / h, ty / h
-    else:
-        c = np.where(ok, tx / np.where(ok, h, 1.0), 1.0)
-        s = np.where(ok, ty / np.where(ok, h, 1.0), 0.0)
+        return tx / h, ty / h
+    return (np.where(ok, tx / np.where(ok, h, 1.0), 1.0),
+            np.where(ok, ty / np.where(ok, h, 1.0), 0.0))
+
+
+def _rotate_to(X, ex, ey, target):
+    """Rotate X and its frame about d so ex lies along target's part normal to d (unchanged where
+    that part vanishes)."""
+    c, s = _turn(ex, ey, target)
     cv._rotate(X, c, s)
     return X, c * ex + s * ey, c * ey - s * ex
 
@@ -113,6 +118,22 @@ def _light_leave(X, tx, ty, n, d):
     ax = _axis(_cross(d, n), tx, d)
     X, _, _ = _rotate_to(X, tx, ty, ax)                      # surface frame: tx along ax
     cv._scale_y(X, 1.0 / np.maximum(np.abs(_dot(d, n)), cv.COS_MIN))
+    return X, ax, _cross(d, ax)
+
+
+def _area_leave(a, b, tx, ty, n, d):
+    """_light_leave of a light spectrum diag(a, b, 0, 0, 0) (rect and disk lights, a, b (N,)):
+    the same arithmetic on its three non-zero entries; returns (X (5, 5, N), ex, ey (3, N))."""
+    ty = np.where(_dot(_cross(tx, ty), n) < 0, -ty, ty)       # make (tx, ty, n) right-handed
+    ax = _axis(_cross(d, n), tx, d)
+    c, s = _turn(tx, ty, ax)                                  # surface frame: tx along ax
+    u0, u1, w0, w1 = c * a, s * b, -(s * a), c * b            # rows of Q^T diag(a, b) (cv._rotate)
+    f = 1.0 / np.maximum(np.abs(_dot(d, n)), cv.COS_MIN)      # unproject y
+    X = np.zeros((5, 5) + a.shape)
+    X[0, 0] = c * u0 + s * u1
+    X[0, 1] = (c * w0 + s * w1) * f
+    X[1, 0] = (c * u1 - s * u0) * f
+    X[1, 1] = (c * w1 - s * w0) * f * f
     return X, ax, _cross(d, ax)
 
 

@@ -332,7 +332,7 @@ class CovarianceTracer:
             lb = np.sqrt(_dot(ay[q], ay[q]))
             sx = np.maximum(size[q, 0] * la, 1e-9 * self.scene_size)
             sy = np.maximum(size[q, 1] * lb, 1e-9 * self.scene_size)
-            out = ch._light_leave(cv._area_light(sx, sy), _vec(ax[q] / la[:, None]), _vec(ay[q] / lb[:, None]),
+            out = ch._area_leave(*cv._area_light(sx, sy), _vec(ax[q] / la[:, None]), _vec(ay[q] / lb[:, None]),
                                   _vec(_unit(-az[q])), ch._unit(d if every else d[:, r[area]]))
             if every:
                 X, ex, ey = out
