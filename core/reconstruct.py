@@ -251,6 +251,16 @@ def _max_blocks(k, radius, inv, p, b, w, h, best, src):
         src[pp] = first[q]
 
 
+def _stable_order(key: np.ndarray, n: int) -> np.ndarray:
+    """The permutation of np.argsort(key, kind="stable") for integer keys (N,) in [0, n): numpy's
+    radix sort on 16-bit digits (one pass below 2^16 keys, else low digit then high digit), about
+    10 x faster than the comparison sort on shuffled int64 keys. Returns (N,) int64."""
+    if n <= 1 << 16:
+        return np.argsort(key.astype(np.uint16), kind="stable")
+    low = np.argsort((key & 0xFFFF).astype(np.uint16), kind="stable")
+    return low[np.argsort((key[low] >> 16).astype(np.uint16), kind="stable")]
+
+
 @dataclass
 class SampleGrid:
     """Radiance samples stored by image position (CSR by pixel). px: (N, 2) image coordinates
@@ -269,11 +279,17 @@ class SampleGrid:
     @classmethod
     def from_samples(cls, px: np.ndarray, value: np.ndarray, pixel: np.ndarray, width: int,
                      height: int) -> "SampleGrid":
-        """Sort samples (px (N,2), value (N,C), pixel (N,) flat y*W+x) into the grid."""
-        order = np.argsort(pixel, kind="stable")
+        """Sort samples (px (N,2), value (N,C), pixel (N,) flat y*W+x) into the grid, stably (samples
+        of one pixel keep their order). Samples already in pixel order (the adaptive renderer's)
+        are kept as given, without a copy; others are ordered by ``_stable_order``."""
+        pixel = np.asarray(pixel)
         counts = np.bincount(pixel, minlength=width * height)
         start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        return cls(np.asarray(px)[order], np.asarray(value)[order], start, int(width), int(height))
+        px, value = np.asarray(px), np.asarray(value)
+        if np.any(pixel[1:] < pixel[:-1]):
+            order = _stable_order(pixel, counts.size)
+            px, value = px[order], value[order]
+        return cls(px, value, start, int(width), int(height))
 
     @property
     def counts(self) -> np.ndarray:

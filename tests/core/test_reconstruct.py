@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from core.reconstruct import (FOOTPRINT_SIGMAS, MIN_FILTER_STD, SampleGrid, clamp_filter, filter_params,
-                              gather, gather_moments, max_filter, reconstruct)
+from core.reconstruct import (FOOTPRINT_SIGMAS, MIN_FILTER_STD, SampleGrid, _stable_order, clamp_filter,
+                              filter_params, gather, gather_moments, max_filter, reconstruct)
 
 
 def _random_filters(rng, h, w, smax=3.0):
@@ -23,6 +23,26 @@ def _random_grid(rng, h, w, max_count=5, channels=3):
     value = rng.random((pixel.size, channels))
     perm = rng.permutation(pixel.size)
     return SampleGrid.from_samples(px[perm], value[perm], pixel[perm], w, h), px, value, pixel
+
+
+def test_sample_grid_sorts_stably_and_keeps_sorted_input():
+    rng = np.random.default_rng(11)
+    h, w = 7, 9
+    pixel = np.repeat(np.arange(h * w), rng.integers(0, 4, h * w))
+    px = np.stack([pixel % w + rng.random(pixel.size), pixel // w + rng.random(pixel.size)], -1)
+    value = np.arange(pixel.size, dtype=np.float64)[:, None] * np.ones(3)   # the sample's rank
+    perm = rng.permutation(pixel.size)
+    shuffled = SampleGrid.from_samples(px[perm], value[perm], pixel[perm], w, h)
+    order = np.argsort(pixel[perm], kind="stable")
+    np.testing.assert_array_equal(shuffled.value, value[perm][order])        # stable within a pixel
+    np.testing.assert_array_equal(shuffled.px, px[perm][order])
+    in_order = SampleGrid.from_samples(px, value, pixel, w, h)
+    np.testing.assert_array_equal(in_order.value, value)
+    np.testing.assert_array_equal(in_order.start, shuffled.start)
+    np.testing.assert_array_equal(np.diff(in_order.start), np.bincount(pixel, minlength=h * w))
+    for n in (50, 1 << 16, (1 << 16) + 1, 5_000_000):                       # one and two radix passes
+        key = rng.integers(0, n, 20000)
+        np.testing.assert_array_equal(_stable_order(key, n), np.argsort(key, kind="stable"))
 
 
 def _inside(cov, d):
