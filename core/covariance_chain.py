@@ -247,15 +247,29 @@ def texture_world(C_uv, dpdu, dpdv):
     covariance is C_uv (N, 2, 2) in cycles per uv unit, with surface derivatives dpdu, dpdv (N, 3)
     (m per uv unit): frequencies map as w_uv = J^T w_world, so T = J^+T C_uv J^+, J = [dpdu dpdv],
     with the pseudo-inverse in closed form J^+ = (J^T J)^-1 J^T (0 where J is rank-deficient)."""
+    Jp = np.stack(texture_rows(dpdu, dpdv), axis=1)                   # (N, 2, 3)
+    return np.swapaxes(Jp, 1, 2) @ np.asarray(C_uv, np.float64) @ Jp
+
+
+def texture_rows(dpdu, dpdv):
+    """Rows (r0, r1) (N, 3) of the pseudo-inverse J^+ = (J^T J)^-1 J^T of J = [dpdu dpdv] (N, 3)
+    (0 where J is rank-deficient), as texture_world uses them."""
     dpdu, dpdv = np.asarray(dpdu, np.float64), np.asarray(dpdv, np.float64)
     a, b, d = (np.einsum("ij,ij->i", p, q) for p, q in ((dpdu, dpdu), (dpdu, dpdv), (dpdv, dpdv)))
     det = a * d - b * b
     ok = det > 1e-24 * np.maximum(a * d, 1e-300)
     inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    r0 = (d[:, None] * dpdu - b[:, None] * dpdv) * inv[:, None]     # rows of J^+ (N, 3)
+    r0 = (d[:, None] * dpdu - b[:, None] * dpdv) * inv[:, None]
     r1 = (a[:, None] * dpdv - b[:, None] * dpdu) * inv[:, None]
-    Jp = np.stack([r0, r1], axis=1)                                    # (N, 2, 3)
-    return np.swapaxes(Jp, 1, 2) @ np.asarray(C_uv, np.float64) @ Jp
+    return r0, r1
+
+
+def _texture_sandwich(c00, c01, c10, c11, r0, r1):
+    """texture_world component-first: J^+T C J^+ (3, 3, N) from C's entries (N,) and J^+'s rows
+    r0, r1 (3, N)."""
+    m0 = [r0[i] * c00 + r1[i] * c10 for i in range(3)]          # (J^+T C)[i, 0]
+    m1 = [r0[i] * c01 + r1[i] * c11 for i in range(3)]          # (J^+T C)[i, 1]
+    return np.stack([np.stack([m0[i] * r0[j] + m1[i] * r1[j] for j in range(3)]) for i in range(3)])
 
 
 def _camera_lens(X, ex, ey, cam_rot, focus_distance, aperture_radius, pixels_per_tan):

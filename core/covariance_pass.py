@@ -103,13 +103,13 @@ class CovarianceTracer:
         # surface uv derivatives of textured triangles that do not move, once (moving ones per path)
         n_tri = int(scene.n_triangles)
         self.uv_still = np.zeros(n_tri, bool)
-        self.dpdu, self.dpdv = np.zeros((n_tri, 3)), np.zeros((n_tri, 3))
+        self.jp0, self.jp1 = np.zeros((n_tri, 3)), np.zeros((n_tri, 3))   # rows of the uv map's J^+
         if n_tri and scene.tex_shape.shape[0]:
             tex = np.flatnonzero(scene.mat_diffuse_tex[scene.tri_material] >= 0)
             moves = np.any(scene.positions != scene.positions[:1], axis=(0, 2))           # (V,)
             tex = tex[self.tri_still[tex] & ~moves[scene.tri_vertices[tex]].any(axis=1)]
             self.uv_still[tex] = True
-            self.dpdu[tex], self.dpdv[tex] = self._uv_derivatives(tex, np.zeros(tex.size))
+            self.jp0[tex], self.jp1[tex] = ch.texture_rows(*self._uv_derivatives(tex, np.zeros(tex.size)))
         world = int(scene.world_tex)
         self.env_tiles = (_texture_tiles(scene.texture(world), ENV_TILES)
                           if world >= 0 and ctx.lights.world_lit else None)
@@ -268,12 +268,9 @@ class CovarianceTracer:
         px_size = np.maximum(depth, 0.0) / cam.pixels_per_tan       # m per pixel at the receiver
         N1, s1 = self.grid.march_components(seg_a, p3, n_b=ng3)
         o1 = self._travel_occluded(Xh, ex, ey, N1, s1, seg_len, px_size)
-
-        def mat3(a):
-            return None if a is None else np.ascontiguousarray(np.moveaxis(a, 0, -1))
         Xh, ex, ey = ch._reflect(Xh, ex, ey, _vec(rows.ns), ch._unit(_vec(wo)),
                                  np.moveaxis(self._lobes(sh), 0, -1), self._shape(rows, t),
-                                 mat3(self._texture(rows, t)),
+                                 self._texture(rows, t),
                                  None if self._velocity(rows) is None else _vec(rows.velocity),
                                  _opt_vec(self._spin(rows, t)))
         lens_pt = _vec(self._lens_points(lens[h], t))
@@ -429,25 +426,29 @@ class CovarianceTracer:
         return K if np.any(K) else None
 
     def _texture(self, rows, t):
-        """World tangent-plane texture spectrum (n, 3, 3) or None when nothing is textured."""
+        """World tangent-plane texture spectrum, component-first (3, 3, n), or None when nothing
+        is textured."""
         scene = self.scene
         tex = scene.mat_diffuse_tex[rows.material]
         has = tex >= 0
         if not np.any(has):
             return None
-        out = np.zeros((t.size, 3, 3))
         r = np.flatnonzero(has)
         C = np.zeros((r.size, 2, 2))
         for i in np.unique(tex[r]):  # loop over textures, not paths
             sel = tex[r] == i
             C[sel] = _tile_lookup(self.tex_tiles[i], rows.uv[r[sel]])
         tri = rows.tri[r]
-        dpdu, dpdv = np.take(self.dpdu, tri, axis=0), np.take(self.dpdv, tri, axis=0)
+        r0, r1 = np.take(self.jp0, tri, axis=0), np.take(self.jp1, tri, axis=0)
         m = np.flatnonzero(~self.uv_still[tri])
         if m.size:
-            dpdu[m], dpdv[m] = self._uv_derivatives(tri[m], t[r[m]])
-        out[r] = ch.texture_world(C, dpdu, dpdv)
-        return np.where(np.isfinite(out), out, 0.0)
+            r0[m], r1[m] = ch.texture_rows(*self._uv_derivatives(tri[m], t[r[m]]))
+        T = ch._texture_sandwich(C[:, 0, 0], C[:, 0, 1], C[:, 1, 0], C[:, 1, 1], _vec(r0), _vec(r1))
+        if r.size < t.size:
+            out = np.zeros((3, 3, t.size))
+            out[..., r] = T
+            T = out
+        return np.where(np.isfinite(T), T, 0.0)
 
     def _uv_derivatives(self, tri, t):
         """World surface derivatives (dp/du, dp/dv) (n, 3) of triangles ``tri`` (n,) at times t (n,)
