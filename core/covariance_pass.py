@@ -541,12 +541,8 @@ def _opt_vec(a):
 
 
 def _block_sums(flat, k):
-    """(n, 25) sums of flat (25, n k) over consecutive groups of k paths, accumulated path by path."""
-    g = flat.reshape(25, -1, k)
-    acc = g[:, :, 0].copy()
-    for j in range(1, k):    # k paths, not blocks
-        acc += g[:, :, j]
-    return acc.T
+    """(n, 25) sums of flat (25, n k) over consecutive groups of k paths."""
+    return flat.reshape(25, -1, k).sum(axis=2).T
 
 
 def _unit(a):

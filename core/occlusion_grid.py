@@ -172,14 +172,20 @@ class OcclusionGrid:
         step = (f1[lo:hi] - f0[lo:hi]) / np.maximum(cnt, 1)          # segment fraction per sample
         mid = f0[lo:hi] + 0.5 * step
         flat = np.zeros(k, np.int32)
+        last = (cnt - 1).astype(np.float32)
         for ax in range(3):   # three axes, not points (float32: voxel units stay small)
             n_ax = int(self.shape[ax])
             # voxel coordinate of sample i, plus 1 for the padded border: start + i * increment
             start = (q0[ax, lo:hi] + mid * dq[ax, lo:hi] + 1.0).astype(np.float32)
-            c = np.repeat((step * dq[ax, lo:hi]).astype(np.float32), cnt)
+            inc = (step * dq[ax, lo:hi]).astype(np.float32)
+            c = np.repeat(inc, cnt)
             c *= i
             c += np.repeat(start, cnt)
-            np.clip(c, 0, n_ax + 1, out=c)                # 0 and n_ax + 1: the empty border
+            # coordinates are monotonic along a segment: clip (to the empty border 0, n_ax + 1)
+            # only if a segment's first or last sample (same float32 rounding) leaves that range
+            end = inc * last + start
+            if not np.all(((start >= 0) & (start <= n_ax + 1) & (end >= 0) & (end <= n_ax + 1)) | (cnt == 0)):
+                np.clip(c, 0, n_ax + 1, out=c)
             flat *= n_ax + 2
             flat += c.astype(np.int32)
         row = self._padded[flat]
