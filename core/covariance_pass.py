@@ -470,14 +470,24 @@ class CovarianceTracer:
         return rows.velocity if self.scene.has_motion else None
 
     def _spin(self, rows, t):
-        """Angular velocity (n, 3) rad per shutter unit of the hit objects (None if still)."""
+        """Angular velocity (n, 3) rad per shutter unit of the hit objects (None if all are still;
+        exactly 0 on still ones)."""
         m = self.ctx.motion
-        if m is None or not self.scene.has_motion or np.all(m.static[rows.obj]):
+        if m is None or not self.scene.has_motion:
             return None
-        tm, tp = np.clip(t - MOTION_H, 0, 1), np.clip(t + MOTION_H, 0, 1)
-        a0, _ = m.at(tm, rows.obj)
-        a1, _ = m.at(tp, rows.obj)
-        return _angular_velocity(a0, a1, tp - tm)
+        r = np.flatnonzero(~m.static[rows.obj])
+        if r.size == 0:
+            return None
+        tr = t[r]
+        tm, tp = np.clip(tr - MOTION_H, 0, 1), np.clip(tr + MOTION_H, 0, 1)
+        a0, _ = m.at(tm, rows.obj[r])
+        a1, _ = m.at(tp, rows.obj[r])
+        w = _angular_velocity(a0, a1, tp - tm)
+        if r.size == t.size:
+            return w
+        out = np.zeros((t.size, 3))
+        out[r] = w
+        return out
 
     def _lens_points(self, lens, t):
         """(n, 3) world positions of the lens samples at times t."""
@@ -485,8 +495,11 @@ class CovarianceTracer:
         org = np.zeros((t.size, 3))
         if cam.aperture_radius > 0:
             org[:, :2] = cam.lens_point(lens)
-        a, b = cam.to_world(t)
-        return geometry.apply(a, b, org)
+        if cam.moving:
+            a, b = cam.to_world(t)
+            return geometry.apply(a, b, org)
+        a, b = cam.to_world(t[:1])                  # a still camera: one transform
+        return geometry.transform_rows(org, a[0], b[0])
 
     def _camera_motion(self, X, ex, ey, t):
         """A moving camera: X (5, 5, n) in place into its frame (translation of the lens and turn
@@ -517,10 +530,15 @@ class CovarianceTracer:
         if not self.scene.has_motion:
             return np.zeros(t.shape)
         cam = self.ctx.camera
+        out = np.zeros(t.shape)
+        # under a still camera, points that do not move stay put on the image (length 0)
+        r = slice(None) if cam.moving else np.flatnonzero((v[:, 0] != 0) | (v[:, 1] != 0) | (v[:, 2] != 0))
+        p, v, t = p[r], v[r], t[r]
         q0, d0 = cam.project(p - v * t[:, None], np.zeros(t.size))
         q1, d1 = cam.project(p + v * (1.0 - t)[:, None], np.ones(t.size))
         m = np.linalg.norm(q1 - q0, axis=1)
-        return np.where((d0 > 0) & (d1 > 0) & np.isfinite(m), m, 0.0)
+        out[r] = np.where((d0 > 0) & (d1 > 0) & np.isfinite(m), m, 0.0)
+        return out
 
 
 def _luma(rgb):
