@@ -4,8 +4,9 @@ Every pixel p has a 2D Gaussian filter with covariance F_p (pixels^2, image axes
 Its footprint is the ellipse d^T F_p^-1 d <= FOOTPRINT_SIGMAS^2 around the pixel centre. Both the
 max filter on determinants and the gather visit, for each integer offset d in a window, all pixels
 whose footprint reaches that far (pixels sorted by footprint radius, so each offset touches only a
-prefix): a Python loop over offsets, never over pixels or samples; the pairs found are summed with
-one bincount per column. The gather works on per-pixel sums only (a pixel's samples are weighted
+prefix): a Python loop over offsets, never over pixels or samples; the gather's pixel pairs are
+mutual, so it visits half the offsets and keeps each pair both ways. The pairs found are summed
+with one bincount per column. The gather works on per-pixel sums only (a pixel's samples are weighted
 at its centre; wide footprints gather blocks of pixels), so its cost does not grow with the
 sample count.
 
@@ -93,6 +94,17 @@ def _quad(inv: np.ndarray, dx, dy):
     return inv[..., 0] * dx * dx + 2.0 * inv[..., 1] * dx * dy + inv[..., 2] * dy * dy
 
 
+def _disk_offsets(rmax: int):
+    """Integer offsets (n, 2) int64 (dx, dy) with |d| <= rmax, sorted by norm (stable; (0, 0)
+    first), and their norms (n,) float64."""
+    r = np.arange(-rmax, rmax + 1)
+    dx, dy = (a.ravel() for a in np.meshgrid(r, r))
+    norm = np.hypot(dx, dy)
+    keep = norm <= rmax + 1e-9
+    by_norm = np.argsort(norm[keep], kind="stable")
+    return np.stack([dx[keep][by_norm], dy[keep][by_norm]], -1), norm[keep][by_norm]
+
+
 class _Neighbours:
     """Pairs (p, q = p + d) of pixels for each integer offset d, such that q lies in p's footprint
     (callers test whether p lies in q's). Built once per filter image."""
@@ -105,13 +117,7 @@ class _Neighbours:
         self.order = np.argsort(-radius, kind="stable")
         self.sorted_radius = radius[self.order]
         rmax = int(np.ceil(self.sorted_radius[0])) if radius.size else 0
-        r = np.arange(-rmax, rmax + 1)
-        dx, dy = (a.ravel() for a in np.meshgrid(r, r))
-        norm = np.hypot(dx, dy)
-        keep = norm <= rmax + 1e-9
-        by_norm = np.argsort(norm[keep], kind="stable")
-        self.offsets = np.stack([dx[keep][by_norm], dy[keep][by_norm]], -1)
-        self.norms = norm[keep][by_norm]
+        self.offsets, self.norms = _disk_offsets(rmax)
 
     def pairs(self):
         """Yield (dx, dy, p (k,), q (k,), quad (k,)) flat pixel indices and d^T F_p^-1 d for every
@@ -390,20 +396,9 @@ def _gather_levels(data, vs, w, h, covs, guide=None):
         own = level == 0            # level 0: the pixel's own samples with weight 1, neighbours'
         acc[own] += data[own]       # at their centres
         vacc[own] += vs[own]
-        small = np.where(own[:, None, None], c, MIN_FILTER_STD ** 2 * np.eye(2))
-        ps, qs, es = [], [], []
-        i0, i1, i2 = np.ascontiguousarray(inv.T)
-        for dx, dy, p, q, quad_p in _Neighbours(small, w, h).pairs():
-            if (dx == 0 and dy == 0):
-                continue
-            quad_q = i0[q] * (dx * dx) + i1[q] * (2 * dx * dy) + i2[q] * (dy * dy)
-            keep = np.flatnonzero(own[p] & (quad_q <= FOOTPRINT_SIGMAS ** 2))
-            ps.append(p[keep])
-            qs.append(q[keep])
-            es.append(quad_p[keep])
-        if ps:
-            _scatter(acc, vacc, np.concatenate(ps), np.concatenate(qs), np.concatenate(es), data, vs, guide,
-                     None if guide is None else guide[0])
+        p, q, e = _level0_pairs(inv, radius, own, w, h)
+        if p.size:
+            _scatter(acc, vacc, p, q, e, data, vs, guide, None if guide is None else guide[0])
         for k in range(1, int(level.max(initial=0)) + 1):
             p = np.flatnonzero(level == k)
             if p.size:
@@ -419,6 +414,65 @@ def _gather_levels(data, vs, w, h, covs, guide=None):
             var[weak] = vs[weak] / (n * n)[:, None]
         out.append((mean, var))
     return out
+
+
+def _level0_pairs(inv, radius, own, w, h):
+    """The level-0 pairs (p, q, d^T F_p^-1 d) (N,) of the gather: own[p] (P,) bool, q = p + d in
+    the image, d != 0, |d| <= p's footprint radius (``radius`` (P,)), q in p's footprint and p in
+    q's (``inv`` (P, 3) inverse filter rows). The test is symmetric (the quadratic forms of d and
+    -d are the same numbers), so only offsets with dy > 0 or (dy = 0, dx > 0) are visited, each
+    pair found giving (p, q) and (q, p): half the search of ``_Neighbours``. Pixels gathered over
+    blocks (not own) are visited, for the own pixels around them, out to the widest own footprint
+    within that distance (``_max_around``)."""
+    s2 = FOOTPRINT_SIGMAS ** 2
+    reach = np.where(own, radius, np.minimum(radius, _max_around(np.where(own, radius, 0.0), w, h)))
+    order = np.argsort(-reach, kind="stable")
+    neg = -reach[order]
+    if order.size == 0 or neg[0] > -1.0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    rmax = int(np.ceil(-neg[0]))
+    offsets, norms = _disk_offsets(rmax)
+    half = (offsets[:, 1] > 0) | ((offsets[:, 1] == 0) & (offsets[:, 0] > 0))
+    pw = w + 2 * rmax
+    unpad = np.pad(np.arange(w * h).reshape(h, w), rmax, constant_values=-1).ravel()
+    base = (order // w + rmax) * pw + order % w + rmax
+    i0, i1, i2 = np.ascontiguousarray(inv.T)
+    s0, s1, s2_ = i0[order], i1[order], i2[order]
+    sown = own[order]
+    ps, qs, es = [], [], []
+    for (dx, dy), n in zip(offsets[half], norms[half]):
+        k = int(np.searchsorted(neg, -n, side="right"))  # pixels reaching |d|
+        if k == 0:
+            break
+        q = unpad[base[:k] + (dy * pw + dx)]
+        quad_p = s0[:k] * (dx * dx) + s1[:k] * (2 * dx * dy) + s2_[:k] * (dy * dy)
+        idx = np.flatnonzero((q >= 0) & (quad_p <= s2))
+        q, quad_p = q[idx], quad_p[idx]
+        quad_q = i0[q] * (dx * dx) + i1[q] * (2 * dx * dy) + i2[q] * (dy * dy)
+        ok = quad_q <= s2
+        p = order[idx]
+        f = np.flatnonzero(ok & sown[idx])
+        r = np.flatnonzero(ok & own[q] & (radius[q] >= n))
+        ps += [p[f], q[r]]
+        qs += [q[f], p[r]]
+        es += [quad_p[f], quad_q[r]]
+    if not ps:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    return np.concatenate(ps), np.concatenate(qs), np.concatenate(es)
+
+
+def _max_around(r: np.ndarray, w: int, h: int) -> np.ndarray:
+    """(P,) for r (P,) >= 0: the largest r within the square of half-width ceil(max r) px around
+    each pixel (separable running maximum, zero outside the image)."""
+    k = int(np.ceil(r.max(initial=0.0)))
+    p = np.pad(r.reshape(h, w), k)
+    a = p[:, :w].copy()
+    for i in range(1, 2 * k + 1):
+        np.maximum(a, p[:, i:i + w], out=a)
+    b = a[:h].copy()
+    for i in range(1, 2 * k + 1):
+        np.maximum(b, a[i:i + h], out=b)
+    return b.ravel()
 
 
 LEVEL0_RADIUS = 4.0   # px (blocks at coarser levels): widest footprint gathered pixel by pixel

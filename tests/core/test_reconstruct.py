@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
 
-from core.reconstruct import (FOOTPRINT_SIGMAS, MIN_FILTER_STD, SampleGrid, _stable_order, clamp_filter,
-                              filter_params, gather, gather_moments, max_filter, reconstruct)
+from core.reconstruct import (FOOTPRINT_SIGMAS, MIN_FILTER_STD, SampleGrid, _inverse2, _level0_pairs, _levels,
+                              _stable_order, clamp_filter, filter_params, footprint_radius, gather, gather_moments,
+                              max_filter, reconstruct)
 
 
 def _random_filters(rng, h, w, smax=3.0):
@@ -43,6 +44,30 @@ def test_sample_grid_sorts_stably_and_keeps_sorted_input():
     for n in (50, 1 << 16, (1 << 16) + 1, 5_000_000):                       # one and two radix passes
         key = rng.integers(0, n, 20000)
         np.testing.assert_array_equal(_stable_order(key, n), np.argsort(key, kind="stable"))
+
+
+def test_level0_pairs_match_brute_force_with_block_level_neighbours():
+    # the half-plane search emits each mutual pair both ways; block-level pixels (wide filters)
+    # take part only as the q of a pixel-level p
+    rng = np.random.default_rng(12)
+    h, w = 10, 13
+    cov = _random_filters(rng, h, w, smax=2.4).reshape(-1, 2, 2)
+    wide = rng.random(h * w) < 0.3
+    cov[wide] *= 9.0
+    own = _levels(cov) == 0
+    assert 10 < own.sum() < h * w
+    inv, radius = _inverse2(cov), footprint_radius(cov)
+    p, q, e = _level0_pairs(inv, radius, own, w, h)
+    got = {(a, b): x for a, b, x in zip(p.tolist(), q.tolist(), e.tolist())}
+    assert len(got) == p.size
+    want = {}
+    for a in np.flatnonzero(own):
+        for b in range(h * w):
+            d = np.array([b % w - a % w, b // w - a // w], float)
+            if b != a and np.hypot(*d) <= radius[a] and _inside(cov[a], d) and _inside(cov[b], d):
+                want[(a, b)] = d @ np.linalg.solve(cov[a], d)
+    assert got.keys() == want.keys() and any(not own[b] for _, b in want)
+    np.testing.assert_allclose([got[k] for k in want], list(want.values()), rtol=1e-12)
 
 
 def _inside(cov, d):
