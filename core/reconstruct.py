@@ -223,18 +223,18 @@ def _block_neighbours(p, rad, b, w, bw, bh, cx, cy, bcount, reach, inv):
     cpx, cpy = p % w + 0.5, p // w + 0.5
     ia, ib, id_ = inv[p, 0], 2.0 * inv[p, 1], inv[p, 2]
     s2 = FOOTPRINT_SIGMAS ** 2
-    for oy in range(-span, span + 1):
-        for ox in range(-span, span + 1):
-            near = np.hypot(max(abs(ox) - 1, 0) * b + (ox != 0), max(abs(oy) - 1, 0) * b + (oy != 0))
-            k = int(np.searchsorted(neg, -near, side="right"))   # pixels with radius >= near
-            if k == 0:
-                continue
-            q = base[:k] + (oy * pw + ox)
-            ex, ey = pcx[q] - cpx[:k], pcy[q] - cpy[:k]
-            quad = ia[:k] * ex * ex + ib[:k] * ex * ey + id_[:k] * ey * ey
-            keep = np.flatnonzero((quad <= s2) & (reach2[q] >= ex * ex + ey * ey))
-            if keep.size:
-                yield order[keep], unpad[q[keep]], quad[keep]
+    o = np.arange(-span, span + 1)
+    oy_, ox_ = (a.ravel() for a in np.meshgrid(o, o, indexing="ij"))      # row by row, as yielded
+    gap = lambda v: np.maximum(np.abs(v) - 1, 0) * b + (v != 0)
+    ks = np.searchsorted(neg, -np.hypot(gap(ox_), gap(oy_)), side="right")  # pixels with radius >= near
+    for i in np.flatnonzero(ks):
+        ox, oy, k = int(ox_[i]), int(oy_[i]), int(ks[i])
+        q = base[:k] + (oy * pw + ox)
+        ex, ey = pcx[q] - cpx[:k], pcy[q] - cpy[:k]
+        quad = ia[:k] * ex * ex + ib[:k] * ex * ey + id_[:k] * ey * ey
+        keep = np.flatnonzero((quad <= s2) & (reach2[q] >= ex * ex + ey * ey))
+        if keep.size:
+            yield order[keep], unpad[q[keep]], quad[keep]
 
 
 def _max_blocks(k, radius, inv, p, b, w, h, best, src):
