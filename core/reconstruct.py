@@ -315,13 +315,13 @@ class SampleGrid:
 
     def _segment_sums(self):
         n = self.counts
-        x = np.asarray(self.value, np.float64)
+        x = np.asarray(self.value)
         out = np.zeros((n.size, x.shape[1]))
         sq = np.zeros((n.size, x.shape[1]))
         nz = np.flatnonzero(n > 0)          # consecutive non-empty rows of the CSR are contiguous
-        if nz.size:
-            out[nz] = np.add.reduceat(x, self.start[nz], axis=0)
-            sq[nz] = np.add.reduceat(x * x, self.start[nz], axis=0)
+        if nz.size:                         # float64 sums and squares without a float64 copy
+            out[nz] = np.add.reduceat(x, self.start[nz], axis=0, dtype=np.float64)
+            sq[nz] = np.add.reduceat(np.square(x, dtype=np.float64), self.start[nz], axis=0)
         return out, sq
 
     def sample_variance(self, scale: np.ndarray | None = None) -> np.ndarray:
