@@ -193,10 +193,16 @@ def _lens(X, e00, e01, e10, e11, cos_g, a, inv_f, ppx, ppy):
             ((0, a * e01), (1, a * e11), (2, g * e01), (3, g * e11)))
     Y = np.empty_like(X)
     for j, terms in enumerate(cols):
-        Y[:, j] = sum(c * X[:, k] for k, c in terms)
+        (k, c), rest = terms[0], terms[1:]
+        np.multiply(c, X[:, k], out=Y[:, j])
+        for k, c in rest:
+            Y[:, j] += c * X[:, k]
     Y[:, 4] = X[:, 4]
     for j, terms in enumerate(cols):
-        X[j] = sum(c * Y[k] for k, c in terms)
+        (k, c), rest = terms[0], terms[1:]
+        np.multiply(c, Y[k], out=X[j])
+        for k, c in rest:
+            X[j] += c * Y[k]
     X[4] = Y[4]
     return X
 

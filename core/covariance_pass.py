@@ -301,29 +301,29 @@ class CovarianceTracer:
         n = p.shape[1]
         wi = _vec(ls.wi)
         d = -wi                                      # light -> surface
-        X = np.zeros((5, 5, n))
-        ex, ey = ch._any_frame(d)
         far = 2.0 * self.scene_size
         length = np.where(np.isfinite(ls.dist) & (ls.dist > 0), ls.dist, far)
         start = p + wi * length
         st = start - p
         travel = np.sqrt(st[0] * st[0] + st[1] * st[1] + st[2] * st[2])
         idx = ls.light
-        world = idx == lights.WORLD
-        if self.env_tiles is not None and np.any(world):
-            q = np.flatnonzero(world)
-            X[2:4, 2:4][..., q] = np.moveaxis(_environment(self.env_tiles, ls.wi[q], ex[:, q].T, ey[:, q].T), 0, -1)
-        real = idx >= 0
-        if not np.any(real):
-            return X, ex, ey, start, travel
-        r = np.flatnonzero(real)
+        r = np.flatnonzero(idx >= 0)
         li = idx[r]
         kind = lt.type[li]
+        area = (kind == LIGHT_RECT) | (kind == LIGHT_DISK)
+        every = r.size == n and area.all()          # the common case: no row gathers
+        if not every:                               # rows no light sets: no spectrum, any frame
+            X = np.zeros((5, 5, n))
+            ex, ey = ch._any_frame(d)
+            world = idx == lights.WORLD
+            if self.env_tiles is not None and np.any(world):
+                q = np.flatnonzero(world)
+                X[2:4, 2:4][..., q] = np.moveaxis(_environment(self.env_tiles, ls.wi[q], ex[:, q].T, ey[:, q].T), 0, -1)
+        if r.size == 0:
+            return X, ex, ey, start, travel
         size = lt.size[li]
         _, ax, ay, az = lt.frames(li, t[r])
-        area = (kind == LIGHT_RECT) | (kind == LIGHT_DISK)
         if np.any(area):
-            every = r.size == n and area.all()          # the common case: no row gathers
             q = slice(None) if every else area
             la = np.sqrt(_dot(ax[q], ax[q]))
             lb = np.sqrt(_dot(ay[q], ay[q]))
