@@ -422,17 +422,21 @@ def _level0_pairs(inv, radius, own, w, h):
     q's (``inv`` (P, 3) inverse filter rows). The test is symmetric (the quadratic forms of d and
     -d are the same numbers), so only offsets with dy > 0 or (dy = 0, dx > 0) are visited, each
     pair found giving (p, q) and (q, p): half the search of ``_Neighbours``. Pixels gathered over
-    blocks (not own) are visited, for the own pixels around them, out to the widest own footprint
-    within that distance (``_max_around``)."""
+    blocks (not own) are then visited too, for the own pixels around them, out to the widest own
+    footprint within that distance (``_max_around``); where that costs more than it saves (the sum
+    of their squared reaches against the own pixels'), the full plane is searched instead."""
     s2 = FOOTPRINT_SIGMAS ** 2
     reach = np.where(own, radius, np.minimum(radius, _max_around(np.where(own, radius, 0.0), w, h)))
+    both = np.sum(reach[~own] ** 2) < np.sum(radius[own] ** 2)     # else search the full plane
+    if not both:
+        reach = np.where(own, radius, 0.0)
     order = np.argsort(-reach, kind="stable")
     neg = -reach[order]
     if order.size == 0 or neg[0] > -1.0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
     rmax = int(np.ceil(-neg[0]))
     offsets, norms = _disk_offsets(rmax)
-    half = (offsets[:, 1] > 0) | ((offsets[:, 1] == 0) & (offsets[:, 0] > 0))
+    half = (offsets[:, 1] > 0) | ((offsets[:, 1] == 0) & (offsets[:, 0] > 0)) | (~both & (norms > 0))
     pw = w + 2 * rmax
     unpad = np.pad(np.arange(w * h).reshape(h, w), rmax, constant_values=-1).ravel()
     base = (order // w + rmax) * pw + order % w + rmax
@@ -452,7 +456,7 @@ def _level0_pairs(inv, radius, own, w, h):
         ok = quad_q <= s2
         p = order[idx]
         f = np.flatnonzero(ok & sown[idx])
-        r = np.flatnonzero(ok & own[q] & (radius[q] >= n))
+        r = np.flatnonzero(ok & own[q] & (radius[q] >= n)) if both else idx[:0]
         ps += [p[f], q[r]]
         qs += [q[f], p[r]]
         es += [quad_p[f], quad_q[r]]

@@ -49,25 +49,27 @@ def test_sample_grid_sorts_stably_and_keeps_sorted_input():
 def test_level0_pairs_match_brute_force_with_block_level_neighbours():
     # the half-plane search emits each mutual pair both ways; block-level pixels (wide filters)
     # take part only as the q of a pixel-level p
+    # (few wide pixels: half-plane search; many: the full plane)
     rng = np.random.default_rng(12)
     h, w = 10, 13
-    cov = _random_filters(rng, h, w, smax=2.4).reshape(-1, 2, 2)
-    wide = rng.random(h * w) < 0.3
-    cov[wide] *= 9.0
-    own = _levels(cov) == 0
-    assert 10 < own.sum() < h * w
-    inv, radius = _inverse2(cov), footprint_radius(cov)
-    p, q, e = _level0_pairs(inv, radius, own, w, h)
-    got = {(a, b): x for a, b, x in zip(p.tolist(), q.tolist(), e.tolist())}
-    assert len(got) == p.size
-    want = {}
-    for a in np.flatnonzero(own):
-        for b in range(h * w):
-            d = np.array([b % w - a % w, b // w - a // w], float)
-            if b != a and np.hypot(*d) <= radius[a] and _inside(cov[a], d) and _inside(cov[b], d):
-                want[(a, b)] = d @ np.linalg.solve(cov[a], d)
-    assert got.keys() == want.keys() and any(not own[b] for _, b in want)
-    np.testing.assert_allclose([got[k] for k in want], list(want.values()), rtol=1e-12)
+    for share in (0.15, 0.6):
+        cov = _random_filters(rng, h, w, smax=2.4).reshape(-1, 2, 2)
+        wide = rng.random(h * w) < share
+        cov[wide] *= 9.0
+        own = _levels(cov) == 0
+        assert 10 < own.sum() < h * w
+        inv, radius = _inverse2(cov), footprint_radius(cov)
+        p, q, e = _level0_pairs(inv, radius, own, w, h)
+        got = {(a, b): x for a, b, x in zip(p.tolist(), q.tolist(), e.tolist())}
+        assert len(got) == p.size
+        want = {}
+        for a in np.flatnonzero(own):
+            for b in range(h * w):
+                d = np.array([b % w - a % w, b // w - a // w], float)
+                if b != a and np.hypot(*d) <= radius[a] and _inside(cov[a], d) and _inside(cov[b], d):
+                    want[(a, b)] = d @ np.linalg.solve(cov[a], d)
+        assert got.keys() == want.keys() and any(not own[b] for _, b in want)
+        np.testing.assert_allclose([got[k] for k in want], list(want.values()), rtol=1e-12)
 
 
 def _inside(cov, d):
