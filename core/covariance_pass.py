@@ -228,8 +228,9 @@ class CovarianceTracer:
 
     def paths(self, px, lens, time, rng):
         """Covariances of N camera samples: px (N, 2), lens (N, 2), time (N,). Returns (X (5, 5, N)
-        over (px, py, u, v, t) in core.covariance's matrix-first layout, weight (N,) luminance, occluded (N,) 0/1, coc (N,) px, motion (N,)
-        px, mirror (N,) 0/1, object hit (N,) int, -1 on misses). Misses carry a zero covariance weighted by the world's luminance."""
+        over (px, py, u, v, t) in core.covariance's matrix-first layout, weight (N,) luminance,
+        occluded (N,) 0/1, coc (N,) px, motion (N,) px, mirror (N,) 0/1, object hit (N,) int, -1
+        on misses). Misses carry a zero covariance weighted by the world's luminance."""
         ctx, scene, cam = self.ctx, self.scene, self.ctx.camera
         n = px.shape[0]
         time = np.broadcast_to(np.asarray(time, np.float64), (n,))
@@ -270,8 +271,7 @@ class CovarianceTracer:
         o1 = self._travel_occluded(Xh, ex, ey, N1, s1, seg_len, px_size)
         Xh, ex, ey = ch._reflect(Xh, ex, ey, _vec(rows.ns), ch._unit(_vec(wo)),
                                  np.moveaxis(self._lobes(sh), 0, -1), self._shape(rows, t),
-                                 self._texture(rows, t),
-                                 None if self._velocity(rows) is None else _vec(rows.velocity),
+                                 self._texture(rows, t), _opt_vec(self._velocity(rows)),
                                  _opt_vec(self._spin(rows, t)))
         lens_pt = _vec(self._lens_points(lens[h], t))
         dl = lens_pt - p3

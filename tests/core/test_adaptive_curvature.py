@@ -73,3 +73,15 @@ def test_world_map_angular_spectrum_follows_the_map():
     # stripes 2 texels wide (period 4 rows = pi/16 rad) vs 4 texels (period 8 columns = pi/8 rad)
     assert Ct[0, 0] > Cp[1, 1]
     assert np.all(np.isfinite(_environment(tiles_theta, np.array([[0.0, 0.0, 1.0]]), e_phi, np.array([[1.0, 0, 0]]))))
+
+
+def test_component_texture_sandwich_matches_texture_world():
+    from core import covariance_chain as ch
+    rng = np.random.default_rng(1)
+    u, v = rng.normal(size=(40, 3)), rng.normal(size=(40, 3))
+    C = rng.normal(size=(40, 2, 2))
+    C = C @ np.swapaxes(C, 1, 2)
+    r0, r1 = ch.texture_rows(u, v)
+    got = ch._texture_sandwich(C[:, 0, 0], C[:, 0, 1], C[:, 1, 0], C[:, 1, 1], r0.T, r1.T)
+    want = ch.texture_world(C, u, v)
+    np.testing.assert_allclose(np.moveaxis(got, -1, 0), want, rtol=1e-12, atol=1e-12 * np.abs(want).max())

@@ -320,6 +320,29 @@ def test_light_leave_matches_exact_geometry(left_handed):
     assert np.allclose(np.cross(ex[0], ey[0]), d)
 
 
+def test_area_leave_is_light_leave_of_a_diagonal_light_spectrum():
+    """The covariance pass's rect/disk shortcut gives light_leave's spectrum and frame, both
+    handednesses of the light frame, grazing emission included."""
+    rng = np.random.default_rng(72)
+    m = 200
+    n = rng.normal(size=(m, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    tx = np.cross(n, rng.normal(size=(m, 3)))
+    tx /= np.linalg.norm(tx, axis=1, keepdims=True)
+    ty = np.cross(n, tx) * np.where(rng.random(m) < 0.5, -1.0, 1.0)[:, None]
+    d = rng.normal(size=(m, 3))
+    d[0] = np.cross(n[0], tx[0])                               # grazing: along the light's plane
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    a, b = rng.uniform(0.1, 10.0, m), rng.uniform(0.1, 10.0, m)
+    S_l = np.zeros((m, 5, 5))
+    S_l[:, 0, 0], S_l[:, 1, 1] = a, b
+    S, ex, ey = ch.light_leave(S_l, tx, ty, n, d)
+    X, ex2, ey2 = ch._area_leave(a, b, tx.T.copy(), ty.T.copy(), n.T.copy(), d.T.copy())
+    np.testing.assert_allclose(np.moveaxis(X, -1, 0), S, rtol=1e-12, atol=1e-12 * np.abs(S).max())
+    np.testing.assert_allclose(ex2.T, ex, atol=1e-12)
+    np.testing.assert_allclose(ey2.T, ey, atol=1e-12)
+
+
 def test_angular_velocity_of_scaled_rotations_and_singular_maps():
     """The covariance pass's spin: the rotation between two scaled rotations about an axis over dt,
     whatever the (shared) scale; a singular first map is taken as the identity (finite output)."""

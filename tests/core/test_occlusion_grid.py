@@ -104,3 +104,16 @@ def test_project_out_is_the_projector_sandwich():
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     P = np.eye(3) - n[:, :, None] * n[:, None, :]
     np.testing.assert_allclose(_project_out(c.reshape(-1, 9).T, n.T).T.reshape(-1, 3, 3), P @ c @ P, atol=1e-12)
+
+
+def test_march_components_is_march_in_the_component_first_layout():
+    g = OcclusionGrid.build(_plane_scene(), 8, np.random.default_rng(0))
+    rng = np.random.default_rng(3)
+    a = rng.uniform(-3, 3, (64, 3))
+    b = rng.uniform(-3, 3, (64, 3))
+    up = np.tile([0.0, 0.0, 1.0], (64, 1))
+    N, s = g.march(a, b, n_a=up)
+    C, s9 = g.march_components(a.T.copy(), b.T.copy(), n_a=up.T.copy())
+    assert np.any(N != 0)
+    np.testing.assert_array_equal(C.T.reshape(-1, 3, 3), N)
+    np.testing.assert_array_equal(s9, s)
