@@ -24,6 +24,7 @@ DEGENERATE_SIN = 1e-6   # below this |d x n| the incidence plane is undefined: k
 
 # Internally vectors are (3, N) and covariances (5, 5, N) (core.covariance's internal layer),
 # so every arithmetic step runs on contiguous (N,) rows; the public functions convert.
+# core.covariance_pass calls the internal functions directly and stays in that layout.
 
 
 def _dot(a, b):
