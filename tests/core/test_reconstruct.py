@@ -276,22 +276,30 @@ def test_albedo_demodulation_removes_texture_from_the_filter():
         reconstruct(grid, F, None, 8.0, albedo=np.ones((h, w, 2)))
 
 
+def _noisy_step(seed, w, h, spp=8):
+    """Samples of a step 0.1 -> 1.0 at x = 16 with 30% noise, wide 4 px filters: (the generator
+    after drawing them, pixel (N,), positions (N, 2), right-side mask (N,), SampleGrid, filters
+    (h, w, 2, 2), the noise-free box image)."""
+    rng = np.random.default_rng(seed)
+    pix, px = _edge_samples(rng, w, h, spp, 0.0)
+    right = px[:, 0] >= 16.0
+    value = (np.where(right, 1.0, 0.1) * (1 + 0.3 * rng.standard_normal(pix.size)))[:, None] * np.ones(3)
+    grid = SampleGrid.from_samples(px, value, pix, w, h)
+    F = np.broadcast_to(np.eye(2) * 16.0, (h, w, 2, 2))
+    truth = SampleGrid.from_samples(px, np.where(right, 1.0, 0.1)[:, None] * np.ones(3), pix, w, h).box()
+    return rng, pix, px, right, grid, F, truth
+
+
 def test_normal_guide_stops_the_filter_at_a_silhouette():
     """Two surfaces of one albedo meeting along x = 16 (a silhouette: a bright one facing the
     camera, a dark one seen edge-on), wide 4 px filters, noisy samples. The Normal pass guide keeps
     each side's samples on its side: near the edge the result is much closer to the truth, and
     with equal normals everywhere the guide changes nothing."""
-    rng = np.random.default_rng(2)
-    w, h, spp = 32, 24, 8
-    pix, px = _edge_samples(rng, w, h, spp, 0.0)
-    right = px[:, 0] >= 16.0
-    value = (np.where(right, 1.0, 0.1) * (1 + 0.3 * rng.standard_normal(pix.size)))[:, None] * np.ones(3)
-    grid = SampleGrid.from_samples(px, value, pix, w, h)
+    w, h = 32, 24
+    _, pix, _, right, grid, F, truth = _noisy_step(2, w, h)
     n = np.bincount(pix, minlength=w * h)
     normal = np.stack([np.bincount(pix, right * 1.0, w * h), np.zeros(w * h),
                        np.bincount(pix, ~right * 1.0, w * h)], -1) / n[:, None]
-    F = np.broadcast_to(np.eye(2) * 16.0, (h, w, 2, 2))
-    truth = SampleGrid.from_samples(px, np.where(right, 1.0, 0.1)[:, None] * np.ones(3), pix, w, h).box()
     plain = reconstruct(grid, F, None, 8.0, radiance_guide=False)
     guided = reconstruct(grid, F, None, 8.0, normal=normal.reshape(h, w, 3), radiance_guide=False)
     near = (slice(2, 22), slice(12, 20))
@@ -308,15 +316,9 @@ def test_radiance_guide_stops_the_filter_at_a_shadow_edge_and_not_on_noise():
     edge), wide 4 px filters, noisy samples: the low-pass radiance guide keeps each side's
     samples on its side (much closer to the truth near the edge). On a flat, noisy image it
     changes little: the tolerance grows with the low-pass's own noise."""
-    rng = np.random.default_rng(5)
-    w, h, spp = 32, 24, 8
-    pix, px = _edge_samples(rng, w, h, spp, 0.0)
-    right = px[:, 0] >= 16.0
-    value = (np.where(right, 1.0, 0.1) * (1 + 0.3 * rng.standard_normal(pix.size)))[:, None] * np.ones(3)
-    grid = SampleGrid.from_samples(px, value, pix, w, h)
-    F = np.broadcast_to(np.eye(2) * 16.0, (h, w, 2, 2))
+    w, h = 32, 24
+    rng, pix, px, right, grid, F, truth = _noisy_step(5, w, h)
     normal = np.broadcast_to([0.0, 0.0, 1.0], (h, w, 3))
-    truth = SampleGrid.from_samples(px, np.where(right, 1.0, 0.1)[:, None] * np.ones(3), pix, w, h).box()
     near = (slice(2, 22), slice(12, 20))
     rms = lambda a, t: float(np.sqrt(np.mean((a - t) ** 2)))
     plain = reconstruct(grid, F, None, 8.0, normal=normal, radiance_guide=False)
