@@ -207,7 +207,7 @@ class CovarianceTracer:
         W, H = cam.width, cam.height
         rng = np.random.default_rng(int(seed))
         smp = stratified_samples(np.full(blocks.size, k), blocks, -(-W // tile), rng, self.dims,
-                                 self.scene.shutter_curve)
+                                 self.scene.shutter_curve, shading=False)   # paths draw their own
         spx = smp.px
         if tile > 1:           # block coordinates -> image pixels, the edge blocks clipped
             b = np.floor(spx)

@@ -42,15 +42,16 @@ class Samples:
 
 
 def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator, dims=None,
-                       curve=None, light_samples: int = 1) -> Samples:
+                       curve=None, light_samples: int = 1, shading: bool = True) -> Samples:
     """``counts[i]`` stratified samples for each listed pixel ``pixel_index[i]`` (flat y*W+x).
 
     counts, pixel_index: (P,) ints (counts >= 0); dims: (5,) bool mask over (x, y, u, v, t)
     (``Scene.active_dims()``, default all active): inactive lens/time dims get 0.5 and inactive
     pixel dims the pixel centre. curve: (K,) shutter curve weights (``Scene.shutter_curve``) or
     None for a box shutter; light_samples: k >= 1 light samples per camera sample (the light
-    dims are stratified over the pixel's n * k). Samples are grouped by pixel in the order
-    listed; the same generator state gives the same samples."""
+    dims are stratified over the pixel's n * k); shading False: no light and BSDF dims (None;
+    for callers that draw their own). Samples are grouped by pixel in the order listed; the same
+    generator state gives the same samples."""
     counts = np.asarray(counts, np.int64).reshape(-1)
     pixel_index = np.asarray(pixel_index, np.int64).reshape(-1)
     if counts.shape != pixel_index.shape:
@@ -90,7 +91,9 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
     if dims[4]:
         u = (_permute(s, n, seeds[:, 2], spread) + rng.random(n_total)) / np.maximum(n, 1)
         time = u if curve is None else shutter_time(u, curve)
-    light, bsdf = _shading_dims(s, counts, n, m, max(1, int(light_samples)), rng, spread)
+    light = bsdf = None
+    if shading:
+        light, bsdf = _shading_dims(s, counts, n, m, max(1, int(light_samples)), rng, spread)
     return Samples(px=px, lens=lens, time=time, pixel=pixel, light=light, bsdf=bsdf)
 
 

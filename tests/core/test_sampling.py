@@ -146,3 +146,13 @@ def test_permutations_are_bijective_and_the_narrow_hash_equals_the_32_bit_one(le
         if w <= np.iinfo(dt).max:
             narrow = _permute_round(i.astype(dt), w.astype(dt), _round_keys(p, dt))
             np.testing.assert_array_equal(narrow.astype(np.uint32), wide)
+
+
+def test_without_shading_dims_the_camera_dims_are_the_same_and_light_bsdf_absent():
+    """shading=False skips only the light/BSDF sets: the camera dims drawn before them match."""
+    counts, pix = np.array([4, 9, 1]), np.array([3, 0, 5])
+    full = stratified_samples(counts, pix, 4, np.random.default_rng(4))
+    bare = stratified_samples(counts, pix, 4, np.random.default_rng(4), shading=False)
+    assert bare.light is None and bare.bsdf is None
+    for name in ("px", "lens", "time", "pixel"):
+        np.testing.assert_array_equal(getattr(bare, name), getattr(full, name))
