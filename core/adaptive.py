@@ -22,25 +22,21 @@ import os
 import time as _time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 
 import numpy as np
 
-from . import materials
 from .allocate import allocate, budget_for_error, budget_for_time, estimated_relmse
 from .covariance_pass import CovarianceTracer
 from .occlusion_grid import OcclusionGrid
 from .prediction import plan
 from .reconstruct import SampleGrid, filter_params, reconstruct
 from .result import Result
-from .sampling import stratified_samples
-from .uniform import MISS_DEPTH, TraceContext, trace
+from .uniform import PassSums, TraceContext, finite32, trace_chunk
 
 SAMPLES_PER_CHUNK = 32768      # radiance samples per chunk at 1 light sample, scaled by 2 / (1 + k)
 #                                for k (cancel / progress / deadline granularity; larger chunks keep
 #                                two threads busier outside the GIL)
 TIME_RESERVE = 0.1             # share of a time budget kept for reconstruction and bookkeeping
-FLOAT32_MAX = 3.0e38
 STAGE_SPAN = {"setup": (0.0, 0.05), "covariance": (0.05, 0.25), "density": (0.25, 0.3),
               "sampling": (0.3, 0.95), "reconstruction": (0.95, 1.0)}
 
@@ -102,7 +98,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     # mirror pixels: plain stratified sampling at the mean budget (scaled with the rounds)
     fixed = np.full(p, -1, np.int64)
     acc = _SampleStore(npx)
-    passes = _PassAccumulator(npx)
+    passes = PassSums(npx)
     spent = np.zeros(p, np.int64)
     want = spent
     rounds = 0
@@ -159,7 +155,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     done = np.zeros(npx, bool)
     done[pixels] = spent > 0
     image = np.zeros((h, w, 4), np.float32)
-    image[..., :3] = np.where(done.reshape(h, w, 1), _finite32(rgb), 0.0)
+    image[..., :3] = np.where(done.reshape(h, w, 1), finite32(rgb), 0.0)
     image[..., 3] = done.reshape(h, w)
     counts = np.zeros(npx)
     counts[pixels] = want
@@ -167,7 +163,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     out["SampleDensity"] = counts.reshape(h, w, 1).astype(np.float32)
     out["Filter"] = filter_params(pl.F).reshape(h, w, 3)
     iu = np.triu_indices(5)
-    out["Covariance"] = _finite32(pl.S[:, iu[0], iu[1]]).reshape(h, w, 15)
+    out["Covariance"] = finite32(pl.S[:, iu[0], iu[1]]).reshape(h, w, 15)
     out["Confluence"] = pl.confluence.reshape(h, w, 1).astype(np.float32)
     stats["total"] = _time.perf_counter() - t0
     stats["confluence_pixels"] = int(pl.confluence.sum())
@@ -213,7 +209,7 @@ def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, dead
                     stop = True
                 else:
                     sel = todo[bounds[ci]:bounds[ci + 1]]
-                    pending.append((sel, pool.submit(_trace_chunk, ctx, (seed, 1 + rnd, ci), extra[sel], pixels[sel])))
+                    pending.append((sel, pool.submit(trace_chunk, ctx, (seed, 1 + rnd, ci), extra[sel], pixels[sel])))
                     ci += 1
             if not pending:
                 break
@@ -224,53 +220,6 @@ def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, dead
             got[sel] = extra[sel]
             tick((ci - len(pending)) / n_chunks)
     return got, cancelled
-
-
-@dataclass
-class _Chunk:
-    """Per-sample values of one traced chunk: px (N, 2) image positions, est (N, 3) radiance
-    (non-finite replaced by 0), pixel (N,) flat pixel; of the hit samples: hit_pixel (H,),
-    depth (H,) m, albedo (H, 3), normal (H, 3); of the hit samples that can have motion (None
-    without motion): vec_pixel (V,), vector (V, 4) px."""
-
-    px: np.ndarray
-    est: np.ndarray
-    pixel: np.ndarray
-    hit_pixel: np.ndarray
-    depth: np.ndarray
-    albedo: np.ndarray
-    normal: np.ndarray
-    vec_pixel: np.ndarray | None
-    vector: np.ndarray | None
-
-
-def _trace_chunk(ctx, key, counts, pix) -> _Chunk:
-    """``counts`` (n,) stratified samples for each flat pixel of ``pix`` (n,), seeded by ``key``
-    (a tuple of ints), traced, with their pass values. Runs in a worker thread: reads ctx only."""
-    scene, cam = ctx.scene, ctx.camera
-    rng = np.random.default_rng(np.random.SeedSequence(list(key)))
-    smp = stratified_samples(counts, pix, int(scene.resolution[0]), rng, scene.active_dims(), scene.shutter_curve,
-                             ctx.light_samples)
-    est, surf, _ = trace(ctx, smp.px, smp.lens, smp.time, rng, smp.light, smp.bsdf)
-    est = np.where(np.isfinite(est), est, 0.0)
-    hit = np.flatnonzero(surf.valid)
-    th = smp.time[hit]
-    p = np.take(surf.p, hit, axis=0)
-    _, dep = cam.project(p, th)
-    vec_pixel = vector = None
-    if scene.has_motion:    # (p(0) - p(0.5), p(0.5) - p(1)), y up: uniform's Vector convention
-        v = np.take(surf.velocity, hit, axis=0)
-        # a still camera sees still points at one place all shutter long: their vector is 0
-        m = np.arange(hit.size) if cam.moving else np.flatnonzero(np.any(v != 0.0, axis=1))
-        v, pm, tm = np.take(v, m, axis=0), np.take(p, m, axis=0), th[m]
-        q0, _ = cam.project(pm - v * tm[:, None], np.zeros(m.size))
-        qc, _ = cam.project(pm + v * (0.5 - tm)[:, None], np.full(m.size, 0.5))
-        q1, _ = cam.project(pm + v * (1.0 - tm)[:, None], np.ones(m.size))
-        mv = np.concatenate([q0 - qc, qc - q1], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
-        vec_pixel, vector = smp.pixel[hit[m]], np.where(np.isfinite(mv), mv, 0.0)
-    return _Chunk(px=smp.px, est=est, pixel=smp.pixel, hit_pixel=smp.pixel[hit],
-                  depth=np.where(dep > 0, dep, MISS_DEPTH), albedo=materials.albedo(scene, surf.rows(hit)),
-                  normal=np.take(surf.ns, hit, axis=0), vec_pixel=vec_pixel, vector=vector)
 
 
 class _SampleStore:
@@ -309,50 +258,6 @@ class _SampleStore:
             return SampleGrid.from_samples(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, np.int64), w, h)
         return SampleGrid.from_samples(np.concatenate(self.px), np.concatenate(self.rgb),
                                        np.concatenate(self.pixel), w, h)
-
-
-class _PassAccumulator:
-    """Depth, Vector, Albedo and Normal passes over the radiance samples, with the conventions of
-    core.uniform (box filter per pixel; see its module docstring)."""
-
-    def __init__(self, npx):
-        self.npx = npx
-        self.count = np.zeros(npx)
-        self.depth = np.full(npx, MISS_DEPTH)
-        self.albedo = np.zeros((npx, 3))
-        self.normal = np.zeros((npx, 3))
-        self.vector = np.zeros((npx, 4))
-
-    def add(self, c: _Chunk):
-        """Accumulate the pass values of a traced chunk."""
-        npx = self.npx
-        self.count += np.bincount(c.pixel, None, npx)
-        if c.hit_pixel.size == 0:
-            return
-        hp = c.hit_pixel
-        np.minimum.at(self.depth, hp, c.depth)
-        for k in range(3):
-            self.albedo[:, k] += np.bincount(hp, c.albedo[:, k], npx)
-            self.normal[:, k] += np.bincount(hp, c.normal[:, k], npx)
-        if c.vector is not None:
-            for k in range(4):
-                self.vector[:, k] += np.bincount(c.vec_pixel, c.vector[:, k], npx)
-
-    def result(self, w, h, done):
-        inv = np.where(self.count > 0, 1.0 / np.maximum(self.count, 1), 0.0)[:, None]
-        depth = np.where(done, self.depth, 0.0)
-        return {
-            "Depth": depth.reshape(h, w, 1).astype(np.float32),
-            "Vector": _finite32(self.vector * inv).reshape(h, w, 4),
-            "Albedo": _finite32(self.albedo * inv).reshape(h, w, 3),
-            "Normal": _finite32(self.normal * inv).reshape(h, w, 3),
-        }
-
-
-def _finite32(x):
-    """float32 copy with NaN -> 0 and magnitudes clipped to the float32 range."""
-    x = np.nan_to_num(np.asarray(x, np.float64), nan=0.0, posinf=FLOAT32_MAX, neginf=-FLOAT32_MAX)
-    return np.clip(x, -FLOAT32_MAX, FLOAT32_MAX).astype(np.float32)
 
 
 def _region_pixels(scene, region) -> np.ndarray:

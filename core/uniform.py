@@ -35,6 +35,7 @@ SAMPLES_PER_CHUNK = 16384  # camera samples per chunk at 1 light sample (chunks 
 #                            a chunk of this size stay in a core's L2 cache (measured cheaper per
 #                            sample than 32768 on the bench scene)
 MISS_DEPTH = 1e10
+FLOAT32_MAX = 3.0e38
 _FAR = 1e30
 
 
@@ -243,12 +244,13 @@ def chunk_pixels(pixels, spp: int, light_samples: int) -> list:
 
 
 @dataclass
-class _Chunk:
-    """Per-sample values of one rendered chunk, for the accumulation into the image and passes:
-    pixel (N,) of each sample, est (N, 3) radiance (non-finite replaced by 0), bad (count of
-    those); of the hit samples: hit_pixel (H,), depth (H,), albedo (H, 3), normal (H, 3);
-    of the hit samples that can have motion: vec_pixel (V,), vector (V, 4)."""
+class SampleChunk:
+    """Per-sample values of one traced chunk: px (N, 2) image positions, pixel (N,) flat pixel of
+    each sample, est (N, 3) radiance (non-finite replaced by 0), bad (count of those); of the hit
+    samples (None when none hit): hit_pixel (H,), depth (H,) m, albedo (H, 3), normal (H, 3); of
+    the hit samples that can have motion (None without motion): vec_pixel (V,), vector (V, 4) px."""
 
+    px: np.ndarray
     pixel: np.ndarray
     est: np.ndarray
     bad: int
@@ -260,17 +262,17 @@ class _Chunk:
     vector: np.ndarray | None = None
 
 
-def _render_chunk(ctx, seed, ci, pixels, spp, dims, moving) -> _Chunk:
-    """Samples, radiance and pass values of chunk ``ci`` (``spp`` samples for each of ``pixels``
-    over the active ``dims``), seeded by (seed, ci). Runs in a worker thread: reads ``ctx`` only."""
+def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
+    """``counts`` (n,) stratified samples for each flat pixel of ``pixels`` (n,) over the scene's
+    active dims, seeded by ``key`` (a tuple of ints), traced, with their pass values (the
+    conventions of the module docstring). Runs in a worker thread: reads ``ctx`` only."""
     scene, cam = ctx.scene, ctx.camera
-    w = int(scene.resolution[0])
-    rng = np.random.default_rng(np.random.SeedSequence([seed, ci]))
-    smp = stratified_samples(np.full(len(pixels), spp), pixels, w, rng, dims, scene.shutter_curve,
-                             ctx.light_samples)
+    rng = np.random.default_rng(np.random.SeedSequence(list(key)))
+    smp = stratified_samples(counts, pixels, int(scene.resolution[0]), rng, scene.active_dims(),
+                             scene.shutter_curve, ctx.light_samples)
     est, (hit, surf, _), _, sh = _trace_shading(ctx, smp.px, smp.lens, smp.time, rng, smp.light, smp.bsdf)
     bad = int(np.count_nonzero(~np.isfinite(est)))
-    out = _Chunk(pixel=smp.pixel, est=_finite(est), bad=bad)
+    out = SampleChunk(px=smp.px, pixel=smp.pixel, est=_finite(est), bad=bad)
     if hit.size == 0:
         return out
     every = hit.size == len(smp)
@@ -282,7 +284,7 @@ def _render_chunk(ctx, seed, ci, pixels, spp, dims, moving) -> _Chunk:
         dep = geometry.dot_rows(p - cam.position(np.zeros(1))[0], cam.forward(np.zeros(1))[0])
     out.hit_pixel, out.depth = hp, np.where(dep > 0, dep, MISS_DEPTH)
     out.albedo, out.normal = sh.kd + sh.ks, surf.ns  # albedo as materials.albedo
-    if moving:
+    if scene.has_motion:
         v = surf.velocity
         # a still camera sees still points at the same place all shutter long: only moving
         # points can have a non-zero vector
@@ -294,6 +296,53 @@ def _render_chunk(ctx, seed, ci, pixels, spp, dims, moving) -> _Chunk:
         mv = np.concatenate([q0 - qc, qc - q1], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
         out.vec_pixel, out.vector = hp[m], _finite(mv)
     return out
+
+
+
+
+class PassSums:
+    """Per-pixel sums of the Depth, Vector, Albedo and Normal passes and sample counts over
+    SampleChunks, for ``npx`` pixels (the module docstring's conventions: box filter per pixel)."""
+
+    def __init__(self, npx):
+        self.count = np.zeros(npx)
+        self.depth = np.full(npx, MISS_DEPTH)
+        self.albedo = np.zeros((npx, 3))
+        self.normal = np.zeros((npx, 3))
+        self.vector = np.zeros((npx, 4))
+
+    def add(self, c: SampleChunk) -> None:
+        """Accumulate chunk ``c``, summing over its span of pixels only (not the whole image)."""
+        if c.pixel.size == 0:
+            return
+        lo = int(c.pixel.min())
+        size = int(c.pixel.max()) + 1 - lo
+        span = slice(lo, lo + size)
+        self.count[span] += np.bincount(c.pixel - lo, None, size)
+        if c.hit_pixel is not None:
+            np.minimum.at(self.depth, c.hit_pixel, c.depth)
+            for k in range(3):
+                self.albedo[span, k] += np.bincount(c.hit_pixel - lo, c.albedo[:, k], size)
+                self.normal[span, k] += np.bincount(c.hit_pixel - lo, c.normal[:, k], size)
+        if c.vec_pixel is not None:
+            for k in range(4):
+                self.vector[span, k] += np.bincount(c.vec_pixel - lo, c.vector[:, k], size)
+
+    def result(self, w, h, done) -> dict:
+        """The passes (H, W, C) float32; Depth 0 outside the ``done`` (NPX,) pixels."""
+        inv = np.where(self.count > 0, 1.0 / np.maximum(self.count, 1), 0.0)[:, None]
+        return {
+            "Depth": np.where(done, self.depth, 0.0).reshape(h, w, 1).astype(np.float32),
+            "Vector": finite32(self.vector * inv).reshape(h, w, 4),
+            "Albedo": finite32(self.albedo * inv).reshape(h, w, 3),
+            "Normal": finite32(self.normal * inv).reshape(h, w, 3),
+        }
+
+
+def finite32(x) -> np.ndarray:
+    """float32 copy of ``x`` with NaN -> 0 and magnitudes clipped to the float32 range."""
+    x = np.nan_to_num(np.asarray(x, np.float64), nan=0.0, posinf=FLOAT32_MAX, neginf=-FLOAT32_MAX)
+    return np.clip(x, -FLOAT32_MAX, FLOAT32_MAX).astype(np.float32)
 
 
 def render_uniform(scene, settings, progress, cancel) -> Result:
@@ -318,15 +367,9 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     pixels = (ys * w + xs).reshape(-1).astype(np.int64)
     spp = int(settings.spp)
     chunks = chunk_pixels(pixels, spp, ctx.light_samples)
-    dims = scene.active_dims()
-    moving = bool(scene.has_motion)
     npx = w * h
     rgb = np.zeros((npx, 3))
-    count = np.zeros(npx)
-    depth = np.full(npx, MISS_DEPTH)
-    albedo = np.zeros((npx, 3))
-    normal = np.zeros((npx, 3))
-    vector = np.zeros((npx, 4))
+    sums = PassSums(npx)
     done = np.zeros(npx, bool)
     cancelled = False
     samples = 0
@@ -340,8 +383,8 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
                     cancelled = True
                     break
                 chunk, chunk_spp = chunks[ci]
-                pending.append((chunk, pool.submit(_render_chunk, ctx, int(settings.seed), ci, chunk, chunk_spp,
-                                                   dims, moving)))
+                pending.append((chunk, pool.submit(trace_chunk, ctx, (int(settings.seed), ci),
+                                                   np.full(len(chunk), chunk_spp), chunk)))
                 ci += 1
             if not pending:
                 break
@@ -353,30 +396,16 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
             size = span.stop - lo
             for k in range(3):
                 rgb[span, k] += np.bincount(c.pixel - lo, c.est[:, k], size)
-            count[span] += np.bincount(c.pixel - lo, None, size)
-            if c.hit_pixel is not None:
-                np.minimum.at(depth, c.hit_pixel, c.depth)
-                for k in range(3):
-                    albedo[span, k] += np.bincount(c.hit_pixel - lo, c.albedo[:, k], size)
-                    normal[span, k] += np.bincount(c.hit_pixel - lo, c.normal[:, k], size)
-            if c.vec_pixel is not None:
-                for k in range(4):
-                    vector[span, k] += np.bincount(c.vec_pixel - lo, c.vector[:, k], size)
+            sums.add(c)
             done[chunk] = True
             samples += len(c.pixel)
             progress("render", (ci - len(pending)) / len(chunks))
     ctx.accel.close()
-    inv = np.where(count > 0, 1.0 / np.maximum(count, 1), 0.0)
+    inv = np.where(sums.count > 0, 1.0 / np.maximum(sums.count, 1), 0.0)
     image = np.zeros((h, w, 4), np.float32)
     image[..., :3] = (rgb * inv[:, None]).reshape(h, w, 3)
     image[..., 3] = done.reshape(h, w)
-    depth = np.where(done, depth, 0.0)
-    passes = {
-        "Depth": depth.reshape(h, w, 1).astype(np.float32),
-        "Vector": (vector * inv[:, None]).reshape(h, w, 4).astype(np.float32),
-        "Albedo": (albedo * inv[:, None]).reshape(h, w, 3).astype(np.float32),
-        "Normal": (normal * inv[:, None]).reshape(h, w, 3).astype(np.float32),
-    }
+    passes = sums.result(w, h, done)
     stats = {"setup": t_setup, "render": _time.perf_counter() - t_start - t_setup, "samples": samples,
              "nonfinite_samples": bad}
     warnings = list(ctx.warnings)

@@ -237,7 +237,7 @@ def test_covariance_tiles_share_one_field_per_tile_and_cost_a_quarter():
 
 
 def test_every_light_sample_of_a_radiance_sample_is_stratified(monkeypatch):
-    import core.adaptive as adaptive
+    import core.uniform as uniform
 
     b = SceneBuilder(12, 8)
     v, f, uv = plane_mesh(4, 4)
@@ -246,13 +246,13 @@ def test_every_light_sample_of_a_radiance_sample_is_stratified(monkeypatch):
     b.set_camera(look_at((0, -4, 3), (0, 0, 0)))
     scene = b.build()
     seen = []
-    real_trace = adaptive.trace
+    real_trace = uniform._trace_shading    # what uniform.trace_chunk traces the radiance samples with
 
     def recording_trace(ctx, px, lens, time, rng, u_light=None, u_bsdf=None):
         seen.append(None if u_light is None else u_light.shape)
         return real_trace(ctx, px, lens, time, rng, u_light, u_bsdf)
 
-    monkeypatch.setattr(adaptive, "trace", recording_trace)
+    monkeypatch.setattr(uniform, "_trace_shading", recording_trace)
     r = core.render(scene, RenderSettings(spp=4, covariance_paths=2, light_samples=3))
     assert np.isfinite(r.image).all() and seen
     assert all(shape is not None and shape[1:] == (3, 3) for shape in seen)  # (N, k, 3), k = 3
