@@ -7,8 +7,9 @@ Usage:
 Per scene: export the sample .blend through the extension (cached as <out>/<scene>.npz), render a
 converged uniform reference (``--ref-spp``, its own seed; cached in <out>), one adaptive render at ``--spp`` mean
 samples per pixel and ``--paths`` covariance paths per pixel (per ``--tile`` tile) (stage times from Result.stats), then
-uniform renders timed at two budgets to fit time = a + b * spp, and a uniform render at the spp that
-fit predicts for the adaptive render's wall time (equal time). Also renders the same scene as a
+uniform renders at budgets found by secant steps on their time until one takes within 3% of the
+adaptive render's wall time; the uniform relMSE at equal time is interpolated log-log between the
+two renders bracketing that time (``equal_time_uniform``). Also renders the same scene as a
 pinhole still (aperture 0, first motion key only) to show the cost falling with the active dims.
 relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels. ``--repeat N`` renders every
 timed configuration N times and keeps the fastest run (renders are deterministic for a seed, so only
@@ -82,6 +83,44 @@ def timed(scene, repeat=1, **kw):
     return best
 
 
+def equal_time_uniform(scene, ref, t_ada, spp, repeat, tol=0.03, tries=5):
+    """Uniform relMSE at the adaptive render's wall time ``t_ada``: (relMSE, spp, seconds) of the
+    uniform render closest in time, its relMSE interpolated log-log in time between the two
+    renders that bracket ``t_ada`` (or scaled as 1 / time from the closest one when none
+    brackets it). Budgets: spp / 8 and spp / 2 first, then secant steps on time until a render
+    is within ``tol`` of ``t_ada``: a linear fit of two low budgets alone misjudged the time of
+    the equal-time render by up to 40%."""
+    runs = []                                         # (spp, seconds, relMSE)
+
+    def run(n):
+        r, t = timed(scene, mode="uniform", spp=n, seed=1, repeat=repeat)
+        runs.append((n, t, relmse(r.image[..., :3], ref)))
+
+    for n in sorted({max(1, spp // 8), max(2, spp // 2)}):
+        run(n)
+    for _ in range(tries):
+        near = sorted(runs, key=lambda x: abs(x[1] - t_ada))
+        if abs(near[0][1] - t_ada) <= tol * t_ada:
+            break
+        (n0, t0, _), (n1, t1, _) = near[0], near[1]
+        b = (t1 - t0) / (n1 - n0) if n1 != n0 and t1 != t0 else t0 / n0
+        n = max(1, int(round(n0 + (t_ada - t0) / max(b, 1e-9))))
+        if n in {x[0] for x in runs}:
+            break
+        run(n)
+    runs.sort(key=lambda x: x[1])
+    best = min(runs, key=lambda x: abs(x[1] - t_ada))
+    below = [x for x in runs if x[1] <= t_ada]
+    above = [x for x in runs if x[1] > t_ada]
+    if below and above:
+        (_, ta, ea), (_, tb, eb) = below[-1], above[0]
+        f = np.log(t_ada / ta) / np.log(tb / ta)
+        e = float(np.exp(np.log(ea) + f * (np.log(eb) - np.log(ea))))
+    else:
+        e = best[2] * best[1] / t_ada
+    return e, best[0], best[1]
+
+
 def bench(name, args, out):
     scene = exported(name, args.scale, out)
     w, h = (int(v) for v in scene.resolution)
@@ -98,15 +137,7 @@ def bench(name, args, out):
     rep = dict(repeat=args.repeat)
     ada, t_ada = timed(scene, spp=args.spp, covariance_paths=args.paths, seed=1, **rep, **tile)
     e_ada = relmse(ada.image[..., :3], ref)
-    # uniform time model from two budgets, then equal time
-    lo, hi = max(1, args.spp // 8), max(2, args.spp // 2)
-    _, t_lo = timed(scene, mode="uniform", spp=lo, seed=2, **rep)
-    _, t_hi = timed(scene, mode="uniform", spp=hi, seed=2, **rep)
-    b = (t_hi - t_lo) / (hi - lo)
-    a = t_lo - b * lo
-    spp_eq = max(1, int(round((t_ada - a) / max(b, 1e-9))))
-    uni, t_uni = timed(scene, mode="uniform", spp=spp_eq, seed=1, **rep)
-    e_uni = relmse(uni.image[..., :3], ref)
+    e_uni, spp_eq, t_uni = equal_time_uniform(scene, ref, t_ada, args.spp, args.repeat)
     uni_same, _ = timed(scene, mode="uniform", spp=args.spp, seed=1)
     e_same = relmse(uni_same.image[..., :3], ref)
     still = pinhole_still(scene)
@@ -139,7 +170,7 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     rows = [bench(n, args, out) for n in args.scenes]
     head = ("scene | res | spp | K / tile | total s | setup | covariance | density | sampling | reconstruction "
-            "| cov % | rec % | relMSE adaptive | uniform spp at equal time (s) | relMSE uniform | ratio "
+            "| cov % | rec % | relMSE adaptive | uniform spp nearest equal time (s) | relMSE uniform at equal time | ratio "
             "| ratio at equal spp | pinhole-still cov s / sampling s / total s")
     lines = ["| " + head + " |", "|" + "---|" * (head.count("|") + 1)]
     for r in rows:
