@@ -14,8 +14,11 @@ Density N = max(4 k sqrt(det S_a), 4 sqrt(det S_img)) clamped to [min_samples, m
 domain volume (pixel 1, lens pi, shutter 1) and S_img the sliced image spectrum; the second term
 keeps at least the Nyquist rate of the final 2D image. Filter: S_img = ((S_a^-1)_xy)^-1 (the slice
 of the inverse = Schur complement); its primal Gaussian has covariance S_img^-1 / (2 pi)^2 pixels^2,
-eigenvalues clamped to [FILTER_STD_MIN^2, filter_window^2]. All of it comes from one eigen-
-decomposition of the windowed block, so no input (huge, rank-deficient, zero) can make it fail.
+eigenvalues clamped to [FILTER_STD_MIN^2, filter_window^2]. All of it comes from one Cholesky
+factorisation of the windowed block with the image dims ordered last (log det from its diagonal,
+the Schur complement from its trailing 2 x 2 block); where that fails, from an eigen-decomposition
+of the block with its input eigenvalues clipped at zero, so no input (huge, rank-deficient, zero)
+can make it fail.
 Non-finite input rows fall back to max_samples and the smallest filter (documented, tested).
 """
 from __future__ import annotations
@@ -77,6 +80,16 @@ def active_block(S, mask, filter_window=DEFAULT_FILTER_WINDOW):
     Eigenvalues of the input block are clipped to [0, SPECTRUM_MAX] first (round-off negatives,
     absurd frequencies), so the block is positive definite with eigenvalues >= min(window)."""
     m = _mask(mask)
+    A, ok = _input_block(S, m)
+    ev, U = np.linalg.eigh(A)
+    A = (U * np.clip(ev, 0.0, SPECTRUM_MAX)[:, None, :]) @ np.swapaxes(U, 1, 2)
+    A = A + np.diag(window_variances(m, filter_window))
+    return 0.5 * (A + np.swapaxes(A, 1, 2)), ok
+
+
+def _input_block(S, m):
+    """The active block (N, n, n) of S (..., 5, 5), symmetrised, entries clipped to
+    +-SPECTRUM_MAX, non-finite rows zeroed, and the (N,) bool of finite rows."""
     S = np.asarray(S, np.float64)
     if S.shape[-2:] != (5, 5):
         raise ValueError(f"covariances must be (..., 5, 5), got {S.shape}")
@@ -85,9 +98,6 @@ def active_block(S, mask, filter_window=DEFAULT_FILTER_WINDOW):
     idx = np.flatnonzero(m)
     A = np.where(ok[:, None, None], S, 0.0)[:, idx[:, None], idx[None, :]]
     A = np.clip(A, -SPECTRUM_MAX, SPECTRUM_MAX)
-    ev, U = np.linalg.eigh(0.5 * (A + np.swapaxes(A, 1, 2)))
-    A = (U * np.clip(ev, 0.0, SPECTRUM_MAX)[:, None, :]) @ np.swapaxes(U, 1, 2)
-    A = A + np.diag(window_variances(m, filter_window))
     return 0.5 * (A + np.swapaxes(A, 1, 2)), ok
 
 
@@ -102,13 +112,33 @@ def image_spectrum(A):
 
 
 def _analyse(S, mask, filter_window):
-    """(logdet (N,), inverse slice (A^-1)_xy (N, 2, 2), ok (N,)) of the windowed active block."""
+    """(logdet (N,), inverse slice (A^-1)_xy (N, 2, 2), ok (N,)) of the windowed active block A.
+    Fast path: the Cholesky factor L of the input block plus its window with the image dims
+    ordered last: log det A = 2 sum log diag L, and the trailing 2 x 2 block L_x gives the Schur
+    complement ((A^-1)_xy)^-1 = L_x L_x^T (round-off negatives of the input smaller than the
+    window stay, moving the results by less than the window does). If any row is not positive
+    definite that way, every row goes through ``active_block``'s eigenvalue clipping and an
+    eigen-decomposition floored at the smallest window variance (huge or rank-deficient input)."""
     m = _mask(mask)
-    A, ok = active_block(S, m, filter_window)
-    lam, V = np.linalg.eigh(A)
-    lam = np.maximum(lam, window_variances(m, filter_window).min())   # known lower bound
-    P = (V[:, :2, :] / lam[:, None, :]) @ np.swapaxes(V[:, :2, :], 1, 2)
-    return np.log(lam).sum(axis=1), 0.5 * (P + np.swapaxes(P, 1, 2)), ok
+    A, ok = _input_block(S, m)
+    last = np.r_[2:A.shape[-1], 0:2]
+    window = window_variances(m, filter_window)
+    try:
+        L = np.linalg.cholesky((A + np.diag(window))[:, last[:, None], last[None, :]])
+    except np.linalg.LinAlgError:
+        A, ok = active_block(S, m, filter_window)
+        lam, V = np.linalg.eigh(A)
+        lam = np.maximum(lam, window.min())   # known lower bound
+        P = (V[:, :2, :] / lam[:, None, :]) @ np.swapaxes(V[:, :2, :], 1, 2)
+        return np.log(lam).sum(axis=1), 0.5 * (P + np.swapaxes(P, 1, 2)), ok
+    logdet = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
+    a, c, d = L[:, -2, -2], L[:, -1, -2], L[:, -1, -1]   # L_x = [[a, 0], [c, d]]
+    ia, id_, ic = 1.0 / a, 1.0 / d, -c / (a * d)        # L_x^-1 = [[ia, 0], [ic, id_]]
+    P = np.empty((L.shape[0], 2, 2))                    # (L_x L_x^T)^-1 = L_x^-T L_x^-1
+    P[:, 0, 0] = ia * ia + ic * ic
+    P[:, 0, 1] = P[:, 1, 0] = ic * id_
+    P[:, 1, 1] = id_ * id_
+    return logdet, P, ok
 
 
 def _density(logdet, P, ok, m, min_samples, max_samples, area):
@@ -123,12 +153,28 @@ def _density(logdet, P, ok, m, min_samples, max_samples, area):
 
 
 def _filter(P, ok, filter_window):
-    ev, U = np.linalg.eigh(P / (2.0 * np.pi) ** 2)
     lo = min(FILTER_STD_MIN, float(filter_window)) ** 2
-    var = np.clip(ev, lo, float(filter_window) ** 2)
-    var = np.where(ok[:, None], var, lo)
-    F = (U * var[:, None, :]) @ np.swapaxes(U, 1, 2)
-    return 0.5 * (F + np.swapaxes(F, 1, 2))
+    F = clamp_2x2(P / (2.0 * np.pi) ** 2, lo, float(filter_window) ** 2)
+    F[~ok] = lo * np.eye(2)
+    return F
+
+
+def clamp_2x2(cov, lo, hi) -> np.ndarray:
+    """Symmetric 2 x 2 matrices (..., 2, 2) with their eigenvalues clamped to [lo, hi] (scalars
+    or (...,)), by the closed-form eigen-decomposition: eigenvalues mid -+ rad, the larger one's
+    unit eigenvector (cos t, sin t) with t = atan2(2 b, a - d) / 2. Returns float64 (..., 2, 2)."""
+    c = np.asarray(cov, np.float64)
+    a, b, d = c[..., 0, 0], 0.5 * (c[..., 0, 1] + c[..., 1, 0]), c[..., 1, 1]
+    mid, rad = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
+    t = 0.5 * np.arctan2(2.0 * b, a - d)
+    big = np.clip(mid + rad, lo, hi)
+    small = np.clip(mid - rad, lo, hi)
+    cs, sn = np.cos(t), np.sin(t)
+    out = np.empty(c.shape)
+    out[..., 0, 0] = big * cs * cs + small * sn * sn
+    out[..., 1, 1] = big * sn * sn + small * cs * cs
+    out[..., 0, 1] = out[..., 1, 0] = (big - small) * cs * sn
+    return out
 
 
 def density(S, mask, min_samples=1.0, max_samples=256.0, filter_window=DEFAULT_FILTER_WINDOW,
