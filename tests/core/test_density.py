@@ -136,3 +136,19 @@ def test_lens_area_for_blades_and_ratio():
     n_disk = dn.density(S, M5, **args)[0]
     n_sq = dn.density(S, M5, lens_area=dn.lens_area(4), **args)[0]
     assert np.isclose(n_sq / n_disk, 2.0 / np.pi)
+
+
+def test_indefinite_row_takes_the_clipped_path_for_the_batch():
+    """One input row with an eigenvalue far below minus its window: the Cholesky fast path fails,
+    so every row is analysed with its input eigenvalues clipped at zero (as active_block)."""
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(3, 5, 5))
+    S = A @ np.swapaxes(A, 1, 2)
+    bad = S.copy()
+    bad[1] -= 50.0 * np.eye(5)                      # indefinite
+    clipped = bad.copy()
+    ev, U = np.linalg.eigh(bad[1])
+    clipped[1] = (U * np.maximum(ev, 0.0)) @ U.T
+    assert np.allclose(dn.density(bad, M5, max_samples=1e9), dn.density(clipped, M5, max_samples=1e9))
+    assert np.allclose(dn.image_filter(bad, M5), dn.image_filter(clipped, M5))
+    assert np.allclose(dn.density(bad, M5, max_samples=1e9)[[0, 2]], dn.density(S[[0, 2]], M5, max_samples=1e9))
