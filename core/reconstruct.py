@@ -237,6 +237,43 @@ def _block_neighbours(p, rad, b, w, bw, bh, cx, cy, bcount, reach, inv):
             yield order[keep], unpad[q[keep]], quad[keep]
 
 
+def _block_pairs(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
+    """The blocks of ``_block_neighbours`` for pixels ``p`` (M,), all at once: (sel (T,) index into
+    p, q (T,) block, quad (T,) d^T F_p^-1 d of the block centre). Candidates: per row of blocks
+    (y band [b by, b (by + 1)]), the columns spanned by p's footprint ellipse over that band
+    (its extreme x within the band: at the band's point nearest the ellipse's leftmost or
+    rightmost point), widened by 1e-9 relative; the tests are those of ``_block_neighbours``."""
+    s2 = FOOTPRINT_SIGMAS ** 2
+    ia, ib, ic = inv[p, 0], inv[p, 1], inv[p, 2]
+    det = np.maximum(ia * ic - ib * ib, 1e-300)
+    tol = 1.0 + 1e-9
+    cpx, cpy = p % w + 0.5, p // w + 0.5
+    ey = np.sqrt(s2 * ia / det) * tol
+    y0 = np.maximum(np.floor((cpy - ey) / b), 0).astype(np.int64)
+    y1 = np.minimum(np.floor((cpy + ey) / b), bh - 1).astype(np.int64)
+    row, k = _expand(y1 - y0 + 1)
+    by = y0[row] + k
+    er = ey[row]
+    lo = np.maximum(by * b - cpy[row], -er)
+    hi = np.minimum((by + 1) * b - cpy[row], er)
+    ar, br, dr = ia[row], ib[row], det[row]
+    ystar = -2.0 * br / np.sqrt(ic[row] * dr)             # y of the ellipse's rightmost point
+    yr, yl = np.clip(ystar, lo, hi), np.clip(-ystar, lo, hi)
+    xr = (-br * yr + np.sqrt(np.maximum(s2 * ar - yr * yr * dr, 0.0))) / ar
+    xl = (-br * yl - np.sqrt(np.maximum(s2 * ar - yl * yl * dr, 0.0))) / ar
+    pad = 1e-9 * (np.abs(xr) + np.abs(xl)) + 1e-9
+    x0 = np.maximum(np.floor((cpx[row] + xl - pad) / b), 0).astype(np.int64)
+    x1 = np.minimum(np.floor((cpx[row] + xr + pad) / b), bw - 1).astype(np.int64)
+    col, k = _expand(x1 - x0 + 1)
+    row = row[col]
+    q = by[col] * bw + x0[col] + k
+    ex, ey_ = cx[q] - cpx[row], cy[q] - cpy[row]
+    quad = ia[row] * ex * ex + (2.0 * ib[row]) * ex * ey_ + ic[row] * ey_ * ey_
+    reach2 = (reach + b / np.sqrt(2.0)) ** 2
+    keep = np.flatnonzero((bcount[q] > 0) & (quad <= s2) & (reach2[q] >= ex * ex + ey_ * ey_))
+    return row[keep], q[keep], quad[keep]
+
+
 def _max_blocks(k, radius, inv, p, b, w, h, best, src):
     """Max filter for pixels ``p`` with wide footprints over b x b blocks (see ``max_filter``)."""
     block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, np.ones(w * h), b, w, h)
@@ -418,51 +455,74 @@ def _gather_levels(data, vs, w, h, covs, guide=None):
 
 def _level0_pairs(inv, radius, own, w, h):
     """The level-0 pairs (p, q, d^T F_p^-1 d) (N,) of the gather: own[p] (P,) bool, q = p + d in
-    the image, d != 0, |d| <= p's footprint radius (``radius`` (P,)), q in p's footprint and p in
-    q's (``inv`` (P, 3) inverse filter rows). The test is symmetric (the quadratic forms of d and
-    -d are the same numbers), so only offsets with dy > 0 or (dy = 0, dx > 0) are visited, each
-    pair found giving (p, q) and (q, p): half the search of ``_Neighbours``. Pixels gathered over
-    blocks (not own) are then visited too, for the own pixels around them, out to the widest own
-    footprint within that distance (``_max_around``); where that costs more than it saves (the sum
-    of their squared reaches against the own pixels'), the full plane is searched instead."""
+    the image, d != 0, q in p's footprint and p in q's (``inv`` (P, 3) inverse filter rows,
+    ``radius`` (P,) footprint radii). The test is symmetric (the quadratic forms of d and -d are
+    the same numbers), so only offsets with dy > 0 or (dy = 0, dx > 0) are visited, each pair
+    found giving (p, q) and (q, p). Pixels gathered over blocks (not own) are then visited too,
+    for the own pixels around them, out to the widest own footprint within that distance
+    (``_max_around``); where that costs more than it saves (the sum of their squared reaches
+    against the own pixels'), only the own pixels are visited, over the full plane. Candidates
+    are the integer offsets inside each visited pixel's ellipse, row by row (``_ellipse_offsets``),
+    enumerated for all pixels at once."""
     s2 = FOOTPRINT_SIGMAS ** 2
+    empty = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
     reach = np.where(own, radius, np.minimum(radius, _max_around(np.where(own, radius, 0.0), w, h)))
     both = np.sum(reach[~own] ** 2) < np.sum(radius[own] ** 2)     # else search the full plane
-    if not both:
-        reach = np.where(own, radius, 0.0)
-    order = np.argsort(-reach, kind="stable")
-    neg = -reach[order]
-    if order.size == 0 or neg[0] > -1.0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
-    rmax = int(np.ceil(-neg[0]))
-    offsets, norms = _disk_offsets(rmax)
-    half = (offsets[:, 1] > 0) | ((offsets[:, 1] == 0) & (offsets[:, 0] > 0)) | (~both & (norms > 0))
-    pw = w + 2 * rmax
-    unpad = np.pad(np.arange(w * h).reshape(h, w), rmax, constant_values=-1).ravel()
-    base = (order // w + rmax) * pw + order % w + rmax
+    pix = np.flatnonzero(own | (reach >= 1.0)) if both else np.flatnonzero(own)
+    if pix.size == 0:
+        return empty
+    sel, dx, dy = _ellipse_offsets(inv[pix], np.where(own[pix], np.inf, reach[pix]), pix % w, pix // w, w, h, both)
+    p = pix[sel]
+    q = p + dy * w + dx
     i0, i1, i2 = np.ascontiguousarray(inv.T)
-    s0, s1, s2_ = i0[order], i1[order], i2[order]
-    sown = own[order]
-    ps, qs, es = [], [], []
-    for (dx, dy), n in zip(offsets[half], norms[half]):
-        k = int(np.searchsorted(neg, -n, side="right"))  # pixels reaching |d|
-        if k == 0:
-            break
-        q = unpad[base[:k] + (dy * pw + dx)]
-        quad_p = s0[:k] * (dx * dx) + s1[:k] * (2 * dx * dy) + s2_[:k] * (dy * dy)
-        idx = np.flatnonzero((q >= 0) & (quad_p <= s2))
-        q, quad_p = q[idx], quad_p[idx]
-        quad_q = i0[q] * (dx * dx) + i1[q] * (2 * dx * dy) + i2[q] * (dy * dy)
-        ok = quad_q <= s2
-        p = order[idx]
-        f = np.flatnonzero(ok & sown[idx])
-        r = np.flatnonzero(ok & own[q] & (radius[q] >= n)) if both else idx[:0]
-        ps += [p[f], q[r]]
-        qs += [q[f], p[r]]
-        es += [quad_p[f], quad_q[r]]
-    if not ps:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
-    return np.concatenate(ps), np.concatenate(qs), np.concatenate(es)
+    xx, xy, yy = dx * dx, 2 * dx * dy, dy * dy
+    quad_p = i0[p] * xx + i1[p] * xy + i2[p] * yy
+    quad_q = i0[q] * xx + i1[q] * xy + i2[q] * yy
+    ok = (quad_p <= s2) & (quad_q <= s2)
+    if not both:
+        ok &= q != p
+        return p[ok], q[ok], quad_p[ok]
+    f = np.flatnonzero(ok & own[p])
+    r = np.flatnonzero(ok & own[q])
+    return np.concatenate([p[f], q[r]]), np.concatenate([q[f], p[r]]), np.concatenate([quad_p[f], quad_q[r]])
+
+
+def _expand(n: np.ndarray):
+    """For counts n (M,) int: (owner (T,), local (T,)) int64, item i repeated max(n_i, 0) times
+    with local ranks 0 .. n_i - 1: the vectorised form of ``for i: for j in range(n_i)``."""
+    n = np.maximum(n, 0)
+    owner = np.repeat(np.arange(n.size), n)
+    first = np.cumsum(n) - n
+    return owner, np.arange(owner.size) - first[owner]
+
+
+def _ellipse_offsets(inv, clip, px, py, w, h, half):
+    """Integer offsets d = (dx, dy) inside the footprints d^T F^-1 d <= FOOTPRINT_SIGMAS^2 of M
+    pixels (``inv`` (M, 3) inverse rows, at (px, py) (M,) int), with |dx|, |dy| <= ``clip`` (M,)
+    and p + d in the W x H image; ``half``: only dy > 0 or (dy = 0, dx > 0), else all (d = 0
+    included). Row by row: the dx interval of each row solved from the quadratic, widened by
+    1e-9 relative so that round-off never loses a boundary offset (callers test the quadratic
+    form). Returns (pixel (T,) index into the M, dx (T,), dy (T,)) int64."""
+    s2 = FOOTPRINT_SIGMAS ** 2
+    a, b, c = inv[:, 0], inv[:, 1], inv[:, 2]
+    det = np.maximum(a * c - b * b, 1e-300)
+    tol = 1.0 + 1e-9
+    ext = np.minimum(np.sqrt(s2 * a / det) * tol, clip)            # y half-extent: 2 sqrt(F_yy)
+    y1 = np.minimum(np.floor(ext), h - 1 - py).astype(np.int64)
+    y0 = np.zeros_like(y1) if half else np.maximum(-np.floor(ext), -py).astype(np.int64)
+    row, k = _expand(y1 - y0 + 1)
+    dy = y0[row] + k
+    ar = a[row]
+    hw = np.sqrt(np.maximum(s2 * ar - dy * dy * det[row], 0.0)) / ar * tol + 1e-9
+    xc = -b[row] * dy / ar
+    cr = clip[row]
+    x0 = np.maximum(np.maximum(np.ceil(xc - hw), -cr), -px[row])
+    if half:
+        x0 = np.where(dy == 0, np.maximum(x0, 1.0), x0)
+    x1 = np.minimum(np.minimum(np.floor(xc + hw), cr), w - 1 - px[row])
+    x0 = x0.astype(np.int64)
+    col, k = _expand(x1.astype(np.int64) - x0 + 1)
+    return row[col], x0[col] + k, dy[col]
 
 
 def _max_around(r: np.ndarray, w: int, h: int) -> np.ndarray:
@@ -496,10 +556,9 @@ def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc, guide=None):
         wc = data[:, -1] * member
         bg = np.stack([np.bincount(block_of_pixel, col * wc, nb) for col in guide[0].T], -1)
         bg /= np.maximum(bdata[:, -1], 1e-300)[:, None]
-    found = list(_block_neighbours(p, radius[p], b, w, bw, bh, cx, cy, bcount, reach, inv))
-    if found:
-        _scatter(acc, vacc, np.concatenate([p[sel] for sel, _, _ in found]), np.concatenate([q for _, q, _ in found]),
-                 np.concatenate([e for _, _, e in found]), bdata, bvs, guide, None if guide is None else bg)
+    sel, q, e = _block_pairs(p, b, w, bw, bh, cx, cy, bcount, reach, inv)
+    if sel.size:
+        _scatter(acc, vacc, p[sel], q, e, bdata, bvs, guide, None if guide is None else bg)
 
 
 def _scatter(acc, vacc, p, q, e, data, vs, guide_p, guide_q):

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from core.reconstruct import (FOOTPRINT_SIGMAS, MIN_FILTER_STD, SampleGrid, _inverse2, _level0_pairs, _levels,
+from core.reconstruct import (FOOTPRINT_SIGMAS, MIN_FILTER_STD, SampleGrid, _block_neighbours, _block_pairs, _blocks,
+                              _inverse2, _level0_pairs, _levels,
                               _stable_order, clamp_filter, filter_params, footprint_radius, gather, gather_moments,
                               max_filter, reconstruct)
 
@@ -161,6 +162,26 @@ def test_wide_filters_gather_blocks_close_to_the_exact_gaussian():
     cov2[20, 24] = np.eye(2) * MIN_FILTER_STD ** 2
     spot = gather(SampleGrid.from_samples(px, value2, pixel, w, h), cov2)[..., 0]
     assert spot[20, 24] == pytest.approx(100.0) and spot.sum() == pytest.approx(100.0)
+
+
+def test_block_pairs_find_the_blocks_of_the_per_offset_search():
+    # the gather's all-at-once block search (ellipse rows over block bands) against the max
+    # filter's offset-by-offset one, on elongated, tilted wide footprints and uneven counts
+    rng = np.random.default_rng(13)
+    h, w = 30, 37
+    cov = _random_filters(rng, h, w, smax=9.0).reshape(-1, 2, 2)
+    counts = rng.integers(0, 4, h * w).astype(np.float64)
+    inv, radius, level = _inverse2(cov), footprint_radius(cov), _levels(cov)
+    for lv in (1, 2):
+        b, p = 2 ** lv, np.flatnonzero(level == lv)
+        assert p.size > 20
+        _, (bw, bh), _, bcount, cx, cy, reach = _blocks(radius, counts, b, w, h)
+        sel, q, e = _block_pairs(p, b, w, bw, bh, cx, cy, bcount, reach, inv)
+        got = {(int(p[s]), int(t)): x for s, t, x in zip(sel, q, e)}
+        want = {(int(p[s]), int(t)): x for ss, qq, ee in _block_neighbours(p, radius[p], b, w, bw, bh, cx, cy, bcount, reach, inv)
+                for s, t, x in zip(ss, qq, ee)}
+        assert len(got) == sel.size and got.keys() == want.keys() and len(want) > 10 * p.size
+        np.testing.assert_allclose([got[k] for k in want], list(want.values()), rtol=1e-12)
 
 
 def test_max_filter_of_wide_footprints_picks_reachable_higher_keys():
