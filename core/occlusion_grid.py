@@ -7,7 +7,9 @@ two travel segments; the blocker's spectrum is then ``covariance.occlusion_matri
 normal covariance, projected on the ray's frame (silhouette normals lie across the ray, normals
 facing the ray project to nothing). Near a segment end lying on a surface, that surface's normal is
 projected out of the voxels met (see ``march``): the surfaces a path starts or ends on never occlude
-it, even at grazing angles, while other geometry in those voxels still does.
+it, even at grazing angles, while other geometry in those voxels still does. In mostly empty grids
+the march first tests groups of GROUP samples against the occupancy dilated by 2 voxels and
+samples only the groups that can meet something (the same samples, in the same order).
 """
 from __future__ import annotations
 
@@ -21,6 +23,8 @@ MIN_SURFACE_SAMPLES = 4096
 NEAR_END = 2.0                # voxels from a surface end within which its own normal is projected out
 STEP = 1.0                    # march step in voxel sizes
 POINTS_PER_CHUNK = 262_144    # march points processed at once (cache-sized temporaries)
+GROUP = 4                     # march samples per group tested at once against the dilated occupancy
+DILATED_FILL_MAX = 0.5        # use the group test when less than this share of voxels is near occupied ones
 
 
 class OcclusionGrid:
@@ -37,7 +41,11 @@ class OcclusionGrid:
         self.hits = hits
         # index with a border of empty voxels: clipped march coordinates need no inside test
         self._padded = np.pad(index, 1, constant_values=-1).reshape(-1)
-        self._cov9 = np.ascontiguousarray(np.asarray(cov, np.float64).reshape(-1, 9).T)   # (9, K)
+        # voxels within 2 of an occupied one (per axis), for skipping groups of empty samples
+        near = _dilate(self._padded.reshape(index.shape[0] + 2, index.shape[1] + 2, index.shape[2] + 2) >= 0, 2)
+        self._dilated = near.reshape(-1) if near.mean() < DILATED_FILL_MAX else None
+        c9 = np.asarray(cov, np.float64).reshape(-1, 9)
+        self._cov6 = np.ascontiguousarray(c9[:, [3 * i + j for i, j in _UPPER]].T)   # (6, K) upper entries
 
     @property
     def occupied(self) -> int:
@@ -112,11 +120,11 @@ class OcclusionGrid:
         """``march`` on component-first arrays: a, b (3, N) float64 world, n_a, n_b None or
         (3, N) unit normals. Returns (N_cov (9, N) float64, row-major 3x3 entries first; s (N,))."""
         n = a.shape[1]
-        total = np.zeros((9, n))
+        given = [e for e in (n_a, n_b) if e is not None]
+        total = np.zeros((6, 1 << len(given), n))   # per end class: near none, the first, ... end
         pos = np.zeros(n)
-        weight = np.zeros(n)
         if self.occupied == 0 or n == 0:
-            return total, np.full(n, 0.5)
+            return np.zeros((9, n)), np.full(n, 0.5)
         bad = ~(np.isfinite(a).all(axis=0) & np.isfinite(b).all(axis=0))
         if bad.any():                             # non-finite segments meet nothing
             a = np.where(bad, 0.0, a)
@@ -135,11 +143,22 @@ class OcclusionGrid:
         while start < n:
             base = cum[start - 1] if start else 0
             stop = min(max(int(np.searchsorted(cum, base + POINTS_PER_CHUNK, side="right")), start + 1), n)
-            self._march_chunk(start, stop, q0, dq, f0, f1, steps, near, (n_a, n_b), total, pos, weight)
+            self._march_chunk(start, stop, q0, dq, f0, f1, steps, near, (n_a, n_b), total, pos)
             start = stop
-        s = np.where(weight > 0, pos / np.maximum(weight, 1e-300), 0.5)
+        # samples near an end on a surface: projected once per segment and end class
+        # (P (sum C) P = sum P C P: the normal is the segment's, not the sample's)
+        acc = total[:, 0].copy()
+        for k in range(1, total.shape[1]):
+            part = total[:, k]
+            for bit, normal in enumerate(given):
+                if k >> bit & 1:
+                    part = _project_out6(part, normal)
+            acc += part
+        total = acc
+        weight = total[0] + total[3] + total[5]        # trace of the (projected) sum
+        s = np.where(weight > 0, np.clip(pos / np.maximum(weight, 1e-300), 0.0, 1.0), 0.5)
         total *= STEP
-        return total, s
+        return total[list(_FULL6)], s
 
     def _clip_to_grid(self, a, d):
         """Parameters (tmin, tmax) (N,) of the part of segments a + t d (a, d (3, N)), t in [0, 1],
@@ -159,66 +178,150 @@ class OcclusionGrid:
             tmax = far if tmax is None else np.minimum(tmax, far)
         return np.clip(tmin, 0.0, 1.0), np.clip(tmax, 0.0, 1.0)
 
-    def _march_chunk(self, lo, hi, q0, dq, f0, f1, steps, near, ends, total, pos, weight):
-        """Segments lo:hi of a march (component-first arrays, see march_components)."""
+    def _near_occupied(self, seg, j, cnt, start, inc):
+        """Which groups of GROUP consecutive samples may meet an occupied voxel: groups of
+        segments seg (U,) with middle sample index j (U,) float (sample voxel coordinates start +
+        i inc per axis, start, inc lists of three (m,) float32): those whose middle lies in the
+        dilated occupancy. Every sample of a group is within 1.5 increments of its middle, so at
+        most 2 voxels per axis while increments are at most 1 voxel; segments with larger ones
+        keep all their groups. Returns (U,) bool."""
+        flat = np.zeros(seg.size, np.int32)
+        wide = np.zeros(cnt.size, bool)
+        j_last = (-(-cnt // GROUP) - 0.5) * GROUP - 0.5        # middle of each segment's last group
+        for ax in range(3):
+            n_ax = int(self.shape[ax])
+            x = np.take(inc[ax], seg)
+            x *= j
+            x += np.take(start[ax], seg)
+            end = inc[ax] * j_last + start[ax]
+            s_ax = start[ax]
+            if not np.all((s_ax >= 0) & (s_ax <= n_ax + 1) & (end >= 0) & (end <= n_ax + 1)):
+                np.maximum(x, 0.0, out=x)
+                np.minimum(x, float(n_ax + 1), out=x)
+            flat *= n_ax + 2
+            flat += x.astype(np.int32)
+            wide |= np.abs(inc[ax]) > 1.0
+        keep = self._dilated[flat]
+        if wide.any():
+            keep |= wide[seg]
+        return keep
+
+    def _march_chunk(self, lo, hi, q0, dq, f0, f1, steps, near, ends, total, pos):
+        """Segments lo:hi of a march (component-first arrays, see march_components): adds their
+        summed upper covariance entries to total (6, end classes, N) (class bit b set: samples
+        within NEAR_END of the b-th given end normal) and their trace-weighted sample positions to
+        pos (N,) (weights after the end projections)."""
         cnt = steps[lo:hi]
-        k = int(cnt.sum())
-        if k == 0:
+        m = hi - lo
+        if int(cnt.sum()) == 0:
             return
-        # per-segment values spread over its samples by np.repeat (several times faster than a[lr])
-        lr = np.repeat(np.arange(hi - lo, dtype=np.int32), cnt)      # local row of each sample
-        first = (np.cumsum(cnt) - cnt).astype(np.float32)            # (< 2^24: exact in float32)
-        i = np.arange(k, dtype=np.float32) - np.repeat(first, cnt)   # sample index along the segment
         step = (f1[lo:hi] - f0[lo:hi]) / np.maximum(cnt, 1)          # segment fraction per sample
         mid = f0[lo:hi] + 0.5 * step
-        flat = np.zeros(k, np.int32)
+        # voxel coordinates start + i * inc of sample i (float32: voxel units stay small), +1 for
+        # the padded border
+        start = [(q0[ax, lo:hi] + mid * dq[ax, lo:hi] + 1.0).astype(np.float32) for ax in range(3)]
+        inc = [(step * dq[ax, lo:hi]).astype(np.float32) for ax in range(3)]
+        # samples in groups of GROUP, lanes past a segment's end left empty
+        n_grp = -(-cnt // GROUP)
+        seg = np.repeat(np.arange(m, dtype=np.int32), n_grp)               # local row of each group
+        first = (np.arange(seg.size) - np.repeat(np.cumsum(n_grp) - n_grp, n_grp)) * GROUP
+        if self._dilated is not None:       # only groups near occupied voxels
+            keep = np.flatnonzero(self._near_occupied(seg, (first + 0.5 * (GROUP - 1)).astype(np.float32),
+                                                      cnt, start, inc))
+            seg, first = seg[keep], first[keep]
+            if seg.size == 0:
+                return
+        # (GROUP, U) lanes by groups (contiguous rows), read back group by group
+        i = first.astype(np.float32) + np.arange(GROUP, dtype=np.float32)[:, None]   # (< 2^24: exact)
+        flat = np.zeros(i.shape, np.int32)
         last = (cnt - 1).astype(np.float32)
-        for ax in range(3):   # three axes, not points (float32: voxel units stay small)
+        for ax in range(3):   # three axes, not points
             n_ax = int(self.shape[ax])
-            # voxel coordinate of sample i, plus 1 for the padded border: start + i * increment
-            start = (q0[ax, lo:hi] + mid * dq[ax, lo:hi] + 1.0).astype(np.float32)
-            inc = (step * dq[ax, lo:hi]).astype(np.float32)
-            c = np.repeat(inc, cnt)
-            c *= i
-            c += np.repeat(start, cnt)
+            c = np.take(inc[ax], seg) * i
+            c += np.take(start[ax], seg)
             # coordinates are monotonic along a segment: clip (to the empty border 0, n_ax + 1)
             # only if a segment's first or last sample (same float32 rounding) leaves that range
-            end = inc * last + start
-            if not np.all(((start >= 0) & (start <= n_ax + 1) & (end >= 0) & (end <= n_ax + 1)) | (cnt == 0)):
+            end = inc[ax] * last + start[ax]
+            s_ax = start[ax]
+            if not np.all(((s_ax >= 0) & (s_ax <= n_ax + 1) & (end >= 0) & (end <= n_ax + 1)) | (cnt == 0)):
                 np.clip(c, 0, n_ax + 1, out=c)
             flat *= n_ax + 2
             flat += c.astype(np.int32)
+        flat[i >= np.take(cnt, seg).astype(np.float32)] = 0   # past a segment's end: the empty corner
+        flat = flat.T.reshape(-1)                             # samples in segment order
+        i = i.T.reshape(-1)
         row = self._padded[flat]
         hit = np.flatnonzero(row >= 0)
         if hit.size == 0:
             return
-        row, r_hit = row[hit], lr[hit]
+        row, r_hit = row[hit], np.take(seg, hit // GROUP)
         g = mid[r_hit] + i[hit] * step[r_hit]             # fraction along the segment
-        rep = r_hit + lo
-        c = np.take(self._cov9, row, axis=1)              # (9, hits)
-        for normal, dist in ((ends[0], g), (ends[1], 1.0 - g)):
-            if normal is None:
-                continue
-            close = np.flatnonzero(dist < np.take(near, rep))
-            if close.size:
-                c[:, close] = _project_out(np.take(c, close, axis=1), np.take(normal, np.take(rep, close), axis=1))
-        n = total.shape[1]
-        for j in range(9):
-            total[j] += np.bincount(rep, c[j], n)
-        wgt = c[0] + c[4] + c[8]
-        pos += np.bincount(rep, wgt * g, n)
-        weight += np.bincount(rep, wgt, n)
+        c = np.take(self._cov6, row, axis=1)              # (6, hits) upper-triangle entries
+        # samples near a segment end on a surface: summed per end class (projected by the caller)
+        cls = None
+        tr = c[0] + c[3] + c[5]
+        wg = tr * g                                       # trace-weighted position, before projection
+        given = [(e, dist) for e, dist in ((ends[0], g), (ends[1], 1.0 - g)) if e is not None]
+        for bit, (normal, dist) in enumerate(given):
+            near_h = np.flatnonzero(dist < np.take(near, r_hit + lo))
+            if near_h.size:
+                if cls is None:
+                    cls = np.zeros(hit.size, np.int32)
+                cls[near_h] += 1 << bit
+                # the projection removes n^T C n from the trace of each such sample
+                nn = np.take(normal[:, lo:hi], np.take(r_hit, near_h), axis=1)
+                wg[near_h] -= _quad(np.take(c, near_h, axis=1), nn) * np.take(g, near_h)
+        if len(given) == 2 and cls is not None:           # near both ends (short segments)
+            both = np.flatnonzero(cls == 3)
+            if both.size:
+                na = np.take(given[0][0][:, lo:hi], np.take(r_hit, both), axis=1)
+                nb = np.take(given[1][0][:, lo:hi], np.take(r_hit, both), axis=1)
+                cb = np.take(c, both, axis=1)
+                ab = na[0] * nb[0] + na[1] * nb[1] + na[2] * nb[2]
+                # tr(Pb Pa C Pa Pb) = tr C - aCa - bCb + 2 (a.b) aCb - (a.b)^2 aCa
+                wg[both] += (2.0 * ab * _bilinear(cb, na, nb) - ab * ab * _quad(cb, na)) * np.take(g, both)
+        n_cls = 1 if cls is None else total.shape[1]
+        idx = r_hit if cls is None else r_hit + m * cls
+        for j in range(6):
+            total[j, :n_cls, lo:hi] += np.bincount(idx, c[j], m * n_cls).reshape(n_cls, m)
+        pos[lo:hi] += np.bincount(r_hit, wg, m)
 
 
-def _project_out(c, nn):
-    """(9, n) row-major entries of P C P with P = I - nn nn^T, for symmetric C (9, n) and unit
-    nn (3, n): C - n u^T - u n^T + (n . u) n n^T with u = C n (component arithmetic)."""
-    u = [c[3 * i] * nn[0] + c[3 * i + 1] * nn[1] + c[3 * i + 2] * nn[2] for i in range(3)]
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))   # the six entries of a symmetric 3x3
+_FULL6 = (0, 1, 2, 1, 3, 4, 2, 4, 5)                         # row-major 3x3 entries -> those six
+
+
+def _quad(c, v):
+    """(n,) v^T C v for symmetric C given by its six upper entries c (6, n) and v (3, n)."""
+    return (c[0] * v[0] * v[0] + c[3] * v[1] * v[1] + c[5] * v[2] * v[2]
+            + 2.0 * (c[1] * v[0] * v[1] + c[2] * v[0] * v[2] + c[4] * v[1] * v[2]))
+
+
+def _bilinear(c, a, b):
+    """(n,) a^T C b for symmetric C given by its six upper entries c (6, n), a, b (3, n)."""
+    return (c[0] * a[0] * b[0] + c[3] * a[1] * b[1] + c[5] * a[2] * b[2]
+            + c[1] * (a[0] * b[1] + a[1] * b[0]) + c[2] * (a[0] * b[2] + a[2] * b[0])
+            + c[4] * (a[1] * b[2] + a[2] * b[1]))
+
+
+def _project_out6(c, nn):
+    """(6, n) upper entries of P C P with P = I - nn nn^T, for symmetric C (6, n upper entries,
+    _UPPER order) and unit nn (3, n): C - n u^T - u n^T + (n . u) n n^T with u = C n."""
+    u = [c[_FULL6[3 * i]] * nn[0] + c[_FULL6[3 * i + 1]] * nn[1] + c[_FULL6[3 * i + 2]] * nn[2] for i in range(3)]
     s = u[0] * nn[0] + u[1] * nn[1] + u[2] * nn[2]
-    out = np.empty_like(c)
-    for i in range(3):      # nine entries, not points
-        for j in range(3):
-            out[3 * i + j] = c[3 * i + j] - nn[i] * u[j] - u[i] * nn[j] + s * nn[i] * nn[j]
+    return np.stack([c[k] - nn[i] * u[j] - u[i] * nn[j] + s * nn[i] * nn[j] for k, (i, j) in enumerate(_UPPER)])
+
+
+def _dilate(occ, r):
+    """(X, Y, Z) bool: voxels within r voxels of a True one along every axis (box dilation)."""
+    out = occ
+    for ax in range(3):
+        src = np.moveaxis(out, ax, 0)
+        grown = src.copy()
+        for sh in range(1, r + 1):
+            grown[sh:] |= src[:-sh]
+            grown[:-sh] |= src[sh:]
+        out = np.moveaxis(grown, 0, ax)
     return out
 
 

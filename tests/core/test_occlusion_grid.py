@@ -95,7 +95,7 @@ def test_empty_and_degenerate_scenes():
 
 
 def test_project_out_is_the_projector_sandwich():
-    from core.occlusion_grid import _project_out
+    from core.occlusion_grid import _UPPER, _project_out6
 
     rng = np.random.default_rng(2)
     a = rng.normal(size=(50, 3, 3))
@@ -103,7 +103,9 @@ def test_project_out_is_the_projector_sandwich():
     n = rng.normal(size=(50, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     P = np.eye(3) - n[:, :, None] * n[:, None, :]
-    np.testing.assert_allclose(_project_out(c.reshape(-1, 9).T, n.T).T.reshape(-1, 3, 3), P @ c @ P, atol=1e-12)
+    upper = np.stack([c[:, i, j] for i, j in _UPPER])
+    want = P @ c @ P
+    np.testing.assert_allclose(_project_out6(upper, n.T), np.stack([want[:, i, j] for i, j in _UPPER]), atol=1e-12)
 
 
 def test_march_components_is_march_in_the_component_first_layout():
@@ -117,3 +119,25 @@ def test_march_components_is_march_in_the_component_first_layout():
     assert np.any(N != 0)
     np.testing.assert_array_equal(C.T.reshape(-1, 3, 3), N)
     np.testing.assert_array_equal(s9, s)
+
+
+def test_group_skipping_of_empty_space_changes_nothing():
+    b = SceneBuilder(8, 8)
+    m = b.material()
+    v, f, _ = box_mesh(0.3, 0.3, 0.3)
+    b.mesh(v, f, m)
+    b.mesh(*box_mesh(0.1, 0.1, 0.1)[:2], m, xform=translate(2.0, 2.0, 2.0))   # stretches the bounds
+    g = OcclusionGrid.build(b.build(), 32, np.random.default_rng(0))
+    assert g._dilated is not None                          # mostly empty: groups get tested
+    rng = np.random.default_rng(4)
+    a = rng.uniform(-0.4, 0.4, (300, 3))                   # from around the box
+    e = rng.uniform(-0.5, 2.5, (300, 3))
+    e[:100] = a[:100] + rng.normal(size=(100, 3)) * 0.05   # short segments, some of one sample
+    up = np.tile([0.0, 0.0, 1.0], (300, 1))
+    N, s = g.march(a, e, n_b=up)
+    dilated, g._dilated = g._dilated, None
+    N0, s0 = g.march(a, e, n_b=up)
+    g._dilated = dilated
+    assert np.count_nonzero(N0.trace(axis1=1, axis2=2)) > 30
+    np.testing.assert_array_equal(N, N0)
+    np.testing.assert_array_equal(s, s0)
