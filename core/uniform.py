@@ -30,10 +30,10 @@ from .camera import Camera
 from .result import Result
 from .sampling import stratified_samples
 
-SAMPLES_PER_CHUNK = 16384  # camera samples per chunk at 1 light sample (chunks are the unit of
-#                            seeding: a fixed partition keeps renders reproducible); the arrays of
-#                            a chunk of this size stay in a core's L2 cache (measured cheaper per
-#                            sample than 32768 on the bench scene)
+SAMPLES_PER_CHUNK = 65536  # camera samples per chunk at 1 light sample (chunks are the unit of
+#                            seeding: a fixed partition keeps renders reproducible); sized for two
+#                            threads: fewer, longer NumPy calls leave the GIL free more of the time
+#                            (bench scene, 2 threads: 1.45x the one-thread speed, 16384: 1.05x)
 MISS_DEPTH = 1e10
 FLOAT32_MAX = 3.0e38
 _FAR = 1e30
@@ -243,6 +243,20 @@ def chunk_pixels(pixels, spp: int, light_samples: int) -> list:
     return [(pixels[i:i + per_chunk], c) for c in passes for i in range(0, len(pixels), per_chunk)]
 
 
+def _row_order(y0: int, y1: int) -> np.ndarray:
+    """(y1 - y0,) int64 rows y0..y1-1 ordered by the bit reversal of their offset (0, 1/2, 1/4,
+    3/4, ... of the window): any run of consecutive rows spreads over the whole window, so chunks
+    cut from it cost about the same (two workers finish together) and a cancelled render shows
+    interlaced rows."""
+    n = y1 - y0
+    bits = max(1, (n - 1).bit_length())
+    i = np.arange(n, dtype=np.int64)
+    rev = np.zeros(n, np.int64)
+    for b in range(bits):  # loop over the bits of the row offset
+        rev |= ((i >> b) & 1) << (bits - 1 - b)
+    return y0 + i[np.argsort(rev)]
+
+
 @dataclass
 class SampleChunk:
     """Per-sample values of one traced chunk: px (N, 2) image positions, pixel (N,) flat pixel of
@@ -363,8 +377,7 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     workers = min(2, threads)  # chunks traced at once, each query with its share of the threads
     ctx = TraceContext(scene, settings, threads=max(1, threads // workers))
     t_setup = _time.perf_counter() - t_start
-    xs, ys = np.meshgrid(np.arange(x0, x1), np.arange(y0, y1))
-    pixels = (ys * w + xs).reshape(-1).astype(np.int64)
+    pixels = (_row_order(y0, y1)[:, None] * w + np.arange(x0, x1)).reshape(-1)
     spp = int(settings.spp)
     chunks = chunk_pixels(pixels, spp, ctx.light_samples)
     npx = w * h

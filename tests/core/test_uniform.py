@@ -72,7 +72,9 @@ def test_error_falls_as_one_over_spp():
     scene = _convergence_scene()
     ref = _render(scene, spp=2048, seed=99).image[..., :3]
     spps = np.array([4, 16, 64])
-    err = np.array([_relmse(_render(scene, spp=int(s), seed=1).image[..., :3], ref) for s in spps])
+    # mean over three fixed seeds: one seed's slope spreads over +-0.2 (a few pixels dominate)
+    err = np.array([np.mean([_relmse(_render(scene, spp=int(s), seed=seed).image[..., :3], ref)
+                             for seed in (1, 2, 3)]) for s in spps])
     slope = np.polyfit(np.log(spps), np.log(err), 1)[0]
     assert -1.25 < slope < -0.8, (err, slope)  # relMSE ~ 1/spp, i.e. RMSE ~ 1/sqrt(spp)
 
