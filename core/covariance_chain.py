@@ -174,25 +174,57 @@ def _lobe_in_frame(B, cos_i):
     return out
 
 
+def _rows_nonzero(*arrays):
+    """Indices (k,) of the last-axis rows where any of the given arrays (..., N) (None skipped) is
+    non-zero, or None when there is none."""
+    nz = None
+    for a in arrays:
+        if a is not None:
+            m = np.any(a.reshape(-1, a.shape[-1]) != 0, axis=0)
+            nz = m if nz is None else nz | m
+    if nz is None:
+        return None
+    r = np.flatnonzero(nz)
+    return r if r.size else None
+
+
+def _on_rows(X, r, op, *args):
+    """op(X, *args) applied to the last-axis rows r of X (5, 5, N) in place (r None: none;
+    all rows: no copy); args are (N,) or (3, N)-indexed by those rows by the caller."""
+    if r is None:
+        return X
+    if r.size == X.shape[-1]:
+        op(X, *args)
+        return X
+    Xr = np.take(X, r, axis=-1)
+    op(Xr, *args)
+    X[..., r] = Xr
+    return X
+
+
 def _reflect(X, ex, ey, n, d_out, B, K=None, T=None, v=None, w=None, cosine_term=True):
+    # operators whose parameters vanish on a row leave it unchanged (motion of still surfaces,
+    # curvature of flat ones, the second curvature where the lobe removed all angular content):
+    # they run on the rows that have them only
     d = _cross(ex, ey)
     n = np.where(_dot(n, d) > 0, -n, n)
     X, ex, ey = _rotate_to(X, ex, ey, _cross(d, n))          # ex normal to the incidence plane
     cos_i = -_dot(d, n)
-    moving = v is not None or w is not None
-    if moving:       # transverse velocity of the surface point and rate of change of ray angles
-        v = np.zeros_like(d) if v is None else v
-        w = np.zeros_like(d) if w is None else w
-        wd = _cross(w, d)
-        cv._motion(X, _dot(v, ex), _dot(v, ey), _dot(wd, ex), _dot(wd, ey))
+    mv = _rows_nonzero(v, w)
+    if mv is not None:   # transverse velocity of the surface point and rate of change of ray angles
+        vm = np.zeros((3, mv.size)) if v is None else v[:, mv]
+        wm = np.zeros((3, mv.size)) if w is None else w[:, mv]
+        wd = _cross(wm, d[:, mv])
+        exm, eym = ex[:, mv], ey[:, mv]
+        _on_rows(X, mv, cv._motion, _dot(vm, exm), _dot(vm, eym), _dot(wd, exm), _dot(wd, eym))
     cv._scale_y(X, np.maximum(np.abs(cos_i), cv.COS_MIN))    # project
     ty = -_cross(n, ex)                 # tangent axis along which y was projected (ex is normal to n)
     ca = np.abs(cos_i)
-    if K is not None:                                       # sagittal curvature weighted by cos
-        k11, k12, k21, k22 = _tensor2(K, ex, ty)
-        cv._curvature(X, ca * k11, ca * k12, k21, k22)
-        # the same tensor in the outgoing tangent frame (ex, -ty) for the second shear
-        k12, k21 = -k12, -k21
+    kr = None if K is None else _rows_nonzero(K)
+    if kr is not None:                                      # sagittal curvature weighted by cos
+        k11, k12, k21, k22 = _tensor2(K[..., kr], ex[:, kr], ty[:, kr])
+        cak = ca[kr]
+        _on_rows(X, kr, cv._curvature, cak * k11, cak * k12, k21, k22)
     cv._symmetry(X)
     dm = d - 2.0 * _dot(d, n) * n
     ey = _cross(dm, ex)
@@ -206,15 +238,22 @@ def _reflect(X, ex, ey, n, d_out, B, K=None, T=None, v=None, w=None, cosine_term
         X[1, 0] += t21
         X[1, 1] += t22
     cv._brdf(X, _lobe_in_frame(B, ca))
-    if K is not None:
-        cv._curvature(X, ca * k11, ca * k12, k21, k22)
+    if kr is not None:
+        # the same tensor in the outgoing tangent frame (ex, -ty) for the second shear, on rows
+        # whose lobe is not diffuse (there the angular rows and columns are now 0)
+        keep = np.flatnonzero(np.any(np.take(B, kr, axis=-1).reshape(4, -1) != 0, axis=0))
+        if keep.size:
+            kk = kr[keep]
+            cak = cak[keep]
+            _on_rows(X, kk, cv._curvature, cak * k11[keep], cak * -k12[keep], -k21[keep], k22[keep])
     ax = _axis(_cross(d_out, n), ex, d_out)
     X, _, _ = _rotate_to(X, ex, ty, ax)                      # in the tangent plane (ex, ty)
     cv._scale_y(X, 1.0 / np.maximum(np.abs(_dot(d_out, n)), cv.COS_MIN))   # unproject
     ay = _cross(d_out, ax)
-    if moving:
-        wd = _cross(w, d_out)
-        cv._motion(X, -_dot(v, ax), -_dot(v, ay), -_dot(wd, ax), -_dot(wd, ay))
+    if mv is not None:
+        wd = _cross(wm, d_out[:, mv])
+        axm, aym = ax[:, mv], ay[:, mv]
+        _on_rows(X, mv, cv._motion, -_dot(vm, axm), -_dot(vm, aym), -_dot(wd, axm), -_dot(wd, aym))
     return X, ax, ay
 
 
