@@ -12,7 +12,8 @@ sample count.
 
 ``reconstruct`` is the renderer's image: the eq. 24 filter and narrower versions of it, each
 pixel keeping the one of least estimated error (variance from the samples, squared bias from the
-differences between adjacent widths), the Albedo pass demodulated out of what is filtered, and
+differences between adjacent widths) or, where a narrower one wins, a mix weighted by those
+errors, the Albedo pass demodulated out of what is filtered, and
 two cross-bilateral edge stops: the Normal pass (silhouettes, creases) and the log of a 3 x 3
 low-pass of the demodulated radiance itself, with a tolerance widened by the low-pass's own noise
 (shadow edges and highlights, which neither the covariance nor the passes see; equal-spp relMSE
@@ -31,6 +32,8 @@ FOOTPRINT_SIGMAS = 2.0    # footprint ellipse and gather cut-off, in filter stan
 NARROW_SCALES = (0.55, 0.3)        # std ratios of the narrower levels of ``reconstruct``
 BIAS_SMOOTH = 1           # px: half-width of the box averaging the squared-bias estimates
 BIAS_SIGNIFICANCE = 2.0   # a squared-bias increment counts beyond this many of its noise std
+LEVEL_WEIGHT_POWER = 2.0  # levels blend with weights (least error / own error)^this ...
+LEVEL_WEIGHT_CUT = 0.1    # ... those under this left out
 ALBEDO_FLOOR = 0.05       # demodulation: darker albedo (misses, black surfaces) counts as this
 ALBEDO_NOISE_SHARE = 0.1  # share of the demodulated relative variance taken as the Albedo pass's
 NORMAL_STD = 0.2          # edge-stopping: std of the Gaussian weight on the Normal pass difference
@@ -619,7 +622,11 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None =
        variance only. Without the significance margin 6% of a flat region's pixels leave the
        wide level on noise alone (blotches). Adjacent levels differ by little noise, so the
        increments are estimated far better than a wide level's difference from the noisy
-       narrowest one. See docs/math.md for the measurements behind each step."""
+       narrowest one. Where the widest level has the least estimated error it is kept alone;
+       elsewhere the estimates are uncertain between neighbouring widths, and the levels are
+       mixed with weights (min_j err_j / err_i)^LEVEL_WEIGHT_POWER, those under LEVEL_WEIGHT_CUT
+       left out (equal-spp ratio, seeds 1-6: helicopter 0.484 -> 0.477, snooker 0.313 -> 0.310,
+       test scene 0.527 -> 0.518). See docs/math.md for the measurements behind each step."""
     w, h = grid.width, grid.height
     npx = w * h
     counts = grid.counts
@@ -708,29 +715,33 @@ def _box_level(sums, counts, var):
 
 
 def _least_error(L: np.ndarray, V: np.ndarray, w: int, h: int) -> np.ndarray:
-    """Per pixel the level of least estimated squared error (``reconstruct``, step 3) among L
-    (n, P, C) (widest first) with variances V (n, P): (P, C)."""
+    """The levels L (n, P, C) (widest first) with variances V (n, P) combined per pixel by their
+    estimated squared errors e_i (``reconstruct``, step 3): the widest level alone where it has
+    the least, else the mix weighted by (min e / e_i)^LEVEL_WEIGHT_POWER, weights under
+    LEVEL_WEIGHT_CUT left out. Returns (P, C)."""
     n = L.shape[0] - 1
     L4 = L.reshape(n + 1, h, w, -1)
     V3 = V.reshape(n + 1, h, w)
     noise = np.maximum(V3[1:] - V3[:n], 0.0)            # E (L_i - L_i+1)^2 without bias
     inc = np.mean((L4[:n] - L4[1:]) ** 2, axis=-1) - noise
     sd = np.sqrt(2.0) / (2 * BIAS_SMOOTH + 1)            # std of a box mean of noise^2 / noise
-    inc = np.maximum(np.stack([_box_mean(x, BIAS_SMOOTH) - BIAS_SIGNIFICANCE * sd * _box_mean(e, BIAS_SMOOTH)
-                               for x, e in zip(inc, noise)]), 0.0)
+    inc = np.maximum(_box_mean(inc, BIAS_SMOOTH) - BIAS_SIGNIFICANCE * sd * _box_mean(noise, BIAS_SMOOTH), 0.0)
     bias2 = np.cumsum(inc[::-1], axis=0)[::-1]           # level i: increments i .. n-1
-    err = np.concatenate([V3[:n] + bias2, V3[n:]])
-    pick = np.argmin(err, axis=0).ravel()                # ties keep the widest
-    return np.take_along_axis(L, pick[None, :, None], 0)[0]
+    err = np.maximum(np.concatenate([V3[:n] + bias2, V3[n:]]).reshape(n + 1, -1), 1e-300)
+    wt = (err.min(axis=0) / err) ** LEVEL_WEIGHT_POWER   # 1 for the least, (0, 1) for the others
+    wt = np.where(wt < LEVEL_WEIGHT_CUT, 0.0, wt)
+    wt[1:, np.argmin(err, axis=0) == 0] = 0.0            # ties keep the widest
+    return np.einsum("lp,lpc->pc", wt, L) / wt.sum(axis=0)[:, None]
 
 
 def _box_mean(a: np.ndarray, r: int, mode: str = "edge") -> np.ndarray:
-    """Mean of (H, W) ``a`` over (2r + 1)^2 boxes, padded with np.pad ``mode`` ("edge": replicated,
-    "constant": zeros)."""
+    """Mean of (..., H, W) ``a`` over (2r + 1)^2 boxes of its last two axes, padded with np.pad
+    ``mode`` ("edge": replicated, "constant": zeros)."""
     if r <= 0:
         return a
-    p = np.pad(a, r, mode=mode)
-    c = np.zeros((p.shape[0] + 1, p.shape[1] + 1))
-    c[1:, 1:] = p.cumsum(0).cumsum(1)
+    lead = a.ndim - 2
+    p = np.pad(a, [(0, 0)] * lead + [(r, r), (r, r)], mode=mode)
+    c = np.zeros(p.shape[:lead] + (p.shape[-2] + 1, p.shape[-1] + 1))
+    c[..., 1:, 1:] = p.cumsum(-2).cumsum(-1)
     k = 2 * r + 1
-    return (c[k:, k:] - c[:-k, k:] - c[k:, :-k] + c[:-k, :-k]) / (k * k)
+    return (c[..., k:, k:] - c[..., :-k, k:] - c[..., k:, :-k] + c[..., :-k, :-k]) / (k * k)

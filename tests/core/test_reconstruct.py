@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from core.reconstruct import (FOOTPRINT_SIGMAS, MIN_FILTER_STD, SampleGrid, _block_neighbours, _block_pairs, _blocks,
-                              _inverse2, _level0_pairs, _levels,
+from core.reconstruct import (FOOTPRINT_SIGMAS, LEVEL_WEIGHT_CUT, LEVEL_WEIGHT_POWER, MIN_FILTER_STD, SampleGrid, _block_neighbours, _block_pairs, _blocks,
+                              _inverse2, _least_error, _level0_pairs, _levels,
                               _stable_order, clamp_filter, filter_params, footprint_radius, gather, gather_moments,
                               max_filter, reconstruct)
 
@@ -411,3 +411,23 @@ def test_radiance_guide_survives_a_huge_firefly():
     out = reconstruct(grid, F, None, 8.0, normal=np.broadcast_to([0.0, 0.0, 1.0], (h, w, 3)))
     assert np.all(np.isfinite(out))
     assert np.abs(out[20:, 20:] - 1.0).max() < 0.01
+
+
+def test_level_choice_keeps_a_winning_wide_level_and_mixes_narrower_winners():
+    # three levels (widest first) agreeing to 0.1 (no bias beyond the noise margin at the wide
+    # level, 0.01 of squared bias at the two wider ones); per pixel variances decide (rows next
+    # to the change of variances see both in their 3 x 3 boxes: not checked)
+    h, w = 8, 7
+    L = np.ones((3, h * w, 1))
+    L[2] += 0.1
+    V = np.empty((3, h, w))
+    V[:, :4] = np.array([0.05, 1.0, 2.0])[:, None, None]     # the wide level wins: kept alone
+    V[:, 4:] = np.array([1.0, 2.0, 0.5])[:, None, None]      # the box wins: mixed with the wide level
+    out = _least_error(L, V.reshape(3, -1), w, h)[:, 0].reshape(h, w)
+    np.testing.assert_array_equal(out[:3], 1.0)
+    err = np.array([1.0 + 0.01, 2.0 + 0.01, 0.5])
+    wt = (err.min() / err) ** LEVEL_WEIGHT_POWER
+    assert wt[1] < LEVEL_WEIGHT_CUT < wt[0] < 1.0        # one level mixed in, one left out
+    wt[1] = 0.0
+    np.testing.assert_allclose(out[5:], (wt @ np.array([1.0, 1.0, 1.1])) / wt.sum(), rtol=1e-12)
+    assert 1.0 < out[7, 0] < 1.1
