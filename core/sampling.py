@@ -189,10 +189,12 @@ def _multi_jitter(s, n, m, seed, rng, spread) -> np.ndarray:
     r = rng.random((s.size, 2))
     out = np.empty((s.size, 2))
     top = np.nextafter(1.0, 0.0)
-    for c, (a, b, da, db) in enumerate(((i, sy, k, m), (j, sx, m, k))):  # (i + (sy + r) / k) / m, ...
-        x = b + r[:, c]
+    fk, fm = np.asarray(k, np.float64), np.asarray(m, np.float64)  # (integers: exact in float64)
+    for c, (a, b, da, db) in enumerate(((i, sy, fk, fm), (j, sx, fm, fk))):  # (i + (sy + r) / k) / m, ...
+        x = b.astype(np.float64)  # the same sums as the mixed-type ones, without their slow casts
+        x += r[:, c]
         x /= da
-        x += a
+        x += a.astype(np.float64)
         x /= db
         np.minimum(x, top, out=out[:, c])
     return out
@@ -201,13 +203,20 @@ def _multi_jitter(s, n, m, seed, rng, spread) -> np.ndarray:
 class _Spread:
     """Per-pixel values (P,) to per-sample values (N,): ``counts[i]`` (P,) consecutive samples for
     pixel i, or with counts None ``n`` for each pixel (np.repeat: several times faster than a
-    gather by a per-sample pixel index)."""
+    gather by a per-sample pixel index; for n copies of a small unsigned type filling 2, 4 or 8
+    bytes, one multiply in the wide type whose bytes are the copies: another 7x faster)."""
 
     def __init__(self, counts, n):
         self.reps = n if counts is None else counts
 
     def __call__(self, a) -> np.ndarray:
-        return np.repeat(a, self.reps)
+        n = self.reps
+        if isinstance(n, int) and a.dtype.kind == "u" and a.dtype.itemsize * n in (2, 4, 8):
+            bits = 8 * a.dtype.itemsize
+            wide = np.dtype(f"u{a.dtype.itemsize * n}")
+            ones = wide.type(sum(1 << (bits * j) for j in range(n)))  # n copies side by side
+            return (a.astype(wide) * ones).view(a.dtype)
+        return np.repeat(a, n)
 
 
 def _permute(i, length, p, spread=None) -> np.ndarray:
