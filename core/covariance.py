@@ -125,16 +125,20 @@ def _cosine(X, cos_theta):
 
 def _pinv2(a, b, d):
     """Pseudo-inverse (entries i00, i01, i11) of symmetric PSD 2x2 [[a, b], [b, d]],
-    eigenvalues below PINV_RTOL * max cut."""
-    r = np.hypot(0.5 * (a - d), b)
+    eigenvalues below PINV_RTOL * max cut. The eigenvector (c, s) of the larger eigenvalue enters
+    through c^2, s^2, c s = (1 +- cos 2 phi) / 2, sin 2 phi / 2 with cos 2 phi = (a - d) / 2r,
+    sin 2 phi = b / r (no trigonometric calls; c = 1, s = 0 where r = 0)."""
+    h = 0.5 * (a - d)
+    r = np.hypot(h, b)
     l1 = 0.5 * (a + d) + r
     l2 = 0.5 * (a + d) - r
-    phi = 0.5 * np.arctan2(2.0 * b, a - d)
-    c, s = np.cos(phi), np.sin(phi)
+    inv_2r = np.divide(0.5, r, out=np.zeros_like(r), where=r > 0)
+    cos2 = np.where(r > 0, h * (2.0 * inv_2r), 1.0)
+    cc, ss, cs = 0.5 + 0.5 * cos2, 0.5 - 0.5 * cos2, b * inv_2r
     tol = PINV_RTOL * np.abs(l1) + 1e-300
     i1 = np.divide(1.0, l1, out=np.zeros_like(l1), where=l1 > tol)
     i2 = np.divide(1.0, l2, out=np.zeros_like(l2), where=l2 > tol)
-    return i1 * c * c + i2 * s * s, (i1 - i2) * c * s, i1 * s * s + i2 * c * c
+    return i1 * cc + i2 * ss, (i1 - i2) * cs, i1 * ss + i2 * cc
 
 
 _REST = (0, 1, 4)
@@ -143,25 +147,26 @@ _REST = (0, 1, 4)
 def _brdf(X, B):
     """Woodbury/Joseph BRDF update in place; B (2, 2, *batch) (inf entries: mirror)."""
     mirror = ~np.isfinite(B).all(axis=(0, 1))
-    Bf = np.where(mirror, 0.0, B)
+    anym = bool(mirror.any())
+    Bf = np.where(mirror, 0.0, B) if anym else B
     b00, b01, b11 = Bf[0, 0], 0.5 * (Bf[0, 1] + Bf[1, 0]), Bf[1, 1]
     M00, M01, M11 = X[2, 2] + b00, 0.5 * (X[2, 3] + X[3, 2]) + b01, X[3, 3] + b11
     m00, m01, m11 = _pinv2(M00, M01, M11)
-    if mirror.any():
+    if anym:
         m00, m01, m11 = (np.where(mirror, 0.0, m) for m in (m00, m01, m11))
     C0, C1 = X[:, 2].copy(), X[:, 3].copy()                  # S P^T columns, (5, *batch)
     K0 = C0 * m00 + C1 * m01                                 # gain K = S P^T M^+
     K1 = C0 * m01 + C1 * m11
     KB0 = K0 * b00 + K1 * b01                                # S M^+ B
     KB1 = K0 * b01 + K1 * b11
-    KM0 = K0 * M00 + K1 * M01
-    KM1 = K0 * M01 + K1 * M11
+    K0r, K1r = K0[list(_REST)], K1[list(_REST)]              # K M on the rest rows only
+    KM0 = dict(zip(_REST, K0r * M00 + K1r * M01))
+    KM1 = dict(zip(_REST, K0r * M01 + K1r * M11))
     # rest block (x, y, t) in the Joseph form (I - K P) S (I - K P)^T + K B K^T: equal to
     # S - K P S for this K, but PSD by construction and insensitive to first order to round-off
     # in K (long travels, huge S); angular rows and columns in the cancellation-free form S M^+ B
     # (exactly 0 when diffuse)
     keep = ~mirror
-    anym = bool(mirror.any())
     for a, i in enumerate(_REST):
         for j in _REST[a:]:
             v = (X[i, j] - K0[i] * C0[j] - K1[i] * C1[j] - C0[i] * K0[j] - C1[i] * K1[j]

@@ -385,24 +385,38 @@ class CovarianceTracer:
         of the way, its edges sharp down to ``edge`` (n,) metres (the pixel footprint there) or
         the voxel size, whichever is smaller: a coarse grid then marks more of the image as
         occluded (oversampling, as the paper notes) rather than blurring shadows.
-        Returns occluded (n,) bool."""
+        Travel composes (T(a) T(b) = T(a + b)), so X travels the whole length and the blocker
+        only the rest of the way, on the occluded rows. Returns occluded (n,) bool."""
         cell = self.grid.cell
-        width = np.clip(np.where(np.isfinite(edge), edge, cell), EDGE_MIN_REL * cell, cell)
         d = ch._cross(ex, ey)
         nd = [N[3 * i] * d[0] + N[3 * i + 1] * d[1] + N[3 * i + 2] * d[2] for i in range(3)]
         occ = (N[0] + N[4] + N[8]) - (d[0] * nd[0] + d[1] * nd[1] + d[2] * nd[2]) > OCCLUSION_MIN
+        cv._travel(X, cv._distance(length))
+        r = np.flatnonzero(occ)
+        if r.size == 0:
+            return occ
         # blocker E N E^T / (2 pi width)^2 on the frame's rows E = (ex, ey) (cv.occlusion_matrix)
-        nx = [N[3 * i] * ex[0] + N[3 * i + 1] * ex[1] + N[3 * i + 2] * ex[2] for i in range(3)]
-        ny = [N[3 * i] * ey[0] + N[3 * i + 1] * ey[1] + N[3 * i + 2] * ey[2] for i in range(3)]
+        Nr, exr, eyr = np.take(N, r, axis=1), np.take(ex, r, axis=1), np.take(ey, r, axis=1)
+        nx = [Nr[3 * i] * exr[0] + Nr[3 * i + 1] * exr[1] + Nr[3 * i + 2] * exr[2] for i in range(3)]
+        ny = [Nr[3 * i] * eyr[0] + Nr[3 * i + 1] * eyr[1] + Nr[3 * i + 2] * eyr[2] for i in range(3)]
+        e = edge[r]
+        width = np.clip(np.where(np.isfinite(e), e, cell), EDGE_MIN_REL * cell, cell)
         den = (2.0 * np.pi * width) ** 2
-        den = np.where(occ, den, np.inf)                          # no blocker where not occluded
-        off = 0.5 * (ch._dot(ex, ny) + ch._dot(ey, nx)) / den
-        cv._travel(X, cv._distance(s * length))
-        X[0, 0] += ch._dot(ex, nx) / den
-        X[1, 1] += ch._dot(ey, ny) / den
-        X[0, 1] += off
-        X[1, 0] += off
-        cv._travel(X, cv._distance((1.0 - s) * length))
+        o00 = ch._dot(exr, nx) / den
+        o11 = ch._dot(eyr, ny) / den
+        o01 = 0.5 * (ch._dot(exr, ny) + ch._dot(eyr, nx)) / den
+        # ... travelled the rest of the way: T(b)^T O T(b) on its spatial block O, b = (1 - s) length
+        b = cv._distance((1.0 - s[r]) * length[r])
+        add = {(0, 0): o00, (0, 1): o01, (1, 1): o11, (0, 2): -b * o00, (0, 3): -b * o01,
+               (1, 2): -b * o01, (1, 3): -b * o11}
+        bb = b * b
+        add.update({(2, 2): bb * o00, (2, 3): bb * o01, (3, 3): bb * o11})
+        Xr = np.take(X, r, axis=2)
+        for (i, j), v in add.items():   # ten entries, not rows
+            Xr[i, j] += v
+            if i != j:
+                Xr[j, i] += v
+        X[..., r] = Xr
         return occ
 
     def _lobes(self, sh):
