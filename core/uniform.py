@@ -17,9 +17,11 @@ Normal (H, W, 3) mean world shading normal. Misses contribute zero to Vector, Al
 from __future__ import annotations
 
 import os
+import sys
 import time as _time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,9 +36,25 @@ SAMPLES_PER_CHUNK = 65536  # camera samples per chunk at 1 light sample (chunks 
 #                            seeding: a fixed partition keeps renders reproducible); sized for two
 #                            threads: fewer, longer NumPy calls leave the GIL free more of the time
 #                            (bench scene, 2 threads: 1.45x the one-thread speed, 16384: 1.05x)
+SWITCH_INTERVAL = 0.0002  # seconds: Python's thread switch interval while a render's workers run
 MISS_DEPTH = 1e10
 FLOAT32_MAX = 3.0e38
 _FAR = 1e30
+
+
+@contextmanager
+def switch_interval(seconds: float | None = None):
+    """Run the block with Python's thread switch interval (``sys.setswitchinterval``) at most
+    ``seconds`` (default SWITCH_INTERVAL), restored on exit. Render workers hand the GIL to each
+    other around every NumPy and embree call; a worker coming back from one waits for the other
+    to drop the GIL, at worst a whole interval (5 ms by default): a shorter one bounds that wait.
+    Process-wide while active: a larger current value is lowered, a smaller one kept."""
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(min(old, SWITCH_INTERVAL if seconds is None else float(seconds)))
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(old)
 
 
 class TraceContext:
@@ -55,6 +73,8 @@ class TraceContext:
         self.lights = lights.LightTable(scene)
         self.light_samples = max(1, int(getattr(settings, "light_samples", 1)))
         self.has_emission = bool(np.any(scene.mat_emission > 0))
+        self.dims = scene.active_dims()  # (scene properties that compare every key: once per render)
+        self.has_motion = bool(scene.has_motion)
         self.warnings = list(getattr(self.accel, "warnings", []))
 
 
@@ -282,11 +302,12 @@ def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
     conventions of the module docstring). Runs in a worker thread: reads ``ctx`` only."""
     scene, cam = ctx.scene, ctx.camera
     rng = np.random.default_rng(np.random.SeedSequence(list(key)))
-    smp = stratified_samples(counts, pixels, int(scene.resolution[0]), rng, scene.active_dims(),
+    smp = stratified_samples(counts, pixels, int(scene.resolution[0]), rng, ctx.dims,
                              scene.shutter_curve, ctx.light_samples)
     est, (hit, surf, _), _, sh = _trace_shading(ctx, smp.px, smp.lens, smp.time, rng, smp.light, smp.bsdf)
-    bad = int(np.count_nonzero(~np.isfinite(est)))
-    out = SampleChunk(px=smp.px, pixel=smp.pixel, est=_finite(est), bad=bad)
+    fin = np.isfinite(est)
+    bad = est.size - int(np.count_nonzero(fin))
+    out = SampleChunk(px=smp.px, pixel=smp.pixel, est=est if bad == 0 else np.where(fin, est, 0.0), bad=bad)
     if hit.size == 0:
         return out
     every = hit.size == len(smp)
@@ -298,7 +319,7 @@ def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
         dep = geometry.dot_rows(p - cam.position(np.zeros(1))[0], cam.forward(np.zeros(1))[0])
     out.hit_pixel, out.depth = hp, np.where(dep > 0, dep, MISS_DEPTH)
     out.albedo, out.normal = sh.kd + sh.ks, surf.ns  # albedo as materials.albedo
-    if scene.has_motion:
+    if ctx.has_motion:
         v = surf.velocity
         # a still camera sees still points at the same place all shutter long: only moving
         # points can have a non-zero vector
@@ -388,7 +409,7 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     samples = 0
     bad = 0
     pending = deque()
-    with ThreadPoolExecutor(workers, thread_name_prefix="covblur-uniform") as pool:
+    with switch_interval(), ThreadPoolExecutor(workers, thread_name_prefix="covblur-uniform") as pool:
         ci = 0
         while True:
             while not cancelled and ci < len(chunks) and len(pending) < workers:
