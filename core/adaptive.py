@@ -6,11 +6,23 @@ Stages (names passed to ``progress``):
                    (covariance_pass), eq. 21 averages
   "density"        eq. 23 densities and eq. 24 filters in the scene's active subspace, the max
                    filter on determinants over each footprint (section 6.4), the confluence mask
-  "sampling"       stratified radiance samples per pixel (counts from allocate with the plan's
-                   weights), in rounds when a time budget or an error target decides the total
+  "sampling"       stratified radiance samples per pixel in rounds: the first by the plan's
+                   weights (allocate), every later one above what each pixel has (allocate.top_up)
+                   by the samples' variance (allocate.variance_weights) once every pixel has two;
+                   a plain budget keeps its last VARIANCE_SHARE for such a round, a time budget or
+                   an error target decides the total round by round
   "reconstruction" reconstruct.reconstruct: Gaussian gather with each pixel's filter at several
                    widths, the widest unbiased one kept
-Which pixels are filtered, and how wide, is prediction.plan's (see there). The covariance pass and
+Which pixels are filtered, and how wide, is prediction.plan's (see there). The variance round goes
+beyond the paper, whose counts come from the prediction alone: the covariance sees frequency
+content, not the variance of the light sampling (soft-shadow and glossy noise), which the first
+round's samples measure. Equal-spp relMSE ratio adaptive/uniform (160x90, 32 spp, seeds 1-6,
+`/tmp/cb_r/vexp2.py`-style renders against 1024-spp references), VARIANCE_SHARE 0 -> 0.4:
+snooker 0.310 -> 0.256, helicopter 0.477 -> 0.392, defocus-and-motion test scene (48x32, 16 spp)
+0.518 -> 0.517; 0.3: 0.261 / 0.383 / 0.537, 0.5: 0.254 / 0.398 / 0.578 (splitting a pixel's
+samples into two stratified sets costs on the test scene: the same allocation in two rounds
+measured 0.612 there, 0.315 / 0.513 on the sample scenes); the filter area A in sqrt(r / A)
+ignored: 0.320 / 0.361 / 0.621; a 2-spp pilot instead of the first round: 0.322 / 0.415 / 0.520. The covariance pass and
 the sampling stage trace two chunks at once on threads (settings.threads > 1; each ray query with half
 the ray-tracing threads), as core.uniform does: chunks are seeded by their index and summed in
 chunk order, so the image does not depend on the thread count. A cancel request is honoured before
@@ -25,7 +37,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .allocate import allocate, budget_for_error, budget_for_time, estimated_relmse
+from .allocate import allocate, budget_for_error, budget_for_time, estimated_relmse, top_up, variance_weights
 from .covariance_pass import CovarianceTracer
 from .occlusion_grid import OcclusionGrid
 from .prediction import plan
@@ -36,6 +48,7 @@ from .uniform import PassSums, TraceContext, finite32, trace_chunk
 SAMPLES_PER_CHUNK = 32768      # radiance samples per chunk at 1 light sample, scaled by 2 / (1 + k)
 #                                for k (cancel / progress / deadline granularity; larger chunks keep
 #                                two threads busier outside the GIL)
+VARIANCE_SHARE = 0.4           # share of a plain budget spent last, placed by the samples' variance (allocate.variance_weights)
 TIME_RESERVE = 0.1             # share of a time budget kept for reconstruction and bookkeeping
 STAGE_SPAN = {"setup": (0.0, 0.05), "covariance": (0.05, 0.25), "density": (0.25, 0.3),
               "sampling": (0.3, 0.95), "reconstruction": (0.95, 1.0)}
@@ -93,21 +106,33 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     lo, hi = int(settings.min_samples), int(settings.max_samples)
     p = pixels.size
     budget_spp = float(settings.spp) * p
-    pilot = (settings.time_budget is not None)
-    total = float(max(lo, 1) * p) if pilot else budget_spp
+    if settings.time_budget is not None:      # a pilot round measures the cost per sample
+        total = float(max(lo, 1) * p)
+    elif settings.error_target is None:       # the plain budget: its variance share last
+        total = budget_spp * (1.0 - VARIANCE_SHARE)
+    else:
+        total = budget_spp
+    area = 4.0 * np.pi * np.sqrt(np.maximum(pl.F[:, 0, 0] * pl.F[:, 1, 1] - pl.F[:, 0, 1] ** 2, 0.0))
     # mirror pixels: plain stratified sampling at the mean budget (scaled with the rounds)
     fixed = np.full(p, -1, np.int64)
     acc = _SampleStore(npx)
     passes = PassSums(npx)
     spent = np.zeros(p, np.int64)
-    want = spent
     rounds = 0
     cancelled = False
     seconds_per_sample = None
     while True:
-        fixed[pl.sharp[pixels]] = int(round(total / p))
-        want = allocate(pl.weight[pixels], total, lo, hi, fixed)
-        extra = np.maximum(want - spent, 0)
+        fixed[pl.sharp[pixels]] = min(int(round(total / p)), hi)
+        if rounds == 0:   # by the prediction, two samples each if affordable (the variance needs them)
+            extra = allocate(pl.weight[pixels], total, max(lo, min(2, hi)) if total >= 2 * p else lo, hi, fixed)
+        else:
+            weight = pl.weight[pixels]
+            if spent.min() >= 2:
+                mean, var = acc.moments(np.arange(npx))
+                weight = variance_weights(mean, var, acc.n, area, w, h)[pixels]
+            extra = _top_up_round(weight, spent, total, hi, fixed)
+        if extra.sum() == 0:
+            break
         t_round = _time.perf_counter()
         got, cancelled = _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, deadline, rounds,
                                        lambda f: report("sampling", _sampling_fraction(f, rounds, deadline, t0, settings)),
@@ -118,7 +143,8 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
             seconds_per_sample = (_time.perf_counter() - t_round) / got.sum()
         if cancelled or got.sum() < extra.sum():
             break
-        nxt = None
+        plain = settings.time_budget is None and settings.error_target is None
+        nxt = budget_spp if plain and rounds == 1 else None      # the variance round
         if deadline is not None and seconds_per_sample:
             left = deadline - _time.perf_counter() - TIME_RESERVE * float(settings.time_budget)
             nxt = spent.sum() + budget_for_time(left, seconds_per_sample)
@@ -157,8 +183,11 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     image = np.zeros((h, w, 4), np.float32)
     image[..., :3] = np.where(done.reshape(h, w, 1), finite32(rgb), 0.0)
     image[..., 3] = done.reshape(h, w)
+    # the pass shows the prediction: its allocation of the samples spent (the variance round
+    # moves up to VARIANCE_SHARE of them elsewhere)
+    fixed[pl.sharp[pixels]] = min(int(round(spent.sum() / p)), hi)
     counts = np.zeros(npx)
-    counts[pixels] = want
+    counts[pixels] = allocate(pl.weight[pixels], spent.sum(), lo, hi, fixed) if spent.sum() else 0
     out = passes.result(w, h, done)
     out["SampleDensity"] = counts.reshape(h, w, 1).astype(np.float32)
     out["Filter"] = filter_params(pl.F).reshape(h, w, 3)
@@ -169,6 +198,18 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     stats["confluence_pixels"] = int(pl.confluence.sum())
     stats["mirror_pixels"] = int(pl.sharp.sum())
     return Result(image=image, passes=out, stats=stats, cancelled=cancelled, warnings=warnings)
+
+
+def _top_up_round(weight, spent, total, hi, fixed):
+    """Extra samples (P,) of a round after the first: the ``fixed`` pixels (count, -1 = free) up
+    to their count, the free ones by ``allocate.top_up`` with ``weight`` (P,) and what is left of
+    ``total``, so that the round brings the samples to ``total`` without taking any back."""
+    free = fixed < 0
+    extra = np.zeros(spent.size, np.int64)
+    extra[~free] = np.maximum(fixed[~free] - spent[~free], 0)
+    rest = total - spent[~free].sum() - extra[~free].sum()
+    extra[free] = top_up(weight[free], spent[free], rest, hi)
+    return extra
 
 
 def _sampling_fraction(f, rounds, deadline, t0, settings):

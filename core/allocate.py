@@ -3,7 +3,9 @@
 The adaptive renderer spends a total budget of radiance samples (``spp`` per pixel on average, or
 what a time budget or an error target allows) in proportion to the predicted density (paper eq. 23),
 with every pixel's count clamped to [min_samples, max_samples] ("water filling": the proportional
-share of the clamped pixels is handed to the others so the total stays on budget).
+share of the clamped pixels is handed to the others so the total stays on budget). Later rounds
+add samples above what each pixel has (``top_up``), by the prediction or by the variance of the
+samples so far (``variance_weights``).
 """
 from __future__ import annotations
 
@@ -123,3 +125,62 @@ def budget_for_error(spent: float, current_error: float, target: float) -> float
     if target <= 0:
         raise ValueError(f"error_target must be positive, got {target}")
     return float(spent) * max(1.0, float(current_error) / float(target))
+
+
+def top_up(weight: np.ndarray, spent: np.ndarray, total: float, max_samples: int) -> np.ndarray:
+    """Extra integer counts (P,) >= 0 bringing ``spent`` (P,) int up to ``total`` samples in all,
+    so that spent + extra = clip(s * weight, spent, max_samples) for the scale s that meets the
+    total (water filling above what each pixel already has: samples are never taken back).
+    weight: (P,) float64 >= 0 (non-finite: treated as 0)."""
+    w = np.asarray(weight, np.float64).ravel()
+    w = np.where(np.isfinite(w), np.maximum(w, 0.0), 0.0)
+    have = np.asarray(spent, np.int64).ravel()
+    hi = np.maximum(have, int(max_samples))
+    goal = int(np.clip(np.rint(total), have.sum(), hi.sum()))
+    if goal <= have.sum() or not np.any(w > 0):
+        return np.zeros(have.size, np.int64)
+    pos = w > 0
+    if np.where(pos, hi, have).sum() <= goal:                 # every weighted pixel full
+        x = np.where(pos, hi, have).astype(np.float64)
+    else:
+        a = np.log(max(float(have[pos].min(initial=0)), 1e-3) / w[pos].max()) - 1.0
+        b = np.log(float(hi[pos].max()) / w[pos].min()) + 1.0
+        for _ in range(BISECTION_STEPS):
+            m = 0.5 * (a + b)
+            if np.clip(np.exp(m) * w, have, hi).sum() < goal:
+                a = m
+            else:
+                b = m
+        x = np.clip(np.exp(b) * w, have, hi)
+    return _round_to_total(x, min(goal, int(np.floor(x.sum()))), have, hi) - have
+
+
+VARIANCE_POOL = 1          # px: half-width of the box the relative variance is pooled over
+
+
+def variance_weights(mean: np.ndarray, var: np.ndarray, counts: np.ndarray, area: np.ndarray,
+                     width: int, height: int) -> np.ndarray:
+    """Budget weights (P,) for the image's P = width * height pixels from their samples so far:
+    sqrt(r / A), the count that minimises the summed error r / (n A) for a given total, with r the
+    relative per-sample variance mean_c var / (mean^2 + 1e-2) (the relMSE's weighting) pooled as
+    max(own, mean over the (2 VARIANCE_POOL + 1)^2 box of pixels with 2 or more samples), so that
+    a pixel whose few samples agree does not look noiseless beside noisy ones, and A (P,) the
+    number of pixels the pixel's reconstruction filter averages (px^2, >= 1). mean, var: (P, C)
+    per-pixel mean and per-sample variance; counts (P,): samples so far. (Pooling by the box
+    mean alone, or over 5 x 5, measured worse on the snooker scene: adaptive.VARIANCE_SHARE.)"""
+    r = np.mean(np.asarray(var, np.float64) / (np.square(mean) + RELMSE_EPSILON), axis=1)
+    ok = np.asarray(counts) >= 2
+    r = np.where(ok & np.isfinite(r), r, 0.0)
+    num = _box_sum(r.reshape(height, width), VARIANCE_POOL)
+    den = _box_sum(ok.reshape(height, width).astype(np.float64), VARIANCE_POOL)
+    pooled = np.maximum(r, np.maximum(num / np.maximum(den, 1e-12), 0.0).ravel())   # round-off < 0
+    return np.sqrt(pooled / np.maximum(np.asarray(area, np.float64), 1.0))
+
+
+def _box_sum(a: np.ndarray, k: int) -> np.ndarray:
+    """(H, W) sums of ``a`` over (2k + 1)^2 boxes (zero outside the image)."""
+    p = np.pad(a, k)
+    c = np.zeros((p.shape[0] + 1, p.shape[1] + 1))
+    c[1:, 1:] = p.cumsum(0).cumsum(1)
+    n = 2 * k + 1
+    return c[n:, n:] - c[:-n, n:] - c[n:, :-n] + c[:-n, :-n]

@@ -4,8 +4,10 @@ import numpy as np
 import pytest
 
 import core
+from core import adaptive
 from core.build import SceneBuilder, box_mesh, look_at, plane_mesh, rotate, sphere_mesh, translate
 from core.settings import RenderSettings
+from core.uniform import MISS_DEPTH
 
 PASSES = ("SampleDensity", "Filter", "Covariance", "Confluence", "Depth", "Vector", "Albedo", "Normal")
 
@@ -304,3 +306,34 @@ def test_cancel_in_a_stage_returns_within_a_second(stage):
     assert r.cancelled and stamps and time.perf_counter() - stamps[0] < 1.0
     assert r.stats.get("samples", 0) < 64 * 48 * 32
     assert np.all(np.isfinite(r.image))
+
+
+def test_variance_round_spends_the_last_share_where_the_samples_vary(monkeypatch):
+    """A plain budget is spent in two rounds: the first by the prediction, the last
+    VARIANCE_SHARE by the samples' variance (allocate.variance_weights): none of it on the
+    constant world (no variance) away from the lit sphere, all of it on budget."""
+    b = SceneBuilder(32, 24)
+    v, f, uv = sphere_mesh(0.6, 24, 12)
+    b.mesh(v, f, b.material(diffuse=(0.7, 0.7, 0.7)), normals=v / 0.6)
+    b.rect_light((20, 20, 20), 1.5, 1.5, translate(0, -1, 3))
+    b.set_world((0.3, 0.3, 0.3))
+    b.set_camera(look_at((0, -4, 0), (0, 0, 0)), aperture_radius=0.0)
+    scene = b.build()
+    monkeypatch.setattr(adaptive, "VARIANCE_SHARE", 0.4)
+    rounds = []
+    sample_round = adaptive._sample_round
+
+    def spy(ctx, scene, settings, pixels, extra, *rest):
+        rounds.append(np.bincount(pixels, extra, 32 * 24).reshape(24, 32))
+        return sample_round(ctx, scene, settings, pixels, extra, *rest)
+
+    monkeypatch.setattr(adaptive, "_sample_round", spy)
+    r = core.render(scene, RenderSettings(spp=20, covariance_paths=4, seed=3))
+    assert r.stats["rounds"] == len(rounds) == 2 and r.stats["samples"] == 20 * 32 * 24
+    assert rounds[0].sum() == 12 * 32 * 24 and rounds[1].sum() == 8 * 32 * 24
+    assert r.passes["SampleDensity"].sum() == 20 * 32 * 24       # the prediction's allocation of them
+    world = r.passes["Depth"][..., 0] >= MISS_DEPTH
+    hit = np.pad(~world, 2)
+    near = np.any([hit[dy:dy + 24, dx:dx + 32] for dy in range(5) for dx in range(5)], axis=0)
+    assert world.sum() > 200 and np.all(rounds[1][world & ~near] == 0)
+    assert rounds[1][~world].mean() > 3 * 8            # uniform would be 8; measured 32

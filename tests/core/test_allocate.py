@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from core.allocate import allocate, budget_for_error, budget_for_time, estimated_relmse
+from core.allocate import (allocate, budget_for_error, budget_for_time, estimated_relmse, top_up,
+                           variance_weights)
 
 
 def test_counts_follow_density_and_keep_budget():
@@ -59,3 +60,42 @@ def test_time_and_error_budgets():
     x = rng.normal(2.0, np.sqrt(0.5), (100, 10, 3))
     actual = np.mean((x.mean(1) - 2.0) ** 2 / (4 + 1e-2))
     assert 0.5 < actual / estimated_relmse(mean, var, n) < 2.0
+
+
+def test_top_up_fills_above_what_each_pixel_has():
+    w = np.array([1.0, 1.0, 4.0, 0.0, 2.0])
+    spent = np.array([2, 30, 2, 2, 2])
+    extra = top_up(w, spent, spent.sum() + 40, 64)
+    assert extra.dtype == np.int64 and extra.min() >= 0 and extra.sum() == 40
+    assert extra[1] == 0 and extra[3] == 0        # above its share already; no weight
+    final = spent + extra
+    # where neither the floor nor the cap binds, the final counts follow the weights
+    assert abs(final[2] / final[0] - 4.0) < 0.5 and abs(final[4] / final[0] - 2.0) < 0.3
+    # the cap binds: the rest goes to the others; nothing to give: nothing given
+    capped = top_up(w, spent, spent.sum() + 40, 8)
+    assert (spent + capped).max() <= 30 and np.all((spent + capped)[[0, 2, 4]] <= 8)
+    assert top_up(w, spent, spent.sum(), 64).sum() == 0
+    assert top_up(np.zeros(5), spent, 1e6, 64).sum() == 0
+    assert top_up(np.array([np.nan, 1.0, np.inf, -1.0, 1.0]), spent, spent.sum() + 10, 64)[[0, 2, 3]].sum() == 0
+
+
+def test_variance_weights_follow_relative_noise_over_filter_area():
+    h, w = 8, 8
+    mean = np.full((h * w, 3), 0.5)
+    var = np.full((h * w, 3), 0.01)
+    var[:32] = 0.16                                 # the top half is 16 times as noisy
+    counts = np.full(h * w, 8)
+    area = np.ones(h * w)
+    wt = variance_weights(mean, var, counts, area, w, h).reshape(h, w)
+    assert np.allclose(wt[:3], np.sqrt(0.16 / 0.26)) and np.allclose(wt[5:], np.sqrt(0.01 / 0.26))
+    # a 4 times wider filter footprint averages 4 times the pixels: half the weight
+    wide = variance_weights(mean, var, counts, np.full(h * w, 4.0), w, h).reshape(h, w)
+    assert np.allclose(wide, wt / 2)
+    # a pixel with one sample (no variance of its own) takes its 3 x 3 neighbours'
+    c1 = counts.copy()
+    c1[6 * w + 6] = 1
+    var1 = var.copy()
+    var1[6 * w + 6] = 0.0
+    assert np.isclose(variance_weights(mean, var1, c1, area, w, h).reshape(h, w)[6, 6], wt[6, 6])
+    # a quiet pixel beside noisy ones counts as noisy as its neighbourhood; noisier alone stays
+    assert wt[4, 0] > wt[5, 0] and np.all(np.isfinite(wt))

@@ -1,0 +1,93 @@
+"""Equal-spp error ratio adaptive / uniform over several seeds: the measurement behind the
+adaptive renderer's tuning (prediction, allocation, reconstruction constants).
+
+Usage:
+    .venv/bin/python bench/bench_quality.py [--scenes snooker helicopter test] [--seeds 1 2 3 4 5 6]
+        [--scale 0.5] [--spp 32] [--ref-spp 1024] [--set core.adaptive.VARIANCE_SHARE=0.4 ...]
+        [--out /tmp/covblur_bench_adaptive]
+
+Per scene and seed: one adaptive and one uniform render at ``--spp`` with that seed (sample scenes:
+exported as bench_adaptive does, threads=1, covariance_paths 16; ``test``: the defocus-and-motion
+scene of tests/core/test_adaptive_render.py at 48x32, 16 spp, covariance_paths 8, as its
+equal-budget test), relMSE against a converged uniform reference (``--ref-spp``, seed 12345 for the
+sample scenes as bench_adaptive (cached in ``--out``), 256 spp seed 7 for ``test``). Prints the
+ratio relMSE(adaptive) / relMSE(uniform) per seed and its mean: one seed's ratio varies by tens of
+percent (a few highlight pixels), so only means over several seeds decide. ``--set module.NAME=value``
+overrides a module constant before rendering (float or int), to compare variants back to back.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import pathlib
+import sys
+import tempfile
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+sys.path.insert(0, str(ROOT / "tests" / "core"))
+
+import numpy as np  # noqa: E402
+
+import core  # noqa: E402
+from bench_adaptive import exported, relmse  # noqa: E402
+from core.settings import RenderSettings  # noqa: E402
+
+
+def scene_setup(name, args, out):
+    """(scene, reference (H, W, 3), spp, extra RenderSettings) of a bench scene."""
+    if name == "test":
+        from test_adaptive_render import defocus_motion_scene
+
+        scene = defocus_motion_scene()
+        ref = core.render(scene, RenderSettings(mode="uniform", spp=256, seed=7)).image[..., :3]
+        return scene, ref.astype(np.float64), 16, dict(covariance_paths=8)
+    scene = exported(name, args.scale, out)
+    ref_path = out / f"{name}_{args.scale:g}_ref{args.ref_spp}.npy"
+    if ref_path.exists():
+        ref = np.load(ref_path)
+    else:
+        ref = core.render(scene, RenderSettings(mode="uniform", spp=args.ref_spp, seed=12345)).image[..., :3]
+        ref = ref.astype(np.float64)
+        np.save(ref_path, ref)
+    return scene, ref, args.spp, dict(threads=1, covariance_paths=16)
+
+
+def override(assignments):
+    """Apply ``module.NAME=value`` overrides (value parsed as int, else float)."""
+    for a in assignments:
+        target, value = a.split("=", 1)
+        module, name = target.rsplit(".", 1)
+        mod = importlib.import_module(module)
+        if not hasattr(mod, name):
+            raise SystemExit(f"{module} has no constant {name}")
+        setattr(mod, name, int(value) if value.lstrip("-").isdigit() else float(value))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", nargs="+", default=["snooker", "helicopter", "test"])
+    ap.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3, 4, 5, 6])
+    ap.add_argument("--scale", type=float, default=0.5)
+    ap.add_argument("--spp", type=int, default=32)
+    ap.add_argument("--ref-spp", type=int, default=1024)
+    ap.add_argument("--set", nargs="*", default=[], metavar="module.NAME=value")
+    ap.add_argument("--out", default=str(pathlib.Path(tempfile.gettempdir()) / "covblur_bench_adaptive"))
+    args = ap.parse_args(argv)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    override(args.set)
+    for name in args.scenes:
+        scene, ref, spp, kw = scene_setup(name, args, out)
+        ratios = []
+        for seed in args.seeds:
+            ada = core.render(scene, RenderSettings(spp=spp, seed=seed, **kw)).image[..., :3]
+            uni = core.render(scene, RenderSettings(mode="uniform", spp=spp, seed=seed,
+                                                    threads=kw.get("threads", 0))).image[..., :3]
+            ratios.append(relmse(ada, ref) / relmse(uni, ref))
+        print(f"{name:10s} {' '.join(f'{r:.3f}' for r in ratios)}  mean {np.mean(ratios):.3f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
