@@ -17,7 +17,7 @@ Which pixels are filtered, and how wide, is prediction.plan's (see there). The v
 beyond the paper, whose counts come from the prediction alone: the covariance sees frequency
 content, not the variance of the light sampling (soft-shadow and glossy noise), which the first
 round's samples measure. Equal-spp relMSE ratio adaptive/uniform (160x90, 32 spp, seeds 1-6,
-`/tmp/cb_r/vexp2.py`-style renders against 1024-spp references), VARIANCE_SHARE 0 -> 0.4:
+against 1024-spp references, as bench/bench_quality.py measures), VARIANCE_SHARE 0 -> 0.4:
 snooker 0.310 -> 0.256, helicopter 0.477 -> 0.392, defocus-and-motion test scene (48x32, 16 spp)
 0.518 -> 0.517; 0.3: 0.261 / 0.383 / 0.537, 0.5: 0.254 / 0.398 / 0.578 (splitting a pixel's
 samples into two stratified sets costs on the test scene: the same allocation in two rounds
@@ -25,7 +25,8 @@ measured 0.612 there, 0.315 / 0.513 on the sample scenes); the filter area A in 
 ignored: 0.320 / 0.361 / 0.621; a 2-spp pilot instead of the first round: 0.322 / 0.415 / 0.520. The covariance pass and
 the sampling stage trace two chunks at once on threads (settings.threads > 1; each ray query with half
 the ray-tracing threads), as core.uniform does: chunks are seeded by their index and summed in
-chunk order, so the image does not depend on the thread count. A cancel request is honoured before
+chunk order, so the image does not depend on the thread count; both run under
+uniform.switch_interval (the workers hand the GIL back and forth quickly). A cancel request is honoured before
 each chunk is started (well under a second each); the partial image then uses box-filtered samples.
 """
 from __future__ import annotations
@@ -43,7 +44,7 @@ from .occlusion_grid import OcclusionGrid
 from .prediction import plan
 from .reconstruct import SampleGrid, filter_params, reconstruct
 from .result import Result
-from .uniform import PassSums, TraceContext, finite32, trace_chunk
+from .uniform import PassSums, TraceContext, finite32, switch_interval, trace_chunk
 
 SAMPLES_PER_CHUNK = 32768      # radiance samples per chunk at 1 light sample, scaled by 2 / (1 + k)
 #                                for k (cancel / progress / deadline granularity; larger chunks keep
@@ -84,9 +85,10 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
 
     # ---- 1. covariance pass -------------------------------------------------------------------
     t = _time.perf_counter()
-    field = tracer.trace(pixels, int(settings.covariance_paths), rng,
-                         progress=lambda f: report("covariance", f), cancel=cancel,
-                         tile=int(settings.covariance_tile), workers=workers)
+    with switch_interval():
+        field = tracer.trace(pixels, int(settings.covariance_paths), rng,
+                             progress=lambda f: report("covariance", f), cancel=cancel,
+                             tile=int(settings.covariance_tile), workers=workers)
     stats["covariance"] = _time.perf_counter() - t
     stats["covariance_paths"] = field.paths
     stats["covariance_tile"] = int(settings.covariance_tile)
@@ -240,7 +242,7 @@ def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, dead
     seed = int(settings.seed)
     cancelled = stop = False
     pending = deque()
-    with ThreadPoolExecutor(workers, thread_name_prefix="covblur-adaptive") as pool:
+    with switch_interval(), ThreadPoolExecutor(workers, thread_name_prefix="covblur-adaptive") as pool:
         ci = 0
         while True:
             while not stop and ci < n_chunks and len(pending) < workers:
