@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -37,6 +37,7 @@ TEXTURE_TILE_MIN = 8             # texels: smallest tile side (windows must span
 OCCLUSION_MIN = 0.25             # projected normal moment (voxels) for a path to count as occluded
 EDGE_MIN_REL = 1e-3              # blocker edge width floor, relative to the voxel size
 POINT_RADIUS_REL = 1e-4          # point-light size floor relative to the scene size
+SKIP_KEEP_MAX = 0.8              # paths(group=): trace every hit when more than this share is needed
 MOTION_H = 1e-3                  # shutter units: half step of the finite differences for velocities
 
 
@@ -214,7 +215,7 @@ class CovarianceTracer:
             lo = b * tile
             ext = np.minimum(lo + tile, np.array([W, H], np.float64)) - lo
             spx = lo + (spx - b) * ext
-        X, e, o, d, m, r, ob = self.paths(spx, smp.lens, smp.time, rng)
+        X, e, o, d, m, r, ob = self.paths(spx, smp.lens, smp.time, rng, k)
         flat = X.reshape(25, -1)   # paths come grouped by block, k each: sum by reshaping
         ok = np.isfinite(flat).all(axis=0)
         e = np.where(ok & np.isfinite(e), np.maximum(e, 0.0), 0.0)
@@ -226,11 +227,15 @@ class CovarianceTracer:
                           occ=o.reshape(-1, k).sum(1), coc=d.reshape(-1, k).sum(1), mot=m.reshape(-1, k).sum(1),
                           mir=r.reshape(-1, k).sum(1), omin=ob.min(1), omax=ob.max(1))
 
-    def paths(self, px, lens, time, rng):
+    def paths(self, px, lens, time, rng, group: int = 0):
         """Covariances of N camera samples: px (N, 2), lens (N, 2), time (N,). Returns (X (5, 5, N)
         over (px, py, u, v, t) in core.covariance's matrix-first layout, weight (N,) luminance,
         occluded (N,) 0/1, coc (N,) px, motion (N,) px, mirror (N,) 0/1, object hit (N,) int, -1
-        on misses). Misses carry a zero covariance weighted by the world's luminance."""
+        on misses). Misses carry a zero covariance weighted by the world's luminance.
+        group > 0: the rows come in consecutive groups of ``group`` paths that only enter eq. 21
+        averages (weighted by ``weight``, or plain where no row of a group with a finite
+        covariance has weight): rows without weight in groups that have some get X = 0 instead
+        of being traced (they cannot change those averages)."""
         ctx, scene, cam = self.ctx, self.scene, self.ctx.camera
         n = px.shape[0]
         time = np.broadcast_to(np.asarray(time, np.float64), (n,))
@@ -262,50 +267,88 @@ class CovarianceTracer:
         weight[h] = np.where(np.isfinite(e), e, 0.0)
 
         # from here on component-first: covariances (5, 5, n), vectors (3, n) (contiguous rows)
+        # occlusion along both segments for every hit (the occluded pass counts every path)
         p3, ng3 = _vec(rows.p), _vec(rows.ng)
-        Xh, ex, ey, seg_a, seg_len = self._light(ls, p3, t)
-        Xh = self._light_motion(Xh, ex, ey, ls, rows.p, t)
+        seg_a, seg_len = self._light_segment(ls, p3)
+        N1, s1 = self.grid.march_components(seg_a, p3, n_b=ng3)
+        lens_pt = _vec(self._lens_points(lens[h], t))
+        N2, s2 = self.grid.march_components(p3, lens_pt, n_a=ng3)
+        u_wo = ch._unit(_vec(wo))
+        o1 = _occluded(N1, ch._unit(-_vec(ls.wi)))
+        o2 = _occluded(N2, u_wo)
         _, depth = cam.project(rows.p, t)
         px_size = np.maximum(depth, 0.0) / cam.pixels_per_tan       # m per pixel at the receiver
-        N1, s1 = self.grid.march_components(seg_a, p3, n_b=ng3)
-        o1 = self._travel_occluded(Xh, ex, ey, N1, s1, seg_len, px_size)
-        Xh, ex, ey = ch._reflect(Xh, ex, ey, _vec(rows.ns), ch._unit(_vec(wo)),
-                                 np.moveaxis(self._lobes(sh), 0, -1), self._shape(rows, t),
-                                 self._texture(rows, t), _opt_vec(self._velocity(rows)),
-                                 _opt_vec(self._spin(rows, t)))
-        lens_pt = _vec(self._lens_points(lens[h], t))
         dl = lens_pt - p3
         dist = np.sqrt(dl[0] * dl[0] + dl[1] * dl[1] + dl[2] * dl[2])
-        N2, s2 = self.grid.march_components(p3, lens_pt, n_a=ng3)
-        o2 = self._travel_occluded(Xh, ex, ey, N2, s2, dist, px_size * (1.0 - s2))
-        self._camera_motion(Xh, ex, ey, t)
-        A, _ = cam.to_world(t if cam.moving else t[:1])
-        Xh = ch._camera_lens(Xh, ex, ey, A if cam.moving else A[0],     # a still camera: one rotation
-                             cam.focus_distance, cam.aperture_radius,
-                             np.array([cam.pixels_per_tan, cam.pixels_per_tan * cam.pixel_aspect]))
-        if h.size == n:
-            X = Xh
+        seg = (seg_len, N1, s1, o1, dist, N2, s2, o2, px_size, u_wo)
+
+        pos = np.isfinite(weight) & (weight > 0)
+        if group > 0:                       # hits whose covariance can enter the group's average
+            need = pos[h] | ~np.repeat(pos.reshape(-1, group).any(axis=1), group)[h]
+            q = np.flatnonzero(need)
+            if q.size > SKIP_KEEP_MAX * h.size:     # too few to skip: the row gathers cost more
+                need, q = None, np.arange(h.size)
         else:
-            X.reshape(25, n)[:, h] = Xh.reshape(25, -1)
+            need, q = None, np.arange(h.size)
+        Xq = self._covariances(q, rows, t, wo, sh, ls, lens[h], seg)
+        if q.size < h.size:
+            # groups whose weighted rows all came out non-finite fall back to the plain mean:
+            # there the skipped rows count too
+            counted = pos & miss
+            counted[h[q]] = pos[h[q]] & np.isfinite(Xq.reshape(25, -1)).all(axis=0)
+            extra = np.flatnonzero(~need & ~np.repeat(counted.reshape(-1, group).any(axis=1), group)[h])
+            if extra.size:
+                q = np.concatenate([q, extra])
+                Xq = np.concatenate([Xq, self._covariances(extra, rows, t, wo, sh, ls, lens[h], seg)], axis=2)
+        X.reshape(25, n)[:, h[q]] = Xq.reshape(25, -1)
         occluded[h] = (o1 | o2).astype(np.float64)
         coc[h] = self._coc(depth)
         motion[h] = self._screen_motion(rows.p, surf.velocity[h], t)
         mirror[h] = (sh.mirror & (_luma(sh.ks) > GLOSSY_SHARE_MIN * _luma(sh.kd + sh.ks))).astype(np.float64)
         return X, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
 
+    def _covariances(self, q, rows, t, wo, sh, ls, lens, seg):
+        """The light -> surface -> lens chain of the hits q (k,) (indices into the hit rows, their
+        surface ``rows``, times t, wo (n, 3) towards the camera, shading sh, light samples ls,
+        lens samples (n, 2) and the marched segments ``seg`` of paths()): X (5, 5, k)."""
+        cam = self.ctx.camera
+        seg_len, N1, s1, o1, dist, N2, s2, o2, px_size, u_wo = seg
+        if q.size < t.size:
+            rows, sh, ls = rows.rows(q), _take_rows(sh, q), _take_rows(ls, q)
+            t, wo, lens = t[q], np.take(wo, q, axis=0), np.take(lens, q, axis=0)
+            seg_len, s1, o1, dist, s2, o2, px_size = (a[q] for a in (seg_len, s1, o1, dist, s2, o2, px_size))
+            N1, N2, u_wo = (np.take(a, q, axis=1) for a in (N1, N2, u_wo))
+        p3 = _vec(rows.p)
+        Xh, ex, ey = self._light(ls, p3.shape[1], t)
+        Xh = self._light_motion(Xh, ex, ey, ls, rows.p, t)
+        self._travel_occluded(Xh, ex, ey, N1, s1, o1, seg_len, px_size)
+        Xh, ex, ey = ch._reflect(Xh, ex, ey, _vec(rows.ns), u_wo,
+                                 np.moveaxis(self._lobes(sh), 0, -1), self._shape(rows, t),
+                                 self._texture(rows, t), _opt_vec(self._velocity(rows)),
+                                 _opt_vec(self._spin(rows, t)))
+        self._travel_occluded(Xh, ex, ey, N2, s2, o2, dist, px_size * (1.0 - s2))
+        self._camera_motion(Xh, ex, ey, t)
+        A, _ = cam.to_world(t if cam.moving else t[:1])
+        return ch._camera_lens(Xh, ex, ey, A if cam.moving else A[0],     # a still camera: one rotation
+                               cam.focus_distance, cam.aperture_radius,
+                               np.array([cam.pixels_per_tan, cam.pixels_per_tan * cam.pixel_aspect]))
+
     # ---- pieces of a path -------------------------------------------------------------------
-    def _light(self, ls, p, t):
-        """Light covariance in the leaving ray's frame and the light end of the first segment, for
-        shading points p (3, n): (X (5, 5, n), ex, ey (3, n), segment start (3, n), travel length (n,))."""
-        lt = self.ctx.lights
-        n = p.shape[1]
+    def _light_segment(self, ls, p):
+        """Light end of the first segment for shading points p (3, n) and its length (n,): the
+        sampled light point, or 2 scene sizes away along wi for sun and world samples."""
         wi = _vec(ls.wi)
-        d = -wi                                      # light -> surface
         far = 2.0 * self.scene_size
         length = np.where(np.isfinite(ls.dist) & (ls.dist > 0), ls.dist, far)
         start = p + wi * length
         st = start - p
-        travel = np.sqrt(st[0] * st[0] + st[1] * st[1] + st[2] * st[2])
+        return start, np.sqrt(st[0] * st[0] + st[1] * st[1] + st[2] * st[2])
+
+    def _light(self, ls, n, t):
+        """Light covariance in the leaving ray's frame for n light samples ls at times t:
+        (X (5, 5, n), ex, ey (3, n))."""
+        lt = self.ctx.lights
+        d = -_vec(ls.wi)                             # light -> surface
         idx = ls.light
         r = np.flatnonzero(idx >= 0)
         li = idx[r]
@@ -320,7 +363,7 @@ class CovarianceTracer:
                 q = np.flatnonzero(world)
                 X[2:4, 2:4][..., q] = np.moveaxis(_environment(self.env_tiles, ls.wi[q], ex[:, q].T, ey[:, q].T), 0, -1)
         if r.size == 0:
-            return X, ex, ey, start, travel
+            return X, ex, ey
         size = lt.size[li]
         _, ax, ay, az = lt.frames(li, t[r])
         if np.any(area):
@@ -351,7 +394,7 @@ class CovarianceTracer:
             q = r[sun]
             X[..., q] = np.moveaxis(cv.light_sun(size[sun, 0]), 0, -1)     # angular only
             ex[:, q], ey[:, q] = ch._any_frame(ch._unit(d[:, q]))
-        return X, ex, ey, start, travel
+        return X, ex, ey
 
     def _light_motion(self, X, ex, ey, ls, p, t):
         """Moving lights: the emitted field X (5, 5, n) (frame ex, ey (3, n)) leaves the light's
@@ -379,22 +422,19 @@ class CovarianceTracer:
         X[..., r] = Xr
         return X
 
-    def _travel_occluded(self, X, ex, ey, N, s, length, edge):
+    def _travel_occluded(self, X, ex, ey, N, s, occ, length, edge):
         """Travel ``length`` (n,) of X (5, 5, n) in place, frame ex, ey (3, n), with the blocker of
         summed normal moments N (9, n) (occlusion_grid.march_components) added at the fraction s
-        of the way, its edges sharp down to ``edge`` (n,) metres (the pixel footprint there) or
-        the voxel size, whichever is smaller: a coarse grid then marks more of the image as
-        occluded (oversampling, as the paper notes) rather than blurring shadows.
-        Travel composes (T(a) T(b) = T(a + b)), so X travels the whole length and the blocker
-        only the rest of the way, on the occluded rows. Returns occluded (n,) bool."""
+        of the way on the rows ``occ`` (n,) bool (_occluded), its edges sharp down to ``edge``
+        (n,) metres (the pixel footprint there) or the voxel size, whichever is smaller: a coarse
+        grid then marks more of the image as occluded (oversampling, as the paper notes) rather
+        than blurring shadows. Travel composes (T(a) T(b) = T(a + b)), so X travels the whole
+        length and the blocker only the rest of the way."""
         cell = self.grid.cell
-        d = ch._cross(ex, ey)
-        nd = [N[3 * i] * d[0] + N[3 * i + 1] * d[1] + N[3 * i + 2] * d[2] for i in range(3)]
-        occ = (N[0] + N[4] + N[8]) - (d[0] * nd[0] + d[1] * nd[1] + d[2] * nd[2]) > OCCLUSION_MIN
         cv._travel(X, cv._distance(length))
         r = np.flatnonzero(occ)
         if r.size == 0:
-            return occ
+            return X
         # blocker E N E^T / (2 pi width)^2 on the frame's rows E = (ex, ey) (cv.occlusion_matrix)
         Nr, exr, eyr = np.take(N, r, axis=1), np.take(ex, r, axis=1), np.take(ey, r, axis=1)
         nx = [Nr[3 * i] * exr[0] + Nr[3 * i + 1] * exr[1] + Nr[3 * i + 2] * exr[2] for i in range(3)]
@@ -417,7 +457,7 @@ class CovarianceTracer:
             if i != j:
                 Xr[j, i] += v
         X[..., r] = Xr
-        return occ
+        return X
 
     def _lobes(self, sh):
         """Angular lobe spectra (n, 2, 2): GGX (or mirror) where the specular share of the albedo
@@ -553,6 +593,18 @@ class CovarianceTracer:
         m = np.linalg.norm(q1 - q0, axis=1)
         out[r] = np.where((d0 > 0) & (d1 > 0) & np.isfinite(m), m, 0.0)
         return out
+
+
+def _occluded(N, d):
+    """(n,) bool: the summed normal moments N (9, n) (occlusion_grid.march_components) projected
+    across the unit directions d (3, n) of their segments exceed OCCLUSION_MIN."""
+    nd = [N[3 * i] * d[0] + N[3 * i + 1] * d[1] + N[3 * i + 2] * d[2] for i in range(3)]
+    return (N[0] + N[4] + N[8]) - (d[0] * nd[0] + d[1] * nd[1] + d[2] * nd[2]) > OCCLUSION_MIN
+
+
+def _take_rows(obj, q):
+    """The dataclass ``obj`` of (N, ...) arrays with rows q (k,) taken from every field."""
+    return type(obj)(**{f.name: np.take(getattr(obj, f.name), q, axis=0) for f in fields(obj)})
 
 
 def _luma(rgb):
