@@ -53,17 +53,18 @@ def clamp_filter(cov: np.ndarray, window) -> np.ndarray:
     lo = MIN_FILTER_STD ** 2
     hi = np.maximum(np.asarray(window, np.float64), MIN_FILTER_STD) ** 2
     # closed-form eigen-decomposition of the symmetric 2 x 2: eigenvalues mid -+ rad, the larger
-    # one's unit eigenvector (cos t, sin t) with t = atan2(2 b, a - d) / 2
+    # one's unit eigenvector (cos t, sin t) with cos^2 t = (1 + (a - d) / (2 rad)) / 2 and
+    # cos t sin t = b / (2 rad) (any split of an isotropic matrix, rad = 0, is exact)
     a, b, d = c[..., 0, 0], c[..., 0, 1], c[..., 1, 1]
     mid, rad = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
-    t = 0.5 * np.arctan2(2.0 * b, a - d)
     big = np.clip(mid + rad, lo, hi)
     small = np.clip(mid - rad, lo, hi)
-    cs, sn = np.cos(t), np.sin(t)
+    r2 = np.maximum(2.0 * rad, 1e-300)
+    cc = 0.5 + 0.5 * (a - d) / r2
     out = np.empty(c.shape)
-    out[..., 0, 0] = big * cs * cs + small * sn * sn
-    out[..., 1, 1] = big * sn * sn + small * cs * cs
-    out[..., 0, 1] = out[..., 1, 0] = (big - small) * cs * sn
+    out[..., 0, 0] = small + (big - small) * cc
+    out[..., 1, 1] = big - (big - small) * cc
+    out[..., 0, 1] = out[..., 1, 0] = (big - small) * (b / r2)
     return out
 
 
@@ -180,12 +181,17 @@ def _levels(cov):
     resolve its short axis: blocks sized by the long axis alone flattened a motion-blurred floor's
     vertical gradient (test scene equal-spp ratio 0.692 -> 0.592, snooker 0.444 -> 0.425,
     helicopter 0.663 -> 0.657; 1.5 x the block cost on snooker)."""
+    r = _effective_radius(cov)
+    return np.where(r <= LEVEL0_RADIUS, 0, np.ceil(np.log2(np.maximum(r, 1e-9) / LEVEL0_RADIUS))).astype(np.int64)
+
+
+def _effective_radius(cov):
+    """(P,) px: ``_levels``' effective footprint radius of filters ``cov`` (P, 2, 2)."""
     c = np.asarray(cov, np.float64)
     a, b, d = c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]
     mid, rad = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
     big, small = mid + rad, np.maximum(mid - rad, (mid + rad) / BLOCK_ANISOTROPY ** 2)
-    r = FOOTPRINT_SIGMAS * (np.maximum(big, 0.0) * np.maximum(small, 0.0)) ** 0.25
-    return np.where(r <= LEVEL0_RADIUS, 0, np.ceil(np.log2(np.maximum(r, 1e-9) / LEVEL0_RADIUS))).astype(np.int64)
+    return FOOTPRINT_SIGMAS * (np.maximum(big, 0.0) * np.maximum(small, 0.0)) ** 0.25
 
 
 def _blocks(radius, counts, b, w, h):
@@ -204,6 +210,15 @@ def _blocks(radius, counts, b, w, h):
     reach = np.full(nb, np.inf)
     np.minimum.at(reach, block_of_pixel[member], radius[member])
     return block_of_pixel, (bw, bh), member, bcount, cx, cy, reach
+
+
+def _block_sums(a: np.ndarray, b: int, w: int, h: int) -> np.ndarray:
+    """Sums (B, K) of per-pixel columns a (P, K) over the b x b blocks of a W x H image (block
+    index (y // b) * ceil(W / b) + x // b, as ``_blocks``), the grid padded with zeros."""
+    bw, bh = -(-w // b), -(-h // b)
+    pad = np.zeros((bh * b, bw * b, a.shape[1]))
+    pad[:h, :w] = a.reshape(h, w, -1)
+    return pad.reshape(bh, b, bw, b, -1).sum(axis=(1, 3)).reshape(bw * bh, -1)
 
 
 def _block_neighbours(p, rad, b, w, bw, bh, cx, cy, bcount, reach, inv):
@@ -431,16 +446,18 @@ def _gather_levels(data, vs, w, h, covs, guide=None):
         inv = _inverse2(c)
         radius = footprint_radius(c)
         level = _levels(c)
-        acc = np.zeros(data.shape)
-        vacc = np.zeros(vs.shape)
+        if np.count_nonzero(level) < BLOCK_MIN_SHARE * level.size:
+            level[:] = 0            # a few wide footprints: cheaper pixel by pixel than in blocks
         own = level == 0            # level 0: the pixel's own samples with weight 1, neighbours'
-        acc[own] += data[own]       # at their centres
-        vacc[own] += vs[own]
+        acc = data * own[:, None]   # at their centres
+        vacc = vs * own[:, None]
+        interp = _interpolated(level >= SUBSAMPLE_LEVEL, w, h, guide)
+        gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
         p, q, e = _level0_pairs(inv, radius, own, w, h)
         if p.size:
             _scatter(acc, vacc, p, q, e, data, vs, guide, None if guide is None else guide[0])
         for k in range(1, int(level.max(initial=0)) + 1):
-            p = np.flatnonzero(level == k)
+            p = np.flatnonzero((level == k) & gathered)
             if p.size:
                 _gather_blocks(data, vs, w, h, radius, inv, p, 2 ** k, acc, vacc, guide)
         wsum = acc[:, -1]
@@ -452,8 +469,61 @@ def _gather_levels(data, vs, w, h, covs, guide=None):
             n = np.maximum(counts[weak], 1)
             mean[weak] = data[weak, :-1] / n[:, None]
             var[weak] = vs[weak] / (n * n)[:, None]
+        if interp is not None:
+            skip, tgt, src, u = interp
+            um = np.maximum(np.bincount(tgt, u, skip.size)[skip], 1e-300)
+            for a_ in (mean, var):
+                a_[skip] = np.stack([np.bincount(tgt, u * col[src], skip.size)[skip] for col in a_.T], -1) / um[:, None]
         out.append((mean, var))
     return out
+
+
+BLOCK_MIN_SHARE = 0.01  # the block levels serve only images with at least this share of wide footprints
+SUBSAMPLE_LEVEL = 2     # pixels at block levels from this one on are gathered at even x and y only ...
+INTERP_MIN = 0.5        # the block levels' odd pixels interpolate the even-even ones unless the guide
+                        # leaves less than this of the weight (``_interpolated``)
+
+
+def _interpolated(blk, w, h, guide):
+    """Which of the pixels ``blk`` (P,) bool (wide filters, gathered over blocks) take their level
+    from the gathered pixels around them instead of a gather of their own: every pixel with even
+    x and y is gathered; the others interpolate bilinearly the gathered ``blk`` pixels of their
+    2 x 2 cell's corners, each weight times the guide's exp(-sum_k t_pk (g_pk - g_qk)^2 / 2)
+    (``_gather_levels``), unless less than INTERP_MIN of the weight is left (then gathered).
+    Returns None (no such pixel) or (skip (P,) bool, target (T,), source (T,), weight (T,))."""
+    if not blk.any():
+        return None
+    x, y = np.arange(w * h) % w, np.arange(w * h) // w
+    anchor = blk & (x % 2 == 0) & (y % 2 == 0)
+    p = np.flatnonzero(blk & ~anchor)
+    if p.size == 0:
+        return None
+    px, py = x[p], y[p]
+    tg, sr, uu = [], [], []
+    for ax in (0, 1):
+        for ay in (0, 1):
+            bx = np.where(px % 2 == 0, 1.0 - ax, 0.5)
+            by = np.where(py % 2 == 0, 1.0 - ay, 0.5)
+            qx, qy = px - px % 2 + 2 * ax, py - py % 2 + 2 * ay
+            inside = (qx < w) & (qy < h) & (bx * by > 0)
+            i = np.flatnonzero(inside)
+            q = qy[i] * w + qx[i]
+            i, q = i[anchor[q]], q[anchor[q]]
+            u = bx[i] * by[i]
+            if guide is not None:
+                g, t = guide
+                e = np.zeros(i.size)
+                for gc, tc in zip(np.asarray(g).T, t):
+                    d = gc[p[i]] - gc[q]
+                    e += (tc[p[i]] if np.ndim(tc) else tc) * d * d
+                u = u * np.exp(-0.5 * e)
+            tg.append(p[i]); sr.append(q); uu.append(u)
+    tgt, src, u = np.concatenate(tg), np.concatenate(sr), np.concatenate(uu)
+    um = np.bincount(tgt, u, w * h)
+    skip = np.zeros(w * h, bool)
+    skip[p] = um[p] >= INTERP_MIN
+    keep = skip[tgt]
+    return skip, tgt[keep], src[keep], u[keep]
 
 
 def _level0_pairs(inv, radius, own, w, h):
@@ -551,14 +621,13 @@ def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc, guide=None):
     their footprints (see ``gather``), each block weighted at its member pixels' centres averaged
     by sample count (and by the guide, see ``_gather_levels``). data (P, K), vs (P, J) as there;
     acc (P, K), vacc (P, J) accumulators."""
-    block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, data[:, -1], b, w, h)
-    nb = bw * bh
-    bdata = np.stack([np.bincount(block_of_pixel, data[:, k] * member, nb) for k in range(data.shape[1])], -1)
-    bvs = np.stack([np.bincount(block_of_pixel, vs[:, k] * member, nb) for k in range(vs.shape[1])], -1)
+    _, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, data[:, -1], b, w, h)
+    k, j = data.shape[1], vs.shape[1]
+    cols = [data, vs] if guide is None else [data, vs, guide[0] * data[:, -1:]]
+    sums = _block_sums(np.concatenate(cols, 1) * member[:, None], b, w, h)
+    bdata, bvs = sums[:, :k], sums[:, k:k + j]
     if guide is not None:
-        wc = data[:, -1] * member
-        bg = np.stack([np.bincount(block_of_pixel, col * wc, nb) for col in guide[0].T], -1)
-        bg /= np.maximum(bdata[:, -1], 1e-300)[:, None]
+        bg = sums[:, k + j:] / np.maximum(bdata[:, -1], 1e-300)[:, None]
     sel, q, e = _block_pairs(p, b, w, bw, bh, cx, cy, bcount, reach, inv)
     if sel.size:
         _scatter(acc, vacc, p[sel], q, e, bdata, bvs, guide, None if guide is None else bg)
@@ -723,7 +792,8 @@ def _least_error(L: np.ndarray, V: np.ndarray, w: int, h: int) -> np.ndarray:
     L4 = L.reshape(n + 1, h, w, -1)
     V3 = V.reshape(n + 1, h, w)
     noise = np.maximum(V3[1:] - V3[:n], 0.0)            # E (L_i - L_i+1)^2 without bias
-    inc = np.mean((L4[:n] - L4[1:]) ** 2, axis=-1) - noise
+    diff = L4[:n] - L4[1:]
+    inc = np.einsum("...c,...c->...", diff, diff) / L4.shape[-1] - noise
     sd = np.sqrt(2.0) / (2 * BIAS_SMOOTH + 1)            # std of a box mean of noise^2 / noise
     inc = np.maximum(_box_mean(inc, BIAS_SMOOTH) - BIAS_SIGNIFICANCE * sd * _box_mean(noise, BIAS_SMOOTH), 0.0)
     bias2 = np.cumsum(inc[::-1], axis=0)[::-1]           # level i: increments i .. n-1
@@ -736,12 +806,16 @@ def _least_error(L: np.ndarray, V: np.ndarray, w: int, h: int) -> np.ndarray:
 
 def _box_mean(a: np.ndarray, r: int, mode: str = "edge") -> np.ndarray:
     """Mean of (..., H, W) ``a`` over (2r + 1)^2 boxes of its last two axes, padded with np.pad
-    ``mode`` ("edge": replicated, "constant": zeros)."""
+    ``mode`` ("edge": replicated, "constant": zeros); separable sums of shifted slices."""
     if r <= 0:
         return a
-    lead = a.ndim - 2
-    p = np.pad(a, [(0, 0)] * lead + [(r, r), (r, r)], mode=mode)
-    c = np.zeros(p.shape[:lead] + (p.shape[-2] + 1, p.shape[-1] + 1))
-    c[..., 1:, 1:] = p.cumsum(-2).cumsum(-1)
     k = 2 * r + 1
-    return (c[..., k:, k:] - c[..., :-k, k:] - c[..., k:, :-k] + c[..., :-k, :-k]) / (k * k)
+    p = np.pad(a, [(0, 0)] * (a.ndim - 2) + [(r, r), (r, r)], mode=mode)
+    h, w = a.shape[-2:]
+    rows = p[..., 0:h, :].copy()
+    for i in range(1, k):
+        rows += p[..., i:i + h, :]
+    out = rows[..., 0:w].copy()
+    for i in range(1, k):
+        out += rows[..., i:i + w]
+    return out / (k * k)

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from core.reconstruct import (FOOTPRINT_SIGMAS, LEVEL_WEIGHT_CUT, LEVEL_WEIGHT_POWER, MIN_FILTER_STD, SampleGrid, _block_neighbours, _block_pairs, _blocks,
-                              _inverse2, _least_error, _level0_pairs, _levels,
+from core.reconstruct import (FOOTPRINT_SIGMAS, LEVEL_WEIGHT_CUT, LEVEL_WEIGHT_POWER, MIN_FILTER_STD, NORMAL_STD, SampleGrid, _block_neighbours, _block_pairs, _blocks,
+                              _gather_levels, _interpolated, _inverse2, _least_error, _level0_pairs, _levels,
                               _stable_order, clamp_filter, filter_params, footprint_radius, gather, gather_moments,
                               max_filter, reconstruct)
 
@@ -431,3 +431,27 @@ def test_level_choice_keeps_a_winning_wide_level_and_mixes_narrower_winners():
     wt[1] = 0.0
     np.testing.assert_allclose(out[5:], (wt @ np.array([1.0, 1.0, 1.1])) / wt.sum(), rtol=1e-12)
     assert 1.0 < out[7, 0] < 1.1
+
+
+def test_wide_filters_interpolated_between_gathered_pixels_stop_at_a_guide_edge():
+    # std 8 px filters (block level 2): odd pixels take the gathered even-even pixels around them,
+    # and the normal guide keeps those on the pixel's side of a silhouette between x = 15 and 16
+    rng = np.random.default_rng(14)
+    h, w = 24, 36
+    counts = rng.integers(1, 4, h * w)
+    x = np.arange(h * w) % w
+    truth = np.where(x >= 16, 1.0, 0.2)
+    data = np.stack([truth * counts, counts], -1).astype(np.float64)
+    c = np.broadcast_to(np.eye(2) * 64.0, (h * w, 2, 2))
+    assert (_levels(c) == 2).all()
+    normal = np.zeros((h * w, 3))
+    normal[:, 2] = x < 16
+    normal[:, 0] = x >= 16
+    guide = (normal, [1.0 / NORMAL_STD ** 2] * 3)
+    skip = _interpolated(np.ones(h * w, bool), w, h, guide)[0]
+    odd = (x % 2 == 1) | ((np.arange(h * w) // w) % 2 == 1)
+    assert not skip[~odd].any() and skip[odd].mean() > 0.9
+    (mean, _), = _gather_levels(data, np.zeros((h * w, 1)), w, h, [c.reshape(h, w, 2, 2)], guide)
+    np.testing.assert_allclose(mean[:, 0], truth, atol=1e-6)
+    (blurred, _), = _gather_levels(data, np.zeros((h * w, 1)), w, h, [c.reshape(h, w, 2, 2)])
+    assert np.abs(blurred[:, 0] - truth).max() > 0.1                  # without the guide: blurred
