@@ -117,6 +117,11 @@ class CovarianceTracer:
         size = grid.cell * float(max(grid.shape.max(), 1))
         self.scene_size = size if np.isfinite(size) and size > 0 else 1.0
         self.dims = scene.active_dims()
+        # area-light frames at key 0 (still lights keep them): spectrum entries, unit axes (3, L)
+        lt = ctx.lights
+        self.area0 = None
+        if lt.n and np.any((lt.type == LIGHT_RECT) | (lt.type == LIGHT_DISK)):
+            self.area0 = self._area_frames(np.arange(lt.n), np.zeros(lt.n))
 
     # ---- the pass ---------------------------------------------------------------------------
     def trace(self, pixels, k: int, rng, progress=None, cancel=None, tile: int = 1,
@@ -365,15 +370,14 @@ class CovarianceTracer:
         if r.size == 0:
             return X, ex, ey
         size = lt.size[li]
-        _, ax, ay, az = lt.frames(li, t[r])
         if np.any(area):
             q = slice(None) if every else area
-            la = np.sqrt(_dot(ax[q], ax[q]))
-            lb = np.sqrt(_dot(ay[q], ay[q]))
-            sx = np.maximum(size[q, 0] * la, 1e-9 * self.scene_size)
-            sy = np.maximum(size[q, 1] * lb, 1e-9 * self.scene_size)
-            out = ch._area_leave(*cv._area_light(sx, sy), _vec(ax[q] / la[:, None]), _vec(ay[q] / lb[:, None]),
-                                  _vec(_unit(-az[q])), ch._unit(d if every else d[:, r[area]]))
+            la = li[q]
+            if lt.motion.static[la].all():          # still lights: their key-0 frames
+                a, b, tx, ty, nz = (np.take(v, la, axis=-1) for v in self.area0)
+            else:
+                a, b, tx, ty, nz = self._area_frames(la, t[r[q]])
+            out = ch._area_leave(a, b, tx, ty, nz, ch._unit(d if every else d[:, r[area]]))
             if every:
                 X, ex, ey = out
             else:
@@ -395,6 +399,19 @@ class CovarianceTracer:
             X[..., q] = np.moveaxis(cv.light_sun(size[sun, 0]), 0, -1)     # angular only
             ex[:, q], ey[:, q] = ch._any_frame(ch._unit(d[:, q]))
         return X, ex, ey
+
+    def _area_frames(self, li, t):
+        """Rect and disk lights li (m,) at times t (m,): their spectrum entries (a, b) (m,)
+        (cv._area_light of the world sizes) and unit emission frame tx, ty, n (3, m)."""
+        lt = self.ctx.lights
+        _, ax, ay, az = lt.frames(li, t)
+        la = np.sqrt(_dot(ax, ax))
+        lb = np.sqrt(_dot(ay, ay))
+        size = lt.size[li]
+        sx = np.maximum(size[:, 0] * la, 1e-9 * self.scene_size)
+        sy = np.maximum(size[:, 1] * lb, 1e-9 * self.scene_size)
+        a, b = cv._area_light(sx, sy)
+        return a, b, _vec(ax / la[:, None]), _vec(ay / lb[:, None]), _vec(_unit(-az))
 
     def _light_motion(self, X, ex, ey, ls, p, t):
         """Moving lights: the emitted field X (5, 5, n) (frame ex, ey (3, n)) leaves the light's

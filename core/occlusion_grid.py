@@ -168,12 +168,15 @@ class OcclusionGrid:
         tmin = tmax = None
         for k in range(3):   # three axes, not rows
             moving = d[k] != 0
-            safe = np.where(moving, d[k], 1.0)
+            every = bool(moving.all())                  # the common case: no branches
+            safe = d[k] if every else np.where(moving, d[k], 1.0)
             t0 = (lo[k] - a[k]) / safe
             t1 = (hi[k] - a[k]) / safe
-            inside = (a[k] >= lo[k]) & (a[k] <= hi[k])
-            near = np.where(moving, np.minimum(t0, t1), np.where(inside, -np.inf, np.inf))
-            far = np.where(moving, np.maximum(t0, t1), np.where(inside, np.inf, -np.inf))
+            near, far = np.minimum(t0, t1), np.maximum(t0, t1)
+            if not every:
+                inside = (a[k] >= lo[k]) & (a[k] <= hi[k])
+                near = np.where(moving, near, np.where(inside, -np.inf, np.inf))
+                far = np.where(moving, far, np.where(inside, np.inf, -np.inf))
             tmin = near if tmin is None else np.maximum(tmin, near)
             tmax = far if tmax is None else np.minimum(tmax, far)
         return np.clip(tmin, 0.0, 1.0), np.clip(tmax, 0.0, 1.0)
@@ -309,7 +312,11 @@ def _project_out6(c, nn):
     _UPPER order) and unit nn (3, n): C - n u^T - u n^T + (n . u) n n^T with u = C n."""
     u = [c[_FULL6[3 * i]] * nn[0] + c[_FULL6[3 * i + 1]] * nn[1] + c[_FULL6[3 * i + 2]] * nn[2] for i in range(3)]
     s = u[0] * nn[0] + u[1] * nn[1] + u[2] * nn[2]
-    return np.stack([c[k] - nn[i] * u[j] - u[i] * nn[j] + s * nn[i] * nn[j] for k, (i, j) in enumerate(_UPPER)])
+    w = [u[i] - 0.5 * s * nn[i] for i in range(3)]        # P C P = C - n w^T - w n^T
+    out = np.empty_like(c)
+    for k, (i, j) in enumerate(_UPPER):   # six entries, not points
+        out[k] = c[k] - (nn[i] * w[j] + w[i] * nn[j])
+    return out
 
 
 def _dilate(occ, r):
