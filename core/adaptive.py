@@ -9,8 +9,9 @@ Stages (names passed to ``progress``):
   "sampling"       stratified radiance samples per pixel in rounds: the first by the plan's
                    weights (allocate), every later one above what each pixel has (allocate.top_up)
                    by the samples' variance (allocate.variance_weights) once every pixel has two;
-                   a plain budget keeps its last VARIANCE_SHARE for such a round, a time budget or
-                   an error target decides the total round by round
+                   a plain budget keeps its last VARIANCE_SHARE for such a round, so does a time
+                   budget of what it can afford after its pilot round; an error target decides the
+                   total round by round
   "reconstruction" reconstruct.reconstruct: Gaussian gather with each pixel's filter at several
                    widths, the widest unbiased one kept
 Which pixels are filtered, and how wide, is prediction.plan's (see there). The variance round goes
@@ -149,7 +150,9 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         nxt = budget_spp if plain and rounds == 1 else None      # the variance round
         if deadline is not None and seconds_per_sample:
             left = deadline - _time.perf_counter() - TIME_RESERVE * float(settings.time_budget)
-            nxt = spent.sum() + budget_for_time(left, seconds_per_sample)
+            afford = budget_for_time(left, seconds_per_sample)
+            # after the pilot: the prediction's round, leaving the variance share for the next
+            nxt = spent.sum() + afford * ((1.0 - VARIANCE_SHARE) if rounds == 1 else 1.0)
         if settings.error_target is not None:
             mean, var = acc.moments(pixels)
             err = estimated_relmse(mean, var, spent)
