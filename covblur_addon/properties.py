@@ -54,7 +54,7 @@ class CovblurSceneSettings(bpy.types.PropertyGroup):
 
 class CovblurViewLayerSettings(bpy.types.PropertyGroup):
     use_pass_sample_density: BoolProperty(name="Sample Density", default=True,
-                                          description="Radiance samples per pixel")
+                                          description="Radiance samples per pixel as the covariance prediction allocates them")
     use_pass_filter: BoolProperty(name="Filter", default=True,
                                   description="Reconstruction filter: major, minor std (px) and angle (rad)")
     use_pass_covariance: BoolProperty(name="Covariance", default=False,
