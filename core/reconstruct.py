@@ -201,14 +201,14 @@ def _blocks(radius, counts, b, w, h):
     bw, bh = -(-w // b), -(-h // b)
     px_, py_ = np.arange(w * h) % w, np.arange(w * h) // w
     block_of_pixel = (py_ // b) * bw + px_ // b
-    nb = bw * bh
     member = radius >= b  # narrower pixels stay out of the blocks (section 6.4)
     wc = counts * member
-    bcount = np.bincount(block_of_pixel, wc, nb).astype(np.float64)
-    cx = np.bincount(block_of_pixel, wc * (px_ + 0.5), nb) / np.maximum(bcount, 1e-300)
-    cy = np.bincount(block_of_pixel, wc * (py_ + 0.5), nb) / np.maximum(bcount, 1e-300)
-    reach = np.full(nb, np.inf)
-    np.minimum.at(reach, block_of_pixel[member], radius[member])
+    bcount, sx, sy = _block_sums(np.stack([wc, wc * (px_ + 0.5), wc * (py_ + 0.5)], 1), b, w, h).T
+    cx = sx / np.maximum(bcount, 1e-300)
+    cy = sy / np.maximum(bcount, 1e-300)
+    pad = np.full((bh * b, bw * b), np.inf)
+    pad[:h, :w] = np.where(member, radius, np.inf).reshape(h, w)
+    reach = pad.reshape(bh, b, bw, b).min(axis=(1, 3)).ravel()
     return block_of_pixel, (bw, bh), member, bcount, cx, cy, reach
 
 
@@ -533,18 +533,29 @@ def _level0_pairs(inv, radius, own, w, h):
     the same numbers), so only offsets with dy > 0 or (dy = 0, dx > 0) are visited, each pair
     found giving (p, q) and (q, p). Pixels gathered over blocks (not own) are then visited too,
     for the own pixels around them, out to the widest own footprint within that distance
-    (``_max_around``); where that costs more than it saves (the sum of their squared reaches
-    against the own pixels'), only the own pixels are visited, over the full plane. Candidates
-    are the integer offsets inside each visited pixel's ellipse, row by row (``_ellipse_offsets``),
-    enumerated for all pixels at once."""
+    (``_max_around``); where that visits more candidates than the own pixels' full ellipses do,
+    only the own pixels are visited, over the full plane. Candidates are the integer offsets
+    inside each visited pixel's ellipse, row by row (``_ellipse_rows``), enumerated for all
+    pixels at once."""
     s2 = FOOTPRINT_SIGMAS ** 2
     empty = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
-    reach = np.where(own, radius, np.minimum(radius, _max_around(np.where(own, radius, 0.0), w, h)))
-    both = np.sum(reach[~own] ** 2) < np.sum(radius[own] ** 2)     # else search the full plane
-    pix = np.flatnonzero(own | (reach >= 1.0)) if both else np.flatnonzero(own)
-    if pix.size == 0:
+    mine = np.flatnonzero(own)
+    if mine.size == 0:
         return empty
-    sel, dx, dy = _ellipse_offsets(inv[pix], np.where(own[pix], np.inf, reach[pix]), pix % w, pix // w, w, h, both)
+    rows = _ellipse_rows(inv[mine], np.full(mine.size, np.inf), mine % w, mine // w, w, h, False)
+    if own.all():
+        both = True
+    else:
+        reach = np.minimum(radius, _max_around(np.where(own, radius, 0.0), w, h))
+        pix = np.flatnonzero(own | (reach >= 1.0))
+        rows_h = _ellipse_rows(inv[pix], np.where(own[pix], np.inf, reach[pix]), pix % w, pix // w, w, h, True)
+        both = _row_count(rows_h) < _row_count(rows)   # else search the full plane
+    if both:
+        pix = mine if own.all() else pix
+        rows = rows_h if not own.all() else _ellipse_rows(inv[pix], np.full(pix.size, np.inf), pix % w, pix // w, w, h, True)
+    else:
+        pix = mine
+    sel, dx, dy = _row_offsets(*rows)
     p = pix[sel]
     q = p + dy * w + dx
     i0, i1, i2 = np.ascontiguousarray(inv.T)
@@ -569,13 +580,13 @@ def _expand(n: np.ndarray):
     return owner, np.arange(owner.size) - first[owner]
 
 
-def _ellipse_offsets(inv, clip, px, py, w, h, half):
-    """Integer offsets d = (dx, dy) inside the footprints d^T F^-1 d <= FOOTPRINT_SIGMAS^2 of M
-    pixels (``inv`` (M, 3) inverse rows, at (px, py) (M,) int), with |dx|, |dy| <= ``clip`` (M,)
-    and p + d in the W x H image; ``half``: only dy > 0 or (dy = 0, dx > 0), else all (d = 0
-    included). Row by row: the dx interval of each row solved from the quadratic, widened by
-    1e-9 relative so that round-off never loses a boundary offset (callers test the quadratic
-    form). Returns (pixel (T,) index into the M, dx (T,), dy (T,)) int64."""
+def _ellipse_rows(inv, clip, px, py, w, h, half):
+    """The rows of integer offsets d = (dx, dy) inside the footprints d^T F^-1 d <=
+    FOOTPRINT_SIGMAS^2 of M pixels (``inv`` (M, 3) inverse rows, at (px, py) (M,) int), with
+    |dx|, |dy| <= ``clip`` (M,) and p + d in the W x H image; ``half``: only dy > 0 or (dy = 0,
+    dx > 0), else all (d = 0 included). Each row's dx interval is solved from the quadratic,
+    widened by 1e-9 relative so that round-off never loses a boundary offset (callers test the
+    quadratic form). Returns (pixel (R,) index into the M, dy (R,), x0 (R,), x1 (R,)) int64."""
     s2 = FOOTPRINT_SIGMAS ** 2
     a, b, c = inv[:, 0], inv[:, 1], inv[:, 2]
     det = np.maximum(a * c - b * b, 1e-300)
@@ -593,8 +604,17 @@ def _ellipse_offsets(inv, clip, px, py, w, h, half):
     if half:
         x0 = np.where(dy == 0, np.maximum(x0, 1.0), x0)
     x1 = np.minimum(np.minimum(np.floor(xc + hw), cr), w - 1 - px[row])
-    x0 = x0.astype(np.int64)
-    col, k = _expand(x1.astype(np.int64) - x0 + 1)
+    return row, dy, x0.astype(np.int64), x1.astype(np.int64)
+
+
+def _row_count(rows) -> int:
+    """Number of offsets in ``_ellipse_rows``' rows."""
+    return int(np.maximum(rows[3] - rows[2] + 1, 0).sum())
+
+
+def _row_offsets(row, dy, x0, x1):
+    """The offsets of ``_ellipse_rows``' rows: (pixel (T,), dx (T,), dy (T,)) int64."""
+    col, k = _expand(x1 - x0 + 1)
     return row[col], x0[col] + k, dy[col]
 
 
@@ -621,10 +641,10 @@ def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc, guide=None):
     their footprints (see ``gather``), each block weighted at its member pixels' centres averaged
     by sample count (and by the guide, see ``_gather_levels``). data (P, K), vs (P, J) as there;
     acc (P, K), vacc (P, J) accumulators."""
-    _, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, data[:, -1], b, w, h)
-    k, j = data.shape[1], vs.shape[1]
-    cols = [data, vs] if guide is None else [data, vs, guide[0] * data[:, -1:]]
-    sums = _block_sums(np.concatenate(cols, 1) * member[:, None], b, w, h)
+    block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, data[:, -1], b, w, h)
+    k, j, nb = data.shape[1], vs.shape[1], bw * bh
+    cols = [data.T, vs.T] if guide is None else [data.T, vs.T, guide[0].T * data[:, -1]]
+    sums = np.stack([np.bincount(block_of_pixel, col, nb) for col in np.concatenate(cols, 0) * member], 1)
     bdata, bvs = sums[:, :k], sums[:, k:k + j]
     if guide is not None:
         bg = sums[:, k + j:] / np.maximum(bdata[:, -1], 1e-300)[:, None]
@@ -638,13 +658,16 @@ def _scatter(acc, vacc, p, q, e, data, vs, guide_p, guide_q):
     w = exp(-e / 2) (times the guide weight exp(-sum_k t_pk (g_pk - h_qk)^2 / 2) for guide_p =
     (g (P, G), t as in ``_gather_levels``) and guide_q = h (Q, G)). Column by column on 1D
     arrays: gathers and bincounts of contiguous rows."""
+    x = e * -0.5
     if guide_p is not None:
-        e = e.copy()
         g, t = guide_p
         for gp, tp, gq in zip(np.ascontiguousarray(g.T), t, np.ascontiguousarray(guide_q.T)):
-            d = gp[p] - gq[q]
-            e += (tp[p] if np.ndim(tp) else tp) * (d * d)
-    wq = np.exp(-0.5 * e)
+            d = gp[p]
+            d -= gq[q]
+            d *= d
+            d *= tp[p] * -0.5 if np.ndim(tp) else tp * -0.5
+            x += d
+    wq = np.exp(x, out=x)
     n = acc.shape[0]
     for k, col in enumerate(np.ascontiguousarray(data.T)):
         acc[:, k] += np.bincount(p, wq * col[q], n)
