@@ -32,8 +32,8 @@ FOOTPRINT_SIGMAS = 2.0    # footprint ellipse and gather cut-off, in filter stan
 NARROW_SCALES = (0.55, 0.3)        # std ratios of the narrower levels of ``reconstruct``
 BIAS_SMOOTH = 1           # px: half-width of the box averaging the squared-bias estimates
 BIAS_SIGNIFICANCE = 2.0   # a squared-bias increment counts beyond this many of its noise std
-LEVEL_WEIGHT_POWER = 2.0  # levels blend with weights (least error / own error)^this ...
-LEVEL_WEIGHT_CUT = 0.1    # ... those under this left out
+LEVEL_WEIGHT_POWER = 1.25 # levels blend with weights (least error / own error)^this ...
+LEVEL_WEIGHT_CUT = 0.05   # ... those under this left out
 ALBEDO_FLOOR = 0.05       # demodulation: darker albedo (misses, black surfaces) counts as this
 ALBEDO_NOISE_SHARE = 0.1  # share of the demodulated relative variance taken as the Albedo pass's
 NORMAL_STD = 0.2          # edge-stopping: std of the Gaussian weight on the Normal pass difference
@@ -374,9 +374,11 @@ class SampleGrid:
         out = np.zeros((n.size, x.shape[1]))
         sq = np.zeros((n.size, x.shape[1]))
         nz = np.flatnonzero(n > 0)          # consecutive non-empty rows of the CSR are contiguous
-        if nz.size:                         # float64 sums and squares without a float64 copy
-            out[nz] = np.add.reduceat(x, self.start[nz], axis=0, dtype=np.float64)
-            sq[nz] = np.add.reduceat(np.square(x, dtype=np.float64), self.start[nz], axis=0)
+        if nz.size:                         # channel rows: reduceat runs along contiguous memory
+            xt = x.T.astype(np.float64)
+            out[nz] = np.add.reduceat(xt, self.start[nz], axis=1).T
+            np.square(xt, out=xt)
+            sq[nz] = np.add.reduceat(xt, self.start[nz], axis=1).T
         return out, sq
 
     def sample_variance(self, scale: np.ndarray | None = None) -> np.ndarray:
@@ -717,8 +719,8 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None =
        narrowest one. Where the widest level has the least estimated error it is kept alone;
        elsewhere the estimates are uncertain between neighbouring widths, and the levels are
        mixed with weights (min_j err_j / err_i)^LEVEL_WEIGHT_POWER, those under LEVEL_WEIGHT_CUT
-       left out (equal-spp ratio, seeds 1-6: helicopter 0.484 -> 0.477, snooker 0.313 -> 0.310,
-       test scene 0.527 -> 0.518). See docs/math.md for the measurements behind each step."""
+       left out (equal-spp ratio, seeds 1-6: helicopter 0.484 -> 0.476, snooker 0.313 -> 0.308,
+       test scene 0.527 -> 0.517). See docs/math.md for the measurements behind each step."""
     w, h = grid.width, grid.height
     npx = w * h
     counts = grid.counts

@@ -422,10 +422,10 @@ def test_level_choice_keeps_a_winning_wide_level_and_mixes_narrower_winners():
     L[2] += 0.1
     V = np.empty((3, h, w))
     V[:, :4] = np.array([0.05, 1.0, 2.0])[:, None, None]     # the wide level wins: kept alone
-    V[:, 4:] = np.array([1.0, 2.0, 0.5])[:, None, None]      # the box wins: mixed with the wide level
+    V[:, 4:] = np.array([1.0, 8.0, 0.5])[:, None, None]      # the box wins: mixed with the wide level
     out = _least_error(L, V.reshape(3, -1), w, h)[:, 0].reshape(h, w)
     np.testing.assert_array_equal(out[:3], 1.0)
-    err = np.array([1.0 + 0.01, 2.0 + 0.01, 0.5])
+    err = np.array([1.0 + 0.01, 8.0 + 0.01, 0.5])
     wt = (err.min() / err) ** LEVEL_WEIGHT_POWER
     assert wt[1] < LEVEL_WEIGHT_CUT < wt[0] < 1.0        # one level mixed in, one left out
     wt[1] = 0.0
