@@ -218,12 +218,14 @@ def _top_up_round(weight, spent, total, hi, fixed):
 
 
 def _sampling_fraction(f, rounds, deadline, t0, settings):
-    """Progress within the sampling stage: by time under a time budget; by chunks when one round
-    does it all; else round r spans [1 - 2^-r, 1 - 2^-(r+1)] (an error target adds rounds)."""
+    """Progress within the sampling stage: by time under a time budget; a plain budget's two
+    rounds by chunks, the first over [0, 1 - VARIANCE_SHARE], the variance round over the rest;
+    else round r spans [1 - 2^-r, 1 - 2^-(r+1)] (an error target adds rounds)."""
     if deadline is not None:
         return (_time.perf_counter() - t0) / float(settings.time_budget)
     if settings.error_target is None:
-        return f
+        first = 1.0 - VARIANCE_SHARE
+        return first * f if rounds == 0 else first + (1.0 - first) * f
     return 1.0 - 0.5 ** rounds + 0.5 ** (rounds + 1) * f
 
 

@@ -328,8 +328,12 @@ def test_variance_round_spends_the_last_share_where_the_samples_vary(monkeypatch
         return sample_round(ctx, scene, settings, pixels, extra, *rest)
 
     monkeypatch.setattr(adaptive, "_sample_round", spy)
-    r = core.render(scene, RenderSettings(spp=20, covariance_paths=4, seed=3))
+    monkeypatch.setattr(adaptive, "SAMPLES_PER_CHUNK", 2048)      # several chunks per round
+    seen = []
+    r = core.render(scene, RenderSettings(spp=20, covariance_paths=4, seed=3),
+                    progress=lambda s, f: seen.append(f) if s == "sampling" else None)
     assert r.stats["rounds"] == len(rounds) == 2 and r.stats["samples"] == 20 * 32 * 24
+    assert seen == sorted(seen) and len(set(seen)) >= 6         # one progress over both rounds
     assert rounds[0].sum() == 12 * 32 * 24 and rounds[1].sum() == 8 * 32 * 24
     assert r.passes["SampleDensity"].sum() == 20 * 32 * 24       # the prediction's allocation of them
     world = r.passes["Depth"][..., 0] >= MISS_DEPTH
