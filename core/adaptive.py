@@ -9,7 +9,8 @@ Stages (names passed to ``progress``):
   "sampling"       stratified radiance samples per pixel in rounds: the first by the plan's
                    weights (allocate), every later one above what each pixel has (allocate.top_up)
                    by the samples' variance (allocate.variance_weights) once every pixel has two;
-                   a plain budget keeps its last VARIANCE_SHARE for such a round, so does a time
+                   a plain budget keeps its last VARIANCE_SHARE for such a round (unless the
+                   rest is under two samples a pixel: one round then), so does a time
                    budget of what it can afford after its pilot round; an error target decides the
                    total round by round
   "reconstruction" reconstruct.reconstruct: Gaussian gather with each pixel's filter at several
@@ -111,9 +112,9 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     budget_spp = float(settings.spp) * p
     if settings.time_budget is not None:      # a pilot round measures the cost per sample
         total = float(max(lo, 1) * p)
-    elif settings.error_target is None:       # the plain budget: its variance share last
-        total = budget_spp * (1.0 - VARIANCE_SHARE)
-    else:
+    elif settings.error_target is None and budget_spp * (1.0 - VARIANCE_SHARE) >= 2 * p:
+        total = budget_spp * (1.0 - VARIANCE_SHARE)   # the plain budget: its variance share last
+    else:                                     # (below two samples a pixel first: one round)
         total = budget_spp
     area = 4.0 * np.pi * np.sqrt(np.maximum(pl.F[:, 0, 0] * pl.F[:, 1, 1] - pl.F[:, 0, 1] ** 2, 0.0))
     # mirror pixels: plain stratified sampling at the mean budget (scaled with the rounds)
@@ -147,7 +148,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         if cancelled or got.sum() < extra.sum():
             break
         plain = settings.time_budget is None and settings.error_target is None
-        nxt = budget_spp if plain and rounds == 1 else None      # the variance round
+        nxt = budget_spp if plain and rounds == 1 else None      # the variance round, if left
         if deadline is not None and seconds_per_sample:
             left = deadline - _time.perf_counter() - TIME_RESERVE * float(settings.time_budget)
             afford = budget_for_time(left, seconds_per_sample)
@@ -224,7 +225,7 @@ def _sampling_fraction(f, rounds, deadline, t0, settings):
     if deadline is not None:
         return (_time.perf_counter() - t0) / float(settings.time_budget)
     if settings.error_target is None:
-        first = 1.0 - VARIANCE_SHARE
+        first = 1.0 - VARIANCE_SHARE if settings.spp * (1.0 - VARIANCE_SHARE) >= 2 else 1.0
         return first * f if rounds == 0 else first + (1.0 - first) * f
     return 1.0 - 0.5 ** rounds + 0.5 ** (rounds + 1) * f
 
