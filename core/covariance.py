@@ -51,6 +51,9 @@ def _check(S):
 # The operators work in place on the matrix-first layout X (5, 5, *batch), so every row X[i] and
 # column X[:, j] is a contiguous (5, *batch) block and per-path parameters broadcast directly.
 # The public (..., 5, 5) functions below wrap them; core.covariance_chain uses them directly.
+# Every operator but _motion also takes the (4, 4, *batch) block over (x, y, theta, phi) alone:
+# no other operator feeds time into it, so it evolves the same without the time row and column
+# (paths no motion reaches, whose time row and column stay 0).
 def to_internal(S):
     """(..., 5, 5) -> a contiguous matrix-first copy (5, 5, ...)."""
     return np.array(np.moveaxis(_check(S), (-2, -1), (0, 1)), order="C")
@@ -85,10 +88,11 @@ def _rotate(X, c, s):
             n10, n11 = c * w0 + s * w1, c * w1 - s * w0
             X[i0, j0], X[i0, j1], X[i1, j0], X[i1, j1] = n00, n01, n10, n11
             X[j0, i0], X[j1, i0], X[j0, i1], X[j1, i1] = n00, n01, n10, n11
-        v0, v1 = X[i0, 4], X[i1, 4]
-        n0, n1 = c * v0 + s * v1, c * v1 - s * v0
-        X[i0, 4], X[i1, 4] = n0, n1
-        X[4, i0], X[4, i1] = n0, n1
+        if X.shape[0] > 4:
+            v0, v1 = X[i0, 4], X[i1, 4]
+            n0, n1 = c * v0 + s * v1, c * v1 - s * v0
+            X[i0, 4], X[i1, 4] = n0, n1
+            X[4, i0], X[4, i1] = n0, n1
     return X
 
 
@@ -159,16 +163,17 @@ def _brdf(X, B):
     K1 = C0 * m01 + C1 * m11
     KB0 = K0 * b00 + K1 * b01                                # S M^+ B
     KB1 = K0 * b01 + K1 * b11
-    K0r, K1r = K0[list(_REST)], K1[list(_REST)]              # K M on the rest rows only
-    KM0 = dict(zip(_REST, K0r * M00 + K1r * M01))
-    KM1 = dict(zip(_REST, K0r * M01 + K1r * M11))
+    rest = _REST if X.shape[0] > 4 else _REST[:2]
+    K0r, K1r = K0[list(rest)], K1[list(rest)]                # K M on the rest rows only
+    KM0 = dict(zip(rest, K0r * M00 + K1r * M01))
+    KM1 = dict(zip(rest, K0r * M01 + K1r * M11))
     # rest block (x, y, t) in the Joseph form (I - K P) S (I - K P)^T + K B K^T: equal to
     # S - K P S for this K, but PSD by construction and insensitive to first order to round-off
     # in K (long travels, huge S); angular rows and columns in the cancellation-free form S M^+ B
     # (exactly 0 when diffuse)
     keep = ~mirror
-    for a, i in enumerate(_REST):
-        for j in _REST[a:]:
+    for a, i in enumerate(rest):
+        for j in rest[a:]:
             v = (X[i, j] - K0[i] * C0[j] - K1[i] * C1[j] - C0[i] * K0[j] - C1[i] * K1[j]
                  + K0[i] * KM0[j] + K1[i] * KM1[j])
             X[i, j] = X[j, i] = np.where(keep, v, X[i, j]) if anym else v
@@ -202,13 +207,15 @@ def _lens(X, e00, e01, e10, e11, cos_g, a, inv_f, ppx, ppy):
         np.multiply(c, X[:, k], out=Y[:, j])
         for k, c in rest:
             Y[:, j] += c * X[:, k]
-    Y[:, 4] = X[:, 4]
+    if X.shape[0] > 4:
+        Y[:, 4] = X[:, 4]
     for j, terms in enumerate(cols):
         (k, c), rest = terms[0], terms[1:]
         np.multiply(c, Y[k], out=X[j])
         for k, c in rest:
             X[j] += c * Y[k]
-    X[4] = Y[4]
+    if X.shape[0] > 4:
+        X[4] = Y[4]
     return X
 
 

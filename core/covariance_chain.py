@@ -122,15 +122,16 @@ def _light_leave(X, tx, ty, n, d):
     return X, ax, _cross(d, ax)
 
 
-def _area_leave(a, b, tx, ty, n, d):
+def _area_leave(a, b, tx, ty, n, d, dim=5):
     """_light_leave of a light spectrum diag(a, b, 0, 0, 0) (rect and disk lights, a, b (N,)):
-    the same arithmetic on its three non-zero entries; returns (X (5, 5, N), ex, ey (3, N))."""
+    the same arithmetic on its three non-zero entries; returns (X (dim, dim, N), ex, ey (3, N))
+    (dim 4: without the time row and column, see core.covariance's internal layer)."""
     ty = np.where(_dot(_cross(tx, ty), n) < 0, -ty, ty)       # make (tx, ty, n) right-handed
     ax = _axis(_cross(d, n), tx, d)
     c, s = _turn(tx, ty, ax)                                  # surface frame: tx along ax
     u0, u1, w0, w1 = c * a, s * b, -(s * a), c * b            # rows of Q^T diag(a, b) (cv._rotate)
     f = 1.0 / np.maximum(np.abs(_dot(d, n)), cv.COS_MIN)      # unproject y
-    X = np.zeros((5, 5) + a.shape)
+    X = np.zeros((dim, dim) + a.shape)
     X[0, 0] = c * u0 + s * u1
     X[0, 1] = (c * w0 + s * w1) * f
     X[1, 0] = (c * u1 - s * u0) * f
@@ -210,7 +211,7 @@ def _reflect(X, ex, ey, n, d_out, B, K=None, T=None, v=None, w=None, cosine_term
     n = np.where(_dot(n, d) > 0, -n, n)
     X, ex, ey = _rotate_to(X, ex, ey, _cross(d, n))          # ex normal to the incidence plane
     cos_i = -_dot(d, n)
-    mv = _rows_nonzero(v, w)
+    mv = _rows_nonzero(v, w) if X.shape[0] > 4 else None    # (4, 4): motion feeds only time
     if mv is not None:   # transverse velocity of the surface point and rate of change of ray angles
         vm = np.zeros((3, mv.size)) if v is None else v[:, mv]
         wm = np.zeros((3, mv.size)) if w is None else w[:, mv]

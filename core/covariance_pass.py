@@ -295,27 +295,48 @@ class CovarianceTracer:
                 need, q = None, np.arange(h.size)
         else:
             need, q = None, np.arange(h.size)
-        Xq = self._covariances(q, rows, t, wo, sh, ls, lens[h], seg)
+        # the time row and column only for paths some motion reaches (core.covariance: the
+        # (x, y, theta, phi) block evolves the same without them)
+        lt = ctx.lights
+        if cam.moving or (lt.motion is not None and not np.all(lt.motion.static)):
+            timed = None
+        else:
+            timed = np.zeros(h.size, bool)
+            for v in (rows.velocity if scene.has_motion else None, self._spin(rows, t)):
+                if v is not None:
+                    timed |= np.any(v != 0, axis=1)
+        parts = [q]
         if q.size < h.size:
             # groups whose weighted rows all came out non-finite fall back to the plain mean:
             # there the skipped rows count too
+            Xq = self._covariances(q, rows, t, wo, sh, ls, lens[h], seg, 4 if timed is not None else 5)
             counted = pos & miss
-            counted[h[q]] = pos[h[q]] & np.isfinite(Xq.reshape(25, -1)).all(axis=0)
+            counted[h[q]] = pos[h[q]] & np.isfinite(Xq.reshape(Xq.shape[0] ** 2, -1)).all(axis=0)
             extra = np.flatnonzero(~need & ~np.repeat(counted.reshape(-1, group).any(axis=1), group)[h])
             if extra.size:
-                q = np.concatenate([q, extra])
-                Xq = np.concatenate([Xq, self._covariances(extra, rows, t, wo, sh, ls, lens[h], seg)], axis=2)
-        X.reshape(25, n)[:, h[q]] = Xq.reshape(25, -1)
+                parts.append(extra)
+            done = [Xq]
+        else:
+            done = []
+        for part in parts[len(done):]:
+            done.append(self._covariances(part, rows, t, wo, sh, ls, lens[h], seg, 4 if timed is not None else 5))
+        for part, Xp in zip(parts, done):
+            dim = Xp.shape[0]
+            X[:dim, :dim, h[part]] = Xp
+            if dim == 4 and np.any(timed[part]):      # moving surfaces: the whole chain again
+                m = part[timed[part]]
+                X[:, :, h[m]] = self._covariances(m, rows, t, wo, sh, ls, lens[h], seg, 5)
         occluded[h] = (o1 | o2).astype(np.float64)
         coc[h] = self._coc(depth)
         motion[h] = self._screen_motion(rows.p, surf.velocity[h], t)
         mirror[h] = (sh.mirror & (_luma(sh.ks) > GLOSSY_SHARE_MIN * _luma(sh.kd + sh.ks))).astype(np.float64)
         return X, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
 
-    def _covariances(self, q, rows, t, wo, sh, ls, lens, seg):
+    def _covariances(self, q, rows, t, wo, sh, ls, lens, seg, dim=5):
         """The light -> surface -> lens chain of the hits q (k,) (indices into the hit rows, their
         surface ``rows``, times t, wo (n, 3) towards the camera, shading sh, light samples ls,
-        lens samples (n, 2) and the marched segments ``seg`` of paths()): X (5, 5, k)."""
+        lens samples (n, 2) and the marched segments ``seg`` of paths()): X (dim, dim, k); dim 4
+        leaves out the time row and column (paths that no motion reaches)."""
         cam = self.ctx.camera
         seg_len, N1, s1, o1, dist, N2, s2, o2, px_size, u_wo = seg
         if q.size < t.size:
@@ -323,8 +344,7 @@ class CovarianceTracer:
             t, wo, lens = t[q], np.take(wo, q, axis=0), np.take(lens, q, axis=0)
             seg_len, s1, o1, dist, s2, o2, px_size = (a[q] for a in (seg_len, s1, o1, dist, s2, o2, px_size))
             N1, N2, u_wo = (np.take(a, q, axis=1) for a in (N1, N2, u_wo))
-        p3 = _vec(rows.p)
-        Xh, ex, ey = self._light(ls, p3.shape[1], t)
+        Xh, ex, ey = self._light(ls, t.size, t, dim)
         Xh = self._light_motion(Xh, ex, ey, ls, rows.p, t)
         self._travel_occluded(Xh, ex, ey, N1, s1, o1, seg_len, px_size)
         Xh, ex, ey = ch._reflect(Xh, ex, ey, _vec(rows.ns), u_wo,
@@ -349,9 +369,9 @@ class CovarianceTracer:
         st = start - p
         return start, np.sqrt(st[0] * st[0] + st[1] * st[1] + st[2] * st[2])
 
-    def _light(self, ls, n, t):
+    def _light(self, ls, n, t, dim=5):
         """Light covariance in the leaving ray's frame for n light samples ls at times t:
-        (X (5, 5, n), ex, ey (3, n))."""
+        (X (dim, dim, n), ex, ey (3, n)) (dim 4: without the time row and column)."""
         lt = self.ctx.lights
         d = -_vec(ls.wi)                             # light -> surface
         idx = ls.light
@@ -361,7 +381,7 @@ class CovarianceTracer:
         area = (kind == LIGHT_RECT) | (kind == LIGHT_DISK)
         every = r.size == n and area.all()          # the common case: no row gathers
         if not every:                               # rows no light sets: no spectrum, any frame
-            X = np.zeros((5, 5, n))
+            X = np.zeros((dim, dim, n))
             ex, ey = ch._any_frame(d)
             world = idx == lights.WORLD
             if self.env_tiles is not None and np.any(world):
@@ -377,7 +397,7 @@ class CovarianceTracer:
                 a, b, tx, ty, nz = (np.take(v, la, axis=-1) for v in self.area0)
             else:
                 a, b, tx, ty, nz = self._area_frames(la, t[r[q]])
-            out = ch._area_leave(a, b, tx, ty, nz, ch._unit(d if every else d[:, r[area]]))
+            out = ch._area_leave(a, b, tx, ty, nz, ch._unit(d if every else d[:, r[area]]), dim)
             if every:
                 X, ex, ey = out
             else:
@@ -391,12 +411,12 @@ class CovarianceTracer:
             Sp = np.where(spot[:, None, None],
                           cv.light_spot(size[point, 0], lt.spot[li[point], 0], lt.spot[li[point], 1], floor),
                           cv.light_point(size[point, 0], floor))
-            X[..., q] = np.moveaxis(Sp, 0, -1)
+            X[..., q] = np.moveaxis(Sp[:, :dim, :dim], 0, -1)
             ex[:, q], ey[:, q] = ch._any_frame(ch._unit(d[:, q]))
         sun = kind == LIGHT_SUN
         if np.any(sun):
             q = r[sun]
-            X[..., q] = np.moveaxis(cv.light_sun(size[sun, 0]), 0, -1)     # angular only
+            X[..., q] = np.moveaxis(cv.light_sun(size[sun, 0])[:, :dim, :dim], 0, -1)     # angular only
             ex[:, q], ey[:, q] = ch._any_frame(ch._unit(d[:, q]))
         return X, ex, ey
 
