@@ -32,6 +32,7 @@ FOOTPRINT_SIGMAS = 2.0    # footprint ellipse and gather cut-off, in filter stan
 NARROW_SCALES = (0.55, 0.3)        # std ratios of the narrower levels of ``reconstruct``
 BIAS_SMOOTH = 1           # px: half-width of the box averaging the squared-bias estimates
 BIAS_SIGNIFICANCE = 2.0   # a squared-bias increment counts beyond this many of its noise std
+BIAS_RELATIVE_EPS = 0.1  # bias increments averaged relative to (3 x 3 mean of the box level)^2 + this
 LEVEL_WEIGHT_POWER = 1.25 # levels blend with weights (least error / own error)^this ...
 LEVEL_WEIGHT_CUT = 0.05   # ... those under this left out
 ALBEDO_FLOOR = 0.05       # demodulation: darker albedo (misses, black surfaces) counts as this
@@ -820,7 +821,10 @@ def _least_error(L: np.ndarray, V: np.ndarray, w: int, h: int) -> np.ndarray:
     diff = L4[:n] - L4[1:]
     inc = np.einsum("...c,...c->...", diff, diff) / L4.shape[-1] - noise
     sd = np.sqrt(2.0) / (2 * BIAS_SMOOTH + 1)            # std of a box mean of noise^2 / noise
-    inc = np.maximum(_box_mean(inc, BIAS_SMOOTH) - BIAS_SIGNIFICANCE * sd * _box_mean(noise, BIAS_SMOOTH), 0.0)
+    lum = _box_mean(np.mean(L4[n], axis=-1), 1)          # local level of the narrowest level
+    rel = 1.0 / (lum * lum + BIAS_RELATIVE_EPS)          # the box means in relative terms
+    inc = _box_mean(inc * rel, BIAS_SMOOTH) - BIAS_SIGNIFICANCE * sd * _box_mean(noise * rel, BIAS_SMOOTH)
+    inc = np.maximum(inc, 0.0) / rel
     bias2 = np.cumsum(inc[::-1], axis=0)[::-1]           # level i: increments i .. n-1
     err = np.maximum(np.concatenate([V3[:n] + bias2, V3[n:]]).reshape(n + 1, -1), 1e-300)
     wt = (err.min(axis=0) / err) ** LEVEL_WEIGHT_POWER   # 1 for the least, (0, 1) for the others

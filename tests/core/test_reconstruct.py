@@ -455,3 +455,20 @@ def test_wide_filters_interpolated_between_gathered_pixels_stop_at_a_guide_edge(
     np.testing.assert_allclose(mean[:, 0], truth, atol=1e-6)
     (blurred, _), = _gather_levels(data, np.zeros((h * w, 1)), w, h, [c.reshape(h, w, 2, 2)])
     assert np.abs(blurred[:, 0] - truth).max() > 0.1                  # without the guide: blurred
+
+
+def test_bias_of_a_bright_neighbour_weighs_by_its_relative_size():
+    # levels widest first; a dark unbiased region (columns 0-3) next to a bright region whose
+    # levels disagree (bias): the dark pixels beside it still take a low-variance level (its
+    # bias counted relative to the bright level, not in absolute terms), not their noisy box
+    h, w = 6, 8
+    L = np.empty((3, h, w, 1))
+    V = np.empty((3, h, w))
+    L[:, :, :4, 0] = np.array([0.1, 0.101, 0.099])[:, None, None]
+    L[:, :, 4:, 0] = np.array([10.0, 10.5, 11.0])[:, None, None]
+    V[:, :, :4] = np.array([1e-6, 1e-5, 1e-2])[:, None, None]
+    V[:, :, 4:] = np.array([1e-4, 1e-3, 1e-2])[:, None, None]
+    out = _least_error(L.reshape(3, -1, 1), V.reshape(3, -1), w, h).reshape(h, w)
+    np.testing.assert_array_equal(out[:, :3], 0.1)                 # away from it: the wide level
+    np.testing.assert_allclose(out[:, 3], 0.101, rtol=1e-12)       # beside it: the middle level
+    assert np.all(out[:, 4:] > 10.5)                               # the biased side: narrower
