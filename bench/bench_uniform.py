@@ -23,7 +23,7 @@ about. Last, one sequential pass of ``uniform.radiance`` over the same image und
 the cumulative seconds of the renderer's stages. Target (issue 4): ratio >= 0.5.
 
     .venv/bin/python bench/bench_uniform.py [--spp 4] [--repeat 3] [--threads 0] [--light-samples 1]
-                                            [--cpu-repeat 3] [--samples-per-chunk 16384]
+                                            [--cpu-repeat 3] [--samples-per-chunk 65536]
                                             [--blend sample_blends/snooker.blend]
 """
 from __future__ import annotations
