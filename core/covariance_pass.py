@@ -298,60 +298,61 @@ class CovarianceTracer:
         # the time row and column only for paths some motion reaches (core.covariance: the
         # (x, y, theta, phi) block evolves the same without them)
         lt = ctx.lights
-        if cam.moving or (lt.motion is not None and not np.all(lt.motion.static)):
-            timed = None
-        else:
-            timed = np.zeros(h.size, bool)
-            for v in (rows.velocity if scene.has_motion else None, self._spin(rows, t)):
-                if v is not None:
-                    timed |= np.any(v != 0, axis=1)
-        parts = [q]
+        dim = 5 if cam.moving or (lt.motion is not None and not np.all(lt.motion.static)) else 4
+        self._trace_into(X, h, q, rows, t, sh, ls, seg, dim)
         if q.size < h.size:
             # groups whose weighted rows all came out non-finite fall back to the plain mean:
             # there the skipped rows count too
-            Xq = self._covariances(q, rows, t, wo, sh, ls, lens[h], seg, 4 if timed is not None else 5)
             counted = pos & miss
-            counted[h[q]] = pos[h[q]] & np.isfinite(Xq.reshape(Xq.shape[0] ** 2, -1)).all(axis=0)
+            counted[h[q]] = pos[h[q]] & np.isfinite(X.reshape(25, n)[:, h[q]]).all(axis=0)
             extra = np.flatnonzero(~need & ~np.repeat(counted.reshape(-1, group).any(axis=1), group)[h])
             if extra.size:
-                parts.append(extra)
-            done = [Xq]
-        else:
-            done = []
-        for part in parts[len(done):]:
-            done.append(self._covariances(part, rows, t, wo, sh, ls, lens[h], seg, 4 if timed is not None else 5))
-        for part, Xp in zip(parts, done):
-            dim = Xp.shape[0]
-            X[:dim, :dim, h[part]] = Xp
-            if dim == 4 and np.any(timed[part]):      # moving surfaces: the whole chain again
-                m = part[timed[part]]
-                X[:, :, h[m]] = self._covariances(m, rows, t, wo, sh, ls, lens[h], seg, 5)
+                self._trace_into(X, h, extra, rows, t, sh, ls, seg, dim)
         occluded[h] = (o1 | o2).astype(np.float64)
         coc[h] = self._coc(depth)
         motion[h] = self._screen_motion(rows.p, surf.velocity[h], t)
         mirror[h] = (sh.mirror & (_luma(sh.ks) > GLOSSY_SHARE_MIN * _luma(sh.kd + sh.ks))).astype(np.float64)
         return X, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
 
-    def _covariances(self, q, rows, t, wo, sh, ls, lens, seg, dim=5):
-        """The light -> surface -> lens chain of the hits q (k,) (indices into the hit rows, their
-        surface ``rows``, times t, wo (n, 3) towards the camera, shading sh, light samples ls,
-        lens samples (n, 2) and the marched segments ``seg`` of paths()): X (dim, dim, k); dim 4
-        leaves out the time row and column (paths that no motion reaches)."""
-        cam = self.ctx.camera
+    def _trace_into(self, X, h, q, rows, t, sh, ls, seg, dim):
+        """X[..., h[q]] = the chain of the hits q (k,) (indices into the hit rows: their surface
+        ``rows``, times t, shading sh, light samples ls, the marched segments ``seg`` of paths()).
+        dim 4: without the time row and column, then the hits on moving surfaces in full."""
+        inp = self._chain_inputs(q, rows, t, sh, ls, seg)
+        X[:dim, :dim, h[q]] = self._chain(inp, dim)
+        if dim == 4:
+            mv = ch._rows_nonzero(inp["v"], inp["w"])
+            if mv is not None:
+                X[:, :, h[q[mv]]] = self._chain(_sub_inputs(inp, mv), 5)
+
+    def _chain_inputs(self, q, rows, t, sh, ls, seg):
+        """The chain's per-path inputs for the hits q (k,) (see _trace_into): a dict of arrays
+        with k rows (component-first ones along their last axis; ``ls`` a LightSample, ``p``
+        (k, 3)); K, T, v, w None when no row has them."""
         seg_len, N1, s1, o1, dist, N2, s2, o2, px_size, u_wo = seg
         if q.size < t.size:
             rows, sh, ls = rows.rows(q), _take_rows(sh, q), _take_rows(ls, q)
-            t, wo, lens = t[q], np.take(wo, q, axis=0), np.take(lens, q, axis=0)
+            t = t[q]
             seg_len, s1, o1, dist, s2, o2, px_size = (a[q] for a in (seg_len, s1, o1, dist, s2, o2, px_size))
             N1, N2, u_wo = (np.take(a, q, axis=1) for a in (N1, N2, u_wo))
+        return dict(ls=ls, p=rows.p, t=t, seg_len=seg_len, N1=N1, s1=s1, o1=o1, dist=dist, N2=N2,
+                    s2=s2, o2=o2, px_size=px_size, u_wo=u_wo, ns=_vec(rows.ns),
+                    B=np.moveaxis(self._lobes(sh), 0, -1), K=self._shape(rows, t),
+                    T=self._texture(rows, t), v=_opt_vec(self._velocity(rows)),
+                    w=_opt_vec(self._spin(rows, t)))
+
+    def _chain(self, inp, dim):
+        """The light -> surface -> lens chain of the paths ``inp`` (_chain_inputs): X (dim, dim, k)
+        over (px, py, u, v, t); dim 4 leaves out the time row and column."""
+        cam = self.ctx.camera
+        t, ls = inp["t"], inp["ls"]
         Xh, ex, ey = self._light(ls, t.size, t, dim)
-        Xh = self._light_motion(Xh, ex, ey, ls, rows.p, t)
-        self._travel_occluded(Xh, ex, ey, N1, s1, o1, seg_len, px_size)
-        Xh, ex, ey = ch._reflect(Xh, ex, ey, _vec(rows.ns), u_wo,
-                                 np.moveaxis(self._lobes(sh), 0, -1), self._shape(rows, t),
-                                 self._texture(rows, t), _opt_vec(self._velocity(rows)),
-                                 _opt_vec(self._spin(rows, t)))
-        self._travel_occluded(Xh, ex, ey, N2, s2, o2, dist, px_size * (1.0 - s2))
+        Xh = self._light_motion(Xh, ex, ey, ls, inp["p"], t)
+        self._travel_occluded(Xh, ex, ey, inp["N1"], inp["s1"], inp["o1"], inp["seg_len"], inp["px_size"])
+        Xh, ex, ey = ch._reflect(Xh, ex, ey, inp["ns"], inp["u_wo"], inp["B"], inp["K"], inp["T"],
+                                 inp["v"], inp["w"])
+        self._travel_occluded(Xh, ex, ey, inp["N2"], inp["s2"], inp["o2"], inp["dist"],
+                              inp["px_size"] * (1.0 - inp["s2"]))
         self._camera_motion(Xh, ex, ey, t)
         A, _ = cam.to_world(t if cam.moving else t[:1])
         return ch._camera_lens(Xh, ex, ey, A if cam.moving else A[0],     # a still camera: one rotation
@@ -637,6 +638,21 @@ def _occluded(N, d):
     across the unit directions d (3, n) of their segments exceed OCCLUSION_MIN."""
     nd = [N[3 * i] * d[0] + N[3 * i + 1] * d[1] + N[3 * i + 2] * d[2] for i in range(3)]
     return (N[0] + N[4] + N[8]) - (d[0] * nd[0] + d[1] * nd[1] + d[2] * nd[2]) > OCCLUSION_MIN
+
+
+def _sub_inputs(inp, m):
+    """The chain inputs (CovarianceTracer._chain_inputs) of the paths m (j,) among them."""
+    out = {}
+    for k, a in inp.items():
+        if a is None:
+            out[k] = None
+        elif k == "ls":
+            out[k] = _take_rows(a, m)
+        elif k == "p":
+            out[k] = np.take(a, m, axis=0)
+        else:
+            out[k] = np.take(a, m, axis=-1)
+    return out
 
 
 def _take_rows(obj, q):

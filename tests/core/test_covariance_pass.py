@@ -66,19 +66,52 @@ def test_groups_whose_weighted_paths_fail_trace_the_skipped_ones(spot_lit, monke
     mixed = np.flatnonzero((pos & hit).reshape(-1, K).any(1) & (~pos & hit).reshape(-1, K).any(1))
     g = mixed[0]
     rows = np.arange(g * K, (g + 1) * K)
-    hits = np.flatnonzero(hit)
     calls = []
-    real = tracer._covariances
+    real = tracer._trace_into
 
-    def failing(q, *args):
-        X = real(q, *args)
+    def failing(X, h, q, *args):
+        real(X, h, q, *args)
         if not calls:              # the weighted paths of group g come out non-finite
-            X[..., np.isin(hits[q], rows[pos[rows]])] = np.nan
-        calls.append(hits[q])
-        return X
+            X[..., h[q][np.isin(h[q], rows[pos[rows]])]] = np.nan
+        calls.append(h[q])
 
-    monkeypatch.setattr(tracer, "_covariances", failing)
+    monkeypatch.setattr(tracer, "_trace_into", failing)
     grouped = tracer.paths(px, lens, time, np.random.default_rng(7), K)
     assert len(calls) == 2 and set(calls[1]) == set(rows[hit[rows] & ~pos[rows]])
     again = rows[hit[rows] & ~pos[rows]]
     np.testing.assert_array_equal(grouped[0][..., again], full[0][..., again])
+
+
+def test_the_image_and_lens_block_does_not_need_the_time_row(monkeypatch):
+    """The (x, y, theta, phi) block of a chain is the same without the time row and column, which
+    stay 0 where no motion reaches; a moving box makes both kinds of paths."""
+    from core.build import box_mesh, rotate, sphere_mesh
+
+    b = SceneBuilder(12, 8, motion_keys=2)
+    b.mesh(*plane_mesh(8, 8)[:2], b.material(), xform=translate(0, 0, -0.5))
+    v, f, _ = sphere_mesh(0.5, 16, 8)
+    b.mesh(v, f, b.material(specular_weight=0.3, roughness=0.2), normals=v / 0.5)
+    b.mesh(*box_mesh(0.4, 0.4, 0.4)[:2], b.material(),
+           xform=[translate(0.8, -0.5, 0) @ rotate((0, 0, 1), 0.2), translate(1.4, -0.5, 0) @ rotate((0, 0, 1), 0.8)])
+    b.rect_light((30, 30, 30), 2, 2, translate(0, -1, 4))
+    b.set_camera(look_at((0, -5, 1), (0, 0, 0)), aperture_radius=0.1, focus_distance=3.0)
+    scene = b.build()
+    ctx = TraceContext(scene, RenderSettings())
+    tracer = CovarianceTracer(ctx, OcclusionGrid.build(scene, 16, np.random.default_rng(0)))
+    chains = []
+    real = tracer._chain
+    monkeypatch.setattr(tracer, "_chain", lambda inp, dim: (chains.append(inp), real(inp, dim))[1])
+    rng = np.random.default_rng(5)
+    n = 2000
+    X, *_ = tracer.paths(rng.random((n, 2)) * [12, 8], rng.random((n, 2)), rng.random(n), rng)
+    ctx.accel.close()
+    inp = chains[0]
+    X4, X5 = real(inp, 4), real(inp, 5)
+    moving = np.any(inp["v"] != 0, axis=0) | np.any(inp["w"] != 0, axis=0)
+    assert 20 < moving.sum() < moving.size - 20
+    np.testing.assert_array_equal(X4, X5[:4, :4])
+    assert np.all(X5[4, :, ~moving] == 0) and np.all(X5[:, 4, ~moving] == 0)
+    assert np.all(np.abs(X5[4, 4, moving]) > 0)
+    hit = np.flatnonzero(np.isfinite(X).all(axis=(0, 1)) & np.any(X != 0, axis=(0, 1)))
+    assert len(chains) == 2 and hit.size > 0.5 * n            # the moving ones traced again in full
+    assert np.any(X[4, 4] != 0)
