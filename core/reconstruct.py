@@ -536,8 +536,8 @@ def _level0_pairs(inv, radius, own, w, h):
     the same numbers), so only offsets with dy > 0 or (dy = 0, dx > 0) are visited, each pair
     found giving (p, q) and (q, p). Pixels gathered over blocks (not own) are then visited too,
     for the own pixels around them, out to the widest own footprint within that distance
-    (``_max_around``); where that visits more candidates than the own pixels' full ellipses do,
-    only the own pixels are visited, over the full plane. Candidates are the integer offsets
+    (``_max_around``); where that visits more candidates than the own pixels' full ellipses do
+    (estimated from the ellipses' areas), only the own pixels are visited, over the full plane. Candidates are the integer offsets
     inside each visited pixel's ellipse, row by row (``_ellipse_rows``), enumerated for all
     pixels at once."""
     s2 = FOOTPRINT_SIGMAS ** 2
@@ -545,30 +545,29 @@ def _level0_pairs(inv, radius, own, w, h):
     mine = np.flatnonzero(own)
     if mine.size == 0:
         return empty
-    rows = _ellipse_rows(inv[mine], np.full(mine.size, np.inf), mine % w, mine // w, w, h, False)
-    if own.all():
-        both = True
-    else:
+    pix, both, clip = mine, True, np.full(mine.size, np.inf)
+    if not own.all():
+        # candidates of each visited pixel: about half its ellipse's area (clipped to the square
+        # of its reach for the block pixels) on the half plane, all of it on the full plane
         reach = np.minimum(radius, _max_around(np.where(own, radius, 0.0), w, h))
-        pix = np.flatnonzero(own | (reach >= 1.0))
-        rows_h = _ellipse_rows(inv[pix], np.where(own[pix], np.inf, reach[pix]), pix % w, pix // w, w, h, True)
-        both = _row_count(rows_h) < _row_count(rows)   # else search the full plane
-    if both:
-        pix = mine if own.all() else pix
-        rows = rows_h if not own.all() else _ellipse_rows(inv[pix], np.full(pix.size, np.inf), pix % w, pix // w, w, h, True)
-    else:
-        pix = mine
-    sel, dx, dy = _row_offsets(*rows)
+        area = s2 * np.pi / np.sqrt(np.maximum(inv[:, 0] * inv[:, 2] - inv[:, 1] ** 2, 1e-300))
+        half = np.where(own, area, np.minimum(area, (2.0 * reach + 1.0) ** 2) * (reach >= 1.0))
+        both = 0.5 * half.sum() < area[own].sum()                  # else search the full plane
+        if both:
+            pix = np.flatnonzero(own | (reach >= 1.0))
+            clip = np.where(own[pix], np.inf, reach[pix])
+    sel, dx, dy = _row_offsets(*_ellipse_rows(inv[pix], clip, pix % w, pix // w, w, h, both))
     p = pix[sel]
     q = p + dy * w + dx
     i0, i1, i2 = np.ascontiguousarray(inv.T)
     xx, xy, yy = dx * dx, 2 * dx * dy, dy * dy
+    ok = np.flatnonzero((i0[q] * xx + i1[q] * xy + i2[q] * yy <= s2) & (q != p))   # p in q's footprint
+    p, q, xx, xy, yy = p[ok], q[ok], xx[ok], xy[ok], yy[ok]
     quad_p = i0[p] * xx + i1[p] * xy + i2[p] * yy
-    quad_q = i0[q] * xx + i1[q] * xy + i2[q] * yy
-    ok = (quad_p <= s2) & (quad_q <= s2)
+    ok = quad_p <= s2
     if not both:
-        ok &= q != p
         return p[ok], q[ok], quad_p[ok]
+    quad_q = i0[q] * xx + i1[q] * xy + i2[q] * yy
     f = np.flatnonzero(ok & own[p])
     r = np.flatnonzero(ok & own[q])
     return np.concatenate([p[f], q[r]]), np.concatenate([q[f], p[r]]), np.concatenate([quad_p[f], quad_q[r]])
@@ -608,11 +607,6 @@ def _ellipse_rows(inv, clip, px, py, w, h, half):
         x0 = np.where(dy == 0, np.maximum(x0, 1.0), x0)
     x1 = np.minimum(np.minimum(np.floor(xc + hw), cr), w - 1 - px[row])
     return row, dy, x0.astype(np.int64), x1.astype(np.int64)
-
-
-def _row_count(rows) -> int:
-    """Number of offsets in ``_ellipse_rows``' rows."""
-    return int(np.maximum(rows[3] - rows[2] + 1, 0).sum())
 
 
 def _row_offsets(row, dy, x0, x1):

@@ -50,10 +50,10 @@ def test_sample_grid_sorts_stably_and_keeps_sorted_input():
 def test_level0_pairs_match_brute_force_with_block_level_neighbours():
     # the half-plane search emits each mutual pair both ways; block-level pixels (wide filters)
     # take part only as the q of a pixel-level p
-    # (few wide pixels: half-plane search; many: the full plane)
+    # (few wide pixels: half-plane search; more: the full plane)
     rng = np.random.default_rng(12)
     h, w = 10, 13
-    for share in (0.15, 0.6):
+    for share in (0.03, 0.15, 0.6):
         cov = _random_filters(rng, h, w, smax=2.4).reshape(-1, 2, 2)
         wide = rng.random(h * w) < share
         cov[wide] *= 9.0
