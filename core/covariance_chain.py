@@ -122,11 +122,18 @@ def _light_leave(X, tx, ty, n, d):
     return X, ax, _cross(d, ax)
 
 
-def _area_leave(a, b, tx, ty, n, d, dim=5):
+def _right_handed(tx, ty, n):
+    """ty, negated where (tx, ty, n) (3, N) is left-handed."""
+    return np.where(_dot(_cross(tx, ty), n) < 0, -ty, ty)
+
+
+def _area_leave(a, b, tx, ty, n, d, dim=5, right_handed=False):
     """_light_leave of a light spectrum diag(a, b, 0, 0, 0) (rect and disk lights, a, b (N,)):
     the same arithmetic on its three non-zero entries; returns (X (dim, dim, N), ex, ey (3, N))
-    (dim 4: without the time row and column, see core.covariance's internal layer)."""
-    ty = np.where(_dot(_cross(tx, ty), n) < 0, -ty, ty)       # make (tx, ty, n) right-handed
+    (dim 4: without the time row and column, see core.covariance's internal layer);
+    right_handed: ty is already _right_handed(tx, ty, n)."""
+    if not right_handed:
+        ty = _right_handed(tx, ty, n)
     ax = _axis(_cross(d, n), tx, d)
     c, s = _turn(tx, ty, ax)                                  # surface frame: tx along ax
     u0, u1, w0, w1 = c * a, s * b, -(s * a), c * b            # rows of Q^T diag(a, b) (cv._rotate)
@@ -203,7 +210,19 @@ def _on_rows(X, r, op, *args):
     return X
 
 
-def _reflect(X, ex, ey, n, d_out, B, K=None, T=None, v=None, w=None, cosine_term=True):
+def _texture_in_frame(T, Tf, e1, e2):
+    """Components (t11, t12, t21, t22) e_i . T e_j of the world texture spectrum: T (3, 3, N), or
+    its factors Tf (10, N) (C_uv's entries c00, c01, c10, c11 and the rows r0, r1 of J^+, see
+    texture_rows: T = J^+T C_uv J^+, so e_i . T e_j = (J^+ e_i)^T C_uv (J^+ e_j))."""
+    if T is not None:
+        return _tensor2(T, e1, e2)
+    a0, a1, b0, b1 = _dot(Tf[4:7], e1), _dot(Tf[7:10], e1), _dot(Tf[4:7], e2), _dot(Tf[7:10], e2)
+    ca0, ca1 = Tf[0] * a0 + Tf[1] * a1, Tf[2] * a0 + Tf[3] * a1      # C_uv J^+ e1
+    cb0, cb1 = Tf[0] * b0 + Tf[1] * b1, Tf[2] * b0 + Tf[3] * b1      # C_uv J^+ e2
+    return a0 * ca0 + a1 * ca1, a0 * cb0 + a1 * cb1, b0 * ca0 + b1 * ca1, b0 * cb0 + b1 * cb1
+
+
+def _reflect(X, ex, ey, n, d_out, B, K=None, T=None, v=None, w=None, cosine_term=True, Tf=None):
     # operators whose parameters vanish on a row leave it unchanged (motion of still surfaces,
     # curvature of flat ones, the second curvature where the lobe removed all angular content):
     # they run on the rows that have them only
@@ -232,8 +251,8 @@ def _reflect(X, ex, ey, n, d_out, B, K=None, T=None, v=None, w=None, cosine_term
     ty = -ty
     if cosine_term:
         cv._cosine(X, cos_i)
-    if T is not None:
-        t11, t12, t21, t22 = _tensor2(T, ex, ty)
+    if T is not None or Tf is not None:
+        t11, t12, t21, t22 = _texture_in_frame(T, Tf, ex, ty)
         X[0, 0] += t11
         X[0, 1] += t12
         X[1, 0] += t21
@@ -303,14 +322,6 @@ def texture_rows(dpdu, dpdv):
     r0 = (d[:, None] * dpdu - b[:, None] * dpdv) * inv[:, None]
     r1 = (a[:, None] * dpdv - b[:, None] * dpdu) * inv[:, None]
     return r0, r1
-
-
-def _texture_sandwich(c00, c01, c10, c11, r0, r1):
-    """texture_world component-first: J^+T C J^+ (3, 3, N) from C's entries (N,) and J^+'s rows
-    r0, r1 (3, N)."""
-    m0 = [r0[i] * c00 + r1[i] * c10 for i in range(3)]          # (J^+T C)[i, 0]
-    m1 = [r0[i] * c01 + r1[i] * c11 for i in range(3)]          # (J^+T C)[i, 1]
-    return np.stack([np.stack([m0[i] * r0[j] + m1[i] * r1[j] for j in range(3)]) for i in range(3)])
 
 
 def _camera_lens(X, ex, ey, cam_rot, focus_distance, aperture_radius, pixels_per_tan):

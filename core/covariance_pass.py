@@ -349,8 +349,8 @@ class CovarianceTracer:
         Xh, ex, ey = self._light(ls, t.size, t, dim)
         Xh = self._light_motion(Xh, ex, ey, ls, inp["p"], t)
         self._travel_occluded(Xh, ex, ey, inp["N1"], inp["s1"], inp["o1"], inp["seg_len"], inp["px_size"])
-        Xh, ex, ey = ch._reflect(Xh, ex, ey, inp["ns"], inp["u_wo"], inp["B"], inp["K"], inp["T"],
-                                 inp["v"], inp["w"])
+        Xh, ex, ey = ch._reflect(Xh, ex, ey, inp["ns"], inp["u_wo"], inp["B"], inp["K"], None,
+                                 inp["v"], inp["w"], Tf=inp["T"])
         self._travel_occluded(Xh, ex, ey, inp["N2"], inp["s2"], inp["o2"], inp["dist"],
                               inp["px_size"] * (1.0 - inp["s2"]))
         self._camera_motion(Xh, ex, ey, t)
@@ -398,7 +398,7 @@ class CovarianceTracer:
                 a, b, tx, ty, nz = (np.take(v, la, axis=-1) for v in self.area0)
             else:
                 a, b, tx, ty, nz = self._area_frames(la, t[r[q]])
-            out = ch._area_leave(a, b, tx, ty, nz, ch._unit(d if every else d[:, r[area]]), dim)
+            out = ch._area_leave(a, b, tx, ty, nz, ch._unit(d if every else d[:, r[area]]), dim, right_handed=True)
             if every:
                 X, ex, ey = out
             else:
@@ -423,7 +423,8 @@ class CovarianceTracer:
 
     def _area_frames(self, li, t):
         """Rect and disk lights li (m,) at times t (m,): their spectrum entries (a, b) (m,)
-        (cv._area_light of the world sizes) and unit emission frame tx, ty, n (3, m)."""
+        (cv._area_light of the world sizes) and unit emission frame tx, ty, n (3, m), ty negated
+        where needed to make it right-handed."""
         lt = self.ctx.lights
         _, ax, ay, az = lt.frames(li, t)
         la = np.sqrt(_dot(ax, ax))
@@ -432,7 +433,8 @@ class CovarianceTracer:
         sx = np.maximum(size[:, 0] * la, 1e-9 * self.scene_size)
         sy = np.maximum(size[:, 1] * lb, 1e-9 * self.scene_size)
         a, b = cv._area_light(sx, sy)
-        return a, b, _vec(ax / la[:, None]), _vec(ay / lb[:, None]), _vec(_unit(-az))
+        tx, nz = _vec(ax / la[:, None]), _vec(_unit(-az))
+        return a, b, tx, ch._right_handed(tx, _vec(ay / lb[:, None]), nz), nz
 
     def _light_motion(self, X, ex, ey, ls, p, t):
         """Moving lights: the emitted field X (5, 5, n) (frame ex, ey (3, n)) leaves the light's
@@ -518,8 +520,9 @@ class CovarianceTracer:
         return K if np.any(K) else None
 
     def _texture(self, rows, t):
-        """World tangent-plane texture spectrum, component-first (3, 3, n), or None when nothing
-        is textured."""
+        """World tangent-plane texture spectrum as its factors (10, n) (covariance_chain.
+        _texture_in_frame: C_uv's entries and the rows of J^+; 0 where untextured or not
+        finite), or None when nothing is textured."""
         scene = self.scene
         tex = scene.mat_diffuse_tex[rows.material]
         has = tex >= 0
@@ -535,12 +538,12 @@ class CovarianceTracer:
         m = np.flatnonzero(~self.uv_still[tri])
         if m.size:
             r0[m], r1[m] = ch.texture_rows(*self._uv_derivatives(tri[m], t[r[m]]))
-        T = ch._texture_sandwich(C[:, 0, 0], C[:, 0, 1], C[:, 1, 0], C[:, 1, 1], _vec(r0), _vec(r1))
+        Tf = np.concatenate([C.reshape(-1, 4).T, _vec(r0), _vec(r1)])
         if r.size < t.size:
-            out = np.zeros((3, 3, t.size))
-            out[..., r] = T
-            T = out
-        return np.where(np.isfinite(T), T, 0.0)
+            out = np.zeros((10, t.size))
+            out[:, r] = Tf
+            Tf = out
+        return np.where(np.isfinite(Tf), Tf, 0.0)
 
     def _uv_derivatives(self, tri, t):
         """World surface derivatives (dp/du, dp/dv) (n, 3) of triangles ``tri`` (n,) at times t (n,)

@@ -75,13 +75,17 @@ def test_world_map_angular_spectrum_follows_the_map():
     assert np.all(np.isfinite(_environment(tiles_theta, np.array([[0.0, 0.0, 1.0]]), e_phi, np.array([[1.0, 0, 0]]))))
 
 
-def test_component_texture_sandwich_matches_texture_world():
+def test_factored_texture_in_a_frame_matches_texture_world():
     from core import covariance_chain as ch
     rng = np.random.default_rng(1)
     u, v = rng.normal(size=(40, 3)), rng.normal(size=(40, 3))
     C = rng.normal(size=(40, 2, 2))
     C = C @ np.swapaxes(C, 1, 2)
+    C[:, 0, 1] += 0.3                                     # not symmetric: the order of the factors shows
     r0, r1 = ch.texture_rows(u, v)
-    got = ch._texture_sandwich(C[:, 0, 0], C[:, 0, 1], C[:, 1, 0], C[:, 1, 1], r0.T, r1.T)
-    want = ch.texture_world(C, u, v)
-    np.testing.assert_allclose(np.moveaxis(got, -1, 0), want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+    e1, e2 = rng.normal(size=(3, 40)), rng.normal(size=(3, 40))
+    Tf = np.concatenate([C.reshape(-1, 4).T, r0.T, r1.T])
+    got = np.stack(ch._texture_in_frame(None, Tf, e1, e2))
+    T = np.ascontiguousarray(np.moveaxis(ch.texture_world(C, u, v), 0, -1))   # (3, 3, N)
+    want = np.stack(ch._texture_in_frame(T, None, e1, e2))
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
