@@ -281,7 +281,7 @@ class CovarianceTracer:
         u_wo = ch._unit(_vec(wo))
         o1 = _occluded(N1, ch._unit(-_vec(ls.wi)))
         o2 = _occluded(N2, u_wo)
-        _, depth = cam.project(rows.p, t)
+        depth = self._depth(rows.p, p3, t)
         px_size = np.maximum(depth, 0.0) / cam.pixels_per_tan       # m per pixel at the receiver
         dl = lens_pt - p3
         dist = np.sqrt(dl[0] * dl[0] + dl[1] * dl[1] + dl[2] * dl[2])
@@ -337,7 +337,7 @@ class CovarianceTracer:
             N1, N2, u_wo = (np.take(a, q, axis=1) for a in (N1, N2, u_wo))
         return dict(ls=ls, p=rows.p, t=t, seg_len=seg_len, N1=N1, s1=s1, o1=o1, dist=dist, N2=N2,
                     s2=s2, o2=o2, px_size=px_size, u_wo=u_wo, ns=_vec(rows.ns),
-                    B=np.moveaxis(self._lobes(sh), 0, -1), K=self._shape(rows, t),
+                    B=self._lobes(sh), K=self._shape(rows, t),
                     T=self._texture(rows, t), v=_opt_vec(self._velocity(rows)),
                     w=_opt_vec(self._spin(rows, t)))
 
@@ -500,13 +500,19 @@ class CovarianceTracer:
         return X
 
     def _lobes(self, sh):
-        """Angular lobe spectra (n, 2, 2): GGX (or mirror) where the specular share of the albedo
-        exceeds GLOSSY_SHARE_MIN (the sharper lobe bounds the bandwidth), Lambert otherwise."""
+        """Angular lobe spectra, component-first (2, 2, n): GGX (or mirror) where the specular
+        share of the albedo exceeds GLOSSY_SHARE_MIN (the sharper lobe bounds the bandwidth),
+        Lambert (0) otherwise. GGX lobes are isotropic (cv.brdf_ggx), mirrors infinite."""
         ld, ls_ = _luma(sh.kd), _luma(sh.ks)
         glossy = ls_ > GLOSSY_SHARE_MIN * np.maximum(ld + ls_, 1e-300)
         rough = np.sqrt(np.maximum(sh.alpha, 0.0))
-        B = np.where(glossy[:, None, None], cv.brdf_ggx(rough), cv.brdf_diffuse(rough.shape[0]))
-        return np.where(sh.mirror[:, None, None] & glossy[:, None, None], cv.brdf_mirror(rough.shape[0]), B)
+        mirror = sh.mirror & glossy
+        B = np.empty((2, 2, rough.size))
+        B[0, 0] = np.where(mirror, np.inf, np.where(glossy, cv.brdf_ggx(rough)[:, 0, 0], 0.0))
+        B[1, 1] = B[0, 0]
+        B[0, 1] = np.where(mirror, np.inf, 0.0)
+        B[1, 0] = B[0, 1]
+        return B
 
     def _shape(self, rows, t):
         """World shape operators at the hits, component-first (3, 3, n), or None where no
@@ -610,6 +616,15 @@ class CovarianceTracer:
         w = _vec(_angular_velocity(a0, a1, tp - tm))
         r = ch._cross(w, ch._cross(ex, ey))
         return cv._motion(X, ch._dot(v, ex), ch._dot(v, ey), ch._dot(r, ex), ch._dot(r, ey))
+
+    def _depth(self, p, p3, t):
+        """(n,) camera-space depth (m, along -Z) of points p (n, 3) (p3 the same (3, n)) at times
+        t: cam.project's, under a still camera by its one inverse transform's third row only."""
+        cam = self.ctx.camera
+        if cam.moving:
+            return cam.project(p, t)[1]
+        a, o = cam.motion.inv0[0], cam.motion.trans[0, 0]
+        return -((p3[0] - o[0]) * a[2, 0] + (p3[1] - o[1]) * a[2, 1] + (p3[2] - o[2]) * a[2, 2])
 
     def _coc(self, depth):
         """Circle-of-confusion radius (px) of points at camera-space depth (n,)."""

@@ -42,7 +42,7 @@ class OcclusionGrid:
         # index with a border of empty voxels: clipped march coordinates need no inside test
         self._padded = np.pad(index, 1, constant_values=-1).reshape(-1)
         # voxels within 2 of an occupied one (per axis), for skipping groups of empty samples
-        near = _dilate(self._padded.reshape(index.shape[0] + 2, index.shape[1] + 2, index.shape[2] + 2) >= 0, 2)
+        near = _dilate(self._padded.reshape(index.shape[0] + 2, index.shape[1] + 2, index.shape[2] + 2) >= 0, GROUP // 2)
         self._dilated = near.reshape(-1) if near.mean() < DILATED_FILL_MAX else None
         c9 = np.asarray(cov, np.float64).reshape(-1, 9)
         self._cov6 = np.ascontiguousarray(c9[:, [3 * i + j for i, j in _UPPER]].T)   # (6, K) upper entries
