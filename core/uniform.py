@@ -412,9 +412,13 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     with switch_interval(), ThreadPoolExecutor(workers, thread_name_prefix="covblur-uniform") as pool:
         ci = 0
         while True:
-            while not cancelled and ci < len(chunks) and len(pending) < workers:
+            # a chunk queued behind each running one: a worker that finishes starts the next at
+            # once, not after the main thread has summed the chunks before it (chunk order)
+            while not cancelled and ci < len(chunks) and len(pending) < 2 * workers:
                 if cancel():
                     cancelled = True
+                    for _, queued in pending:  # (those not started yet)
+                        queued.cancel()
                     break
                 chunk, chunk_spp = chunks[ci]
                 pending.append((chunk, pool.submit(trace_chunk, ctx, (int(settings.seed), ci),
@@ -423,6 +427,8 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
             if not pending:
                 break
             chunk, future = pending.popleft()
+            if future.cancelled():
+                continue
             c = future.result()
             bad += c.bad
             lo = int(chunk.min())  # sums over the chunk's span of pixels, not the whole image
