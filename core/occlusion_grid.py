@@ -181,21 +181,22 @@ class OcclusionGrid:
             tmax = far if tmax is None else np.minimum(tmax, far)
         return np.clip(tmin, 0.0, 1.0), np.clip(tmax, 0.0, 1.0)
 
-    def _near_occupied(self, n_grp, j, cnt, start, inc):
+    def _near_occupied(self, seg, n_grp, j, cnt, start, inc):
         """Which groups of GROUP consecutive samples may meet an occupied voxel: the n_grp (m,)
-        groups of each segment, with middle sample index j (U,) float32 (sample voxel coordinates
-        start + i inc per axis, start, inc lists of three (m,) float32): those whose middle lies
-        in the dilated occupancy. Every sample of a group is within 1.5 increments of its middle,
-        so at most 2 voxels per axis while increments are at most 1 voxel; segments with larger
-        ones keep all their groups. Returns (U,) bool."""
+        groups of each segment, seg (U,) the segment of each, with middle sample index j (U,)
+        float32 (sample voxel coordinates start + i inc per axis, start, inc lists of three (m,)
+        float32): those whose middle lies in the dilated occupancy. Every sample of a group is
+        within (GROUP - 1) / 2 increments of its middle, so at most GROUP / 2 voxels per axis while
+        increments are at most 1 voxel; segments with larger ones keep all their groups.
+        Returns (U,) bool."""
         flat = np.zeros(j.size, np.int32)
         wide = np.zeros(cnt.size, bool)
         j_last = (n_grp - 0.5) * GROUP - 0.5                  # middle of each segment's last group
         for ax in range(3):
             n_ax = int(self.shape[ax])
-            x = np.repeat(inc[ax], n_grp)
+            x = np.take(inc[ax], seg)        # np.take: releases the GIL (np.repeat does not)
             x *= j
-            x += np.repeat(start[ax], n_grp)
+            x += np.take(start[ax], seg)
             end = inc[ax] * j_last + start[ax]
             s_ax = start[ax]
             if not np.all((s_ax >= 0) & (s_ax <= n_ax + 1) & (end >= 0) & (end <= n_ax + 1)):
@@ -206,7 +207,7 @@ class OcclusionGrid:
             wide |= np.abs(inc[ax]) > 1.0
         keep = self._dilated[flat]
         if wide.any():
-            keep |= np.repeat(wide, n_grp)
+            keep |= np.take(wide, seg)
         return keep
 
     def _march_chunk(self, lo, hi, q0, dq, f0, f1, steps, near, ends, total, pos):
@@ -228,10 +229,10 @@ class OcclusionGrid:
         n_grp = -(-cnt // GROUP)
         seg = np.repeat(np.arange(m), n_grp)                                # local row of each group
         # first sample index of each group (float32: exact below 2^24)
-        first = np.arange(seg.size, dtype=np.float32) - np.repeat((np.cumsum(n_grp) - n_grp).astype(np.float32), n_grp)
+        first = np.arange(seg.size, dtype=np.float32) - np.take((np.cumsum(n_grp) - n_grp).astype(np.float32), seg)
         first *= GROUP
         if self._dilated is not None:       # only groups near occupied voxels
-            keep = np.flatnonzero(self._near_occupied(n_grp, first + 0.5 * (GROUP - 1), cnt, start, inc))
+            keep = np.flatnonzero(self._near_occupied(seg, n_grp, first + 0.5 * (GROUP - 1), cnt, start, inc))
             seg, first = seg[keep], first[keep]
             if seg.size == 0:
                 return
