@@ -202,24 +202,15 @@ def _blocks(radius, counts, b, w, h):
     bw, bh = -(-w // b), -(-h // b)
     px_, py_ = np.arange(w * h) % w, np.arange(w * h) // w
     block_of_pixel = (py_ // b) * bw + px_ // b
+    nb = bw * bh
     member = radius >= b  # narrower pixels stay out of the blocks (section 6.4)
     wc = counts * member
-    bcount, sx, sy = _block_sums(np.stack([wc, wc * (px_ + 0.5), wc * (py_ + 0.5)], 1), b, w, h).T
-    cx = sx / np.maximum(bcount, 1e-300)
-    cy = sy / np.maximum(bcount, 1e-300)
-    pad = np.full((bh * b, bw * b), np.inf)
-    pad[:h, :w] = np.where(member, radius, np.inf).reshape(h, w)
-    reach = pad.reshape(bh, b, bw, b).min(axis=(1, 3)).ravel()
+    bcount = np.bincount(block_of_pixel, wc, nb).astype(np.float64)
+    cx = np.bincount(block_of_pixel, wc * (px_ + 0.5), nb) / np.maximum(bcount, 1e-300)
+    cy = np.bincount(block_of_pixel, wc * (py_ + 0.5), nb) / np.maximum(bcount, 1e-300)
+    reach = np.full(nb, np.inf)
+    np.minimum.at(reach, block_of_pixel[member], radius[member])
     return block_of_pixel, (bw, bh), member, bcount, cx, cy, reach
-
-
-def _block_sums(a: np.ndarray, b: int, w: int, h: int) -> np.ndarray:
-    """Sums (B, K) of per-pixel columns a (P, K) over the b x b blocks of a W x H image (block
-    index (y // b) * ceil(W / b) + x // b, as ``_blocks``), the grid padded with zeros."""
-    bw, bh = -(-w // b), -(-h // b)
-    pad = np.zeros((bh * b, bw * b, a.shape[1]))
-    pad[:h, :w] = a.reshape(h, w, -1)
-    return pad.reshape(bh, b, bw, b, -1).sum(axis=(1, 3)).reshape(bw * bh, -1)
 
 
 def _block_neighbours(p, rad, b, w, bw, bh, cx, cy, bcount, reach, inv):
