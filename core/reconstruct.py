@@ -1,12 +1,13 @@
 """Image-space reconstruction of the adaptive renderer (paper sections 6.3-6.4).
 
 Every pixel p has a 2D Gaussian filter with covariance F_p (pixels^2, image axes x right, y down).
-Its footprint is the ellipse d^T F_p^-1 d <= FOOTPRINT_SIGMAS^2 around the pixel centre. Both the
-max filter on determinants and the gather visit, for each integer offset d in a window, all pixels
-whose footprint reaches that far (pixels sorted by footprint radius, so each offset touches only a
-prefix): a Python loop over offsets, never over pixels or samples; the gather's pixel pairs are
-mutual, so it visits half the offsets and keeps each pair both ways. The pairs found are summed
-with one bincount per column. The gather works on per-pixel sums only (a pixel's samples are weighted
+Its footprint is the ellipse d^T F_p^-1 d <= FOOTPRINT_SIGMAS^2 around the pixel centre. The max
+filter on determinants visits, for each integer offset d in a window, all pixels whose footprint
+reaches that far (pixels sorted by footprint radius, so each offset touches only a prefix): a
+Python loop over offsets, never over pixels or samples. The gather enumerates the integer offsets
+inside every footprint ellipse at once, row by row (``_ellipse_rows``); its pixel pairs are
+mutual, so where that is cheaper it visits half the offsets and keeps each pair both ways. The
+pairs found are summed with one bincount per column. The gather works on per-pixel sums only (a pixel's samples are weighted
 at its centre; wide footprints gather blocks of pixels), so its cost does not grow with the
 sample count.
 
@@ -408,7 +409,10 @@ def gather(grid: SampleGrid, cov: np.ndarray) -> np.ndarray:
     - wider filters gather from 2^k x 2^k blocks (k chosen so the footprint spans at most
       LEVEL0_RADIUS blocks), each weighted at its samples' mean pixel centre; only pixels whose
       footprint radius is at least the block size join a block, and a block counts when its
-      narrowest member's footprint reaches p (isotropic test).
+      narrowest member's footprint reaches p (isotropic test); an image with under
+      BLOCK_MIN_SHARE of such footprints gathers them pixel by pixel instead;
+    - from block level SUBSAMPLE_LEVEL on, only pixels with even x and y are gathered; the others
+      interpolate those of their 2 x 2 cell's corners (``_interpolated``).
     cov: (H, W, 2, 2) clamped filters in px^2. Returns (H, W, C) float64; a pixel whose weights
     vanish falls back to its own samples' mean (zero if it has none)."""
     return gather_moments(grid, cov)[0]
