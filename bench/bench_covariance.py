@@ -1,6 +1,14 @@
 """Benchmark of the covariance algebra: a full light -> surface -> lens chain on batched paths.
 
     .venv/bin/python bench/bench_covariance.py [--paths 1000000] [--chunk 65536] [--threads 2]
+    .venv/bin/python bench/bench_covariance.py --scenes /tmp/covblur_bench_adaptive/snooker_0.5.npz \
+        /tmp/covblur_bench_adaptive/helicopter_0.5.npz [--repeat 5] [--cov-paths 16] [--tile 2]
+
+With --scenes (exported core.scene.Scene files, e.g. bench/bench_adaptive.py's cache): the
+adaptive renderer's covariance pass alone, built as core.adaptive builds it (TraceContext with one
+ray-tracing thread per worker, OcclusionGrid.build, CovarianceTracer) and traced over every
+pixel: the CPU time of the setup and of CovarianceTracer.trace with one worker, and the wall
+time of the trace with two workers, each the best of --repeat runs taken back to back.
 
 Chain per path (core.covariance_chain, as the adaptive renderer calls it): rect light leaving
 obliquely, travel, occlusion, glossy reflection on a curved, textured, moving surface (rotate,
@@ -54,12 +62,53 @@ def chain(g, cam_rot):
     return pc.travel(g["d2"]).lens(cam_rot, 4.0, 0.02, 1000.0)
 
 
+def bench_pass(paths, repeat, k, tile):
+    """Setup and trace times of the covariance pass on exported scenes (module docstring)."""
+    from core.covariance_pass import CovarianceTracer
+    from core.occlusion_grid import OcclusionGrid
+    from core.scene import Scene
+    from core.settings import RenderSettings
+    from core.uniform import TraceContext
+
+    for path in paths:
+        scene = Scene.load(path)
+        settings = RenderSettings(covariance_paths=k, covariance_tile=tile)
+        w, h = (int(v) for v in scene.resolution)
+        pixels = np.arange(w * h)
+        setup, cpu, wall = [], [], []
+        for r in range(repeat):
+            for workers in (1, 2):
+                rng = np.random.default_rng(np.random.SeedSequence([1, 0xC0B]))
+                c0 = time.process_time()
+                ctx = TraceContext(scene, settings, threads=1)
+                tracer = CovarianceTracer(ctx, OcclusionGrid.build(scene, settings.grid_resolution, rng))
+                if workers == 1:
+                    setup.append(time.process_time() - c0)
+                t0, c0 = time.perf_counter(), time.process_time()
+                field = tracer.trace(pixels, k, rng, tile=tile, workers=workers)
+                if workers == 1:
+                    cpu.append(time.process_time() - c0)
+                else:
+                    wall.append(time.perf_counter() - t0)
+                ctx.accel.close()
+        print(f"{os.path.basename(path)}: {w}x{h}, {field.paths} paths: setup {min(setup):.3f} s CPU, "
+              f"trace {min(cpu):.3f} s CPU (1 worker), {min(wall):.3f} s wall (2 workers); "
+              f"best of {repeat}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--paths", type=int, default=1_000_000)
     ap.add_argument("--chunk", type=int, default=8192)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--scenes", nargs="*", default=None, help="exported scenes: time the covariance pass")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--cov-paths", type=int, default=16)
+    ap.add_argument("--tile", type=int, default=2)
     args = ap.parse_args(argv)
+    if args.scenes:
+        bench_pass(args.scenes, args.repeat, args.cov_paths, args.tile)
+        return
     rng = np.random.default_rng(0)
     cam_rot = np.eye(3)
     chunks = [(min(args.chunk, args.paths - i)) for i in range(0, args.paths, args.chunk)]
