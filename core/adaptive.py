@@ -232,9 +232,9 @@ def _sampling_fraction(f, rounds, deadline, t0, settings):
 
 def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, deadline, rnd, tick, workers):
     """Trace ``extra`` (P,) more samples for ``pixels`` (P,) in chunks of whole pixels, ``workers``
-    chunks at once (one's NumPy work overlaps the other's ray casting); chunk ci of round ``rnd``
-    is seeded by (seed, 1 + rnd, ci) and accumulated in chunk order, so the samples do not depend
-    on the scheduling. ``cancel()`` and the deadline are checked before each chunk is started.
+    chunks at once (one's NumPy work overlaps the other's ray casting) and as many queued; chunk
+    ci of round ``rnd`` is seeded by (seed, 1 + rnd, ci) and accumulated in chunk order, so the
+    samples do not depend on the scheduling. ``cancel()`` and the deadline are checked before each chunk is started.
     Returns (samples done per pixel (P,), cancelled)."""
     got = np.zeros(pixels.size, np.int64)
     todo = np.flatnonzero(extra > 0)
@@ -251,7 +251,9 @@ def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, dead
     with switch_interval(), ThreadPoolExecutor(workers, thread_name_prefix="covblur-adaptive") as pool:
         ci = 0
         while True:
-            while not stop and ci < n_chunks and len(pending) < workers:
+            # a chunk queued behind each running one (as core.uniform): a worker that finishes
+            # starts the next at once; on cancel or at the deadline the queued ones are dropped
+            while not stop and ci < n_chunks and len(pending) < 2 * workers:
                 if cancel():
                     cancelled = stop = True
                 elif deadline is not None and _time.perf_counter() >= deadline:
@@ -260,9 +262,14 @@ def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, dead
                     sel = todo[bounds[ci]:bounds[ci + 1]]
                     pending.append((sel, pool.submit(trace_chunk, ctx, (seed, 1 + rnd, ci), extra[sel], pixels[sel])))
                     ci += 1
+                if stop:
+                    for _, queued in pending:
+                        queued.cancel()
             if not pending:
                 break
             sel, future = pending.popleft()
+            if future.cancelled():
+                continue
             c = future.result()
             acc.add(c.px, c.est, c.pixel)
             passes.add(c)
