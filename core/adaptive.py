@@ -24,12 +24,14 @@ snooker 0.310 -> 0.256, helicopter 0.477 -> 0.392, defocus-and-motion test scene
 0.518 -> 0.517; 0.3: 0.261 / 0.383 / 0.537, 0.5: 0.254 / 0.398 / 0.578 (splitting a pixel's
 samples into two stratified sets costs on the test scene: the same allocation in two rounds
 measured 0.612 there, 0.315 / 0.513 on the sample scenes); the filter area A in sqrt(r / A)
-ignored: 0.320 / 0.361 / 0.621; a 2-spp pilot instead of the first round: 0.322 / 0.415 / 0.520. The covariance pass and
-the sampling stage trace two chunks at once on threads (settings.threads > 1; each ray query with half
-the ray-tracing threads), as core.uniform does: chunks are seeded by their index and summed in
-chunk order, so the image does not depend on the thread count; both run under
-uniform.switch_interval (the workers hand the GIL back and forth quickly). A cancel request is honoured before
-each chunk is started (well under a second each); the partial image then uses box-filtered samples.
+ignored: 0.320 / 0.361 / 0.621; a 2-spp pilot instead of the first round: 0.322 / 0.415 / 0.520.
+
+The covariance pass and the sampling stage trace two chunks at once on threads (settings.threads
+> 1; each ray query with half the ray-tracing threads), as core.uniform does: chunks are seeded
+by their index and summed in chunk order, so the image does not depend on the thread count; both
+run under uniform.switch_interval (the workers hand the GIL back and forth quickly). A cancel
+request is honoured before each chunk is started (well under a second each); the partial image
+then uses box-filtered samples.
 """
 from __future__ import annotations
 
@@ -51,7 +53,8 @@ from .uniform import PassSums, TraceContext, finite32, switch_interval, trace_ch
 SAMPLES_PER_CHUNK = 32768      # radiance samples per chunk at 1 light sample, scaled by 2 / (1 + k)
 #                                for k (cancel / progress / deadline granularity; larger chunks keep
 #                                two threads busier outside the GIL)
-VARIANCE_SHARE = 0.4           # share of a plain budget spent last, placed by the samples' variance (allocate.variance_weights)
+VARIANCE_SHARE = 0.4           # share of a plain budget spent last, placed by the samples'
+#                                variance (allocate.variance_weights; module docstring)
 TIME_RESERVE = 0.1             # share of a time budget kept for reconstruction and bookkeeping
 STAGE_SPAN = {"setup": (0.0, 0.05), "covariance": (0.05, 0.25), "density": (0.25, 0.3),
               "sampling": (0.3, 0.95), "reconstruction": (0.95, 1.0)}
@@ -128,7 +131,8 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     while True:
         fixed[pl.sharp[pixels]] = min(int(round(total / p)), hi)
         if rounds == 0:   # by the prediction, two samples each if affordable (the variance needs them)
-            extra = allocate(pl.weight[pixels], total, max(lo, min(2, hi)) if total >= 2 * p else lo, hi, fixed)
+            lo1 = max(lo, min(2, hi)) if total >= 2 * p else lo
+            extra = allocate(pl.weight[pixels], total, lo1, hi, fixed)
         else:
             weight = pl.weight[pixels]
             if spent.min() >= 2:
