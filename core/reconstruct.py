@@ -319,31 +319,49 @@ def _stable_order(key: np.ndarray, n: int) -> np.ndarray:
 class SampleGrid:
     """Radiance samples stored by image position (CSR by pixel). px: (N, 2) image coordinates
     (y down) and value: (N, C), float32 or float64 as given (float32 halves the memory of large
-    renders; the gather computes in float64); start: (P + 1,) int64 row offsets into the
-    pixel-sorted samples; width, height: image size."""
+    renders; the gather computes in float64), in pixel order; start: (P + 1,) int64 row offsets
+    into the pixel-sorted samples; width, height: image size. Built by ``from_samples`` from
+    samples in any order, the grid sorts them only when px or value is first read: the gather
+    needs per-pixel sums only, which ``bincount`` takes in any order."""
 
-    px: np.ndarray
-    value: np.ndarray
+    _px: np.ndarray
+    _value: np.ndarray
     start: np.ndarray
     width: int
     height: int
     _sums: np.ndarray | None = field(default=None, repr=False)
     _squares: np.ndarray | None = field(default=None, repr=False)
+    _pixel: np.ndarray | None = field(default=None, repr=False)   # set while _px, _value are unsorted
 
     @classmethod
     def from_samples(cls, px: np.ndarray, value: np.ndarray, pixel: np.ndarray, width: int,
                      height: int) -> "SampleGrid":
-        """Sort samples (px (N,2), value (N,C), pixel (N,) flat y*W+x) into the grid, stably (samples
-        of one pixel keep their order). Samples already in pixel order (the adaptive renderer's)
-        are kept as given, without a copy; others are ordered by ``_stable_order``."""
+        """The grid of samples (px (N,2), value (N,C), pixel (N,) flat y*W+x), sorted stably
+        (samples of one pixel keep their order). Samples already in pixel order are kept as
+        given, without a copy; others are ordered by ``_stable_order`` when px or value is read."""
         pixel = np.asarray(pixel)
         counts = np.bincount(pixel, minlength=width * height)
         start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         px, value = np.asarray(px), np.asarray(value)
-        if np.any(pixel[1:] < pixel[:-1]):
-            order = _stable_order(pixel, counts.size)
-            px, value = px[order], value[order]
-        return cls(px, value, start, int(width), int(height))
+        unsorted = pixel if np.any(pixel[1:] < pixel[:-1]) else None
+        return cls(px, value, start, int(width), int(height), _pixel=unsorted)
+
+    @property
+    def px(self) -> np.ndarray:
+        """(N, 2) sample image coordinates in pixel order."""
+        self._sort()
+        return self._px
+
+    @property
+    def value(self) -> np.ndarray:
+        """(N, C) sample values in pixel order."""
+        self._sort()
+        return self._value
+
+    def _sort(self):
+        if self._pixel is not None:
+            order = _stable_order(self._pixel, self.start.size - 1)
+            self._px, self._value, self._pixel = self._px[order], self._value[order], None
 
     @property
     def counts(self) -> np.ndarray:
@@ -363,12 +381,17 @@ class SampleGrid:
 
     def _segment_sums(self):
         n = self.counts
-        x = np.asarray(self.value)
+        x = np.asarray(self._value)
         out = np.zeros((n.size, x.shape[1]))
         sq = np.zeros((n.size, x.shape[1]))
-        nz = np.flatnonzero(n > 0)          # consecutive non-empty rows of the CSR are contiguous
-        if nz.size:                         # channel rows: reduceat runs along contiguous memory
-            xt = x.T.astype(np.float64)
+        xt = x.T.astype(np.float64)          # channel rows, float64
+        if self._pixel is not None:          # any order: bincount adds each pixel's samples in
+            for c, row in enumerate(xt):     # their order, as the sorted reduceat would
+                out[:, c] = np.bincount(self._pixel, row, n.size)
+                sq[:, c] = np.bincount(self._pixel, row * row, n.size)
+            return out, sq
+        nz = np.flatnonzero(n > 0)           # consecutive non-empty rows of the CSR are contiguous
+        if nz.size:
             out[nz] = np.add.reduceat(xt, self.start[nz], axis=1).T
             np.square(xt, out=xt)
             sq[nz] = np.add.reduceat(xt, self.start[nz], axis=1).T

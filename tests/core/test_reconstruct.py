@@ -35,6 +35,11 @@ def test_sample_grid_sorts_stably_and_keeps_sorted_input():
     value = np.arange(pixel.size, dtype=np.float64)[:, None] * np.ones(3)   # the sample's rank
     perm = rng.permutation(pixel.size)
     shuffled = SampleGrid.from_samples(px[perm], value[perm], pixel[perm], w, h)
+    reference = SampleGrid.from_samples(px, value, pixel, w, h)
+    # the sums come from the unsorted samples (the sort waits until px or value is read)
+    np.testing.assert_allclose(shuffled.sums(), reference.sums(), rtol=1e-14)
+    np.testing.assert_allclose(shuffled.square_sums(), reference.square_sums(), rtol=1e-14)
+    np.testing.assert_allclose(shuffled.sample_variance(), reference.sample_variance(), rtol=1e-12)
     order = np.argsort(pixel[perm], kind="stable")
     np.testing.assert_array_equal(shuffled.value, value[perm][order])        # stable within a pixel
     np.testing.assert_array_equal(shuffled.px, px[perm][order])
