@@ -725,7 +725,10 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None =
        expected noise e_k = V_k+1 - V_k, each averaged over a (2 BIAS_SMOOTH + 1)^2 box (bias is
        spatially coherent, the noise of one pixel's difference is not), less BIAS_SIGNIFICANCE
        times the std of that average without bias (sqrt(2) e_k / (2 BIAS_SMOOTH + 1), as for
-       independent Gaussian differences) and floored at zero; the narrowest level counts its
+       independent Gaussian differences) and floored at zero; the averages are taken relative
+       to l^2 + BIAS_RELATIVE_EPS, l the 3 x 3 mean of the narrowest level, so that a bright
+       neighbour's bias counts at its relative size for a dark pixel (helicopter 0.476 ->
+       0.465, the other scenes unchanged to 0.0003); the narrowest level counts its
        variance only. Without the significance margin 6% of a flat region's pixels leave the
        wide level on noise alone (blotches). Adjacent levels differ by little noise, so the
        increments are estimated far better than a wide level's difference from the noisy
