@@ -117,6 +117,7 @@ class CovarianceTracer:
         size = grid.cell * float(max(grid.shape.max(), 1))
         self.scene_size = size if np.isfinite(size) and size > 0 else 1.0
         self.dims = scene.active_dims()
+        self.has_motion = scene.has_motion          # (a scan of every key: once)
         # area-light frames at key 0 (still lights keep them): spectrum entries, unit axes (3, L)
         lt = ctx.lights
         self.area0 = None
@@ -568,13 +569,13 @@ class CovarianceTracer:
         return dpdu, dpdv
 
     def _velocity(self, rows):
-        return rows.velocity if self.scene.has_motion else None
+        return rows.velocity if self.has_motion else None
 
     def _spin(self, rows, t):
         """Angular velocity (n, 3) rad per shutter unit of the hit objects (None if all are still;
         exactly 0 on still ones)."""
         m = self.ctx.motion
-        if m is None or not self.scene.has_motion:
+        if m is None or not self.has_motion:
             return None
         r = np.flatnonzero(~m.static[rows.obj])
         if r.size == 0:
@@ -637,7 +638,7 @@ class CovarianceTracer:
     def _screen_motion(self, p, v, t):
         """Length (px) of the image path of points p (n, 3) moving with v over the open shutter,
         camera motion included."""
-        if not self.scene.has_motion:
+        if not self.has_motion:
             return np.zeros(t.shape)
         cam = self.ctx.camera
         out = np.zeros(t.shape)
