@@ -356,12 +356,14 @@ class PassSums:
         self.count[span] += np.bincount(c.pixel - lo, None, size)
         if c.hit_pixel is not None:
             np.minimum.at(self.depth, c.hit_pixel, c.depth)
+            at = c.hit_pixel - lo
             for k in range(3):
-                self.albedo[span, k] += np.bincount(c.hit_pixel - lo, c.albedo[:, k], size)
-                self.normal[span, k] += np.bincount(c.hit_pixel - lo, c.normal[:, k], size)
+                self.albedo[span, k] += np.bincount(at, c.albedo[:, k], size)
+                self.normal[span, k] += np.bincount(at, c.normal[:, k], size)
         if c.vec_pixel is not None:
+            at = c.vec_pixel - lo
             for k in range(4):
-                self.vector[span, k] += np.bincount(c.vec_pixel - lo, c.vector[:, k], size)
+                self.vector[span, k] += np.bincount(at, c.vector[:, k], size)
 
     def result(self, w, h, done) -> dict:
         """The passes (H, W, C) float32; Depth 0 outside the ``done`` (NPX,) pixels."""
@@ -417,25 +419,31 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
             while not cancelled and ci < len(chunks) and len(pending) < 2 * workers:
                 if cancel():
                     cancelled = True
-                    for _, queued in pending:  # (those not started yet)
+                    for _, _, queued in pending:  # (those not started yet)
                         queued.cancel()
                     break
                 chunk, chunk_spp = chunks[ci]
-                pending.append((chunk, pool.submit(trace_chunk, ctx, (int(settings.seed), ci),
-                                                   np.full(len(chunk), chunk_spp), chunk)))
+                future = pool.submit(trace_chunk, ctx, (int(settings.seed), ci), np.full(len(chunk), chunk_spp), chunk)
+                pending.append((chunk, chunk_spp, future))
                 ci += 1
             if not pending:
                 break
-            chunk, future = pending.popleft()
+            chunk, spp_c, future = pending.popleft()
             if future.cancelled():
                 continue
             c = future.result()
             bad += c.bad
-            lo = int(chunk.min())  # sums over the chunk's span of pixels, not the whole image
-            span = slice(lo, int(chunk.max()) + 1)
-            size = span.stop - lo
-            for k in range(3):
-                rgb[span, k] += np.bincount(c.pixel - lo, c.est[:, k], size)
+            if spp_c <= 16:  # the pixel's samples (grouped by pixel) one after the other, as
+                per = c.est.reshape(len(chunk), spp_c, 3)  # bincount adds them, on (P, spp, 3)
+                tot = per[:, 0].copy()
+                for j in range(1, spp_c):  # loop over the samples of a pixel (a few)
+                    tot += per[:, j]
+                rgb[chunk] += tot
+            else:  # sums over the chunk's span of pixels, not the whole image
+                lo = int(chunk.min())
+                size = int(chunk.max()) + 1 - lo
+                for k in range(3):
+                    rgb[lo:lo + size, k] += np.bincount(c.pixel - lo, c.est[:, k], size)
             sums.add(c)
             done[chunk] = True
             samples += len(c.pixel)
