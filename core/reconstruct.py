@@ -30,7 +30,7 @@ import numpy as np
 
 MIN_FILTER_STD = 0.4      # px: the narrowest filter (about a box pixel filter's std of 0.29)
 FOOTPRINT_SIGMAS = 2.0    # footprint ellipse and gather cut-off, in filter standard deviations
-NARROW_SCALES = (0.55, 0.3)        # std ratios of the narrower levels of ``reconstruct``
+NARROW_SCALES = (0.6, 0.4)        # std ratios of the narrower levels of ``reconstruct``
 BIAS_SMOOTH = 1           # px: half-width of the box averaging the squared-bias estimates
 BIAS_SIGNIFICANCE = 2.0   # a squared-bias increment counts beyond this many of its noise std
 BIAS_RELATIVE_EPS = 0.1  # bias increments averaged relative to (3 x 3 mean of the box level)^2 + this
@@ -736,7 +736,8 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None =
        elsewhere the estimates are uncertain between neighbouring widths, and the levels are
        mixed with weights (min_j err_j / err_i)^LEVEL_WEIGHT_POWER, those under LEVEL_WEIGHT_CUT
        left out (equal-spp ratio, seeds 1-6: helicopter 0.484 -> 0.476, snooker 0.313 -> 0.308,
-       test scene 0.527 -> 0.517). See docs/math.md for the measurements behind each step."""
+       test scene 0.527 -> 0.517; narrower levels at (0.6, 0.4) instead of (0.55, 0.3) then:
+       0.459 / 0.306 / 0.516). See docs/math.md for the measurements behind each step."""
     w, h = grid.width, grid.height
     npx = w * h
     counts = grid.counts
