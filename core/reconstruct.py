@@ -551,44 +551,63 @@ def _level0_pairs(inv, radius, own, w, h):
     """The level-0 pairs (p, q, d^T F_p^-1 d) (N,) of the gather: own[p] (P,) bool, q = p + d in
     the image, d != 0, q in p's footprint and p in q's (``inv`` (P, 3) inverse filter rows,
     ``radius`` (P,) footprint radii). The test is symmetric (the quadratic forms of d and -d are
-    the same numbers), so only offsets with dy > 0 or (dy = 0, dx > 0) are visited, each pair
-    found giving (p, q) and (q, p). Pixels gathered over blocks (not own) are then visited too,
-    for the own pixels around them, out to the widest own footprint within that distance
-    (``_max_around``); where that visits more candidates than the own pixels' full ellipses do
-    (estimated from the ellipses' areas), only the own pixels are visited, over the full plane. Candidates are the integer offsets
-    inside each visited pixel's ellipse, row by row (``_ellipse_rows``), enumerated for all
-    pixels at once."""
+    the same numbers), so the own pixels visit only the offsets with dy > 0 or (dy = 0, dx > 0),
+    each pair found giving (p, q) and, when q is own too, (q, p); the own pixels within their
+    footprint radius of a pixel gathered over blocks (Chebyshev distance, ``_distance_to``) also
+    visit the other half, for the pairs whose q is such a pixel. Candidates are the integer
+    offsets inside each visited pixel's ellipse, row by row (``_ellipse_rows``), enumerated for
+    all pixels at once."""
     s2 = FOOTPRINT_SIGMAS ** 2
-    empty = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
     mine = np.flatnonzero(own)
     if mine.size == 0:
-        return empty
-    pix, both, clip = mine, True, np.full(mine.size, np.inf)
-    if not own.all():
-        # candidates of each visited pixel: about half its ellipse's area (clipped to the square
-        # of its reach for the block pixels) on the half plane, all of it on the full plane
-        reach = np.minimum(radius, _max_around(np.where(own, radius, 0.0), w, h))
-        area = s2 * np.pi / np.sqrt(np.maximum(inv[:, 0] * inv[:, 2] - inv[:, 1] ** 2, 1e-300))
-        half = np.where(own, area, np.minimum(area, (2.0 * reach + 1.0) ** 2) * (reach >= 1.0))
-        both = 0.5 * half.sum() < area[own].sum()                  # else search the full plane
-        if both:
-            pix = np.flatnonzero(own | (reach >= 1.0))
-            clip = np.where(own[pix], np.inf, reach[pix])
-    sel, dx, dy = _row_offsets(*_ellipse_rows(inv[pix], clip, pix % w, pix // w, w, h, both))
-    p = pix[sel]
-    q = p + dy * w + dx
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
     i0, i1, i2 = np.ascontiguousarray(inv.T)
+    quad = lambda i, xx, xy, yy: i0[i] * xx + i1[i] * xy + i2[i] * yy
+    sel, dx, dy = _row_offsets(*_ellipse_rows(inv[mine], np.full(mine.size, np.inf), mine % w, mine // w, w, h, True))
+    p = mine[sel]
+    q = p + dy * w + dx
     xx, xy, yy = dx * dx, 2 * dx * dy, dy * dy
-    ok = np.flatnonzero((i0[q] * xx + i1[q] * xy + i2[q] * yy <= s2) & (q != p))   # p in q's footprint
+    ok = np.flatnonzero(quad(q, xx, xy, yy) <= s2)                 # p in q's footprint
     p, q, xx, xy, yy = p[ok], q[ok], xx[ok], xy[ok], yy[ok]
-    quad_p = i0[p] * xx + i1[p] * xy + i2[p] * yy
-    ok = quad_p <= s2
-    if not both:
-        return p[ok], q[ok], quad_p[ok]
-    quad_q = i0[q] * xx + i1[q] * xy + i2[q] * yy
-    f = np.flatnonzero(ok & own[p])
-    r = np.flatnonzero(ok & own[q])
-    return np.concatenate([p[f], q[r]]), np.concatenate([q[f], p[r]]), np.concatenate([quad_p[f], quad_q[r]])
+    quad_p = quad(p, xx, xy, yy)
+    f = np.flatnonzero(quad_p <= s2)
+    r = f[own[q[f]]]
+    ps, qs, es = [p[f], q[r]], [q[f], p[r]], [quad_p[f], quad(q[r], xx[r], xy[r], yy[r])]
+    if not own.all():
+        dist = _distance_to(~own, w, h, int(np.ceil(radius[mine].max())))
+        near = mine[dist[mine] <= radius[mine]]
+        # the other half plane: the offsets -d of the half plane, image bounds mirrored
+        sel, dx, dy = _row_offsets(*_ellipse_rows(inv[near], np.full(near.size, np.inf), w - 1 - near % w,
+                                                  h - 1 - near // w, w, h, True))
+        p = near[sel]
+        q = p - dy * w - dx
+        ok = np.flatnonzero(~own[q])
+        p, q, xx, xy, yy = p[ok], q[ok], (dx * dx)[ok], (2 * dx * dy)[ok], (dy * dy)[ok]
+        quad_p = quad(p, xx, xy, yy)
+        ok = (quad_p <= s2) & (quad(q, xx, xy, yy) <= s2)
+        ps.append(p[ok])
+        qs.append(q[ok])
+        es.append(quad_p[ok])
+    return np.concatenate(ps), np.concatenate(qs), np.concatenate(es)
+
+
+def _distance_to(mask: np.ndarray, w: int, h: int, cap: int) -> np.ndarray:
+    """(P,) int64 Chebyshev distance of every pixel to the nearest pixel of ``mask`` (P,) bool,
+    cap + 1 beyond cap (growing the set by its 3 x 3 neighbours cap times)."""
+    cur = mask.reshape(h, w).copy()
+    dist = np.where(cur, 0, cap + 1)
+    for k in range(1, cap + 1):
+        if cur.all():
+            break
+        grow = cur.copy()
+        grow[1:] |= cur[:-1]
+        grow[:-1] |= cur[1:]
+        row = grow.copy()
+        grow[:, 1:] |= row[:, :-1]
+        grow[:, :-1] |= row[:, 1:]
+        dist[grow & ~cur] = k
+        cur = grow
+    return dist.ravel()
 
 
 def _expand(n: np.ndarray):
@@ -631,20 +650,6 @@ def _row_offsets(row, dy, x0, x1):
     """The offsets of ``_ellipse_rows``' rows: (pixel (T,), dx (T,), dy (T,)) int64."""
     col, k = _expand(x1 - x0 + 1)
     return row[col], x0[col] + k, dy[col]
-
-
-def _max_around(r: np.ndarray, w: int, h: int) -> np.ndarray:
-    """(P,) for r (P,) >= 0: the largest r within the square of half-width ceil(max r) px around
-    each pixel (separable running maximum, zero outside the image)."""
-    k = int(np.ceil(r.max(initial=0.0)))
-    p = np.pad(r.reshape(h, w), k)
-    a = p[:, :w].copy()
-    for i in range(1, 2 * k + 1):
-        np.maximum(a, p[:, i:i + w], out=a)
-    b = a[:h].copy()
-    for i in range(1, 2 * k + 1):
-        np.maximum(b, a[i:i + h], out=b)
-    return b.ravel()
 
 
 LEVEL0_RADIUS = 4.0   # px (blocks at coarser levels): widest footprint gathered pixel by pixel
