@@ -13,6 +13,12 @@ no radiance, e.g. mirrors lit only through reflection, fall back to the plain me
 
 Confluence (issue 5, item 6): per path we also record whether it met an occluder, the circle of
 confusion and the projected motion over the shutter, both in pixels.
+
+Work that cannot change the field is left out (the field stays bit-identical): paths without
+weight in tiles that have some get no chain (they cannot enter the eq. 21 average; both segments
+are still marched for the occluded pass), and the chain runs on the (x, y, theta, phi) block
+alone except for paths on moving surfaces (or with moving lights or camera), as no operator but
+the motion frames feeds the time row and column.
 """
 from __future__ import annotations
 
