@@ -335,16 +335,29 @@ class SampleGrid:
 
     @classmethod
     def from_samples(cls, px: np.ndarray, value: np.ndarray, pixel: np.ndarray, width: int,
-                     height: int) -> "SampleGrid":
+                     height: int, sums: np.ndarray | None = None,
+                     square_sums: np.ndarray | None = None) -> "SampleGrid":
         """The grid of samples (px (N,2), value (N,C), pixel (N,) flat y*W+x), sorted stably
         (samples of one pixel keep their order). Samples already in pixel order are kept as
-        given, without a copy; others are ordered by ``_stable_order`` when px or value is read."""
+        given, without a copy; others are ordered by ``_stable_order`` when px or value is read.
+        ``sums`` and ``square_sums`` (P, C): the per-pixel sums of the values and of their
+        squares if the caller has them (a renderer accumulating them as it samples), else they
+        are computed from the samples when first needed."""
         pixel = np.asarray(pixel)
         counts = np.bincount(pixel, minlength=width * height)
         start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         px, value = np.asarray(px), np.asarray(value)
         unsorted = pixel if np.any(pixel[1:] < pixel[:-1]) else None
-        return cls(px, value, start, int(width), int(height), _pixel=unsorted)
+        grid = cls(px, value, start, int(width), int(height), _pixel=unsorted)
+        if (sums is None) != (square_sums is None):
+            raise ValueError("from_samples takes both sums and square_sums, or neither")
+        if sums is not None:
+            shape = (counts.size, value.shape[1])
+            if np.shape(sums) != shape or np.shape(square_sums) != shape:
+                raise ValueError(f"sums and square_sums must be {shape}, got {np.shape(sums)}, {np.shape(square_sums)}")
+            grid._sums = np.asarray(sums, np.float64)
+            grid._squares = np.asarray(square_sums, np.float64)
+        return grid
 
     @property
     def px(self) -> np.ndarray:

@@ -40,6 +40,13 @@ def test_sample_grid_sorts_stably_and_keeps_sorted_input():
     np.testing.assert_allclose(shuffled.sums(), reference.sums(), rtol=1e-14)
     np.testing.assert_allclose(shuffled.square_sums(), reference.square_sums(), rtol=1e-14)
     np.testing.assert_allclose(shuffled.sample_variance(), reference.sample_variance(), rtol=1e-12)
+    given = SampleGrid.from_samples(px[perm], value[perm], pixel[perm], w, h, sums=reference.sums() + 1.0,
+                                    square_sums=reference.square_sums())
+    np.testing.assert_array_equal(given.sums(), reference.sums() + 1.0)     # the caller's sums are used
+    with pytest.raises(ValueError, match="both"):
+        SampleGrid.from_samples(px, value, pixel, w, h, sums=reference.sums())
+    with pytest.raises(ValueError, match="must be"):
+        SampleGrid.from_samples(px, value, pixel, w, h, sums=np.zeros((3, 3)), square_sums=np.zeros((3, 3)))
     order = np.argsort(pixel[perm], kind="stable")
     np.testing.assert_array_equal(shuffled.value, value[perm][order])        # stable within a pixel
     np.testing.assert_array_equal(shuffled.px, px[perm][order])
