@@ -354,16 +354,16 @@ class PassSums:
         size = int(c.pixel.max()) + 1 - lo
         span = slice(lo, lo + size)
         self.count[span] += np.bincount(c.pixel - lo, None, size)
+        # components binned together: bin 3 p + k (4 p + k) of the flat rows (one bincount, each
+        # bin's values added in sample order as per column)
         if c.hit_pixel is not None:
             np.minimum.at(self.depth, c.hit_pixel, c.depth)
-            at = c.hit_pixel - lo
-            for k in range(3):
-                self.albedo[span, k] += np.bincount(at, c.albedo[:, k], size)
-                self.normal[span, k] += np.bincount(at, c.normal[:, k], size)
+            at = ((c.hit_pixel - lo)[:, None] * 3 + np.arange(3)).reshape(-1)
+            self.albedo[span] += np.bincount(at, c.albedo.reshape(-1), 3 * size).reshape(size, 3)
+            self.normal[span] += np.bincount(at, c.normal.reshape(-1), 3 * size).reshape(size, 3)
         if c.vec_pixel is not None:
-            at = c.vec_pixel - lo
-            for k in range(4):
-                self.vector[span, k] += np.bincount(at, c.vector[:, k], size)
+            at = ((c.vec_pixel - lo)[:, None] * 4 + np.arange(4)).reshape(-1)
+            self.vector[span] += np.bincount(at, c.vector.reshape(-1), 4 * size).reshape(size, 4)
 
     def result(self, w, h, done) -> dict:
         """The passes (H, W, C) float32; Depth 0 outside the ``done`` (NPX,) pixels."""
