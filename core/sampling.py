@@ -274,8 +274,10 @@ def _permute_round(i, w, keys):
         np.right_shift(t, u(k), out=t)
         np.bitwise_xor(i, t, out=i)
 
+    top = np.iinfo(u).max  # (once: np.iinfo is a Python-level constructor)
+
     def mul(c):
-        np.multiply(i, u(c & np.iinfo(u).max), out=i)
+        np.multiply(i, u(c & top), out=i)
 
     i = np.bitwise_xor(i, p)
     mul(0xE170893D)
