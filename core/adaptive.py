@@ -183,7 +183,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     else:
         albedo = (passes.albedo / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
         normal = (passes.normal / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
-        rgb = reconstruct(sgrid, pl.F.reshape(h, w, 2, 2), None, window, albedo=albedo, normal=normal)
+        rgb = reconstruct(sgrid, pl.F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal)
     stats["reconstruction"] = _time.perf_counter() - t
     report("reconstruction", 1.0)
     ctx.accel.close()
@@ -275,7 +275,7 @@ def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, dead
             if future.cancelled():
                 continue
             c = future.result()
-            acc.add(c.px, c.est, c.pixel)
+            acc.add(c.est, c.pixel)
             passes.add(c)
             got[sel] = extra[sel]
             tick((ci - len(pending)) / n_chunks)
@@ -283,23 +283,20 @@ def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, dead
 
 
 class _SampleStore:
-    """Radiance samples of all rounds (px, rgb, pixel) and per-pixel moments for the error estimate."""
+    """Per-pixel sums of the radiance samples of all rounds (rgb, rgb^2, count): all the
+    reconstruction and the error estimate read, so the samples themselves are not kept."""
 
     def __init__(self, npx):
         self.npx = npx
-        self.px, self.rgb, self.pixel = [], [], []
         self.sum = np.zeros((npx, 3))
         self.sq = np.zeros((npx, 3))
-        self.n = np.zeros(npx)
+        self.n = np.zeros(npx, np.int64)
 
-    def add(self, px, rgb, pixel):
-        self.px.append(px.astype(np.float32))       # float32: 20 bytes per stored sample
-        self.rgb.append(rgb.astype(np.float32))
-        self.pixel.append(pixel.astype(np.int32))
+    def add(self, rgb, pixel):
         for c in range(3):
             self.sum[:, c] += np.bincount(pixel, rgb[:, c], self.npx)
             self.sq[:, c] += np.bincount(pixel, rgb[:, c] ** 2, self.npx)
-        self.n += np.bincount(pixel, None, self.npx)
+        self.n += np.bincount(pixel, None, self.npx).astype(np.int64)
 
     def moments(self, pixels):
         """Per-pixel mean and per-sample variance (P, 3) of the listed pixels."""
@@ -308,16 +305,8 @@ class _SampleStore:
         var = np.maximum(self.sq[pixels] / n - mean ** 2, 0.0) * (n / np.maximum(n - 1.0, 1.0))
         return mean, var
 
-    def mean_variance(self, w, h):
-        """Variance of each pixel's mean, averaged over channels: (H, W) (zero where < 2 samples)."""
-        _, var = self.moments(np.arange(w * h))
-        return np.mean(var / np.maximum(self.n, 1.0)[:, None], axis=-1).reshape(h, w)
-
     def grid(self, w, h) -> SampleGrid:
-        if not self.px:
-            return SampleGrid.from_samples(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, np.int64), w, h)
-        return SampleGrid.from_samples(np.concatenate(self.px), np.concatenate(self.rgb),
-                                       np.concatenate(self.pixel), w, h)
+        return SampleGrid.from_moments(self.n, self.sum, self.sq, w, h)
 
 
 def _region_pixels(scene, region) -> np.ndarray:

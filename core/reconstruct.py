@@ -322,7 +322,8 @@ class SampleGrid:
     renders; the gather computes in float64), in pixel order; start: (P + 1,) int64 row offsets
     into the pixel-sorted samples; width, height: image size. Built by ``from_samples`` from
     samples in any order, the grid sorts them only when px or value is first read: the gather
-    needs per-pixel sums only, which ``bincount`` takes in any order."""
+    needs per-pixel sums only, which ``bincount`` takes in any order (``from_moments``: those
+    sums alone, no samples)."""
 
     _px: np.ndarray
     _value: np.ndarray
@@ -335,29 +336,31 @@ class SampleGrid:
 
     @classmethod
     def from_samples(cls, px: np.ndarray, value: np.ndarray, pixel: np.ndarray, width: int,
-                     height: int, sums: np.ndarray | None = None,
-                     square_sums: np.ndarray | None = None) -> "SampleGrid":
+                     height: int) -> "SampleGrid":
         """The grid of samples (px (N,2), value (N,C), pixel (N,) flat y*W+x), sorted stably
         (samples of one pixel keep their order). Samples already in pixel order are kept as
-        given, without a copy; others are ordered by ``_stable_order`` when px or value is read.
-        ``sums`` and ``square_sums`` (P, C): the per-pixel sums of the values and of their
-        squares if the caller has them (a renderer accumulating them as it samples), else they
-        are computed from the samples when first needed."""
+        given, without a copy; others are ordered by ``_stable_order`` when px or value is read."""
         pixel = np.asarray(pixel)
         counts = np.bincount(pixel, minlength=width * height)
         start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         px, value = np.asarray(px), np.asarray(value)
         unsorted = pixel if np.any(pixel[1:] < pixel[:-1]) else None
-        grid = cls(px, value, start, int(width), int(height), _pixel=unsorted)
-        if (sums is None) != (square_sums is None):
-            raise ValueError("from_samples takes both sums and square_sums, or neither")
-        if sums is not None:
-            shape = (counts.size, value.shape[1])
-            if np.shape(sums) != shape or np.shape(square_sums) != shape:
-                raise ValueError(f"sums and square_sums must be {shape}, got {np.shape(sums)}, {np.shape(square_sums)}")
-            grid._sums = np.asarray(sums, np.float64)
-            grid._squares = np.asarray(square_sums, np.float64)
-        return grid
+        return cls(px, value, start, int(width), int(height), _pixel=unsorted)
+
+    @classmethod
+    def from_moments(cls, counts: np.ndarray, sums: np.ndarray, square_sums: np.ndarray, width: int,
+                     height: int) -> "SampleGrid":
+        """A grid of per-pixel moments only, all the reconstruction reads: counts (P,) samples per
+        pixel, sums and square_sums (P, C) of their values and squared values (what a renderer
+        accumulates as it samples, so it need not keep the samples). Reading px or value raises."""
+        counts = np.asarray(counts, np.int64).ravel()
+        shape = (int(width) * int(height), np.shape(sums)[-1] if np.ndim(sums) == 2 else -1)
+        if counts.shape != shape[:1] or np.shape(sums) != shape or np.shape(square_sums) != shape:
+            raise ValueError(f"counts must be ({shape[0]},) and sums, square_sums ({shape[0]}, C), got "
+                             f"{counts.shape}, {np.shape(sums)}, {np.shape(square_sums)}")
+        start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        return cls(None, None, start, int(width), int(height), _sums=np.asarray(sums, np.float64),
+                   _squares=np.asarray(square_sums, np.float64))
 
     @property
     def px(self) -> np.ndarray:
@@ -372,6 +375,8 @@ class SampleGrid:
         return self._value
 
     def _sort(self):
+        if self._px is None:
+            raise ValueError("this SampleGrid holds per-pixel moments only (from_moments), no samples")
         if self._pixel is not None:
             order = _stable_order(self._pixel, self.start.size - 1)
             self._px, self._value, self._pixel = self._px[order], self._value[order], None
@@ -709,13 +714,12 @@ def _scatter(acc, vacc, p, q, e, data, vs, guide_p, guide_q):
         vacc[:, k] += np.bincount(p, ww * col[q], n)
 
 
-def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None = None, window=8.0,
+def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
                 albedo: np.ndarray | None = None, normal: np.ndarray | None = None,
                 albedo_var: np.ndarray | None = None, radiance_guide: bool = True) -> np.ndarray:
     """The adaptive renderer's image (H, W, C) float64 from its samples ``grid`` and filters ``cov``
-    (H, W, 2, 2) px^2 (``window``: the filter_window std cap, px). ``mean_var`` (H, W): the
-    variance of each pixel's mean, or None to estimate it from the samples (always done with
-    ``albedo``, on the demodulated samples).
+    (H, W, 2, 2) px^2 (``window``: the filter_window std cap, px). The variances come from the
+    samples (with ``albedo``, from the demodulated samples).
 
     1. Albedo demodulation (``albedo`` (H, W, C), the Albedo pass: each pixel's mean reflectance
        over its own samples): every sample is divided by its pixel's albedo m_p (floored at
@@ -769,10 +773,7 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, mean_var: np.ndarray | None =
             raise ValueError(f"normal must be (H, W, 3), got {np.shape(normal)}")
         nguide = np.where(np.isfinite(nguide), nguide, 0.0)
     if albedo is None:
-        if mean_var is not None:
-            var = np.asarray(mean_var, np.float64).ravel() * counts
-        else:
-            var = grid.sample_variance()
+        var = grid.sample_variance()
         guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
         levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, covs, guide)
         levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))

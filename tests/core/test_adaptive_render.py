@@ -194,9 +194,9 @@ def test_bias_check_keeps_edges_sharp_and_flat_regions_smooth():
     truth = np.where(px[:, :1] < 16, 0.1, 1.0) * np.ones((1, 3))        # a sharp vertical edge
     value = truth * (1 + 0.3 * rng.standard_normal((pixel.size, 1)))
     store = _SampleStore(h * w)
-    store.add(px, value, pixel)
+    store.add(value, pixel)
     F = np.broadcast_to(np.eye(2) * 9.0, (h, w, 2, 2))                 # 3 px filters everywhere
-    out = reconstruct(store.grid(w, h), F, store.mean_variance(w, h), 8.0, radiance_guide=False)  # level choice alone
+    out = reconstruct(store.grid(w, h), F, 8.0, radiance_guide=False)  # level choice alone
     from core.reconstruct import gather
     wide = gather(store.grid(w, h), F)
     ref = np.where(np.arange(w) + 0.5 < 16, 0.1, 1.0)[None, :, None] * np.ones((h, w, 3))

@@ -142,10 +142,10 @@ def test_reconstruction_keeps_the_widest_unbiased_filter_level():
     truth = np.where(px[:, 0] < 16.0, 0.1, 1.0)
     rgb = (truth + rng.normal(0.0, 0.05, pix.size))[:, None] * np.ones(3)
     store = adaptive._SampleStore(w * h)
-    store.add(px, rgb, pix)
+    store.add(rgb, pix)
     F = np.broadcast_to(np.eye(2) * 16.0, (h, w, 2, 2)).copy()
     sgrid = store.grid(w, h)
-    out = reconstruct(sgrid, F, store.mean_variance(w, h), 8.0, radiance_guide=False)
+    out = reconstruct(sgrid, F, 8.0, radiance_guide=False)
     wide = gather(sgrid, F)
     exact = np.where(np.arange(w) + 0.5 < 16.0, 0.1, 1.0)[None, :, None]
     near = np.r_[12:15, 17:20]       # 1 to 3 px from the edge (a single 0.5 level leaves ~40%)

@@ -40,13 +40,14 @@ def test_sample_grid_sorts_stably_and_keeps_sorted_input():
     np.testing.assert_allclose(shuffled.sums(), reference.sums(), rtol=1e-14)
     np.testing.assert_allclose(shuffled.square_sums(), reference.square_sums(), rtol=1e-14)
     np.testing.assert_allclose(shuffled.sample_variance(), reference.sample_variance(), rtol=1e-12)
-    given = SampleGrid.from_samples(px[perm], value[perm], pixel[perm], w, h, sums=reference.sums() + 1.0,
-                                    square_sums=reference.square_sums())
-    np.testing.assert_array_equal(given.sums(), reference.sums() + 1.0)     # the caller's sums are used
-    with pytest.raises(ValueError, match="both"):
-        SampleGrid.from_samples(px, value, pixel, w, h, sums=reference.sums())
+    moments = SampleGrid.from_moments(reference.counts, reference.sums(), reference.square_sums(), w, h)
+    np.testing.assert_array_equal(moments.start, reference.start)
+    np.testing.assert_array_equal(moments.box(), reference.box())
+    np.testing.assert_array_equal(moments.sample_variance(), reference.sample_variance())
+    with pytest.raises(ValueError, match="moments only"):
+        moments.px
     with pytest.raises(ValueError, match="must be"):
-        SampleGrid.from_samples(px, value, pixel, w, h, sums=np.zeros((3, 3)), square_sums=np.zeros((3, 3)))
+        SampleGrid.from_moments(reference.counts, np.zeros((3, 3)), np.zeros((3, 3)), w, h)
     order = np.argsort(pixel[perm], kind="stable")
     np.testing.assert_array_equal(shuffled.value, value[perm][order])        # stable within a pixel
     np.testing.assert_array_equal(shuffled.px, px[perm][order])
@@ -274,7 +275,7 @@ def test_reconstruct_keeps_edges_and_smooths_flat_regions():
     truth = np.where(px[:, :1] < 16, 0.1, 1.0) * np.ones((1, 3))
     grid = SampleGrid.from_samples(px, truth * (1 + 0.3 * rng.standard_normal((pix.size, 1))), pix, w, h)
     F = np.broadcast_to(np.eye(2) * 9.0, (h, w, 2, 2))
-    out = reconstruct(grid, F, None, 8.0)
+    out = reconstruct(grid, F, 8.0)
     wide = gather(grid, F)
     exact = np.where(np.arange(w) + 0.5 < 16, 0.1, 1.0)[None, :, None] * np.ones((h, w, 3))
     edge = (slice(4, 20), slice(13, 19))
@@ -300,13 +301,13 @@ def test_albedo_demodulation_removes_texture_from_the_filter():
     albedo = (np.bincount(pix, alb, w * h) / n)[:, None] * np.ones(3)
     truth = SampleGrid.from_samples(px, (alb * irr)[:, None] * np.ones(3), pix, w, h).box()
     F = np.broadcast_to(np.eye(2) * 4.0, (h, w, 2, 2))
-    plain = reconstruct(grid, F, None, 8.0)
-    demod = reconstruct(grid, F, None, 8.0, albedo=albedo.reshape(h, w, 3))
+    plain = reconstruct(grid, F, 8.0)
+    demod = reconstruct(grid, F, 8.0, albedo=albedo.reshape(h, w, 3))
     err = lambda a: np.mean((a - truth) ** 2)
     assert err(demod) < 0.3 * err(plain)
     assert err(demod) < 0.3 * err(grid.box())
     with pytest.raises(ValueError, match="channels"):
-        reconstruct(grid, F, None, 8.0, albedo=np.ones((h, w, 2)))
+        reconstruct(grid, F, 8.0, albedo=np.ones((h, w, 2)))
 
 
 def _noisy_step(seed, w, h, spp=8):
@@ -333,15 +334,15 @@ def test_normal_guide_stops_the_filter_at_a_silhouette():
     n = np.bincount(pix, minlength=w * h)
     normal = np.stack([np.bincount(pix, right * 1.0, w * h), np.zeros(w * h),
                        np.bincount(pix, ~right * 1.0, w * h)], -1) / n[:, None]
-    plain = reconstruct(grid, F, None, 8.0, radiance_guide=False)
-    guided = reconstruct(grid, F, None, 8.0, normal=normal.reshape(h, w, 3), radiance_guide=False)
+    plain = reconstruct(grid, F, 8.0, radiance_guide=False)
+    guided = reconstruct(grid, F, 8.0, normal=normal.reshape(h, w, 3), radiance_guide=False)
     near = (slice(2, 22), slice(12, 20))
     err = lambda a: np.sqrt(np.mean((a[near] - truth[near]) ** 2))
     assert err(guided) < 0.5 * err(plain)
-    same = reconstruct(grid, F, None, 8.0, normal=np.ones((h, w, 3)), radiance_guide=False)
+    same = reconstruct(grid, F, 8.0, normal=np.ones((h, w, 3)), radiance_guide=False)
     np.testing.assert_allclose(same, plain, rtol=1e-12)
     with pytest.raises(ValueError, match="normal"):
-        reconstruct(grid, F, None, 8.0, normal=np.ones((h, w, 2)))
+        reconstruct(grid, F, 8.0, normal=np.ones((h, w, 2)))
 
 
 def test_radiance_guide_stops_the_filter_at_a_shadow_edge_and_not_on_noise():
@@ -354,13 +355,13 @@ def test_radiance_guide_stops_the_filter_at_a_shadow_edge_and_not_on_noise():
     normal = np.broadcast_to([0.0, 0.0, 1.0], (h, w, 3))
     near = (slice(2, 22), slice(12, 20))
     rms = lambda a, t: float(np.sqrt(np.mean((a - t) ** 2)))
-    plain = reconstruct(grid, F, None, 8.0, normal=normal, radiance_guide=False)
-    guided = reconstruct(grid, F, None, 8.0, normal=normal)
+    plain = reconstruct(grid, F, 8.0, normal=normal, radiance_guide=False)
+    guided = reconstruct(grid, F, 8.0, normal=normal)
     assert rms(guided[near], truth[near]) < 0.5 * rms(plain[near], truth[near])
     flat = SampleGrid.from_samples(px, (0.5 * (1 + 0.5 * rng.standard_normal(pix.size)))[:, None] * np.ones(3), pix, w, h)
     inner = (slice(4, 20), slice(4, 28))
-    e_plain = rms(reconstruct(flat, F, None, 8.0, normal=normal, radiance_guide=False)[inner], 0.5)
-    e_guided = rms(reconstruct(flat, F, None, 8.0, normal=normal)[inner], 0.5)
+    e_plain = rms(reconstruct(flat, F, 8.0, normal=normal, radiance_guide=False)[inner], 0.5)
+    e_guided = rms(reconstruct(flat, F, 8.0, normal=normal)[inner], 0.5)
     assert e_guided < 1.3 * e_plain
     assert e_guided < 0.3 * rms(flat.box()[inner], 0.5)
 
@@ -379,11 +380,11 @@ def test_albedo_of_a_blurred_texture_is_filtered_too():
     albedo = (np.bincount(pix, alb, w * h) / spp)[:, None] * np.ones(3)
     var = (np.bincount(pix, alb * alb, w * h) - spp * albedo[:, 0] ** 2) / (spp - 1)
     F = np.broadcast_to(np.eye(2) * 4.0, (h, w, 2, 2))
-    out = reconstruct(grid, F, None, 8.0, albedo=albedo.reshape(h, w, 3),
+    out = reconstruct(grid, F, 8.0, albedo=albedo.reshape(h, w, 3),
                       albedo_var=(var[:, None] * np.ones(3)).reshape(h, w, 3))
     err = lambda a: np.mean((a - 0.55) ** 2)
     assert err(out) < 0.2 * err(grid.box())
-    assert err(out) < 2.0 * err(reconstruct(grid, F, None, 8.0))
+    assert err(out) < 2.0 * err(reconstruct(grid, F, 8.0))
 
 
 def test_elongated_wide_filters_keep_their_short_axis():
@@ -420,7 +421,7 @@ def test_radiance_guide_survives_a_huge_firefly():
     value[(5 * w + 5) * spp] = 1e15 * np.pi
     grid = SampleGrid.from_samples(px, value, pix, w, h)
     F = np.broadcast_to(np.eye(2) * 36.0, (h, w, 2, 2))
-    out = reconstruct(grid, F, None, 8.0, normal=np.broadcast_to([0.0, 0.0, 1.0], (h, w, 3)))
+    out = reconstruct(grid, F, 8.0, normal=np.broadcast_to([0.0, 0.0, 1.0], (h, w, 3)))
     assert np.all(np.isfinite(out))
     assert np.abs(out[20:, 20:] - 1.0).max() < 0.01
 
