@@ -183,7 +183,9 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     else:
         albedo = (passes.albedo / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
         normal = (passes.normal / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
-        rgb = reconstruct(sgrid, pl.F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal)
+        with switch_interval():
+            rgb = reconstruct(sgrid, pl.F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal,
+                              workers=workers)
     stats["reconstruction"] = _time.perf_counter() - t
     report("reconstruction", 1.0)
     ctx.accel.close()

@@ -24,6 +24,7 @@ docs/math.md section 3.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -470,51 +471,58 @@ def gather_moments(grid: SampleGrid, cov: np.ndarray, sample_var: np.ndarray | N
     return mean.reshape(grid.height, grid.width, -1), var.reshape(grid.height, grid.width)
 
 
-def _gather_levels(data, vs, w, h, covs, guide=None):
+def _gather_levels(data, vs, w, h, covs, guide=None, workers: int = 1):
     """The gather of ``gather_moments`` for each filter image of ``covs`` (list of (H, W, 2, 2)) on
     per-pixel columns ``data`` (P, K) (sums of K - 1 quantities over each pixel's samples, then
     the sample count) and variance sums ``vs`` (P, J) (n_q v_q of J quantities): a list of
     (means (P, K - 1), variances (P, J)); a pixel whose weights vanish keeps its own mean.
     ``guide`` (values g (P, G), inverse tolerances t: G entries, each a float or (P,)): every
     weight of a pair (p, q) is multiplied by exp(-sum_k t_pk (g_pk - g_qk)^2 / 2), g_q a block's
-    count-weighted mean guide at the block levels (cross-bilateral)."""
+    count-weighted mean guide at the block levels (cross-bilateral). ``workers`` > 1: the
+    levels are gathered on that many threads (independent of each other: the results do not
+    depend on the thread count)."""
+    if workers > 1 and len(covs) > 1:
+        with ThreadPoolExecutor(min(int(workers), len(covs)), thread_name_prefix="covblur-gather") as pool:
+            return list(pool.map(lambda cov: _gather_level(data, vs, w, h, cov, guide), covs))
+    return [_gather_level(data, vs, w, h, cov, guide) for cov in covs]
+
+
+def _gather_level(data, vs, w, h, cov, guide):
+    """One filter image's (means, variances) of ``_gather_levels``."""
     counts = data[:, -1]
-    out = []
-    for cov in covs:
-        c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
-        inv = _inverse2(c)
-        radius = footprint_radius(c)
-        level = _levels(c)
-        if np.count_nonzero(level) < BLOCK_MIN_SHARE * level.size:
-            level[:] = 0            # a few wide footprints: cheaper pixel by pixel than in blocks
-        own = level == 0            # level 0: the pixel's own samples with weight 1, neighbours'
-        acc = data * own[:, None]   # at their centres
-        vacc = vs * own[:, None]
-        interp = _interpolated(level >= SUBSAMPLE_LEVEL, w, h, guide)
-        gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
-        p, q, e = _level0_pairs(inv, radius, own, w, h)
+    c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
+    inv = _inverse2(c)
+    radius = footprint_radius(c)
+    level = _levels(c)
+    if np.count_nonzero(level) < BLOCK_MIN_SHARE * level.size:
+        level[:] = 0            # a few wide footprints: cheaper pixel by pixel than in blocks
+    own = level == 0            # level 0: the pixel's own samples with weight 1, neighbours'
+    acc = data * own[:, None]   # at their centres
+    vacc = vs * own[:, None]
+    interp = _interpolated(level >= SUBSAMPLE_LEVEL, w, h, guide)
+    gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
+    p, q, e = _level0_pairs(inv, radius, own, w, h)
+    if p.size:
+        _scatter(acc, vacc, p, q, e, data, vs, guide, None if guide is None else guide[0])
+    for k in range(1, int(level.max(initial=0)) + 1):
+        p = np.flatnonzero((level == k) & gathered)
         if p.size:
-            _scatter(acc, vacc, p, q, e, data, vs, guide, None if guide is None else guide[0])
-        for k in range(1, int(level.max(initial=0)) + 1):
-            p = np.flatnonzero((level == k) & gathered)
-            if p.size:
-                _gather_blocks(data, vs, w, h, radius, inv, p, 2 ** k, acc, vacc, guide)
-        wsum = acc[:, -1]
-        ws = np.maximum(wsum, 1e-300)
-        mean = acc[:, :-1] / ws[:, None]
-        var = vacc / ws[:, None] / ws[:, None]
-        weak = wsum < 1e-12
-        if np.any(weak):
-            n = np.maximum(counts[weak], 1)
-            mean[weak] = data[weak, :-1] / n[:, None]
-            var[weak] = vs[weak] / (n * n)[:, None]
-        if interp is not None:
-            skip, tgt, src, u = interp
-            um = np.maximum(np.bincount(tgt, u, skip.size)[skip], 1e-300)
-            for a_ in (mean, var):
-                a_[skip] = np.stack([np.bincount(tgt, u * col[src], skip.size)[skip] for col in a_.T], -1) / um[:, None]
-        out.append((mean, var))
-    return out
+            _gather_blocks(data, vs, w, h, radius, inv, p, 2 ** k, acc, vacc, guide)
+    wsum = acc[:, -1]
+    ws = np.maximum(wsum, 1e-300)
+    mean = acc[:, :-1] / ws[:, None]
+    var = vacc / ws[:, None] / ws[:, None]
+    weak = wsum < 1e-12
+    if np.any(weak):
+        n = np.maximum(counts[weak], 1)
+        mean[weak] = data[weak, :-1] / n[:, None]
+        var[weak] = vs[weak] / (n * n)[:, None]
+    if interp is not None:
+        skip, tgt, src, u = interp
+        um = np.maximum(np.bincount(tgt, u, skip.size)[skip], 1e-300)
+        for a_ in (mean, var):
+            a_[skip] = np.stack([np.bincount(tgt, u * col[src], skip.size)[skip] for col in a_.T], -1) / um[:, None]
+    return mean, var
 
 
 BLOCK_MIN_SHARE = 0.01  # the block levels serve only images with at least this share of wide footprints
@@ -716,10 +724,12 @@ def _scatter(acc, vacc, p, q, e, data, vs, guide_p, guide_q):
 
 def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
                 albedo: np.ndarray | None = None, normal: np.ndarray | None = None,
-                albedo_var: np.ndarray | None = None, radiance_guide: bool = True) -> np.ndarray:
+                albedo_var: np.ndarray | None = None, radiance_guide: bool = True,
+                workers: int = 1) -> np.ndarray:
     """The adaptive renderer's image (H, W, C) float64 from its samples ``grid`` and filters ``cov``
     (H, W, 2, 2) px^2 (``window``: the filter_window std cap, px). The variances come from the
-    samples (with ``albedo``, from the demodulated samples).
+    samples (with ``albedo``, from the demodulated samples). ``workers``: threads the filter
+    levels are gathered on (the image does not depend on it).
 
     1. Albedo demodulation (``albedo`` (H, W, C), the Albedo pass: each pixel's mean reflectance
        over its own samples): every sample is divided by its pixel's albedo m_p (floored at
@@ -775,7 +785,8 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
     if albedo is None:
         var = grid.sample_variance()
         guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
-        levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, covs, guide)
+        levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, covs, guide,
+                                workers)
         levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))
         L = np.stack([a for a, _ in levels])
         return _least_error(L, np.stack([b[:, 0] for _, b in levels]), w, h).reshape(h, w, -1)
@@ -793,7 +804,8 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
         va = np.where(np.isfinite(va), np.maximum(va, 0.0), 0.0)
     data = np.concatenate([sums / m, m * n1, n1], 1)
     guide = _guides(nguide, data[:, :nc], counts, counts * vd, w, h, radiance_guide)
-    levels = _gather_levels(data, np.stack([counts * vd, counts * va], 1), w, h, covs, guide)
+    levels = _gather_levels(data, np.stack([counts * vd, counts * va], 1), w, h, covs, guide,
+                            workers)
     pooled = np.stack([_pooled(vd, counts, w, h), _pooled(va, counts, w, h)], 1)
     levels.append(_box_level(data[:, :-1], counts, pooled))
     E = _least_error(np.stack([a[:, :nc] for a, _ in levels]), np.stack([b[:, 0] for _, b in levels]), w, h)

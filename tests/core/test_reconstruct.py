@@ -485,3 +485,13 @@ def test_bias_of_a_bright_neighbour_weighs_by_its_relative_size():
     np.testing.assert_array_equal(out[:, :3], 0.1)                 # away from it: the wide level
     np.testing.assert_allclose(out[:, 3], 0.101, rtol=1e-12)       # beside it: the middle level
     assert np.all(out[:, 4:] > 10.5)                               # the biased side: narrower
+
+
+def test_levels_gathered_on_threads_give_the_same_image():
+    rng = np.random.default_rng(8)
+    grid, *_ = _random_grid(rng, 12, 16, max_count=6)
+    F = np.broadcast_to(np.diag([9.0, 2.0]), (12, 16, 2, 2)).copy()
+    albedo = rng.uniform(0.2, 0.9, (12, 16, 3))
+    one = reconstruct(grid, F, 8.0, albedo=albedo)
+    two = reconstruct(grid, F, 8.0, albedo=albedo, workers=2)
+    np.testing.assert_array_equal(one, two)
