@@ -50,9 +50,11 @@ from .reconstruct import SampleGrid, filter_params, reconstruct
 from .result import Result
 from .uniform import PassSums, TraceContext, finite32, switch_interval, trace_chunk
 
-SAMPLES_PER_CHUNK = 32768      # radiance samples per chunk at 1 light sample, scaled by 2 / (1 + k)
+SAMPLES_PER_CHUNK = 65536      # radiance samples per chunk at 1 light sample, scaled by 2 / (1 + k)
 #                                for k (cancel / progress / deadline granularity; larger chunks keep
-#                                two threads busier outside the GIL)
+#                                two threads busier outside the GIL: sampling stage at 160x90, 32
+#                                spp, 2 threads, best of 4: snooker 0.755 -> 0.723 s, helicopter
+#                                0.839 -> 0.803 s against 32768, as core.uniform's)
 VARIANCE_SHARE = 0.4           # share of a plain budget spent last, placed by the samples'
 #                                variance (allocate.variance_weights; module docstring)
 TIME_RESERVE = 0.1             # share of a time budget kept for reconstruction and bookkeeping
