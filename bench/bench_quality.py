@@ -3,11 +3,11 @@ adaptive renderer's tuning (prediction, allocation, reconstruction constants).
 
 Usage:
     .venv/bin/python bench/bench_quality.py [--scenes snooker helicopter test] [--seeds 1 2 3 4 5 6]
-        [--scale 0.5] [--spp 32] [--ref-spp 1024] [--set core.adaptive.VARIANCE_SHARE=0.4 ...]
+        [--scale 0.5] [--spp 32] [--paths 16] [--ref-spp 1024] [--set core.adaptive.VARIANCE_SHARE=0.4 ...]
         [--out /tmp/covblur_bench_adaptive]
 
 Per scene and seed: one adaptive and one uniform render at ``--spp`` with that seed (sample scenes:
-exported as bench_adaptive does, threads=1, covariance_paths 16; ``test``: the defocus-and-motion
+exported as bench_adaptive does, threads=1, ``--paths`` covariance paths per tile; ``test``: the defocus-and-motion
 scene of tests/core/test_adaptive_render.py at 48x32, 16 spp, covariance_paths 8, as its
 equal-budget test), relMSE against a converged uniform reference (``--ref-spp``, seed 12345 for the
 sample scenes as bench_adaptive (cached in ``--out``), 256 spp seed 7 for ``test``). Prints the
@@ -51,7 +51,7 @@ def scene_setup(name, args, out):
         ref = core.render(scene, RenderSettings(mode="uniform", spp=args.ref_spp, seed=12345)).image[..., :3]
         ref = ref.astype(np.float64)
         np.save(ref_path, ref)
-    return scene, ref, args.spp, dict(threads=1, covariance_paths=16)
+    return scene, ref, args.spp, dict(threads=1, covariance_paths=args.paths)
 
 
 def override(assignments):
@@ -71,6 +71,7 @@ def main(argv=None):
     ap.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3, 4, 5, 6])
     ap.add_argument("--scale", type=float, default=0.5)
     ap.add_argument("--spp", type=int, default=32)
+    ap.add_argument("--paths", type=int, default=16)
     ap.add_argument("--ref-spp", type=int, default=1024)
     ap.add_argument("--set", nargs="*", default=[], metavar="module.NAME=value")
     ap.add_argument("--out", default=str(pathlib.Path(tempfile.gettempdir()) / "covblur_bench_adaptive"))
