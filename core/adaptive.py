@@ -29,7 +29,7 @@ ignored: 0.320 / 0.361 / 0.621; a 2-spp pilot instead of the first round: 0.322 
 The covariance pass and the sampling stage trace two chunks at once on threads (settings.threads
 > 1; each ray query with half the ray-tracing threads), as core.uniform does: chunks are seeded
 by their index and summed in chunk order, so the image does not depend on the thread count; both
-run under uniform.switch_interval (the workers hand the GIL back and forth quickly). A cancel
+run under workers.switch_interval (the workers hand the GIL back and forth quickly). A cancel
 request is honoured before each chunk is started (well under a second each); the partial image
 then uses box-filtered samples.
 """
@@ -37,8 +37,6 @@ from __future__ import annotations
 
 import os
 import time as _time
-from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -48,7 +46,8 @@ from .occlusion_grid import OcclusionGrid
 from .prediction import plan
 from .reconstruct import SampleGrid, filter_params, reconstruct
 from .result import Result
-from .uniform import PassSums, TraceContext, finite32, switch_interval, trace_chunk
+from .uniform import PassSums, TraceContext, finite32, trace_chunk
+from .workers import in_order, switch_interval
 
 SAMPLES_PER_CHUNK = 65536      # radiance samples per chunk at 1 light sample, scaled by 2 / (1 + k)
 #                                for k (cancel / progress / deadline granularity; larger chunks keep
@@ -92,10 +91,9 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
 
     # ---- 1. covariance pass -------------------------------------------------------------------
     t = _time.perf_counter()
-    with switch_interval():
-        field = tracer.trace(pixels, int(settings.covariance_paths), rng,
-                             progress=lambda f: report("covariance", f), cancel=cancel,
-                             tile=int(settings.covariance_tile), workers=workers)
+    field = tracer.trace(pixels, int(settings.covariance_paths), rng,
+                         progress=lambda f: report("covariance", f), cancel=cancel,
+                         tile=int(settings.covariance_tile), workers=workers)
     stats["covariance"] = _time.perf_counter() - t
     stats["covariance_paths"] = field.paths
     stats["covariance_tile"] = int(settings.covariance_tile)
@@ -239,10 +237,10 @@ def _sampling_fraction(f, rounds, deadline, t0, settings):
 
 
 def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, deadline, rnd, tick, workers):
-    """Trace ``extra`` (P,) more samples for ``pixels`` (P,) in chunks of whole pixels, ``workers``
-    chunks at once (one's NumPy work overlaps the other's ray casting) and as many queued; chunk
-    ci of round ``rnd`` is seeded by (seed, 1 + rnd, ci) and accumulated in chunk order, so the
-    samples do not depend on the scheduling. ``cancel()`` and the deadline are checked before each chunk is started.
+    """Trace ``extra`` (P,) more samples for ``pixels`` (P,) in chunks of whole pixels on
+    ``workers`` threads (workers.in_order); chunk ci of round ``rnd`` is seeded by
+    (seed, 1 + rnd, ci) and accumulated in chunk order, so the samples do not depend on the
+    scheduling. ``cancel()`` and the deadline are checked before each chunk is queued.
     Returns (samples done per pixel (P,), cancelled)."""
     got = np.zeros(pixels.size, np.int64)
     todo = np.flatnonzero(extra > 0)
@@ -254,36 +252,25 @@ def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, dead
     bounds = np.unique(np.concatenate([[0], np.minimum(np.maximum(bounds, 1), todo.size), [todo.size]]))
     n_chunks = len(bounds) - 1
     seed = int(settings.seed)
-    cancelled = stop = False
-    pending = deque()
-    with switch_interval(), ThreadPoolExecutor(workers, thread_name_prefix="covblur-adaptive") as pool:
-        ci = 0
-        while True:
-            # a chunk queued behind each running one (as core.uniform): a worker that finishes
-            # starts the next at once; on cancel or at the deadline the queued ones are dropped
-            while not stop and ci < n_chunks and len(pending) < 2 * workers:
-                if cancel():
-                    cancelled = stop = True
-                elif deadline is not None and _time.perf_counter() >= deadline:
-                    stop = True
-                else:
-                    sel = todo[bounds[ci]:bounds[ci + 1]]
-                    pending.append((sel, pool.submit(trace_chunk, ctx, (seed, 1 + rnd, ci), extra[sel], pixels[sel])))
-                    ci += 1
-                if stop:
-                    for _, queued in pending:
-                        queued.cancel()
-            if not pending:
-                break
-            sel, future = pending.popleft()
-            if future.cancelled():
-                continue
-            c = future.result()
-            acc.add(c.est, c.pixel)
-            passes.add(c)
-            got[sel] = extra[sel]
-            tick((ci - len(pending)) / n_chunks)
-    return got, cancelled
+    why = []                               # "cancel" or "deadline", once sampling stops early
+
+    def stop():
+        if not why and cancel():
+            why.append("cancel")
+        elif not why and deadline is not None and _time.perf_counter() >= deadline:
+            why.append("deadline")
+        return bool(why)
+
+    jobs = ((sel, (lambda ci=ci, sel=sel: trace_chunk(ctx, (seed, 1 + rnd, ci), extra[sel], pixels[sel])))
+            for ci, sel in enumerate(todo[bounds[i]:bounds[i + 1]] for i in range(n_chunks)))
+    consumed = 0
+    for sel, c in in_order(jobs, workers, stop, "covblur-adaptive"):
+        acc.add(c.est, c.pixel)
+        passes.add(c)
+        got[sel] = extra[sel]
+        consumed += 1
+        tick(consumed / n_chunks)
+    return got, "cancel" in why
 
 
 class _SampleStore:

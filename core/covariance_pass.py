@@ -22,8 +22,6 @@ the motion frames feeds the time row and column.
 """
 from __future__ import annotations
 
-from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -32,6 +30,7 @@ from . import covariance as cv
 from . import covariance_chain as ch
 from . import curvature, geometry, lights, materials
 from .sampling import stratified_samples
+from .workers import in_order
 from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -173,37 +172,26 @@ class CovarianceTracer:
         per_chunk = max(1, -(-p // max(-(-p // per_chunk), 1)))   # equal chunks: threads finish together
         n_chunks = -(-p // per_chunk)
         seeds = rng.integers(0, 2 ** 63, n_chunks)
-        workers = max(1, int(workers))
-        pending = deque()
-        stopped = False
-        with ThreadPoolExecutor(workers, thread_name_prefix="covblur-covariance") as pool:
-            c = 0
-            while True:
-                while not stopped and c < n_chunks and len(pending) < workers:
-                    if cancel is not None and cancel():
-                        stopped = True
-                        break
-                    rows = np.arange(c * per_chunk, min(p, (c + 1) * per_chunk))
-                    pending.append((rows, pool.submit(self._chunk, pixels[rows], k, tile, seeds[c])))
-                    c += 1
-                if not pending:
-                    break
-                rows, future = pending.popleft()
-                s = future.result()
-                acc_w[rows] += s.acc_w
-                acc_1[rows] += s.acc_1
-                tot_w[rows] += s.tot_w
-                tot_1[rows] += s.tot_1
-                occ[rows] += s.occ
-                coc[rows] += s.coc
-                mot[rows] += s.mot
-                mir[rows] += s.mir
-                omin[rows] = np.minimum(omin[rows], s.omin)
-                omax[rows] = np.maximum(omax[rows], s.omax)
-                done[rows] = True
-                paths += rows.size * k
-                if progress is not None:
-                    progress((c - len(pending)) / n_chunks)
+        chunk_rows = (np.arange(c * per_chunk, min(p, (c + 1) * per_chunk)) for c in range(n_chunks))
+        jobs = ((rows, (lambda rows=rows, seed=seed: self._chunk(pixels[rows], k, tile, seed)))
+                for rows, seed in zip(chunk_rows, seeds))
+        consumed = 0
+        for rows, s in in_order(jobs, workers, cancel, "covblur-covariance"):
+            acc_w[rows] += s.acc_w
+            acc_1[rows] += s.acc_1
+            tot_w[rows] += s.tot_w
+            tot_1[rows] += s.tot_1
+            occ[rows] += s.occ
+            coc[rows] += s.coc
+            mot[rows] += s.mot
+            mir[rows] += s.mir
+            omin[rows] = np.minimum(omin[rows], s.omin)
+            omax[rows] = np.maximum(omax[rows], s.omax)
+            done[rows] = True
+            paths += rows.size * k
+            consumed += 1
+            if progress is not None:
+                progress(consumed / n_chunks)
         weighted = tot_w > 0
         S = np.where(weighted[:, None], acc_w / np.where(weighted, tot_w, 1.0)[:, None],
                      acc_1 / np.maximum(tot_1, 1.0)[:, None])

@@ -17,11 +17,7 @@ Normal (H, W, 3) mean world shading normal. Misses contribute zero to Vector, Al
 from __future__ import annotations
 
 import os
-import sys
 import time as _time
-from collections import deque
-from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,30 +27,15 @@ from .accel import Accel
 from .camera import Camera
 from .result import Result
 from .sampling import stratified_samples
+from .workers import in_order
 
 SAMPLES_PER_CHUNK = 65536  # camera samples per chunk at 1 light sample (chunks are the unit of
 #                            seeding: a fixed partition keeps renders reproducible); sized for two
 #                            threads: fewer, longer NumPy calls leave the GIL free more of the time
 #                            (bench scene, 2 threads: 1.45x the one-thread speed, 16384: 1.05x)
-SWITCH_INTERVAL = 0.0002  # seconds: Python's thread switch interval while a render's workers run
 MISS_DEPTH = 1e10
 FLOAT32_MAX = 3.0e38
 _FAR = 1e30
-
-
-@contextmanager
-def switch_interval(seconds: float | None = None):
-    """Run the block with Python's thread switch interval (``sys.setswitchinterval``) at most
-    ``seconds`` (default SWITCH_INTERVAL), restored on exit. Render workers hand the GIL to each
-    other around every NumPy and embree call; a worker coming back from one waits for the other
-    to drop the GIL, at worst a whole interval (5 ms by default): a shorter one bounds that wait.
-    Process-wide while active: a larger current value is lowered, a smaller one kept."""
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(min(old, SWITCH_INTERVAL if seconds is None else float(seconds)))
-    try:
-        yield
-    finally:
-        sys.setswitchinterval(old)
 
 
 class TraceContext:
@@ -407,47 +388,31 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     rgb = np.zeros((npx, 3))
     sums = PassSums(npx)
     done = np.zeros(npx, bool)
-    cancelled = False
     samples = 0
     bad = 0
-    pending = deque()
-    with switch_interval(), ThreadPoolExecutor(workers, thread_name_prefix="covblur-uniform") as pool:
-        ci = 0
-        while True:
-            # a chunk queued behind each running one: a worker that finishes starts the next at
-            # once, not after the main thread has summed the chunks before it (chunk order)
-            while not cancelled and ci < len(chunks) and len(pending) < 2 * workers:
-                if cancel():
-                    cancelled = True
-                    for _, _, queued in pending:  # (those not started yet)
-                        queued.cancel()
-                    break
-                chunk, chunk_spp = chunks[ci]
-                future = pool.submit(trace_chunk, ctx, (int(settings.seed), ci), np.full(len(chunk), chunk_spp), chunk)
-                pending.append((chunk, chunk_spp, future))
-                ci += 1
-            if not pending:
-                break
-            chunk, spp_c, future = pending.popleft()
-            if future.cancelled():
-                continue
-            c = future.result()
-            bad += c.bad
-            if spp_c <= 16:  # the pixel's samples (grouped by pixel) one after the other, as
-                per = c.est.reshape(len(chunk), spp_c, 3)  # bincount adds them, on (P, spp, 3)
-                tot = per[:, 0].copy()
-                for j in range(1, spp_c):  # loop over the samples of a pixel (a few)
-                    tot += per[:, j]
-                rgb[chunk] += tot
-            else:  # sums over the chunk's span of pixels, not the whole image
-                lo = int(chunk.min())
-                size = int(chunk.max()) + 1 - lo
-                for k in range(3):
-                    rgb[lo:lo + size, k] += np.bincount(c.pixel - lo, c.est[:, k], size)
-            sums.add(c)
-            done[chunk] = True
-            samples += len(c.pixel)
-            progress("render", (ci - len(pending)) / len(chunks))
+    jobs = (((chunk, chunk_spp), (lambda ci=ci, chunk=chunk, n=chunk_spp:
+                                   trace_chunk(ctx, (int(settings.seed), ci), np.full(len(chunk), n), chunk)))
+            for ci, (chunk, chunk_spp) in enumerate(chunks))
+    consumed = 0
+    for (chunk, spp_c), c in in_order(jobs, workers, cancel, "covblur-uniform"):
+        bad += c.bad
+        if spp_c <= 16:  # the pixel's samples (grouped by pixel) one after the other, as
+            per = c.est.reshape(len(chunk), spp_c, 3)  # bincount adds them, on (P, spp, 3)
+            tot = per[:, 0].copy()
+            for j in range(1, spp_c):  # loop over the samples of a pixel (a few)
+                tot += per[:, j]
+            rgb[chunk] += tot
+        else:  # sums over the chunk's span of pixels, not the whole image
+            lo = int(chunk.min())
+            size = int(chunk.max()) + 1 - lo
+            for k in range(3):
+                rgb[lo:lo + size, k] += np.bincount(c.pixel - lo, c.est[:, k], size)
+        sums.add(c)
+        done[chunk] = True
+        samples += len(c.pixel)
+        consumed += 1
+        progress("render", consumed / len(chunks))
+    cancelled = consumed < len(chunks)
     ctx.accel.close()
     inv = np.where(sums.count > 0, 1.0 / np.maximum(sums.count, 1), 0.0)
     image = np.zeros((h, w, 4), np.float32)

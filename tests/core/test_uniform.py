@@ -1,6 +1,5 @@
 """The uniform direct-lighting renderer: closed-form scenes, convergence, passes, region,
 cancellation, and the hard cases that must never produce NaN."""
-import sys
 import time
 
 import numpy as np
@@ -311,20 +310,3 @@ def test_stratified_light_and_bsdf_dims_lower_the_variance_and_stay_unbiased():
     # 0.04 of the 16-spp error) falls below 1/16 of it
     assert np.mean((s - ref) ** 2) < np.mean(err_s) / 16
     ctx.accel.close()
-
-
-def test_switch_interval_is_lowered_inside_the_block_and_restored_after():
-    old = sys.getswitchinterval()
-    try:
-        sys.setswitchinterval(0.004)
-        with uniform.switch_interval(0.001):
-            assert sys.getswitchinterval() == pytest.approx(0.001)
-            with uniform.switch_interval(0.003):  # a smaller current value is kept
-                assert sys.getswitchinterval() == pytest.approx(0.001)
-        assert sys.getswitchinterval() == pytest.approx(0.004)
-        with pytest.raises(RuntimeError), uniform.switch_interval():
-            assert sys.getswitchinterval() == pytest.approx(min(0.004, uniform.SWITCH_INTERVAL))
-            raise RuntimeError("restored on errors too")
-        assert sys.getswitchinterval() == pytest.approx(0.004)
-    finally:
-        sys.setswitchinterval(old)
