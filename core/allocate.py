@@ -74,17 +74,23 @@ def _water_fill(d: np.ndarray, total: float, lo: int, hi: int) -> np.ndarray:
         spare = (remaining - hi * n_pos) / max(n_zero, 1)
         x[finite] = np.where(df > 0, hi, np.clip(spare, lo, hi))
         return x
-    # f(s) = sum clip(s d, lo, hi) is continuous and non-decreasing: bisection on log s
-    a = np.log(max(lo, 1e-3) / positive.max()) - 1.0
-    b = np.log(hi / positive.min()) + 1.0
+    x[finite] = _scaled_to_total(df, positive, lo, hi, remaining)
+    return x
+
+
+def _scaled_to_total(d, positive, lo, hi, total) -> np.ndarray:
+    """clip(s d, lo, hi) (lo, hi scalars or like d) for the scale s whose sum reaches ``total``:
+    f(s) = sum clip(s d, lo, hi) is continuous and non-decreasing, so bisection on log s between
+    bounds from the ``positive`` entries of d (non-empty); the upper end, so the sum is >= total."""
+    a = np.log(max(float(np.min(lo)), 1e-3) / positive.max()) - 1.0
+    b = np.log(float(np.max(hi)) / positive.min()) + 1.0
     for _ in range(BISECTION_STEPS):
         m = 0.5 * (a + b)
-        if np.clip(np.exp(m) * df, lo, hi).sum() < remaining:
+        if np.clip(np.exp(m) * d, lo, hi).sum() < total:
             a = m
         else:
             b = m
-    x[finite] = np.clip(np.exp(b) * df, lo, hi)
-    return x
+    return np.clip(np.exp(b) * d, lo, hi)
 
 
 def _round_to_total(x: np.ndarray, total: int, lo: int, hi: int) -> np.ndarray:
@@ -143,15 +149,7 @@ def top_up(weight: np.ndarray, spent: np.ndarray, total: float, max_samples: int
     if np.where(pos, hi, have).sum() <= goal:                 # every weighted pixel full
         x = np.where(pos, hi, have).astype(np.float64)
     else:
-        a = np.log(max(float(have[pos].min(initial=0)), 1e-3) / w[pos].max()) - 1.0
-        b = np.log(float(hi[pos].max()) / w[pos].min()) + 1.0
-        for _ in range(BISECTION_STEPS):
-            m = 0.5 * (a + b)
-            if np.clip(np.exp(m) * w, have, hi).sum() < goal:
-                a = m
-            else:
-                b = m
-        x = np.clip(np.exp(b) * w, have, hi)
+        x = _scaled_to_total(w, w[pos], have, hi, goal)
     return _round_to_total(x, min(goal, int(np.floor(x.sum()))), have, hi) - have
 
 
