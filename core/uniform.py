@@ -260,12 +260,12 @@ def _row_order(y0: int, y1: int) -> np.ndarray:
 
 @dataclass
 class SampleChunk:
-    """Per-sample values of one traced chunk: px (N, 2) image positions, pixel (N,) flat pixel of
-    each sample, est (N, 3) radiance (non-finite replaced by 0), bad (count of those); of the hit
-    samples (None when none hit): hit_pixel (H,), depth (H,) m, albedo (H, 3), normal (H, 3); of
-    the hit samples that can have motion (None without motion): vec_pixel (V,), vector (V, 4) px."""
+    """Per-sample values of one traced chunk: pixel (N,) flat pixel of each sample (grouped by
+    pixel in the order listed), est (N, 3) radiance (non-finite replaced by 0), bad (count of
+    those); of the hit samples (None when none hit): hit_pixel (H,), depth (H,) m, albedo (H, 3),
+    normal (H, 3); of the hit samples that can have motion (None without motion): vec_pixel (V,),
+    vector (V, 4) px."""
 
-    px: np.ndarray
     pixel: np.ndarray
     est: np.ndarray
     bad: int
@@ -288,7 +288,7 @@ def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
     est, (hit, surf, _), _, sh = _trace_shading(ctx, smp.px, smp.lens, smp.time, rng, smp.light, smp.bsdf)
     fin = np.isfinite(est)
     bad = est.size - int(np.count_nonzero(fin))
-    out = SampleChunk(px=smp.px, pixel=smp.pixel, est=est if bad == 0 else np.where(fin, est, 0.0), bad=bad)
+    out = SampleChunk(pixel=smp.pixel, est=est if bad == 0 else np.where(fin, est, 0.0), bad=bad)
     if hit.size == 0:
         return out
     every = hit.size == len(smp)
