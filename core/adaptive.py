@@ -110,68 +110,10 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
 
     # ---- 3. adaptive sampling -----------------------------------------------------------------
     t = _time.perf_counter()
-    lo, hi = int(settings.min_samples), int(settings.max_samples)
-    p = pixels.size
-    budget_spp = float(settings.spp) * p
-    if settings.time_budget is not None:      # a pilot round measures the cost per sample
-        total = float(max(lo, 1) * p)
-    elif settings.error_target is None and budget_spp * (1.0 - VARIANCE_SHARE) >= 2 * p:
-        total = budget_spp * (1.0 - VARIANCE_SHARE)   # the plain budget: its variance share last
-    else:                                     # (below two samples a pixel first: one round)
-        total = budget_spp
-    area = 4.0 * np.pi * np.sqrt(np.maximum(pl.F[:, 0, 0] * pl.F[:, 1, 1] - pl.F[:, 0, 1] ** 2, 0.0))
-    # mirror pixels: plain stratified sampling at the mean budget (scaled with the rounds)
-    fixed = np.full(p, -1, np.int64)
-    acc = _SampleStore(npx)
-    passes = PassSums(npx)
-    spent = np.zeros(p, np.int64)
-    rounds = 0
-    cancelled = False
-    seconds_per_sample = None
-    while True:
-        fixed[pl.sharp[pixels]] = min(int(round(total / p)), hi)
-        if rounds == 0:   # by the prediction, two samples each if affordable (the variance needs them)
-            lo1 = max(lo, min(2, hi)) if total >= 2 * p else lo
-            extra = allocate(pl.weight[pixels], total, lo1, hi, fixed)
-        else:
-            weight = pl.weight[pixels]
-            if spent.min() >= 2:
-                mean, var = acc.moments(np.arange(npx))
-                weight = variance_weights(mean, var, acc.n, area, w, h)[pixels]
-            extra = _top_up_round(weight, spent, total, hi, fixed)
-        if extra.sum() == 0:
-            break
-        t_round = _time.perf_counter()
-        got, cancelled = _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, deadline, rounds,
-                                       lambda f: report("sampling", _sampling_fraction(f, rounds, deadline, t0, settings)),
-                                       workers)
-        spent += got
-        rounds += 1
-        if got.sum() > 0:
-            seconds_per_sample = (_time.perf_counter() - t_round) / got.sum()
-        if cancelled or got.sum() < extra.sum():
-            break
-        plain = settings.time_budget is None and settings.error_target is None
-        nxt = budget_spp if plain and rounds == 1 else None      # the variance round, if left
-        if deadline is not None and seconds_per_sample:
-            left = deadline - _time.perf_counter() - TIME_RESERVE * float(settings.time_budget)
-            afford = budget_for_time(left, seconds_per_sample)
-            # after the pilot: the prediction's round, leaving the variance share for the next
-            nxt = spent.sum() + afford * ((1.0 - VARIANCE_SHARE) if rounds == 1 else 1.0)
-        if settings.error_target is not None:
-            mean, var = acc.moments(pixels)
-            err = estimated_relmse(mean, var, spent)
-            stats["estimated_relmse"] = err
-            if err <= settings.error_target:
-                break
-            by_err = budget_for_error(spent.sum(), err, settings.error_target)
-            nxt = by_err if nxt is None else min(nxt, by_err)
-        if nxt is None or nxt <= 1.02 * spent.sum() or spent.sum() >= hi * p:
-            break
-        total = min(nxt, float(hi * p))
+    acc, passes, spent, cancelled = _sample(ctx, settings, pixels, pl, (w, h), cancel, deadline,
+                                            lambda f: report("sampling", f), workers, stats)
     stats["sampling"] = _time.perf_counter() - t
     stats["samples"] = int(spent.sum())
-    stats["rounds"] = rounds
 
     # ---- 4. reconstruction -----------------------------------------------------------------------
     t = _time.perf_counter()
@@ -195,13 +137,8 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     image = np.zeros((h, w, 4), np.float32)
     image[..., :3] = np.where(done.reshape(h, w, 1), finite32(rgb), 0.0)
     image[..., 3] = done.reshape(h, w)
-    # the pass shows the prediction: its allocation of the samples spent (the variance round
-    # moves up to VARIANCE_SHARE of them elsewhere)
-    fixed[pl.sharp[pixels]] = min(int(round(spent.sum() / p)), hi)
-    counts = np.zeros(npx)
-    counts[pixels] = allocate(pl.weight[pixels], spent.sum(), lo, hi, fixed) if spent.sum() else 0
     out = passes.result(w, h, done)
-    out["SampleDensity"] = counts.reshape(h, w, 1).astype(np.float32)
+    out["SampleDensity"] = _predicted_counts(pl, pixels, int(spent.sum()), settings, npx).reshape(h, w, 1)
     out["Filter"] = filter_params(pl.F).reshape(h, w, 3)
     iu = np.triu_indices(5)
     out["Covariance"] = finite32(pl.S[:, iu[0], iu[1]]).reshape(h, w, 15)
@@ -210,6 +147,91 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     stats["confluence_pixels"] = int(pl.confluence.sum())
     stats["mirror_pixels"] = int(pl.sharp.sum())
     return Result(image=image, passes=out, stats=stats, cancelled=cancelled, warnings=warnings)
+
+
+def _sample(ctx, settings, pixels, pl, size, cancel, deadline, tick, workers, stats):
+    """The sampling stage (module docstring) for ``pixels`` (P,) with the Plan ``pl`` of an image
+    of ``size`` (W, H): rounds until the budget, the time budget or the error target is met.
+    tick(fraction of the stage); stats gets "rounds" (and "estimated_relmse" with an error
+    target). Returns (_SampleStore, PassSums, samples per pixel (P,), cancelled)."""
+    w, h = size
+    npx = w * h
+    lo, hi = int(settings.min_samples), int(settings.max_samples)
+    p = pixels.size
+    budget_spp = float(settings.spp) * p
+    plain = settings.time_budget is None and settings.error_target is None
+    split = plain and budget_spp * (1.0 - VARIANCE_SHARE) >= 2 * p   # (else one round)
+    if settings.time_budget is not None:      # a pilot round measures the cost per sample
+        total = float(max(lo, 1) * p)
+    else:                                     # a plain budget keeps its variance share last
+        total = budget_spp * (1.0 - VARIANCE_SHARE) if split else budget_spp
+    first = 1.0 - VARIANCE_SHARE if split else 1.0
+    t0 = _time.perf_counter()
+    area = 4.0 * np.pi * np.sqrt(np.maximum(pl.F[:, 0, 0] * pl.F[:, 1, 1] - pl.F[:, 0, 1] ** 2, 0.0))
+    # mirror pixels: plain stratified sampling at the mean budget (scaled with the rounds)
+    fixed = np.full(p, -1, np.int64)
+    acc = _SampleStore(npx)
+    passes = PassSums(npx)
+    spent = np.zeros(p, np.int64)
+    rounds = 0
+    cancelled = False
+    while True:
+        fixed[pl.sharp[pixels]] = min(int(round(total / p)), hi)
+        if rounds == 0:   # by the prediction, two samples each if affordable (the variance needs them)
+            lo1 = max(lo, min(2, hi)) if total >= 2 * p else lo
+            extra = allocate(pl.weight[pixels], total, lo1, hi, fixed)
+        else:
+            weight = pl.weight[pixels]
+            if spent.min() >= 2:
+                mean, var = acc.moments(np.arange(npx))
+                weight = variance_weights(mean, var, acc.n, area, w, h)[pixels]
+            extra = _top_up_round(weight, spent, total, hi, fixed)
+        if extra.sum() == 0:
+            break
+        t_round = _time.perf_counter()
+        if deadline is not None:                        # progress by time under a time budget
+            frac = lambda f: (_time.perf_counter() - t0) / max(deadline - t0, 1e-9)  # noqa: E731
+        elif settings.error_target is None:             # the plain budget's one or two rounds
+            frac = (lambda f, r=rounds: first * f if r == 0 else first + (1.0 - first) * f)
+        else:                                           # round r over [1 - 2^-r, 1 - 2^-(r+1)]
+            frac = (lambda f, r=rounds: 1.0 - 0.5 ** r + 0.5 ** (r + 1) * f)
+        got, cancelled = _sample_round(ctx, settings, pixels, extra, acc, passes, cancel, deadline, rounds,
+                                       lambda f: tick(frac(f)), workers)
+        spent += got
+        rounds += 1
+        if cancelled or got.sum() < extra.sum():
+            break
+        nxt = budget_spp if plain and rounds == 1 else None      # the variance round, if left
+        if deadline is not None and got.sum() > 0:
+            seconds_per_sample = (_time.perf_counter() - t_round) / got.sum()
+            left = deadline - _time.perf_counter() - TIME_RESERVE * float(settings.time_budget)
+            afford = budget_for_time(left, seconds_per_sample)
+            # after the pilot: the prediction's round, leaving the variance share for the next
+            nxt = spent.sum() + afford * ((1.0 - VARIANCE_SHARE) if rounds == 1 else 1.0)
+        if settings.error_target is not None:
+            mean, var = acc.moments(pixels)
+            err = estimated_relmse(mean, var, spent)
+            stats["estimated_relmse"] = err
+            if err <= settings.error_target:
+                break
+            by_err = budget_for_error(spent.sum(), err, settings.error_target)
+            nxt = by_err if nxt is None else min(nxt, by_err)
+        if nxt is None or nxt <= 1.02 * spent.sum() or spent.sum() >= hi * p:
+            break
+        total = min(nxt, float(hi * p))
+    stats["rounds"] = rounds
+    return acc, passes, spent, cancelled
+
+
+def _predicted_counts(pl, pixels, total, settings, npx) -> np.ndarray:
+    """(NPX,) float32 SampleDensity pass: the prediction's allocation of ``total`` samples over
+    ``pixels`` (the variance round moves up to VARIANCE_SHARE of them elsewhere)."""
+    out = np.zeros(npx, np.float32)
+    if total:
+        lo, hi = int(settings.min_samples), int(settings.max_samples)
+        fixed = np.where(pl.sharp[pixels], min(int(round(total / pixels.size)), hi), -1)
+        out[pixels] = allocate(pl.weight[pixels], total, lo, hi, fixed)
+    return out
 
 
 def _top_up_round(weight, spent, total, hi, fixed):
@@ -224,19 +246,7 @@ def _top_up_round(weight, spent, total, hi, fixed):
     return extra
 
 
-def _sampling_fraction(f, rounds, deadline, t0, settings):
-    """Progress within the sampling stage: by time under a time budget; a plain budget's two
-    rounds by chunks, the first over [0, 1 - VARIANCE_SHARE], the variance round over the rest;
-    else round r spans [1 - 2^-r, 1 - 2^-(r+1)] (an error target adds rounds)."""
-    if deadline is not None:
-        return (_time.perf_counter() - t0) / float(settings.time_budget)
-    if settings.error_target is None:
-        first = 1.0 - VARIANCE_SHARE if settings.spp * (1.0 - VARIANCE_SHARE) >= 2 else 1.0
-        return first * f if rounds == 0 else first + (1.0 - first) * f
-    return 1.0 - 0.5 ** rounds + 0.5 ** (rounds + 1) * f
-
-
-def _sample_round(ctx, scene, settings, pixels, extra, acc, passes, cancel, deadline, rnd, tick, workers):
+def _sample_round(ctx, settings, pixels, extra, acc, passes, cancel, deadline, rnd, tick, workers):
     """Trace ``extra`` (P,) more samples for ``pixels`` (P,) in chunks of whole pixels on
     ``workers`` threads (workers.in_order); chunk ci of round ``rnd`` is seeded by
     (seed, 1 + rnd, ci) and accumulated in chunk order, so the samples do not depend on the

@@ -323,9 +323,9 @@ def test_variance_round_spends_the_last_share_where_the_samples_vary(monkeypatch
     rounds = []
     sample_round = adaptive._sample_round
 
-    def spy(ctx, scene, settings, pixels, extra, *rest):
+    def spy(ctx, settings, pixels, extra, *rest):
         rounds.append(np.bincount(pixels, extra, 32 * 24).reshape(24, 32))
-        return sample_round(ctx, scene, settings, pixels, extra, *rest)
+        return sample_round(ctx, settings, pixels, extra, *rest)
 
     monkeypatch.setattr(adaptive, "_sample_round", spy)
     monkeypatch.setattr(adaptive, "SAMPLES_PER_CHUNK", 2048)      # several chunks per round
