@@ -234,6 +234,8 @@ def _permute(i, length, p, spread=None) -> np.ndarray:
     # the hash's result below w depends only on the low bits of every intermediate value (products,
     # xors and right shifts of masked values), so it runs in the narrowest unsigned type holding w
     top = int(w.max()) if w.size else 0
+    if length.ndim == 0 and top.bit_length() <= _TABLE_BITS:  # one short length: table lookups
+        return _permute_table(i, length, p, spread, top.bit_length())
     dt = np.uint8 if top < 1 << 8 else np.uint16 if top < 1 << 16 else np.uint32
     keys = _round_keys(p, dt)  # derived per pixel in the narrow type, then spread to the elements
     if spread is not None:
@@ -252,6 +254,70 @@ def _permute(i, length, p, spread=None) -> np.ndarray:
         bad = bad[xb >= rows(length, bad)]
     ln = np.maximum(length, 1)
     x = x.astype(np.uint32)
+    x += p % ln if spread is None else spread(p % ln)
+    return np.where(x >= ln, x - ln, x)
+
+
+_TABLE_BITS = 3  # lengths up to 2^3 permute by table lookup (tables of 2^(6 b - 1) entries)
+_TABLES = {}  # bits -> (round table, power-of-two result table), built on first use
+
+
+def _hash_tables(b: int):
+    """Tables of ``_permute_round`` under the mask 2^b - 1 for every class of keys: the round's
+    result below the mask depends only on the low b bits of ``i`` and of the five key words (the
+    last one odd: b - 1 free bits), so entry (c << b) | i, c = ``_key_class``, holds it. Returns
+    (round (2^(6b-1),) uint32, the power-of-two result (round + key 0) & mask (same shape))."""
+    got = _TABLES.get(b)
+    if got is None:
+        mask = (1 << b) - 1
+        c = np.arange(1 << (5 * b - 1), dtype=np.uint32)
+        k4 = np.uint32(1) | ((c & np.uint32((1 << (b - 1)) - 1)) << np.uint32(1))  # (the odd word)
+        rest = c >> np.uint32(b - 1)
+        words = [(rest >> np.uint32(b * s)) & np.uint32(mask) for s in (3, 2, 1, 0)] + [k4]
+        keys = tuple(np.repeat(k, 1 << b).astype(np.uint8) for k in words)
+        i = np.tile(np.arange(1 << b, dtype=np.uint8), c.size)
+        r = _permute_round(i, np.uint8(mask), keys).astype(np.uint32)
+        got = _TABLES[b] = (r, (r + keys[0]) & np.uint32(mask))
+    return got
+
+
+def _key_class(p, b: int) -> np.ndarray:
+    """(P,) uint32 table offset (c << b) of keys ``p`` (uint32) for ``_hash_tables(b)``: the low b
+    bits of the key words of ``_round_keys`` (p, p >> 16, p >> 8, p >> 23, then bits 1.. of the odd
+    1 | p >> 27) side by side."""
+    u, mask = np.uint32, np.uint32((1 << b) - 1)
+    c = p & mask
+    for shift in (16, 8, 23):  # the other three words, in _hash_tables' order
+        c <<= u(b)
+        c |= (p >> u(shift)) & mask
+    c <<= u(b - 1)
+    c |= ((p >> u(27)) & mask) >> u(1)
+    c <<= u(b)
+    return c
+
+
+def _permute_table(i, length, p, spread, b: int) -> np.ndarray:
+    """``_permute`` for one ``length`` (scalar uint32) of at most 2^b, b <= _TABLE_BITS: the hash
+    rounds as lookups in ``_hash_tables(b)`` (the same values, a few calls instead of dozens)."""
+    if b == 0:  # length 1
+        return np.zeros(i.shape, np.uint32)
+    rounds, final = _hash_tables(b)
+    base = _key_class(p, b)
+    if 6 * b - 1 <= 16:  # offsets fit uint16: a cheaper spread
+        base = base.astype(np.uint16)
+    if spread is not None:
+        base = spread(base)
+    idx = i.astype(base.dtype)
+    idx += base
+    if int(length) == 1 << b:  # a power of two: no cycle walking
+        return np.take(final, idx)
+    x = np.take(rounds, idx)
+    bad = np.flatnonzero(x >= length)
+    while bad.size:  # cycle walking: a few vectorised rounds on the few out-of-range values
+        xb = np.take(rounds, base[bad] + x[bad])
+        x[bad] = xb
+        bad = bad[xb >= length]
+    ln = np.maximum(length, 1)
     x += p % ln if spread is None else spread(p % ln)
     return np.where(x >= ln, x - ln, x)
 

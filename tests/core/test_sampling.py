@@ -127,7 +127,7 @@ def test_light_and_bsdf_dims_with_variable_counts_and_decorrelated_from_the_pixe
     assert np.abs(corr - np.eye(len(cols))).max() < 0.05  # 8000 samples: noise ~ 0.011
 
 
-@pytest.mark.parametrize("length", [1, 2, 3, 5, 8, 255, 256, 257, 65535, 65536, 65537, 100000])
+@pytest.mark.parametrize("length", [1, 2, 3, 4, 5, 7, 8, 255, 256, 257, 65535, 65536, 65537, 100000])
 def test_permutations_are_bijective_and_the_narrow_hash_equals_the_32_bit_one(length):
     from core.sampling import _permute, _permute_round, _round_keys
     rng = np.random.default_rng(length)
