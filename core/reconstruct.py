@@ -453,7 +453,7 @@ def gather(grid: SampleGrid, cov: np.ndarray) -> np.ndarray:
       footprint radius is at least the block size join a block, and a block counts when its
       narrowest member's footprint reaches p (isotropic test); an image with under
       BLOCK_MIN_SHARE of such footprints gathers them pixel by pixel instead;
-    - from block level SUBSAMPLE_LEVEL on, only pixels with even x and y are gathered; the others
+    - from block level SUBSAMPLE_LEVEL (1) on, only pixels with even x and y are gathered; the others
       interpolate those of their 2 x 2 cell's corners (``_interpolated``).
     cov: (H, W, 2, 2) clamped filters in px^2. Returns (H, W, C) float64; a pixel whose weights
     vanish falls back to its own samples' mean (zero if it has none)."""
@@ -526,7 +526,7 @@ def _gather_level(data, vs, w, h, cov, guide):
 
 
 BLOCK_MIN_SHARE = 0.01  # the block levels serve only images with at least this share of wide footprints
-SUBSAMPLE_LEVEL = 2     # pixels at block levels from this one on are gathered at even x and y only ...
+SUBSAMPLE_LEVEL = 1     # pixels at block levels from this one on are gathered at even x and y only ...
 INTERP_MIN = 0.5        # the block levels' odd pixels interpolate the even-even ones unless the guide
                         # leaves less than this of the weight (``_interpolated``)
 

@@ -201,7 +201,7 @@ def test_bias_check_keeps_edges_sharp_and_flat_regions_smooth():
     wide = gather(store.grid(w, h), F)
     ref = np.where(np.arange(w) + 0.5 < 16, 0.1, 1.0)[None, :, None] * np.ones((h, w, 3))
     edge = (slice(4, 20), slice(13, 19))
-    flat = (slice(4, 20), slice(22, 30))
+    flat = (slice(4, 20), slice(23, 31))   # beyond the footprints (6 px) and the 2-px interpolation
     assert np.abs(out[edge] - ref[edge]).mean() < 0.75 * np.abs(wide[edge] - ref[edge]).mean()
     np.testing.assert_allclose(out[flat], wide[flat])                    # flat: the wide filter stays
 
