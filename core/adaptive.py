@@ -25,6 +25,8 @@ snooker 0.310 -> 0.256, helicopter 0.477 -> 0.392, defocus-and-motion test scene
 samples into two stratified sets costs on the test scene: the same allocation in two rounds
 measured 0.612 there, 0.315 / 0.513 on the sample scenes); the filter area A in sqrt(r / A)
 ignored: 0.320 / 0.361 / 0.621; a 2-spp pilot instead of the first round: 0.322 / 0.415 / 0.520.
+The mirror pixels (prediction.plan's "sharp") join the variance round instead of staying at the
+mean budget: snooker 0.265 -> 0.232, every seed better (the other two scenes have none).
 
 The covariance pass and the sampling stage trace two chunks at once on threads (settings.threads
 > 1; each ray query with half the ray-tracing threads), as core.uniform does: chunks are seeded
@@ -168,7 +170,8 @@ def _sample(ctx, settings, pixels, pl, size, cancel, deadline, tick, workers, st
     first = 1.0 - VARIANCE_SHARE if split else 1.0
     t0 = _time.perf_counter()
     area = 4.0 * np.pi * np.sqrt(np.maximum(pl.F[:, 0, 0] * pl.F[:, 1, 1] - pl.F[:, 0, 1] ** 2, 0.0))
-    # mirror pixels: plain stratified sampling at the mean budget (scaled with the rounds)
+    # mirror pixels: plain stratified sampling at the mean budget in the rounds by the prediction
+    # (which cannot see what a mirror reflects); the samples' variance decides for them too
     fixed = np.full(p, -1, np.int64)
     acc = _SampleStore(npx)
     passes = PassSums(npx)
@@ -180,12 +183,12 @@ def _sample(ctx, settings, pixels, pl, size, cancel, deadline, tick, workers, st
         if rounds == 0:   # by the prediction, two samples each if affordable (the variance needs them)
             lo1 = max(lo, min(2, hi)) if total >= 2 * p else lo
             extra = allocate(pl.weight[pixels], total, lo1, hi, fixed)
+        elif spent.min() >= 2:   # by the samples' variance, the mirror pixels' too
+            mean, var = acc.moments(np.arange(npx))
+            weight = variance_weights(mean, var, acc.n, area, w, h)[pixels]
+            extra = _top_up_round(weight, spent, total, hi, np.full(p, -1, np.int64))
         else:
-            weight = pl.weight[pixels]
-            if spent.min() >= 2:
-                mean, var = acc.moments(np.arange(npx))
-                weight = variance_weights(mean, var, acc.n, area, w, h)[pixels]
-            extra = _top_up_round(weight, spent, total, hi, fixed)
+            extra = _top_up_round(pl.weight[pixels], spent, total, hi, fixed)
         if extra.sum() == 0:
             break
         t_round = _time.perf_counter()

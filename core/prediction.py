@@ -7,7 +7,8 @@ determinants over each footprint (section 6.4), and the pixels that are not filt
     instead of a wide one (sampling them at the mean budget instead measured worse: equal-spp
     ratio, seeds 1-6: snooker 0.331 against 0.304, helicopter 0.520 against 0.481, test scene
     0.548 against 0.549); pixels seeing mostly perfect mirrors, whose one-bounce covariance cannot
-    see what they reflect, get plain stratified sampling at the mean budget ("sharp"). The
+    see what they reflect, get plain stratified sampling at the mean budget ("sharp"; in the
+    renderer's rounds by the prediction: its variance round places their samples too). The
     confluence filter: reconstruct's per-pixel level choice keeps or narrows
     it from the samples, and it measured better than the narrowest filter (equal-spp relMSE
     ratio adaptive/uniform at 160x90, 32 spp, seeds 1-3: helicopter 0.773 -> 0.720, snooker
