@@ -104,8 +104,8 @@ def _shading_dims(s, counts, n, m, k, rng, spread):
     n_total = s.size
     seeds = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)  # per pixel
     bsdf = np.empty((n_total, 3))
-    bsdf[:, :2] = _multi_jitter(_permute(s, n, seeds[:, 0], spread), n, m, seeds[:, 0] * np.uint32(0x2C1B3C6D),
-                                rng, spread)
+    _multi_jitter(_permute(s, n, seeds[:, 0], spread), n, m, seeds[:, 0] * np.uint32(0x2C1B3C6D), rng, spread,
+                  out=bsdf)
     bsdf[:, 2] = _latin(_permute(s, n, seeds[:, 1], spread), n, rng)
     if k == 1:
         sk, nk, mk, spread_k = s, n, m, spread
@@ -121,8 +121,8 @@ def _shading_dims(s, counts, n, m, k, rng, spread):
             spread_k = _Spread(None, int(nk))
     light = np.empty((n_total * k, 3))
     sd = seeds
-    light[:, :2] = _multi_jitter(_permute(sk, nk, sd[:, 2], spread_k), nk, mk, sd[:, 2] * np.uint32(0x297A2D39), rng,
-                                 spread_k)
+    _multi_jitter(_permute(sk, nk, sd[:, 2], spread_k), nk, mk, sd[:, 2] * np.uint32(0x297A2D39), rng, spread_k,
+                  out=light)
     light[:, 2] = _latin(_permute(sk, nk, sd[:, 3], spread_k), nk, rng)
     return light.reshape(n_total, k, 3), bsdf
 
@@ -174,8 +174,8 @@ def _grid_columns(counts: np.ndarray) -> np.ndarray:
     return m
 
 
-def _multi_jitter(s, n, m, seed, rng, spread) -> np.ndarray:
-    """(N, 2) in [0, 1)^2: sample ``s`` (uint32) of ``n`` in an m x k multi-jittered pattern
+def _multi_jitter(s, n, m, seed, rng, spread, out=None) -> np.ndarray:
+    """(N, 2) in [0, 1)^2 (columns 0, 1 of ``out`` (N, >= 2) if given, returned): sample ``s`` (uint32) of ``n`` in an m x k multi-jittered pattern
     (k = n / m), shuffled per pixel ``seed`` (P,) (``spread``: the pixels' _Spread to samples)
     as Kensler's correlated multi-jittered sampling (Pixar technical memo 13-01): one sample per
     grid cell and per 1/n stratum of each axis."""
@@ -184,14 +184,14 @@ def _multi_jitter(s, n, m, seed, rng, spread) -> np.ndarray:
         i, j = s & (m - 1), s >> np.uint32(int(m).bit_length() - 1)
     else:
         i, j = s % m, s // m
-    sx = _permute(i, m, seed * np.uint32(0xA511E9B3), spread)
-    sy = _permute(j, k, seed * np.uint32(0x63D83595), spread)
+    sx = _permute(i, m, seed * np.uint32(0xA511E9B3), spread, np.float64)
+    sy = _permute(j, k, seed * np.uint32(0x63D83595), spread, np.float64)
     r = rng.random((s.size, 2))
-    out = np.empty((s.size, 2))
+    out = np.empty((s.size, 2)) if out is None else out
     top = np.nextafter(1.0, 0.0)
     fk, fm = np.asarray(k, np.float64), np.asarray(m, np.float64)  # (integers: exact in float64)
     for c, (a, b, da, db) in enumerate(((i, sy, fk, fm), (j, sx, fm, fk))):  # (i + (sy + r) / k) / m, ...
-        x = b.astype(np.float64)  # the same sums as the mixed-type ones, without their slow casts
+        x = b  # (float64: the same sums as the mixed-type ones, without their slow casts)
         x += r[:, c]
         x /= da
         x += a.astype(np.float64)
@@ -219,10 +219,10 @@ class _Spread:
         return np.repeat(a, n)
 
 
-def _permute(i, length, p, spread=None) -> np.ndarray:
-    """(N,) uint32: element ``i`` of a pseudo-random permutation of [0, length) chosen by ``p``
-    (all uint32 arrays; ``p`` per pixel (P,) and spread to the elements by ``spread`` if given),
-    by Kensler's hash with cycle walking; no sorting."""
+def _permute(i, length, p, spread=None, dtype=np.uint32) -> np.ndarray:
+    """(N,) uint32 (or ``dtype``, e.g. float64: the same values): element ``i`` of a pseudo-random
+    permutation of [0, length) chosen by ``p`` (all uint32 arrays; ``p`` per pixel (P,) and spread
+    to the elements by ``spread`` if given), by Kensler's hash with cycle walking; no sorting."""
     i = np.asarray(i, np.uint32)
     length = np.asarray(length, np.uint32)  # (N,) or one length for every element
     p = np.asarray(p, np.uint32)
@@ -235,7 +235,7 @@ def _permute(i, length, p, spread=None) -> np.ndarray:
     # xors and right shifts of masked values), so it runs in the narrowest unsigned type holding w
     top = int(w.max()) if w.size else 0
     if length.ndim == 0 and top.bit_length() <= _TABLE_BITS:  # one short length: table lookups
-        return _permute_table(i, length, p, spread, top.bit_length())
+        return _permute_table(i, length, p, spread, top.bit_length(), dtype)
     dt = np.uint8 if top < 1 << 8 else np.uint16 if top < 1 << 16 else np.uint32
     keys = _round_keys(p, dt)  # derived per pixel in the narrow type, then spread to the elements
     if spread is not None:
@@ -245,7 +245,7 @@ def _permute(i, length, p, spread=None) -> np.ndarray:
     if length.ndim == 0 and int(length) == top + 1:  # a power of two: no cycle walking, shift by a mask
         x += keys[0]
         x &= wd
-        return x.astype(np.uint32)
+        return x.astype(dtype)
     rows = (lambda a, b: a) if length.ndim == 0 else (lambda a, b: a[b])
     bad = np.flatnonzero(x >= length)
     while bad.size:  # cycle walking: a few vectorised rounds on the few out-of-range values
@@ -255,7 +255,7 @@ def _permute(i, length, p, spread=None) -> np.ndarray:
     ln = np.maximum(length, 1)
     x = x.astype(np.uint32)
     x += p % ln if spread is None else spread(p % ln)
-    return np.where(x >= ln, x - ln, x)
+    return np.where(x >= ln, x - ln, x).astype(dtype, copy=False)
 
 
 _TABLE_BITS = 3  # lengths up to 2^3 permute by table lookup (tables of 2^(6 b - 1) entries)
@@ -266,7 +266,8 @@ def _hash_tables(b: int):
     """Tables of ``_permute_round`` under the mask 2^b - 1 for every class of keys: the round's
     result below the mask depends only on the low b bits of ``i`` and of the five key words (the
     last one odd: b - 1 free bits), so entry (c << b) | i, c = ``_key_class``, holds it. Returns
-    (round (2^(6b-1),) uint32, the power-of-two result (round + key 0) & mask (same shape))."""
+    (round (2^(6b-1),) uint32, the power-of-two result (round + key 0) & mask (same shape) as
+    uint32 and as float64)."""
     got = _TABLES.get(b)
     if got is None:
         mask = (1 << b) - 1
@@ -277,7 +278,8 @@ def _hash_tables(b: int):
         keys = tuple(np.repeat(k, 1 << b).astype(np.uint8) for k in words)
         i = np.tile(np.arange(1 << b, dtype=np.uint8), c.size)
         r = _permute_round(i, np.uint8(mask), keys).astype(np.uint32)
-        got = _TABLES[b] = (r, (r + keys[0]) & np.uint32(mask))
+        final = (r + keys[0]) & np.uint32(mask)
+        got = _TABLES[b] = (r, final, final.astype(np.float64))
     return got
 
 
@@ -296,12 +298,12 @@ def _key_class(p, b: int) -> np.ndarray:
     return c
 
 
-def _permute_table(i, length, p, spread, b: int) -> np.ndarray:
+def _permute_table(i, length, p, spread, b: int, dtype=np.uint32) -> np.ndarray:
     """``_permute`` for one ``length`` (scalar uint32) of at most 2^b, b <= _TABLE_BITS: the hash
     rounds as lookups in ``_hash_tables(b)`` (the same values, a few calls instead of dozens)."""
     if b == 0:  # length 1
-        return np.zeros(i.shape, np.uint32)
-    rounds, final = _hash_tables(b)
+        return np.zeros(i.shape, dtype)
+    rounds, final, final_f = _hash_tables(b)
     base = _key_class(p, b)
     if 6 * b - 1 <= 16:  # offsets fit uint16: a cheaper spread
         base = base.astype(np.uint16)
@@ -310,7 +312,7 @@ def _permute_table(i, length, p, spread, b: int) -> np.ndarray:
     idx = i.astype(base.dtype)
     idx += base
     if int(length) == 1 << b:  # a power of two: no cycle walking
-        return np.take(final, idx)
+        return np.take(final_f if dtype == np.float64 else final, idx).astype(dtype, copy=False)
     x = np.take(rounds, idx)
     bad = np.flatnonzero(x >= length)
     while bad.size:  # cycle walking: a few vectorised rounds on the few out-of-range values
@@ -319,7 +321,7 @@ def _permute_table(i, length, p, spread, b: int) -> np.ndarray:
         bad = bad[xb >= length]
     ln = np.maximum(length, 1)
     x += p % ln if spread is None else spread(p % ln)
-    return np.where(x >= ln, x - ln, x)
+    return np.where(x >= ln, x - ln, x).astype(dtype, copy=False)
 
 
 def _round_keys(p, dt):
