@@ -95,6 +95,8 @@ class Camera:
         """World-space camera rays: px (N, 2) pixels, lens (N, 2) in [0, 1)^2, time (N,) in [0, 1].
         Returns org (N, 3) float64 (on the near clip plane) and dir (N, 3) float64 unit, and with
         ``with_tmax`` also ``clip_tmax(px)`` (N,)."""
+        if self._rotation0:
+            return self._rays_still(px, lens, with_tmax)
         org, d, cos = self.rays_camera(px, lens)
         org = org + scale_rows(d, self.clip[0] / cos)
         if self.moving:
@@ -109,6 +111,48 @@ class Camera:
             scale_rows(dir_w, 1.0 / np.sqrt(dot_rows(dir_w, dir_w)), out=dir_w)
         if with_tmax:
             return org_w, dir_w, (self.clip[1] - self.clip[0]) / cos
+        return org_w, dir_w
+
+    def _rays_still(self, px, lens, with_tmax):
+        """``rays`` of a still camera turned without scale, column by column straight into world
+        space (the camera-space direction's components folded into the rotation; the same rays
+        as ``rays_camera`` then the transform, to float64 rounding)."""
+        tp = self.tan_plane(px)
+        tx, ty = tp[:, 0], tp[:, 1]
+        r2 = tx * tx
+        r2 += ty * ty
+        r2 += 1.0
+        inv_cos = np.sqrt(r2)                    # 1 / cos of the pinhole ray to the view axis
+        lensed = self.aperture_radius > 0
+        if lensed:
+            lp = self.lens_point(lens)
+            dx, dy = lp[:, 0] * (-1.0 / self.focus_distance), lp[:, 1] * (-1.0 / self.focus_distance)
+            dx += tx
+            dy += ty
+            r2 = dx * dx
+            r2 += dy * dy
+            r2 += 1.0
+            inv_len = 1.0 / np.sqrt(r2)
+        else:
+            dx, dy, inv_len = tx, ty, 1.0 / inv_cos
+        a, b = self.motion.lin0[0], self.motion.trans[0, 0]
+        n = tp.shape[0]
+        org_w, dir_w = np.empty((n, 3)), np.empty((n, 3))
+        step = inv_cos * self.clip[0]            # from the lens point to the near clip plane
+        for i in range(3):  # loop over the world axes
+            col = dir_w[:, i]
+            np.multiply(dx, a[i, 0], out=col)
+            col += dy * a[i, 1]
+            col -= a[i, 2]
+            col *= inv_len
+            o = org_w[:, i]
+            np.multiply(col, step, out=o)
+            o += b[i]
+            if lensed:
+                o += lp[:, 0] * a[i, 0]
+                o += lp[:, 1] * a[i, 1]
+        if with_tmax:
+            return org_w, dir_w, (self.clip[1] - self.clip[0]) * inv_cos
         return org_w, dir_w
 
     def clip_tmax(self, px) -> np.ndarray:
