@@ -103,8 +103,10 @@ def equal_time_uniform(scene, ref, t_ada, spp, repeat, tol=0.03, tries=5):
         if abs(near[0][1] - t_ada) <= tol * t_ada:
             break
         (n0, t0, _), (n1, t1, _) = near[0], near[1]
-        b = (t1 - t0) / (n1 - n0) if n1 != n0 and t1 != t0 else t0 / n0
-        n = max(1, int(round(n0 + (t_ada - t0) / max(b, 1e-9))))
+        b = (t1 - t0) / (n1 - n0)
+        if not b > 0.2 * t0 / n0:          # timing noise: fall back to time proportional to spp
+            b = t0 / n0
+        n = int(np.clip(round(n0 + (t_ada - t0) / b), 1, 4 * max(x[0] for x in runs)))
         if n in {x[0] for x in runs}:
             break
         run(n)
