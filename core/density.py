@@ -162,18 +162,20 @@ def _filter(P, ok, filter_window):
 def clamp_2x2(cov, lo, hi) -> np.ndarray:
     """Symmetric 2 x 2 matrices (..., 2, 2) with their eigenvalues clamped to [lo, hi] (scalars
     or (...,)), by the closed-form eigen-decomposition: eigenvalues mid -+ rad, the larger one's
-    unit eigenvector (cos t, sin t) with t = atan2(2 b, a - d) / 2. Returns float64 (..., 2, 2)."""
+    unit eigenvector (cos t, sin t) with cos^2 t = (1 + (a - d) / (2 rad)) / 2 and
+    cos t sin t = b / (2 rad) (any split of an isotropic matrix, rad = 0, is exact).
+    Returns float64 (..., 2, 2)."""
     c = np.asarray(cov, np.float64)
-    a, b, d = c[..., 0, 0], 0.5 * (c[..., 0, 1] + c[..., 1, 0]), c[..., 1, 1]
+    a, b, d = c[..., 0, 0], c[..., 0, 1], c[..., 1, 1]
     mid, rad = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
-    t = 0.5 * np.arctan2(2.0 * b, a - d)
     big = np.clip(mid + rad, lo, hi)
     small = np.clip(mid - rad, lo, hi)
-    cs, sn = np.cos(t), np.sin(t)
+    r2 = np.maximum(2.0 * rad, 1e-300)
+    cc = 0.5 + 0.5 * (a - d) / r2
     out = np.empty(c.shape)
-    out[..., 0, 0] = big * cs * cs + small * sn * sn
-    out[..., 1, 1] = big * sn * sn + small * cs * cs
-    out[..., 0, 1] = out[..., 1, 0] = (big - small) * cs * sn
+    out[..., 0, 0] = small + (big - small) * cc
+    out[..., 1, 1] = big - (big - small) * cc
+    out[..., 0, 1] = out[..., 1, 0] = (big - small) * (b / r2)
     return out
 
 

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .density import clamp_2x2
+
 MIN_FILTER_STD = 0.4      # px: the narrowest filter (about a box pixel filter's std of 0.29)
 FOOTPRINT_SIGMAS = 2.0    # footprint ellipse and gather cut-off, in filter standard deviations
 NARROW_SCALES = (0.6, 0.4)        # std ratios of the narrower levels of ``reconstruct``
@@ -55,20 +57,7 @@ def clamp_filter(cov: np.ndarray, window) -> np.ndarray:
     c = np.where(bad[..., None, None], 0.0, c)
     lo = MIN_FILTER_STD ** 2
     hi = np.maximum(np.asarray(window, np.float64), MIN_FILTER_STD) ** 2
-    # closed-form eigen-decomposition of the symmetric 2 x 2: eigenvalues mid -+ rad, the larger
-    # one's unit eigenvector (cos t, sin t) with cos^2 t = (1 + (a - d) / (2 rad)) / 2 and
-    # cos t sin t = b / (2 rad) (any split of an isotropic matrix, rad = 0, is exact)
-    a, b, d = c[..., 0, 0], c[..., 0, 1], c[..., 1, 1]
-    mid, rad = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
-    big = np.clip(mid + rad, lo, hi)
-    small = np.clip(mid - rad, lo, hi)
-    r2 = np.maximum(2.0 * rad, 1e-300)
-    cc = 0.5 + 0.5 * (a - d) / r2
-    out = np.empty(c.shape)
-    out[..., 0, 0] = small + (big - small) * cc
-    out[..., 1, 1] = big - (big - small) * cc
-    out[..., 0, 1] = out[..., 1, 0] = (big - small) * (b / r2)
-    return out
+    return clamp_2x2(c, lo, hi)
 
 
 def filter_params(cov: np.ndarray) -> np.ndarray:
