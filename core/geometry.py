@@ -224,25 +224,54 @@ def _at_keys(table, index, seg) -> np.ndarray:
     return np.take(table.reshape((k * s,) + table.shape[2:]), np.asarray(index) * s + seg, axis=0)
 
 
+def _c_rows(a) -> bool:
+    """``a`` is a C-ordered 2-D array (rows contiguous) rather than a column-major one."""
+    return a.flags.c_contiguous or not a.flags.f_contiguous
+
+
 def dot_rows(a, b) -> np.ndarray:
     """Row-wise dot products (N,) of (N, 3) arrays, either of which may be one (3,) vector, by
     column arithmetic: no BLAS call, whose own threads would compete with the renderer's
-    (``a @ v`` on long arrays runs multi-threaded in OpenBLAS), and faster than einsum."""
+    (``a @ v`` on long arrays runs multi-threaded in OpenBLAS), and faster than einsum. Either
+    memory layout (C or column-major, as ``rows_like`` makes); the same sums in the same order."""
     if a.ndim == 1:
         a, b = b, a
     if b.ndim == 1:
         return a[:, 0] * b[0] + a[:, 1] * b[1] + a[:, 2] * b[2]
-    prod = a * b  # one contiguous product, then two strided sums (same order as column products)
-    out = prod[:, 0] + prod[:, 1]
-    out += prod[:, 2]
+    if _c_rows(a) and _c_rows(b):
+        prod = a * b  # one contiguous product, then two strided sums (same order as column products)
+        out = prod[:, 0] + prod[:, 1]
+        out += prod[:, 2]
+        return out
+    out = a[:, 0] * b[:, 0]  # a column-major operand: contiguous column products
+    out += a[:, 1] * b[:, 1]
+    out += a[:, 2] * b[:, 2]
     return out
+
+
+def rows_like(n: int, k: int = 3, dtype=np.float64) -> np.ndarray:
+    """An uninitialised (n, k) array stored column by column (Fortran order): the layout of the
+    shading arrays, whose column-by-column arithmetic then runs over contiguous memory (an
+    (N, 3) float64 array of a 65536-sample chunk does not fit a core's L2 cache, and strided
+    column reads touch all of it)."""
+    return np.empty((n, k), dtype, order="F")
+
+
+def take_rows(a, rows) -> np.ndarray:
+    """``a[rows]`` for an (N, k) array ``a`` (rows (M,) int), in ``a``'s memory layout: np.take
+    along the contiguous axis (several times faster than 2-D fancy indexing; a column-major
+    ``a`` gathered through its transpose stays column-major)."""
+    if a.ndim == 2 and not _c_rows(a):
+        return np.take(a.T, rows, axis=1).T
+    return np.take(a, rows, axis=0)
 
 
 def scale_rows(a, s, out=None) -> np.ndarray:
     """(N, k) rows of ``a`` (N, k) times ``s`` (N,), column by column (into ``out`` if given, which
-    may be ``a``): twice as fast as the broadcast ``a * s[:, None]``, whose inner loop runs over
-    only k elements."""
-    out = np.empty(a.shape, np.result_type(a, s)) if out is None else out
+    may be ``a``; else in ``a``'s memory layout): twice as fast as the broadcast
+    ``a * s[:, None]`` on C-ordered rows, whose inner loop runs over only k elements."""
+    if out is None:
+        out = np.empty(a.shape, np.result_type(a, s), order="C" if _c_rows(a) else "F")
     for c in range(a.shape[1]):  # loop over the k columns
         np.multiply(a[:, c], s, out=out[:, c])
     return out
@@ -318,23 +347,23 @@ class Surface:
     def spawn(self, direction) -> np.ndarray:
         """(N, 3) origins for rays leaving the surface towards ``direction`` (N, 3): p pushed by
         ``offset`` along ng on the side ``direction`` points to."""
-        side = (dot_rows(self.ng, direction) >= 0) * 2.0 - 1.0
-        out = scale_rows(self.ng, side * self.offset)
-        out += self.p
-        return out
+        return self.spawn_rows(np.arange(self.p.shape[0]), direction)
 
     def spawn_rows(self, r, direction, p=None) -> np.ndarray:
         """``spawn`` for rows ``r`` only (sorted distinct row indices, as ``np.flatnonzero``
         gives): (len(r), 3) origins towards ``direction`` (len(r), 3); ``p`` is ``self.p[r]``
         when the caller has already gathered it."""
         every = r.size == self.p.shape[0]  # sorted distinct rows: all of them
-        ng = self.ng if every else np.take(self.ng, r, axis=0)
+        ng = self.ng if every else take_rows(self.ng, r)
         side = (dot_rows(ng, direction) >= 0) * 2.0 - 1.0  # +-1 (a sign product: no branches)
         if p is None:
-            p = self.p if every else np.take(self.p, r, axis=0)
+            p = self.p if every else take_rows(self.p, r)
         side *= self.offset if every else self.offset[r]
-        out = scale_rows(ng, side)
-        out += p
+        out = np.empty((r.size, 3))  # C-ordered: ray origins for Accel
+        for c in range(3):  # loop over the three columns
+            col = out[:, c]
+            np.multiply(ng[:, c], side, out=col)
+            col += p[:, c]
         return out
 
     def rows(self, idx) -> "Surface":
@@ -342,8 +371,7 @@ class Surface:
         ``self``, uncopied, when they are every row."""
         if idx.size == self.p.shape[0]:
             return self
-        return Surface(**{f.name: np.take(getattr(self, f.name), idx, axis=0)
-                          for f in fields(self)})
+        return Surface(**{f.name: take_rows(getattr(self, f.name), idx) for f in fields(self)})
 
 
 _STILL, _RIGID, _DEFORMING = 0, 1, 2  # kinds of hits in ``surface``
@@ -358,7 +386,7 @@ class TriangleTable:
     float64 first corner, e1, e2 (T, 3) float64 edges to the other corners, ng (T, 3) float64
     unit geometric normal (the object-space winding's side, kept under mirroring transforms),
     normals (T, 3, 3) float32 corner shading normals with the inverse transpose of the transform
-    applied (not normalised), extent (T,) float64 bound of the world vertex coordinates (as
+    applied (not normalised), all stored column-major (Fortran order), extent (T,) float64 bound of the world vertex coordinates (as
     ``surface`` computes it for ``ray_offset``). deforming (T,) bool: some vertex of the
     triangle moves between keys (else hits on a moving triangle skip the vertex interpolation).
     kind (T,) int8: _STILL, _DEFORMING or _RIGID (moving transform, still vertices).
@@ -373,8 +401,9 @@ class TriangleTable:
         obj = np.asarray(scene.tri_object, np.int64)
         self.still = np.zeros(n_t, bool)
         self.deforming = _vary_vertex(scene)[tv].any(axis=1) if n_t else np.zeros(0, bool)
-        self.p0, self.e1, self.e2, self.ng = (np.zeros((n_t, 3)) for _ in range(4))
-        self.normals = np.zeros((n_t, 3, 3), np.float32)
+        # column-major (rows_like's layout): hits gather columns and blend them column by column
+        self.p0, self.e1, self.e2, self.ng = (np.zeros((n_t, 3), order="F") for _ in range(4))
+        self.normals = np.zeros((n_t, 3, 3), np.float32, order="F")
         self.extent = np.zeros(n_t)
         self.kind = np.where(self.deforming, _DEFORMING, _RIGID).astype(np.int8)
         if n_t == 0 or scene.object_xform.shape[0] == 0:
@@ -449,12 +478,12 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
     else:
         kind = np.take(table.kind, tri)
     present = np.flatnonzero(np.bincount(kind, minlength=3))
-    vel = np.zeros((n, 3))
+    vel = np.zeros((n, 3), order="F")
     if present.size and present[0] == _STILL:  # still rows (the table holds zeros for the others): every row at once
         p, ng, nrm, extent = _still_rows(table, tri, u, v)
         groups = [(np.flatnonzero(kind == k), k) for k in present[1:]]
     else:
-        p, ng, nrm, extent = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty(n)
+        p, ng, nrm, extent = rows_like(n), rows_like(n), rows_like(n), np.empty(n)
         groups = [(np.flatnonzero(kind == k), k) for k in present]
     for rows, k in groups:  # loop over (at most two) kinds of moving hits: position, normals, extent
         tr, ur, vr = tri[rows], u[rows], v[rows]
@@ -464,7 +493,7 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
         mp, mng, mnrm, extent[rows], mvel = _moving_rows(scene, motion, tr, t_rows, w, rigid=k == _RIGID)
         for a, b in ((p, mp), (ng, mng), (nrm, mnrm), (vel, mvel)):  # loop over four fields
             put_rows(a, rows, b)
-    d = dir if not isinstance(idx, np.ndarray) else np.take(dir, idx, axis=0)
+    d = dir if not isinstance(idx, np.ndarray) else take_rows(dir, idx)
     # (sign products and a masked fallback: broadcast np.where on (n, 3) is slow)
     front = dot_rows(ng, d) < 0
     ng = scale_rows(ng, front * 2.0 - 1.0)
@@ -475,7 +504,7 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
         ns[flat] = ng[flat]
     scale_rows(ns, 1.0 - (dot_rows(ns, ng) < 0) * 2.0, out=ns)
     uvs = np.take(scene.corner_uvs, tri, axis=0)                     # (n, 3, 2) float32
-    uv = np.empty((n, 2))
+    uv = rows_like(n, 2)
     w0 = 1.0 - u - v
     for i in range(2):  # loop over the two columns
         uv[:, i] = w0 * uvs[:, 0, i] + u * uvs[:, 1, i] + v * uvs[:, 2, i]
@@ -487,20 +516,27 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
 def _still_rows(table, tri, u, v):
     """Position, unit geometric normal (winding side), world shading normal (not normalised)
     and extent (n, 3) / (n,) of hits on triangles ``tri`` (n,) at barycentrics u, v (n,), from
-    the TriangleTable (zeros for triangles that are not still)."""
-    def take(a):  # np.take: several times faster than a[tri] for 2-D rows
-        return np.take(a, tri, axis=0)
-
-    uc, vc = u[:, None], v[:, None]
-    p = take(table.p0)
-    p += uc * take(table.e1)
-    p += vc * take(table.e2)
-    c = take(table.normals)                                          # (n, 3, 3) float32
-    nrm = np.empty_like(p)
+    the TriangleTable (zeros for triangles that are not still); (n, 3) arrays column-major."""
+    p = take_rows(table.p0, tri)
+    e = take_rows(table.e1, tri)
+    for c in range(3):  # loop over the three columns: p += u e1, then p += v e2
+        col = e[:, c]
+        col *= u
+        p[:, c] += col
+    e = take_rows(table.e2, tri)
+    for c in range(3):  # loop over the three columns
+        col = e[:, c]
+        col *= v
+        p[:, c] += col
+    c = np.take(table.normals.T, tri, axis=2)                        # (3, 3, n) float32: [axis, corner]
+    nrm = rows_like(tri.shape[0])
     w0 = 1.0 - u - v
     for i in range(3):  # loop over the three columns
-        nrm[:, i] = w0 * c[:, 0, i] + u * c[:, 1, i] + v * c[:, 2, i]
-    return p, take(table.ng), nrm, take(table.extent)
+        col = nrm[:, i]
+        np.multiply(w0, c[i, 0], out=col)
+        col += u * c[i, 1]
+        col += v * c[i, 2]
+    return p, take_rows(table.ng, tri), nrm, np.take(table.extent, tri)
 
 
 def _moving_rows(scene, motion, tri, t, w, rigid=False):
@@ -671,7 +707,7 @@ def _rotate_inv(q, v) -> np.ndarray:
 
 def _cross(a, b) -> np.ndarray:
     """Row-wise cross products of (n, 3) arrays (faster than np.cross for long arrays)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), order="C" if _c_rows(a) and _c_rows(b) else "F")
     out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
     out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
     out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]

@@ -476,6 +476,11 @@ def _sample_area(lt, l, p, u, sel, c, ex, ey, zn, A):
     ok = (A > _TINY) & (dd > 0) & (cos_l > 1e-9) & np.isfinite(dd)
     # wv is finite; rows with pdf 0 are never used
     pdf = np.where(ok, sel * dd * dd / np.where(ok, A * cos_l, 1.0), 0.0)
+    if c.ndim == 1:  # one light: its colour by columns, in v's layout
+        rad = np.empty_like(v)
+        for i in range(3):  # loop over the three colour channels
+            np.multiply(ok, lt.color[l, i], out=rad[:, i])
+        return wv, dd * ok, rad, pdf
     return wv, dd * ok, lt.color[l] * ok[:, None], pdf
 
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import textures
-from .geometry import add_rows, dot_rows, put_rows, scale_rows
+from .geometry import add_rows, dot_rows, put_rows, rows_like, scale_rows, take_rows
 
 MIRROR_ALPHA = 1e-4
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -31,6 +31,7 @@ class Shading:
     t, b, n: (N, 3) orthonormal shading frame (n = shading normal); ng (N, 3) geometric normal;
     wo_l (N, 3) ``wo`` in the frame; kd, ks (N, 3) weighted lobe colours ((1 - w) * diffuse * tex,
     w * specular); alpha (N,); mirror (N,) bool; p_spec (N,) probability of picking the specular lobe.
+    The (N, 3) arrays are column-major (``geometry.rows_like``) when ``prepare`` builds them.
     """
 
     t: np.ndarray
@@ -63,8 +64,8 @@ def frame(n: np.ndarray):
 
 
 def _local(v, t, b, n):
-    """(N, 3) components of world vectors ``v`` (N, 3) in the frames (t, b, n)."""
-    out = np.empty_like(v)
+    """(N, 3) components (column-major) of world vectors ``v`` (N, 3) in the frames (t, b, n)."""
+    out = rows_like(v.shape[0])
     out[:, 0] = _dot(v, t)
     out[:, 1] = _dot(v, b)
     out[:, 2] = _dot(v, n)
@@ -89,11 +90,11 @@ def lobe_colours(scene, material, uv):
     ``uv`` (N, 2): kd = (1 - w) * diffuse * texture, ks = w * specular."""
     m = np.asarray(material, np.int64)
     w = np.asarray(scene.mat_specular_weight, np.float64)[:, None]   # per-material tables, gathered
-    kd = np.take(scene.mat_diffuse * (1.0 - w), m, axis=0)
+    kd = take_rows(np.asfortranarray(scene.mat_diffuse * (1.0 - w)), m)  # (column-major rows)
     tex = np.take(scene.mat_diffuse_tex, m)
     if np.any(tex >= 0):
         kd *= textures.lookup(scene, tex, uv)
-    ks = np.take(scene.mat_specular * w, m, axis=0)
+    ks = take_rows(np.asfortranarray(scene.mat_specular * w), m)
     rough = np.asarray(scene.mat_roughness, np.float64)
     return kd, ks, np.take(rough * rough, m)
 
@@ -137,12 +138,12 @@ def _eval_local(sh: Shading, wi_l: np.ndarray, wi: np.ndarray):
     glossy = ok & (sh.wo_l[:, 2] > 0) & ~sh.mirror & (sh.p_spec > 0)
     if np.any(glossy):
         g = np.flatnonzero(glossy)
-        wo_g, wi_g, a = np.take(sh.wo_l, g, axis=0), np.take(wi_l, g, axis=0), sh.alpha[g]
+        wo_g, wi_g, a = take_rows(sh.wo_l, g), take_rows(wi_l, g), sh.alpha[g]
         h = _safe_unit(wo_g + wi_g, np.array([0.0, 0.0, 1.0]))
         d = _ggx_d(h[:, 2], a)
         lo, li = _ggx_lambda(wo_g, a), _ggx_lambda(wi_g, a)
         co = wo_g[:, 2]
-        add_rows(f, g, np.take(sh.ks, g, axis=0) * (d / (4.0 * co * (1.0 + lo + li)))[:, None])
+        add_rows(f, g, scale_rows(take_rows(sh.ks, g), d / (4.0 * co * (1.0 + lo + li))))
         pdf[g] += sh.p_spec[g] * d / (4.0 * co * (1.0 + lo))
     return f, pdf
 
@@ -159,7 +160,7 @@ def _cosine_hemisphere(u):
     float32, 10x faster than float64: components within 3e-7, far below Cycles' float32 shading)."""
     r = np.sqrt(u[:, 0])
     phi = (2.0 * np.pi * u[:, 1]).astype(np.float32)
-    out = np.empty((u.shape[0], 3))
+    out = rows_like(u.shape[0])
     np.multiply(r, np.cos(phi), out=out[:, 0])
     np.multiply(r, np.sin(phi), out=out[:, 1])
     np.sqrt(np.maximum(1.0 - u[:, 0], 0.0), out=out[:, 2])
@@ -198,7 +199,7 @@ def sample_shading(sh: Shading, u: np.ndarray, u_lobe: np.ndarray):
     glossy = spec & ~sh.mirror
     if np.any(glossy):
         g = np.flatnonzero(glossy)
-        put_rows(wi_l, g, _ggx_vndf(np.take(sh.wo_l, g, axis=0), sh.alpha[g], np.take(u, g, axis=0)))
+        put_rows(wi_l, g, _ggx_vndf(take_rows(sh.wo_l, g), sh.alpha[g], np.take(u, g, axis=0)))
     delta = spec & sh.mirror
     if np.any(delta):
         d = np.flatnonzero(delta)

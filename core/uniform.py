@@ -25,6 +25,7 @@ import numpy as np
 from . import geometry, lights, materials
 from .accel import Accel
 from .camera import Camera
+from .geometry import take_rows
 from .result import Result
 from .sampling import stratified_samples
 from .workers import in_order
@@ -116,7 +117,7 @@ def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
     lt = ctx.lights
     n = t.shape[0]
     k = ctx.light_samples
-    acc = np.zeros((n, 3))
+    acc = np.zeros((n, 3), order="F")  # (column-major, as the shading arrays)
     if lt.cdf.size and lt.cdf[-1] > 0:
         for j in range(k):
             if u_light is not None and j < u_light.shape[1]:
@@ -129,16 +130,18 @@ def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
             if not np.any(use):
                 continue
             r = np.flatnonzero(use)
-            wi = np.take(ls.wi, r, axis=0)
+            wi = take_rows(ls.wi, r)
             dist = ls.dist[r]
-            pr = np.take(s.p, r, axis=0)
+            pr = take_rows(s.p, r)
             org = s.spawn_rows(r, wi, pr)
             # shadow rays aim from the offset origin at the sampled point and stop short of it
             fin = np.isfinite(dist)
             if fin.all():  # points on lights only (no sun or world sample)
                 target = geometry.scale_rows(wi, dist)
                 target += pr
-                seg = target - org
+                seg = np.empty(org.shape)  # C-ordered, as org: shadow rays for Accel
+                for c in range(3):  # loop over the three columns
+                    np.subtract(target[:, c], org[:, c], out=seg[:, c])
             else:
                 target = pr + wi * np.where(fin, dist, 0.0)[:, None]
                 seg = np.where(fin[:, None], target - org, wi)
@@ -151,7 +154,7 @@ def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
             w = np.where(ls.delta[r], 1.0, kpl2 / np.maximum(kpl2 + pb[r] ** 2, 1e-300))
             wl = w / (k * pl)  # finite (pl > 0): masked by a product, no branches
             wl *= ~blocked
-            add = geometry.scale_rows(np.take(contrib, r, axis=0), wl)
+            add = geometry.scale_rows(take_rows(contrib, r), wl)
             if j == 0:  # acc is still zero there
                 geometry.put_rows(acc, r, add)
             else:
@@ -167,19 +170,19 @@ def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
         if not ctx.has_emission:
             # no emissive surface: find the lights first, then test only those crossings
             every = r.size == n
-            wr, tr = (wi, t) if every else (np.take(wi, r, axis=0), t[r])
+            wr, tr = (wi, t) if every else (take_rows(wi, r), t[r])
             org = s.spawn_rows(r, wr)
             for mask, le, pl, tl in lights.hit_emission(lt, org, wr, tr, np.full(r.size, np.inf)):
                 m = np.flatnonzero(mask)
                 reach = np.where(np.isfinite(tl[m]), tl[m] * (1.0 - 1e-6), _FAR)
-                seen = ~ctx.accel.occluded(np.take(org, m, axis=0), np.take(wr, m, axis=0), tr[m], reach)
+                seen = ~ctx.accel.occluded(np.take(org, m, axis=0), take_rows(wr, m), tr[m], reach)
                 m = m[seen]
                 rm = r[m]
                 kpl2 = (k * pl[m]) ** 2
                 w = np.where(delta[rm], 1.0, pb[rm] ** 2 / np.maximum(pb[rm] ** 2 + kpl2, 1e-300))
-                geometry.add_rows(acc, rm, np.take(weight, rm, axis=0) * le[m] * w[:, None])
+                geometry.add_rows(acc, rm, take_rows(weight, rm) * le[m] * w[:, None])
             return acc
-        wi, weight = np.take(wi, r, axis=0), np.take(weight, r, axis=0)
+        wi, weight = take_rows(wi, r), take_rows(weight, r)
         pb, delta, tr = pb[r], delta[r], t[r]
         org = s.spawn_rows(r, wi)
         # emissive surfaces: the closest hit tells which emitter (if any) the ray sees
@@ -192,7 +195,7 @@ def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
             pl = lt.emitter_pdf(tri, wi[got], hits.t[got], tr[got])
             kpl2 = (k * pl) ** 2
             w = np.where(delta[got], 1.0, pb[got] ** 2 / np.maximum(pb[got] ** 2 + kpl2, 1e-300))
-            geometry.add_rows(acc, r[got], np.take(weight, got, axis=0) * le * w[:, None])
+            geometry.add_rows(acc, r[got], take_rows(weight, got) * le * w[:, None])
         for mask, le, pl, _ in lights.hit_emission(lt, org, wi, tr, tmax):
             kpl2 = (k * pl) ** 2
             w = np.where(delta, 1.0, pb ** 2 / np.maximum(pb ** 2 + kpl2, 1e-300))
@@ -203,7 +206,7 @@ def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
 def _sub(sh, idx):
     if idx.size == sh.n.shape[0]:
         return sh
-    return materials.Shading(**{f: np.take(getattr(sh, f), idx, axis=0) for f in sh.__dataclass_fields__})
+    return materials.Shading(**{f: take_rows(getattr(sh, f), idx) for f in sh.__dataclass_fields__})
 
 
 def radiance(ctx: TraceContext, px, lens, time, rng, u_light=None, u_bsdf=None) -> np.ndarray:
