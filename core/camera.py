@@ -203,11 +203,13 @@ def _concentric_disk(u) -> np.ndarray:
     a = 2.0 * u[:, 0] - 1.0
     b = 2.0 * u[:, 1] - 1.0
     big_a = np.abs(a) > np.abs(b)
-    r = np.where(big_a, a, b)                       # the larger coordinate (0 only at the centre)
-    ratio = np.divide(np.where(big_a, b, a), r, out=np.zeros_like(r), where=r != 0)
+    r = np.where(big_a, a, b)                       # the larger coordinate (0 only at the centre,
+    centre = r == 0                                 # where the smaller one is 0 too)
+    ratio = np.where(big_a, b, a)
+    ratio /= np.where(centre, 1.0, r)
     ratio *= np.pi / 4
     phi = np.where(big_a, ratio, (np.pi / 2) - ratio)
-    phi[r == 0] = 0.0
+    phi[centre] = 0.0
     out = np.empty((u.shape[0], 2))
     phi = phi.astype(np.float32)
     np.multiply(r, np.cos(phi), out=out[:, 0])

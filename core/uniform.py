@@ -308,7 +308,7 @@ def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
         # a still camera sees still points at the same place all shutter long: only moving
         # points can have a non-zero vector
         m = np.flatnonzero(_positive(np.abs(v))) if not cam.moving else np.arange(hit.size)
-        v, p, tm = np.take(v, m, axis=0), np.take(p, m, axis=0), th[m]
+        v, p, tm = take_rows(v, m), take_rows(p, m), th[m]
         q0, _ = cam.project(p - v * tm[:, None], np.zeros(m.size))
         qc, _ = cam.project(p + v * (0.5 - tm)[:, None], np.full(m.size, 0.5))
         q1, _ = cam.project(p + v * (1.0 - tm)[:, None], np.ones(m.size))
