@@ -374,22 +374,26 @@ class Surface:
         return Surface(**{f.name: take_rows(getattr(self, f.name), idx) for f in fields(self)})
 
 
-_STILL, _RIGID, _DEFORMING = 0, 1, 2  # kinds of hits in ``surface``
+_STILL, _RIGID, _DEFORMING, _SHIFTED = 0, 1, 2, 3  # kinds of hits in ``surface``
 
 
 class TriangleTable:
     """Surface data of the scene's still triangles (object transform and vertices the same at
-    every key), built once per scene (``Accel.triangles``; ``Accel.intersect`` hands it to
-    ``surface`` in ``Hits.triangles``), so a hit on them is a gather and a barycentric blend.
+    every key) and of the triangles that only translate (still vertices, a transform whose
+    linear part is the same at every key), built once per scene (``Accel.triangles``;
+    ``Accel.intersect`` hands it to ``surface`` in ``Hits.triangles``), so a hit on them is a
+    gather and a barycentric blend (plus, for a translating one, the translation since key 0).
 
-    still (T,) bool; for still triangles (zero elsewhere), world space at every time: p0 (T, 3)
-    float64 first corner, e1, e2 (T, 3) float64 edges to the other corners, ng (T, 3) float64
-    unit geometric normal (the object-space winding's side, kept under mirroring transforms),
-    normals (T, 3, 3) float32 corner shading normals with the inverse transpose of the transform
-    applied (not normalised), all stored column-major (Fortran order), extent (T,) float64 bound of the world vertex coordinates (as
-    ``surface`` computes it for ``ray_offset``). deforming (T,) bool: some vertex of the
-    triangle moves between keys (else hits on a moving triangle skip the vertex interpolation).
-    kind (T,) int8: _STILL, _DEFORMING or _RIGID (moving transform, still vertices).
+    still (T,) bool; for still and translating triangles (zero elsewhere), world space at key 0:
+    p0 (T, 3) float64 first corner, e1, e2 (T, 3) float64 edges to the other corners, ng (T, 3)
+    float64 unit geometric normal (the object-space winding's side, kept under mirroring
+    transforms), normals (T, 3, 3) float32 corner shading normals with the inverse transpose of
+    the transform applied (not normalised), all stored column-major (Fortran order); extent (T,)
+    float64 bound of the world vertex coordinates (as ``surface`` computes it for
+    ``ray_offset``), reach (T,) its part beyond the translation (|A|_inf * max |local|).
+    deforming (T,) bool: some vertex of the triangle moves between keys (else hits on a moving
+    triangle skip the vertex interpolation). kind (T,) int8: _STILL, _SHIFTED (translating),
+    _DEFORMING or _RIGID (other moving transforms, still vertices).
     motion: MotionKeys(scene.object_xform) if already built."""
 
     _BLOCK = 1 << 18  # triangles per construction block (bounded temporaries)
@@ -404,15 +408,17 @@ class TriangleTable:
         # column-major (rows_like's layout): hits gather columns and blend them column by column
         self.p0, self.e1, self.e2, self.ng = (np.zeros((n_t, 3), order="F") for _ in range(4))
         self.normals = np.zeros((n_t, 3, 3), np.float32, order="F")
-        self.extent = np.zeros(n_t)
+        self.extent, self.reach = np.zeros(n_t), np.zeros(n_t)
         self.kind = np.where(self.deforming, _DEFORMING, _RIGID).astype(np.int8)
         if n_t == 0 or scene.object_xform.shape[0] == 0:
             return
         motion = motion if motion is not None else MotionKeys(scene.object_xform)
         finite = np.isfinite(pos[0]).all(axis=1)
-        self.still = motion.static[obj] & ~self.deforming & finite[tv].all(axis=1)
+        rigid = ~self.deforming & finite[tv].all(axis=1)
+        self.still = motion.static[obj] & rigid
         self.kind[self.still] = _STILL
-        ids_all = np.flatnonzero(self.still)
+        self.kind[~self.still & rigid & motion.lin_static[obj]] = _SHIFTED
+        ids_all = np.flatnonzero(self.still | (self.kind == _SHIFTED))
         for i in range(0, ids_all.size, self._BLOCK):  # loop over blocks of triangles, not rays
             ids = ids_all[i:i + self._BLOCK]
             o = obj[ids]
@@ -425,6 +431,7 @@ class TriangleTable:
             self.normals[ids] = np.einsum("nji,ncj->nci", motion.inv0[o],
                                           scene.corner_normals[ids].astype(np.float64))
             self.extent[ids] = _extent(a, b, local)
+            self.reach[ids] = _extent(a, np.zeros_like(b), local)
 
 
 def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surface:
@@ -477,11 +484,18 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
         kind = np.full(n, _DEFORMING, np.int8)
     else:
         kind = np.take(table.kind, tri)
-    present = np.flatnonzero(np.bincount(kind, minlength=3))
+    present = np.flatnonzero(np.bincount(kind, minlength=4))
     vel = np.zeros((n, 3), order="F")
-    if present.size and present[0] == _STILL:  # still rows (the table holds zeros for the others): every row at once
+    if present.size and (present[0] == _STILL or present[-1] == _SHIFTED):
+        # rows in the table (it holds zeros for the others): every row at once
         p, ng, nrm, extent = _still_rows(table, tri, u, v)
-        groups = [(np.flatnonzero(kind == k), k) for k in present[1:]]
+        groups = [(np.flatnonzero(kind == k), k) for k in present if k in (_RIGID, _DEFORMING)]
+        if present[-1] == _SHIFTED:
+            motion = motion if motion is not None else MotionKeys(scene.object_xform)
+            rows = np.flatnonzero(kind == _SHIFTED)
+            t_rows = time[idx][rows] if isinstance(idx, np.ndarray) else time[rows]
+            _shift_rows(motion, np.take(scene.tri_object, tri[rows]).astype(np.int64), t_rows, rows,
+                        p, vel, extent, np.take(table.reach, tri[rows]))
     else:
         p, ng, nrm, extent = rows_like(n), rows_like(n), rows_like(n), np.empty(n)
         groups = [(np.flatnonzero(kind == k), k) for k in present]
@@ -537,6 +551,22 @@ def _still_rows(table, tri, u, v):
         col += u * c[i, 1]
         col += v * c[i, 2]
     return p, take_rows(table.ng, tri), nrm, np.take(table.extent, tri)
+
+
+def _shift_rows(motion, obj, t, rows, p, vel, extent, reach) -> None:
+    """Move the key-0 table rows ``rows`` (n,) of ``p`` (N, 3) by the translation of their
+    objects ``obj`` (n,) from key 0 to times ``t`` (n,) (a transform whose linear part never
+    changes); their velocity (rows of ``vel``) is the translation's rate in the key segment, their
+    ``extent`` |b(t)|_inf + ``reach`` (n,)."""
+    seg, f = _segment(t, motion.m)
+    b0 = _at_keys(motion.trans, obj, seg)
+    step = _at_keys(motion.trans, obj, seg + 1) - b0
+    b = b0 + f[:, None] * step
+    shift = b - np.take(motion.trans[:, 0], obj, axis=0)
+    add_rows(p, rows, shift)
+    put_rows(vel, rows, step * (motion.m - 1))
+    ab = np.abs(b)
+    extent[rows] = np.maximum(np.maximum(ab[:, 0], ab[:, 1]), ab[:, 2]) + reach
 
 
 def _moving_rows(scene, motion, tri, t, w, rigid=False):

@@ -311,3 +311,30 @@ def test_rates_match_central_differences_of_the_interpolated_transform():
         am, bm = mk.at(t - h, idx)
         np.testing.assert_allclose(da, (ap - am) / (2 * h), atol=1e-6 * (1 + np.abs(da).max()))
         np.testing.assert_allclose(db, (bp - bm) / (2 * h), atol=1e-6 * (1 + np.abs(db).max()))
+
+
+def test_translating_objects_from_the_triangle_table_match_their_keys():
+    # a translating object (turned, scaled and mirrored, the same linear part at every key) is
+    # read from the TriangleTable at key 0 and moved; the keys' own evaluation is the reference
+    import dataclasses
+
+    from core.geometry import _SHIFTED
+    v, f, uv = sphere_mesh(0.8, 24, 12)
+    b = SceneBuilder(4, 4, 3)
+    m0 = b.material()
+    lin = rotate((1, 2, 0), 0.7) @ scale(1.5, -0.8, 1.2)
+    b.mesh(v, f, m0, uvs=uv, normals=v, xform=[translate(0.7 * k, 0.2 * k * k, 1) @ lin for k in range(3)])
+    scene = b.build()
+    rng = np.random.default_rng(8)
+    n = 400
+    org = np.column_stack([rng.uniform(-1, 2.5, n), rng.uniform(-1.2, 1.6, n), np.full(n, 6.0)])
+    d = np.column_stack([rng.normal(0, 0.05, (n, 2)), -np.ones(n)])
+    t = rng.random(n)
+    acc, h, s = _trace(scene, org, d, t)
+    assert np.all(acc.triangles.kind == _SHIFTED) and np.count_nonzero(s.valid) > n // 4
+    ref = surface(scene, dataclasses.replace(h, triangles=None), t, d, acc.motion)
+    for name, tol in (("p", 1e-12), ("ng", 1e-12), ("ns", 1e-6), ("velocity", 1e-12), ("offset", 1e-15),
+                      ("uv", 0.0)):
+        np.testing.assert_allclose(getattr(s, name), getattr(ref, name), rtol=0, atol=tol, err_msg=name)
+    np.testing.assert_array_equal(s.front, ref.front)
+    assert np.abs(s.velocity[s.valid]).max() > 0.5
