@@ -338,16 +338,13 @@ class PassSums:
         size = int(c.pixel.max()) + 1 - lo
         span = slice(lo, lo + size)
         self.count[span] += np.bincount(c.pixel - lo, None, size)
-        # components binned together: bin 3 p + k (4 p + k) of the flat rows (one bincount, each
-        # bin's values added in sample order as per column)
         if c.hit_pixel is not None:
             np.minimum.at(self.depth, c.hit_pixel, c.depth)
-            at = ((c.hit_pixel - lo)[:, None] * 3 + np.arange(3)).reshape(-1)
-            self.albedo[span] += np.bincount(at, c.albedo.reshape(-1), 3 * size).reshape(size, 3)
-            self.normal[span] += np.bincount(at, c.normal.reshape(-1), 3 * size).reshape(size, 3)
+            bins = {}
+            self.albedo[span] += _bin_rows(c.hit_pixel - lo, c.albedo, size, bins)
+            self.normal[span] += _bin_rows(c.hit_pixel - lo, c.normal, size, bins)
         if c.vec_pixel is not None:
-            at = ((c.vec_pixel - lo)[:, None] * 4 + np.arange(4)).reshape(-1)
-            self.vector[span] += np.bincount(at, c.vector.reshape(-1), 4 * size).reshape(size, 4)
+            self.vector[span] += _bin_rows(c.vec_pixel - lo, c.vector, size, {})
 
     def result(self, w, h, done) -> dict:
         """The passes (H, W, C) float32; Depth 0 outside the ``done`` (NPX,) pixels."""
@@ -360,10 +357,29 @@ class PassSums:
         }
 
 
+def _bin_rows(pixel, x, size, bins) -> np.ndarray:
+    """(size, k) per-pixel sums of the rows of ``x`` (n, k) falling in pixels ``pixel`` (n,) of
+    [0, size): the components binned together in one bincount (bin k p + j of C-ordered rows,
+    bin size j + p of column-major ones, which are then read without a copy), each bin's values
+    added in sample order as per column. ``bins``: a dict caching the bin indices per layout
+    and width for further arrays of the same samples."""
+    k = x.shape[1]
+    rows = x.flags.c_contiguous or not x.flags.f_contiguous
+    at = bins.get((rows, k))
+    if at is None:
+        at = bins[(rows, k)] = ((pixel[:, None] * k + np.arange(k)).reshape(-1) if rows
+                                else (np.arange(k)[:, None] * size + pixel).reshape(-1))
+    if rows:
+        return np.bincount(at, x.reshape(-1), k * size).reshape(size, k)
+    return np.bincount(at, x.T.reshape(-1), k * size).reshape(k, size).T
+
+
 def finite32(x) -> np.ndarray:
     """float32 copy of ``x`` with NaN -> 0 and magnitudes clipped to the float32 range."""
-    x = np.nan_to_num(np.asarray(x, np.float64), nan=0.0, posinf=FLOAT32_MAX, neginf=-FLOAT32_MAX)
-    return np.clip(x, -FLOAT32_MAX, FLOAT32_MAX).astype(np.float32)
+    x = np.minimum(np.asarray(x, np.float64), FLOAT32_MAX)  # (NaN stays NaN: replaced last)
+    np.maximum(x, -FLOAT32_MAX, out=x)
+    np.copyto(x, 0.0, where=np.isnan(x))
+    return x.astype(np.float32)
 
 
 def render_uniform(scene, settings, progress, cancel) -> Result:
@@ -404,7 +420,7 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
             tot = per[:, 0].copy()
             for j in range(1, spp_c):  # loop over the samples of a pixel (a few)
                 tot += per[:, j]
-            rgb[chunk] += tot
+            geometry.add_rows(rgb, chunk, tot)  # (a pixel's rows are distinct)
         else:  # sums over the chunk's span of pixels, not the whole image
             lo = int(chunk.min())
             size = int(chunk.max()) + 1 - lo
