@@ -390,7 +390,8 @@ class TriangleTable:
     transforms), normals (T, 3, 3) float32 corner shading normals with the inverse transpose of
     the transform applied (not normalised), all stored column-major (Fortran order); extent (T,)
     float64 bound of the world vertex coordinates (as ``surface`` computes it for
-    ``ray_offset``), reach (T,) its part beyond the translation (|A|_inf * max |local|).
+    ``ray_offset``), reach (T,) its part beyond the translation (|A|_inf * max |local|);
+    uvs (T, 3, 2) float32 every triangle's corner UVs (``Scene.corner_uvs``, column-major).
     deforming (T,) bool: some vertex of the triangle moves between keys (else hits on a moving
     triangle skip the vertex interpolation). kind (T,) int8: _STILL, _SHIFTED (translating),
     _DEFORMING or _RIGID (other moving transforms, still vertices).
@@ -410,6 +411,7 @@ class TriangleTable:
         self.normals = np.zeros((n_t, 3, 3), np.float32, order="F")
         self.extent, self.reach = np.zeros(n_t), np.zeros(n_t)
         self.kind = np.where(self.deforming, _DEFORMING, _RIGID).astype(np.int8)
+        self.uvs = np.asfortranarray(scene.corner_uvs)
         if n_t == 0 or scene.object_xform.shape[0] == 0:
             return
         motion = motion if motion is not None else MotionKeys(scene.object_xform)
@@ -517,13 +519,19 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
     if flat.size:  # no usable shading normal: the geometric one
         ns[flat] = ng[flat]
     scale_rows(ns, 1.0 - (dot_rows(ns, ng) < 0) * 2.0, out=ns)
-    uvs = np.take(scene.corner_uvs, tri, axis=0)                     # (n, 3, 2) float32
+    if table is None:
+        uvs = np.take(scene.corner_uvs, tri, axis=0).T                  # (2, 3, n) float32: [axis, corner]
+    else:
+        uvs = np.take(table.uvs.T, tri, axis=2)
     uv = rows_like(n, 2)
     w0 = 1.0 - u - v
     for i in range(2):  # loop over the two columns
-        uv[:, i] = w0 * uvs[:, 0, i] + u * uvs[:, 1, i] + v * uvs[:, 2, i]
-    return Surface(p=p, ng=ng, ns=ns, uv=uv, material=np.take(scene.tri_material, tri).astype(np.int32),
-                   obj=np.take(scene.tri_object, tri).astype(np.int32), tri=tri, velocity=vel, front=front,
+        col = uv[:, i]
+        np.multiply(w0, uvs[i, 0], out=col)
+        col += u * uvs[i, 1]
+        col += v * uvs[i, 2]
+    return Surface(p=p, ng=ng, ns=ns, uv=uv, material=np.take(scene.tri_material, tri).astype(np.int32, copy=False),
+                   obj=np.take(scene.tri_object, tri).astype(np.int32, copy=False), tri=tri, velocity=vel, front=front,
                    offset=ray_offset(p, extent), t=hits.t[idx], valid=np.ones(n, bool))
 
 

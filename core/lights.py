@@ -361,20 +361,21 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
     ``lt``: a LightTable (build it once per render) or a Scene (a table is built for this call)."""
     lt = _as_table(lt)
     n = len(p)
-    wi = np.zeros((n, 3))
-    wi[:, 2] = 1.0
-    dist = np.zeros(n)
-    rad = np.zeros((n, 3))
-    pdf = np.zeros(n)
-    delta = np.zeros(n, bool)
     light = np.full(n, -1, np.int64)
     if lt.cdf.size == 0 or lt.cdf[-1] <= 0 or n == 0:
-        return LightSample(wi, dist, rad, pdf, delta, light)
+        return LightSample(*_no_samples(n), light)
     x = u_light * lt.cdf[-1]
     pick = np.minimum(np.searchsorted(lt.cdf, x, side="right"), lt.n + 1)
     pick = np.where(lt.prob[pick] > 0, pick, np.argmax(lt.prob))
     sel = lt.prob[pick]
+    one = int(pick[0])
+    if one < lt.n and pick.min() == pick.max() and _same_block(int(lt.type[one]), LIGHT_RECT):
+        # one area light for every row (the common case): its table entries broadcast as (3,) vectors
+        light[:] = one
+        c, ex, ey, zn, A, _ = lt.geometry(one, time)
+        return LightSample(*_sample_area(lt, one, p, u, sel, c, ex, ey, zn, A), np.zeros(n, bool), light)
     world = pick == lt.n
+    wi, dist, rad, pdf, delta = _no_samples(n)
     if np.any(world):
         r = np.flatnonzero(world)
         d, dens = lt._sample_world(u[r])
@@ -394,14 +395,11 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
     light[rows] = l
     full = rows.size == n
     pr, ur, sel_r = (p, u, sel) if full else (np.take(p, rows, axis=0), np.take(u, rows, axis=0), sel[rows])
-    # one light for every row (the common case): its table entries broadcast as (3,) vectors
+    # one light for all these rows: its table entries broadcast as (3,) vectors
     one = int(l[0]) if l.min() == l.max() else None
     li = l if one is None else one
     c, ex_all, ey_all, zn_all, A_all, z_all = lt.geometry(li, time if full else time[rows])
     kind = lt.type[li]
-    if one is not None and full and _same_block(int(kind), LIGHT_RECT):  # one area light for all
-        return LightSample(*_sample_area(lt, one, p, u, sel, c, ex_all, ey_all, zn_all, A_all),
-                           np.zeros(n, bool), light)
     w_r = np.zeros((len(rows), 3))
     w_r[:, 2] = 1.0
     d_r = np.zeros(len(rows))
@@ -437,6 +435,13 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
     put_rows(rad, rows, L_r)
     dist[rows], pdf[rows], delta[rows] = d_r, pdf_r, dl_r
     return LightSample(wi, dist, rad, pdf, delta, light)
+
+
+def _no_samples(n):
+    """(wi (n, 3) +Z, dist, radiance, pdf, delta) of rows where nothing is sampled (pdf 0)."""
+    wi = np.zeros((n, 3))
+    wi[:, 2] = 1.0
+    return wi, np.zeros(n), np.zeros((n, 3)), np.zeros(n), np.zeros(n, bool)
 
 
 def _same_block(kind, block):
