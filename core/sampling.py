@@ -51,7 +51,9 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
     None for a box shutter; light_samples: k >= 1 light samples per camera sample (the light
     dims are stratified over the pixel's n * k); shading False: no light and BSDF dims (None;
     for callers that draw their own). Samples are grouped by pixel in the order listed; the same
-    generator state gives the same samples."""
+    generator state gives the same samples. One count for every pixel and differing counts take
+    two paths (the same patterns and permutations, drawn in a different order): each pixel's
+    samples depend on the whole call, not only on its own count."""
     counts = np.asarray(counts, np.int64).reshape(-1)
     pixel_index = np.asarray(pixel_index, np.int64).reshape(-1)
     if counts.shape != pixel_index.shape:
@@ -61,18 +63,20 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
     if counts.size and counts.max() >= 2 ** 31:
         raise ValueError("at most 2^31 - 1 samples per pixel")
     dims = np.ones(5, bool) if dims is None else np.asarray(dims, bool)
+    k = max(1, int(light_samples))
+    if counts.size and counts.min() == counts.max():
+        return _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading)
+    return _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading)
+
+
+def _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> Samples:
+    """``stratified_samples`` for one count n for every pixel: scalar lengths and masks (table
+    lookups for short permutations, masks for power-of-two ones, the ``_Spread`` multiply)."""
     seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)  # per pixel
-    if counts.size and counts.min() == counts.max():  # one count for every pixel: scalars
-        n = np.uint32(counts[0])
-        m = _grid_columns(counts[:1]).astype(np.uint32)[0]
-        spread = _Spread(None, int(n))
-        s = np.tile(np.arange(int(n), dtype=np.uint32), counts.size)  # sample index in its pixel
-    else:
-        spread = _Spread(counts, 0)
-        start = np.cumsum(counts) - counts
-        s = (np.arange(int(counts.sum()), dtype=np.int64) - spread(start)).astype(np.uint32)
-        n = spread(counts.astype(np.uint32))     # samples in this sample's pixel
-        m = spread(_grid_columns(counts).astype(np.uint32))
+    n = np.uint32(counts[0])
+    m = _grid_columns(counts[:1]).astype(np.uint32)[0]
+    spread = _Spread(int(n))
+    s = np.tile(np.arange(int(n), dtype=np.uint32), counts.size)  # sample index in its pixel
     n_total = s.size
     pixel = spread(pixel_index)
 
@@ -93,14 +97,14 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
         time = u if curve is None else shutter_time(u, curve)
     light = bsdf = None
     if shading:
-        light, bsdf = _shading_dims(s, counts, n, m, max(1, int(light_samples)), rng, spread)
+        light, bsdf = _shading_dims(s, counts, n, m, k, rng, spread)
     return Samples(px=px, lens=lens, time=time, pixel=pixel, light=light, bsdf=bsdf)
 
 
 def _shading_dims(s, counts, n, m, k, rng, spread):
     """Per-pixel stratified light (N, k, 3) and BSDF (N, 3) random numbers for samples ``s`` of
-    ``n`` (grid columns ``m``) of the pixels with ``counts`` samples (``spread``: their _Spread);
-    see the module docstring."""
+    ``n`` (grid columns ``m``) of the pixels with ``counts`` samples (``spread``: their _Spread),
+    one count n for every pixel; see the module docstring."""
     n_total = s.size
     seeds = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)  # per pixel
     bsdf = np.empty((n_total, 3))
@@ -110,21 +114,246 @@ def _shading_dims(s, counts, n, m, k, rng, spread):
     if k == 1:
         sk, nk, mk, spread_k = s, n, m, spread
     else:  # light sample j of camera sample s is sample j * n + s of the pixel's n * k
-        sk = (s[:, None] + np.arange(k, dtype=np.uint32) * np.asarray(n, np.uint32)[..., None]).reshape(-1)
-        nk = np.asarray(n, np.uint32) * np.uint32(k)
-        if nk.ndim:
-            nk = np.repeat(nk, k)
-            spread_k = _Spread(counts * k, 0)
-            mk = spread_k(_grid_columns(counts * k).astype(np.uint32))
-        else:
-            mk = _grid_columns(counts[:1] * k).astype(np.uint32)[0]
-            spread_k = _Spread(None, int(nk))
+        sk = (s[:, None] + np.arange(k, dtype=np.uint32) * n).reshape(-1)
+        nk = n * np.uint32(k)
+        mk = _grid_columns(counts[:1] * k).astype(np.uint32)[0]
+        spread_k = _Spread(int(nk))
     light = np.empty((n_total * k, 3))
     sd = seeds
     _multi_jitter(_permute(sk, nk, sd[:, 2], spread_k), nk, mk, sd[:, 2] * np.uint32(0x297A2D39), rng, spread_k,
                   out=light)
     light[:, 2] = _latin(_permute(sk, nk, sd[:, 3], spread_k), nk, rng)
     return light.reshape(n_total, k, 3), bsdf
+
+
+def _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> Samples:
+    """``stratified_samples`` for counts that differ between pixels: the same sets, keys and
+    permutations as ``_equal_samples``, every permutation of the call built in one
+    ``_permutation_batch`` (pixels blocked by the power of two above their length: uniform work
+    per element, however many distinct counts), each multi-jittered set's strata in its pixels'
+    natural cell order (``_Grid.strata``), taken through a permutation to pair it with the
+    others (``_Grid.pair``); uniform numbers drawn per set."""
+    u = np.uint32
+    seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)  # per pixel
+    g = _Grid(counts)
+    n_total = g.size
+    asked = {}  # (grid, "n" | "m" | "k") -> keys (P,) of the permutations to build, in one batch
+
+    def ask(grid, domain, key):  # a permutation per pixel of its samples, grid columns or rows
+        asked.setdefault((grid, domain), []).append(key)
+        return grid, domain, len(asked[grid, domain]) - 1
+
+    def mj(grid, key):  # the column and row shuffles of a multi-jittered set, as _multi_jitter's
+        return ask(grid, "m", key * u(0xA511E9B3)), ask(grid, "k", key * u(0x63D83595))
+
+    if dims[0] or dims[1]:
+        px_sets, px_r = mj(g, seeds[:, 0]), rng.random((2, n_total))
+    if dims[2] or dims[3]:
+        lens_pair, lens_sets = ask(g, "n", seeds[:, 1]), mj(g, seeds[:, 1] * u(0x68E31DA4))
+        lens_r = rng.random((2, n_total))
+    if dims[4]:
+        time_set, time_r = ask(g, "n", seeds[:, 2]), rng.random(n_total)
+    if shading:
+        sh = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)  # per pixel
+        bsdf_pair, bsdf_sets, bsdf_lobe = ask(g, "n", sh[:, 0]), mj(g, sh[:, 0] * u(0x2C1B3C6D)), ask(g, "n", sh[:, 1])
+        bsdf_r, bsdf_t = rng.random((2, n_total)), rng.random(n_total)
+        gl = g if k == 1 else _Grid(counts * k)  # the pixels' n * k light samples
+        light_pair, light_sets = ask(gl, "n", sh[:, 2]), mj(gl, sh[:, 2] * u(0x297A2D39))
+        light_pick = ask(gl, "n", sh[:, 3])
+        light_r, light_t = rng.random((2, gl.size)), rng.random(gl.size)
+    built = _permutation_batch([(getattr(grid, domain), np.stack(keys)) for (grid, domain), keys in asked.items()])
+    built = dict(zip(asked, built))
+
+    def perm(h):  # the (slots,) permutations asked as h
+        return built[h[0], h[1]][h[2]]
+
+    def jittered(grid, sets, r, out, pairing=None):  # a multi-jittered set, its cells through pairing
+        a, b = grid.strata(perm(sets[0]), perm(sets[1]))
+        if pairing is not None:
+            at = grid.pair(perm(pairing))
+            a, b = np.take(a, at), np.take(b, at)
+        return grid.points(a, b, r, out)
+
+    px = np.full((n_total, 2), 0.5)
+    if dims[0] or dims[1]:
+        px = _masked(jittered(g, px_sets, px_r, px), dims[:2])
+    px += np.repeat(np.stack([pixel_index % width, pixel_index // width], axis=1).astype(np.float64), counts, axis=0)
+    lens = np.full((n_total, 2), 0.5)
+    if dims[2] or dims[3]:
+        lens = _masked(jittered(g, lens_sets, lens_r, lens, lens_pair), dims[2:4])
+    time = np.full(n_total, 0.5)
+    if dims[4]:
+        time = g.latin(perm(time_set), time_r)
+        time = time if curve is None else shutter_time(time, curve)
+    light = bsdf = None
+    if shading:
+        bsdf = np.empty((n_total, 3))
+        jittered(g, bsdf_sets, bsdf_r, bsdf[:, :2], bsdf_pair)
+        bsdf[:, 2] = g.latin(perm(bsdf_lobe), bsdf_t)
+        light = np.empty((gl.size, 3))  # rows (pixel, q): light sample q % k of camera sample q // k
+        jittered(gl, light_sets, light_r, light[:, :2], light_pair)
+        light[:, 2] = gl.latin(perm(light_pick), light_t)
+        light = light.reshape(n_total, k, 3)
+    return Samples(px=px, lens=lens, time=time, pixel=np.repeat(pixel_index, counts), light=light, bsdf=bsdf)
+
+
+class _Layout:
+    """Where ``_permutation_batch`` keeps pixel p's permutation of [0, lengths[p]) (lengths (P,)
+    int64 >= 0): element x at slot base[p] + x * stride[p] (int64 (P,)) of a (size,) row, the
+    pixels grouped by the power of two D >= their length (groups: (D, pixels (G,), first slot),
+    each a D x G block, element x of the group's pixel g at block slot x * G + g)."""
+
+    def __init__(self, lengths):
+        self.lengths = lengths
+        d = np.maximum(lengths, 1) - 1
+        for shift in (1, 2, 4, 8, 16):
+            d |= d >> shift
+        d = np.where(lengths > 0, d + 1, 0)
+        self.base, self.stride = np.zeros(lengths.size, np.int64), np.zeros(lengths.size, np.int64)
+        self.groups, slot = [], 0
+        for size in np.unique(d[d > 0]).tolist():
+            members = np.flatnonzero(d == size)
+            self.base[members] = slot + np.arange(members.size)
+            self.stride[members] = members.size
+            self.groups.append((size, members, slot))
+            slot += size * members.size
+        self.size = slot
+
+
+def _permutation_batch(tasks) -> list:
+    """For each (layout, keys (T, P) uint32) of ``tasks``: (T, layout.size) uint8/16/32 (the
+    narrowest for the longest of all), row t holding each pixel p's permutation of [0, lengths[p])
+    chosen by keys[t, p], element x at the layout's slot (the other slots: undefined), the same
+    as ``_permute`` gives. Per block of pixels with one power of two D >= their length, all
+    columns (table, pixel) at once, the mask scalar and the keys per column: the hash of every
+    x < D, one more round on every value (most out-of-range values come back in range), cycle
+    walking on the few left (jointly for all blocks, by lookups in the hashed blocks), the
+    rotation by the key modulo the length."""
+    blocks = {}  # D -> [(task, pixels, first slot)]
+    for t, (layout, _) in enumerate(tasks):
+        for size, members, slot in layout.groups:
+            blocks.setdefault(size, []).append((t, members, slot))
+    top = max(blocks, default=1) - 1
+    dt = np.uint8 if top < 1 << 8 else np.uint16 if top < 1 << 16 else np.uint32
+    out = [np.empty((keys.shape[0], layout.size), dt) for layout, keys in tasks]
+    done, walk = [], []  # per block: (values, lengths, keys, parts); per block: slots left to walk
+    width = [sum(tasks[t][1].shape[0] * m.size for t, m, _ in parts) for _, parts in sorted(blocks.items())]
+    hashed = np.empty(sum(size * w for size, w in zip(sorted(blocks), width)), dt)  # every block's hash
+    at = 0
+    for size, parts in sorted(blocks.items()):
+        lengths = np.concatenate([np.tile(tasks[t][0].lengths[m], tasks[t][1].shape[0]) for t, m, _ in parts])
+        keys = np.concatenate([tasks[t][1][:, m].reshape(-1) for t, m, _ in parts])
+        cols = lengths.size
+        words, w = _round_keys(keys, dt), dt(size - 1)
+        x = np.ascontiguousarray(np.broadcast_to(np.arange(size, dtype=dt)[:, None], (size, cols)))
+        table = hashed[at:at + size * cols].reshape(size, cols)
+        table[...] = _permute_round(x, w, words)  # (value x of column c: its hash under c's key)
+        values, last = table, (lengths - 1).astype(dt)
+        if lengths.min() < size:
+            values = _select(table > last, _permute_round(table, w, words), table)
+            left = np.flatnonzero((values > last) & (x <= last))
+            column = left % cols
+            walk.append((left, at + column, np.full(left.size, cols), np.take(last, column), values))
+        done.append((values, lengths, keys, parts))
+        at += size * cols
+    if walk:  # the next value of value y of column c: the hash at slot y * cols + c of its block
+        first = np.cumsum([0] + [v.size for *_, v in walk[:-1]])
+        slot = np.concatenate([left + f for (left, *_), f in zip(walk, first)])
+        start, stride, last = (np.concatenate(a) for a in list(zip(*walk))[1:4])
+        flat = np.concatenate([v.reshape(-1) for *_, v in walk])  # (views of these blocks' values)
+        y = np.take(flat, slot)
+        while slot.size:
+            y = np.take(hashed, y.astype(np.int64) * stride + start)
+            np.put(flat, slot, y)
+            more = np.flatnonzero(y > last)
+            slot, start, stride, last, y = slot[more], start[more], stride[more], last[more], y[more]
+        for (*_, v), f in zip(walk, first):
+            v.reshape(-1)[...] = flat[f:f + v.size]
+    for values, lengths, keys, parts in done:
+        # (value + key mod length) mod length, in dt's wrap-around: less the length past the cut
+        rot = keys % lengths.astype(np.uint32)
+        past = values > (lengths - 1 - rot).astype(dt)
+        values += rot.astype(dt)
+        values -= past * lengths.astype(dt)  # (not subtract's where=: slow when broadcasting)
+        col = 0
+        for t, members, slot in parts:  # columns (table, pixel) to each task's rows
+            n_tab, g = tasks[t][1].shape[0], members.size
+            out[t][:, slot:slot + values.shape[0] * g] = (
+                values[:, col:col + n_tab * g].reshape(-1, n_tab, g).transpose(1, 0, 2).reshape(n_tab, -1))
+            col += n_tab * g
+    return out
+
+
+def _select(mask, a, b) -> np.ndarray:
+    """``a`` where ``mask`` else ``b`` (same-shape unsigned arrays), by bit operations (np.where is
+    several times slower on small unsigned types)."""
+    pick = np.negative(mask.view(np.uint8).astype(a.dtype, copy=False))  # all ones where mask
+    a ^= b
+    a &= pick
+    a ^= b
+    return a
+
+
+class _Grid:
+    """Per-sample index arrays of the pixels' multi-jitter grids: ``counts`` (P,) int64 samples per
+    pixel, grouped by pixel in order, sample s of pixel p in its natural cell (column i = s mod m_p,
+    row j = s div m_p of the m_p x k_p grid, m_p = ``_grid_columns``). size N; n, m, k: the
+    ``_Layout`` of the pixels' permutations of their samples, grid columns and grid rows."""
+
+    def __init__(self, counts):
+        m = np.where(counts > 0, _grid_columns(counts), 0)
+        k = counts // np.maximum(m, 1)
+        self.n, self.m, self.k = _Layout(counts), _Layout(m), _Layout(k)
+        self.size = size = int(counts.sum())
+        top = int(counts.max()) - 1 if counts.size else 0
+        st = np.uint8 if top < 1 << 8 else np.uint16 if top < 1 << 16 else np.uint32  # strata
+        start = np.cumsum(counts) - counts
+        self._first = np.repeat(start, counts)  # (N,) first sample of each sample's pixel
+        self._inv = np.repeat(1.0 / np.maximum(counts, 1), counts)  # 1 / n_p
+        e = np.arange(size)
+        self._slot = e * np.repeat(self.n.stride, counts)
+        self._slot += np.repeat(self.n.base - start * self.n.stride, counts)  # sample s's slot
+        self._cols = np.repeat(m, k)  # (R,) columns of each grid row, rows in (pixel, j) order
+        pixel = np.repeat(np.arange(counts.size), k)  # (R,)
+        row0 = np.cumsum(self._cols) - self._cols  # (R,) first sample of each row
+        jm = row0 - start[pixel]  # j m_p
+        self._jm = np.repeat(jm.astype(st), self._cols)  # (N,) its first y stratum
+        self._row_slot = self.k.base[pixel] + jm // np.maximum(m[pixel], 1) * self.k.stride[pixel]  # (R,)
+        e -= np.repeat(row0, self._cols)  # (N,) column i of each sample
+        self._ik = (e * np.repeat(k, counts)).astype(st)  # (N,) i k_p: its first x stratum
+        self._col_slot = np.repeat(self.m.base, counts) + e * np.repeat(self.m.stride, counts)
+
+    def strata(self, columns, rows):
+        """(a, b) (N,) unsigned: each pixel's correlated multi-jittered set (``_multi_jitter``) in
+        natural order as x strata a = i k + rows[j] and y strata b = j m + columns[i] (each in
+        [0, n), one per cell and per 1/n stratum of each axis); columns, rows: permutations at the
+        ``m``, ``k`` layouts' slots."""
+        return (self._ik + np.repeat(np.take(rows, self._row_slot), self._cols),
+                self._jm + np.take(columns, self._col_slot))
+
+    def points(self, a, b, r, out) -> np.ndarray:
+        """``out`` (N, 2) float64 in [0, 1)^2 (columns 0, 1 filled, returned): ((a, b) + r) / n
+        for strata a, b (N,) < n and uniforms r (2, N) in [0, 1)."""
+        top = np.nextafter(1.0, 0.0)
+        for c, s in enumerate((a, b)):
+            x = s.astype(np.float64)
+            x += r[c]
+            x *= self._inv
+            np.minimum(x, top, out=out[:, c])
+        return out
+
+    def pair(self, perm) -> np.ndarray:
+        """(N,) int64: the sample that sample s of pixel p takes its cell from, perm_p(s) of the
+        pixel (``perm`` at the ``n`` layout's slots)."""
+        return self._first + np.take(perm, self._slot)
+
+    def latin(self, perm, r) -> np.ndarray:
+        """(N,) float64 in [0, 1): (perm_p(s) + r) / n_p per sample (``perm`` at the ``n`` layout's
+        slots, r (N,) uniforms in [0, 1)): one value per 1/n_p stratum of each pixel."""
+        x = np.take(perm, self._slot).astype(np.float64)
+        x += r
+        x *= self._inv
+        return np.minimum(x, np.nextafter(1.0, 0.0), out=x)
 
 
 def _latin(stratum, n, rng) -> np.ndarray:
@@ -175,12 +404,13 @@ def _grid_columns(counts: np.ndarray) -> np.ndarray:
 
 
 def _multi_jitter(s, n, m, seed, rng, spread, out=None) -> np.ndarray:
-    """(N, 2) in [0, 1)^2 (columns 0, 1 of ``out`` (N, >= 2) if given, returned): sample ``s`` (uint32) of ``n`` in an m x k multi-jittered pattern
-    (k = n / m), shuffled per pixel ``seed`` (P,) (``spread``: the pixels' _Spread to samples)
+    """(N, 2) in [0, 1)^2 (columns 0, 1 of ``out`` (N, >= 2) if given, returned): sample ``s`` (uint32)
+    of ``n`` in an m x k multi-jittered pattern (k = n / m; n, m uint32 scalars: one count for every
+    pixel), shuffled per pixel ``seed`` (P,) (``spread``: the pixels' _Spread to samples)
     as Kensler's correlated multi-jittered sampling (Pixar technical memo 13-01): one sample per
     grid cell and per 1/n stratum of each axis."""
     k = n // np.maximum(m, 1)
-    if np.ndim(m) == 0 and m & (m - 1) == 0:  # one power-of-two column count: masks and shifts
+    if m & (m - 1) == 0:  # a power-of-two column count: masks and shifts
         i, j = s & (m - 1), s >> np.uint32(int(m).bit_length() - 1)
     else:
         i, j = s % m, s // m
@@ -201,17 +431,16 @@ def _multi_jitter(s, n, m, seed, rng, spread, out=None) -> np.ndarray:
 
 
 class _Spread:
-    """Per-pixel values (P,) to per-sample values (N,): ``counts[i]`` (P,) consecutive samples for
-    pixel i, or with counts None ``n`` for each pixel (np.repeat: several times faster than a
-    gather by a per-sample pixel index; for n copies of a small unsigned type filling 2, 4 or 8
-    bytes, one multiply in the wide type whose bytes are the copies: another 7x faster)."""
+    """Per-pixel values (P,) to per-sample values (P n,): n consecutive copies of each (np.repeat;
+    for a small unsigned type filling 2, 4 or 8 bytes n times, one multiply in the wide type whose
+    bytes are the copies: about 7x faster)."""
 
-    def __init__(self, counts, n):
-        self.reps = n if counts is None else counts
+    def __init__(self, n: int):
+        self.n = n
 
     def __call__(self, a) -> np.ndarray:
-        n = self.reps
-        if isinstance(n, int) and a.dtype.kind == "u" and a.dtype.itemsize * n in (2, 4, 8):
+        n = self.n
+        if a.dtype.kind == "u" and a.dtype.itemsize * n in (2, 4, 8):
             bits = 8 * a.dtype.itemsize
             wide = np.dtype(f"u{a.dtype.itemsize * n}")
             ones = wide.type(sum(1 << (bits * j) for j in range(n)))  # n copies side by side
@@ -220,21 +449,22 @@ class _Spread:
 
 
 def _permute(i, length, p, spread=None, dtype=np.uint32) -> np.ndarray:
-    """(N,) uint32 (or ``dtype``, e.g. float64: the same values): element ``i`` of a pseudo-random
-    permutation of [0, length) chosen by ``p`` (all uint32 arrays; ``p`` per pixel (P,) and spread
-    to the elements by ``spread`` if given), by Kensler's hash with cycle walking; no sorting."""
+    """(N,) uint32 (or ``dtype``, e.g. float64: the same values): element ``i`` (uint32) of a
+    pseudo-random permutation of [0, length) (one length for every element) chosen by ``p``
+    (uint32; per pixel (P,) and spread to the elements by ``spread`` if given, else per element),
+    by Kensler's hash with cycle walking; no sorting."""
     i = np.asarray(i, np.uint32)
-    length = np.asarray(length, np.uint32)  # (N,) or one length for every element
+    length = np.asarray(length, np.uint32)
+    if length.ndim:
+        raise ValueError("_permute takes one length; _permutations builds permutations of several")
     p = np.asarray(p, np.uint32)
-    if spread is not None and length.ndim:  # per-element lengths: per-element keys
-        p, spread = spread(p), None
     w = np.maximum(length, 1) - np.uint32(1)
     for shift in (1, 2, 4, 8, 16):
         w = w | (w >> np.uint32(shift))
     # the hash's result below w depends only on the low bits of every intermediate value (products,
     # xors and right shifts of masked values), so it runs in the narrowest unsigned type holding w
-    top = int(w.max()) if w.size else 0
-    if length.ndim == 0 and top.bit_length() <= _TABLE_BITS:  # one short length: table lookups
+    top = int(w)
+    if top.bit_length() <= _TABLE_BITS:  # a short length: table lookups
         return _permute_table(i, length, p, spread, top.bit_length(), dtype)
     dt = np.uint8 if top < 1 << 8 else np.uint16 if top < 1 << 16 else np.uint32
     keys = _round_keys(p, dt)  # derived per pixel in the narrow type, then spread to the elements
@@ -242,16 +472,15 @@ def _permute(i, length, p, spread=None, dtype=np.uint32) -> np.ndarray:
         keys = tuple(spread(k) for k in keys)
     wd = w.astype(dt)
     x = _permute_round(i.astype(dt), wd, keys)
-    if length.ndim == 0 and int(length) == top + 1:  # a power of two: no cycle walking, shift by a mask
+    if int(length) == top + 1:  # a power of two: no cycle walking, shift by a mask
         x += keys[0]
         x &= wd
         return x.astype(dtype)
-    rows = (lambda a, b: a) if length.ndim == 0 else (lambda a, b: a[b])
     bad = np.flatnonzero(x >= length)
     while bad.size:  # cycle walking: a few vectorised rounds on the few out-of-range values
-        xb = _permute_round(x[bad], rows(wd, bad), tuple(k[bad] for k in keys))
+        xb = _permute_round(x[bad], wd, tuple(k[bad] for k in keys))
         x[bad] = xb
-        bad = bad[xb >= rows(length, bad)]
+        bad = bad[xb >= length]
     ln = np.maximum(length, 1)
     x = x.astype(np.uint32)
     x += p % ln if spread is None else spread(p % ln)

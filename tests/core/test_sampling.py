@@ -129,15 +129,20 @@ def test_light_and_bsdf_dims_with_variable_counts_and_decorrelated_from_the_pixe
 
 @pytest.mark.parametrize("length", [1, 2, 3, 4, 5, 7, 8, 255, 256, 257, 65535, 65536, 65537, 100000])
 def test_permutations_are_bijective_and_the_narrow_hash_equals_the_32_bit_one(length):
-    from core.sampling import _permute, _permute_round, _round_keys
+    from core.sampling import _Layout, _permutation_batch, _permute, _permute_round, _round_keys
     rng = np.random.default_rng(length)
     i = np.arange(length, dtype=np.uint32)
-    for seed in rng.integers(0, 2 ** 32, 3, dtype=np.uint32):
-        p = np.full(length, seed, np.uint32)
-        x = _permute(i, np.uint32(length), p)
+    seeds = rng.integers(0, 2 ** 32, 3, dtype=np.uint32)
+    # the batch of several permutations (as the mixed-count path builds them) gives the same ones
+    keys = seeds[:, None] * np.array([1, 7, 11], np.uint32)  # (3 tables, 3 pixels)
+    layout = _Layout(np.array([length, 3, length]))
+    batch = _permutation_batch([(layout, keys)])[0]
+    for t, seed in enumerate(seeds):
+        x = _permute(i, np.uint32(length), np.full(length, seed, np.uint32))
         assert x.dtype == np.uint32 and np.array_equal(np.sort(x), i)
-        # per-element lengths take the general path: the same permutation
-        np.testing.assert_array_equal(_permute(i, np.full(length, length, np.uint32), p), x)
+        for p, n in enumerate((length, 3, length)):
+            want = _permute(np.arange(n, dtype=np.uint32), np.uint32(n), np.full(n, keys[t, p], np.uint32))
+            np.testing.assert_array_equal(batch[t, layout.base[p] + np.arange(n) * layout.stride[p]], want)
     # the hash in uint8 / uint16 keeps exactly the low bits of the uint32 hash
     w = np.uint32((1 << max(length - 1, 1).bit_length()) - 1)
     p = rng.integers(0, 2 ** 32, length, dtype=np.uint32)
