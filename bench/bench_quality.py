@@ -4,7 +4,7 @@ adaptive renderer's tuning (prediction, allocation, reconstruction constants).
 Usage:
     .venv/bin/python bench/bench_quality.py [--scenes snooker helicopter test] [--seeds 1 2 3 4 5 6]
         [--scale 0.5] [--spp 32] [--paths 16] [--ref-spp 1024] [--set core.adaptive.VARIANCE_SHARE=0.4 ...]
-        [--out /tmp/covblur_bench_adaptive]
+        [--settings max_samples=1024 ...] [--out /tmp/covblur_bench_adaptive]
 
 Per scene and seed: one adaptive and one uniform render at ``--spp`` with that seed (sample scenes:
 exported as bench_adaptive does, threads=1, ``--paths`` covariance paths per tile; ``test``: the defocus-and-motion
@@ -13,7 +13,10 @@ equal-budget test), relMSE against a converged uniform reference (``--ref-spp``,
 sample scenes as bench_adaptive (cached in ``--out``), 256 spp seed 7 for ``test``). Prints the
 ratio relMSE(adaptive) / relMSE(uniform) per seed and its mean: one seed's ratio varies by tens of
 percent (a few highlight pixels), so only means over several seeds decide. ``--set module.NAME=value``
-overrides a module constant before rendering (float or int), to compare variants back to back.
+overrides a module constant before rendering (float or int), to compare variants back to back;
+``--settings NAME=value`` sets a RenderSettings field of the adaptive renders. At budgets of 128
+spp and up, use a reference of 4096 spp: the reference's own noise (1/8 of uniform's error
+against a 1024-spp one at 128 spp) adds to both errors and pulls the ratio towards 1.
 """
 from __future__ import annotations
 
@@ -65,6 +68,18 @@ def override(assignments):
         setattr(mod, name, int(value) if value.lstrip("-").isdigit() else float(value))
 
 
+def settings_overrides(assignments) -> dict:
+    """RenderSettings fields from ``NAME=value`` strings (int, float, or None for "none")."""
+    fields = set(RenderSettings.__dataclass_fields__)
+    out = {}
+    for a in assignments:
+        name, value = a.split("=", 1)
+        if name not in fields:
+            raise SystemExit(f"RenderSettings has no field {name}")
+        out[name] = None if value.lower() == "none" else int(value) if value.lstrip("-").isdigit() else float(value)
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", nargs="+", default=["snooker", "helicopter", "test"])
@@ -74,13 +89,16 @@ def main(argv=None):
     ap.add_argument("--paths", type=int, default=16)
     ap.add_argument("--ref-spp", type=int, default=1024)
     ap.add_argument("--set", nargs="*", default=[], metavar="module.NAME=value")
+    ap.add_argument("--settings", nargs="*", default=[], metavar="NAME=value")
     ap.add_argument("--out", default=str(pathlib.Path(tempfile.gettempdir()) / "covblur_bench_adaptive"))
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     override(args.set)
+    extra = settings_overrides(args.settings)
     for name in args.scenes:
         scene, ref, spp, kw = scene_setup(name, args, out)
+        kw.update(extra)
         ratios = []
         for seed in args.seeds:
             ada = core.render(scene, RenderSettings(spp=spp, seed=seed, **kw)).image[..., :3]

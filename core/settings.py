@@ -17,7 +17,13 @@ class RenderSettings:
         per tile, spread over it, and every pixel of a tile takes the tile's covariance (the field
         is smooth away from edges, and the max filter and the silhouette caps guard the edges).
         1 = per pixel, as in the paper; larger tiles divide the pass's cost by tile^2.
-    min_samples, max_samples: clamps of the per-pixel sample count in adaptive mode.
+    min_samples, max_samples: clamps of the per-pixel sample count in adaptive mode. Keep
+        max_samples far above spp: a few pixels (highlights, mirrors, fast-moving edges) draw many
+        times the mean. At 256 it bound from 64 spp on (equal-spp relMSE ratio adaptive/uniform,
+        160x90, seeds 1-3, 4096-spp references, bench/bench_quality.py --settings, snooker /
+        helicopter, cap 256 -> 1024 -> 4096: 32 spp 0.212 / 0.405 -> 0.217 / 0.398 -> 0.217 /
+        0.389; 64 spp 0.267 / 0.446 -> 0.255 / 0.429 -> 0.250 / 0.419; 128 spp 0.377 / 0.497 ->
+        0.282 / 0.450 -> 0.306 / 0.439).
     time_budget: seconds for the whole render (adaptive: the sample budget is distributed by the
         predicted densities), or None.
     error_target: stop adding samples once the estimated relMSE falls below it, or None.
@@ -34,7 +40,7 @@ class RenderSettings:
     covariance_paths: int = 16
     covariance_tile: int = 2
     min_samples: int = 1
-    max_samples: int = 256
+    max_samples: int = 4096
     time_budget: float | None = None
     error_target: float | None = None
     light_samples: int = 1

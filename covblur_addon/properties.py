@@ -25,8 +25,9 @@ class CovblurSceneSettings(bpy.types.PropertyGroup):
                                              "estimate (1 = per pixel, as in the paper)")
     min_samples: IntProperty(name="Min Samples", default=1, min=1, soft_max=256,
                              description="Fewest radiance samples a pixel gets in adaptive mode")
-    max_samples: IntProperty(name="Max Samples", default=256, min=1, soft_max=4096,
-                             description="Most radiance samples a pixel gets in adaptive mode")
+    max_samples: IntProperty(name="Max Samples", default=4096, min=1, soft_max=65536,
+                             description="Most radiance samples a pixel gets in adaptive mode "
+                                         "(keep it far above the samples per pixel)")
     use_time_budget: BoolProperty(name="Time Budget", default=False,
                                   description="Spread a time budget over the predicted sample densities")
     time_budget: FloatProperty(name="Seconds", default=60.0, min=0.01, soft_max=3600.0,
