@@ -16,6 +16,7 @@ paired with the other dimensions by its own per-pixel permutation.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -200,8 +201,8 @@ def _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
 class _Layout:
     """Where ``_permutation_batch`` keeps pixel p's permutation of [0, lengths[p]) (lengths (P,)
     int64 >= 0): element x at slot base[p] + x * stride[p] (int64 (P,)) of a (size,) row, the
-    pixels grouped by the power of two D >= their length (groups: (D, pixels (G,), first slot),
-    each a D x G block, element x of the group's pixel g at block slot x * G + g)."""
+    pixels grouped by the power of two D >= their length (groups: (D, pixels (G,) in order,
+    first slot), each a D x G block, element x of the group's pixel g at block slot x * G + g)."""
 
     def __init__(self, lengths):
         self.lengths = lengths
@@ -209,15 +210,18 @@ class _Layout:
         for shift in (1, 2, 4, 8, 16):
             d |= d >> shift
         d = np.where(lengths > 0, d + 1, 0)
-        self.base, self.stride = np.zeros(lengths.size, np.int64), np.zeros(lengths.size, np.int64)
-        self.groups, slot = [], 0
-        for size in np.unique(d[d > 0]).tolist():
-            members = np.flatnonzero(d == size)
-            self.base[members] = slot + np.arange(members.size)
-            self.stride[members] = members.size
-            self.groups.append((size, members, slot))
-            slot += size * members.size
-        self.size = slot
+        order = np.argsort(d, kind="stable")
+        d_sorted = d[order]
+        first = np.flatnonzero(np.concatenate([[True], d_sorted[1:] != d_sorted[:-1]])) if d.size else order
+        count = np.diff(np.append(first, d.size))
+        size = d_sorted[first]
+        slot = np.cumsum(size * count) - size * count
+        group = np.repeat(np.arange(first.size), count)
+        self.base, self.stride = np.empty(d.size, np.int64), np.empty(d.size, np.int64)
+        self.base[order] = slot[group] + np.arange(d.size) - first[group]
+        self.stride[order] = count[group]
+        self.groups = [(int(s), order[f:f + c], int(o)) for s, f, c, o in zip(size, first, count, slot) if s]
+        self.size = int((size * count).sum())
 
 
 def _permutation_batch(tasks) -> list:
@@ -226,9 +230,9 @@ def _permutation_batch(tasks) -> list:
     chosen by keys[t, p], element x at the layout's slot (the other slots: undefined), the same
     as ``_permute`` gives. Per block of pixels with one power of two D >= their length, all
     columns (table, pixel) at once, the mask scalar and the keys per column: the hash of every
-    x < D, one more round on every value (most out-of-range values come back in range), cycle
-    walking on the few left (jointly for all blocks, by lookups in the hashed blocks), the
-    rotation by the key modulo the length."""
+    x < D, one more round on the in-range elements' out-of-range values (most come back in
+    range), cycle walking on the few left (jointly for all blocks, by lookups of the hash of the
+    out-of-range values, kept in place), the rotation by the key modulo the length."""
     blocks = {}  # D -> [(task, pixels, first slot)]
     for t, (layout, _) in enumerate(tasks):
         for size, members, slot in layout.groups:
@@ -236,39 +240,34 @@ def _permutation_batch(tasks) -> list:
     top = max(blocks, default=1) - 1
     dt = np.uint8 if top < 1 << 8 else np.uint16 if top < 1 << 16 else np.uint32
     out = [np.empty((keys.shape[0], layout.size), dt) for layout, keys in tasks]
-    done, walk = [], []  # per block: (values, lengths, keys, parts); per block: slots left to walk
-    width = [sum(tasks[t][1].shape[0] * m.size for t, m, _ in parts) for _, parts in sorted(blocks.items())]
-    hashed = np.empty(sum(size * w for size, w in zip(sorted(blocks), width)), dt)  # every block's hash
-    at = 0
-    for size, parts in sorted(blocks.items()):
+    sizes = sorted(blocks)
+    widths = [sum(tasks[t][1].shape[0] * m.size for t, m, _ in blocks[size]) for size in sizes]
+    hashed = np.empty(sum(size * cols for size, cols in zip(sizes, widths)), dt)  # every block, D x cols
+    done, walk, at = [], [], 0  # per block: (values, lengths, keys, parts), the slots left to walk
+    for size, cols in zip(sizes, widths):
+        parts = blocks[size]
         lengths = np.concatenate([np.tile(tasks[t][0].lengths[m], tasks[t][1].shape[0]) for t, m, _ in parts])
         keys = np.concatenate([tasks[t][1][:, m].reshape(-1) for t, m, _ in parts])
-        cols = lengths.size
-        words, w = _round_keys(keys, dt), dt(size - 1)
-        x = np.ascontiguousarray(np.broadcast_to(np.arange(size, dtype=dt)[:, None], (size, cols)))
-        table = hashed[at:at + size * cols].reshape(size, cols)
-        table[...] = _permute_round(x, w, words)  # (value x of column c: its hash under c's key)
-        values, last = table, (lengths - 1).astype(dt)
+        words, w, x = _round_keys(keys, dt), dt(size - 1), np.arange(size, dtype=dt)[:, None]
+        values = hashed[at:at + size * cols].reshape(size, cols)
+        values[...] = _permute_round(x, w, words)  # (row x, column c: the hash of x under c's key)
+        last = (lengths - 1).astype(dt)
         if lengths.min() < size:
-            values = _select(table > last, _permute_round(table, w, words), table)
-            left = np.flatnonzero((values > last) & (x <= last))
+            inside = x <= last  # the in-range elements (the others keep their hash, for the walks)
+            values[...] = _select(inside & (values > last), _permute_round(values, w, words), values)
+            left = np.flatnonzero(inside & (values > last))
             column = left % cols
-            walk.append((left, at + column, np.full(left.size, cols), np.take(last, column), values))
+            walk.append((left + at, column + at, np.full(left.size, cols), np.take(last, column)))
         done.append((values, lengths, keys, parts))
         at += size * cols
-    if walk:  # the next value of value y of column c: the hash at slot y * cols + c of its block
-        first = np.cumsum([0] + [v.size for *_, v in walk[:-1]])
-        slot = np.concatenate([left + f for (left, *_), f in zip(walk, first)])
-        start, stride, last = (np.concatenate(a) for a in list(zip(*walk))[1:4])
-        flat = np.concatenate([v.reshape(-1) for *_, v in walk])  # (views of these blocks' values)
-        y = np.take(flat, slot)
+    if walk:  # the hash of value y of column c: at slot y * cols + c of its block
+        slot, start, stride, last = (np.concatenate(a) for a in zip(*walk))
+        y = np.take(hashed, slot)
         while slot.size:
             y = np.take(hashed, y.astype(np.int64) * stride + start)
-            np.put(flat, slot, y)
+            np.put(hashed, slot, y)
             more = np.flatnonzero(y > last)
             slot, start, stride, last, y = slot[more], start[more], stride[more], last[more], y[more]
-        for (*_, v), f in zip(walk, first):
-            v.reshape(-1)[...] = flat[f:f + v.size]
     for values, lengths, keys, parts in done:
         # (value + key mod length) mod length, in dt's wrap-around: less the length past the cut
         rot = keys % lengths.astype(np.uint32)
@@ -395,10 +394,17 @@ def _masked(x, active) -> np.ndarray:
 
 
 def _grid_columns(counts: np.ndarray) -> np.ndarray:
-    """(P,) columns m of the multi-jitter grid: the largest divisor of n with m * m <= n."""
+    """(P,) int64 columns m of the multi-jitter grid of counts n (P,) ints >= 0: the largest
+    divisor of n with m * m <= n (1 for n = 0)."""
+    counts = np.asarray(counts, np.int64)
+    top = int(counts.max()) if counts.size else 0
+    if top <= 4 * counts.size + 4096:  # a table over 0..top: one slice per divisor
+        m = np.ones(top + 1, np.int64)
+        for d in range(2, math.isqrt(top) + 1):  # (the largest divisor last)
+            m[d * d::d] = d
+        return m[counts]
     m = np.ones_like(counts)
-    top = int(np.sqrt(counts.max())) if counts.size else 0
-    for d in range(2, top + 1):  # loop over candidate divisors, not over pixels
+    for d in range(2, math.isqrt(top) + 1):  # loop over candidate divisors, not over pixels
         m = np.where((counts % d == 0) & (d * d <= counts), d, m)
     return m
 
@@ -560,31 +566,41 @@ def _round_keys(p, dt):
 
 
 def _permute_round(i, w, keys):
-    """One round of Kensler's permutation hash of ``i`` under mask ``w`` and ``_round_keys``,
-    in place on ``i``'s dtype (arithmetic modulo its width, exact below the mask)."""
-    u = i.dtype.type
+    """One round of Kensler's permutation hash of ``i`` under mask ``w`` (a scalar) and
+    ``_round_keys`` (broadcasting with ``i``), as a new array of i's dtype (arithmetic modulo its
+    width, exact below the mask). The shifts and masks run on the array's bytes as uint64 lanes
+    (numpy's small-type shifts are several times slower), masked to stay within each element;
+    the shifts that leave nothing below the mask are skipped."""
     p, p16, p8, p23, p27 = keys
-    t = np.empty_like(i)
+    dt = np.result_type(i, p)
+    u, bits = dt.type, 8 * dt.itemsize
+    shape = np.broadcast_shapes(np.shape(i), np.shape(p))
+    size = math.prod(shape)
+    buf = np.empty(-(-size * dt.itemsize // 8) * 8 // dt.itemsize, dt)  # (whole uint64 words)
+    x = buf[:size].reshape(shape)
+    wide, t = buf.view(np.uint64), np.empty(buf.nbytes // 8, np.uint64)
+    ones = sum(1 << (bits * j) for j in range(64 // bits))  # one in every lane
+    below = int(w)
+    top = (1 << bits) - 1
 
-    def mix(k):  # i ^= (i & w) >> k
-        np.bitwise_and(i, w, out=t)
-        np.right_shift(t, u(k), out=t)
-        np.bitwise_xor(i, t, out=i)
-
-    top = np.iinfo(u).max  # (once: np.iinfo is a Python-level constructor)
+    def mix(k):  # x ^= (x & w) >> k, as x ^= (x >> k) & (w >> k) lane by lane
+        if below >> k:
+            np.right_shift(wide, np.uint64(k), out=t)
+            np.bitwise_and(t, np.uint64((below >> k) * ones), out=t)
+            np.bitwise_xor(wide, t, out=wide)
 
     def mul(c):
-        np.multiply(i, u(c & top), out=i)
+        np.multiply(x, u(c & top), out=x)
 
-    i = np.bitwise_xor(i, p)
+    np.bitwise_xor(i, p, out=x)
     mul(0xE170893D)
-    i ^= p16
+    x ^= p16
     mix(4)
-    i ^= p8
+    x ^= p8
     mul(0x0929EB3F)
-    i ^= p23
+    x ^= p23
     mix(1)
-    i *= p27
+    x *= p27
     mul(0x6935FA69)
     mix(11)
     mul(0x74DCB303)
@@ -592,7 +608,6 @@ def _permute_round(i, w, keys):
     mul(0x9E501CC3)
     mix(2)
     mul(0xC860A3DF)
-    i &= w
-    np.right_shift(i, u(5), out=t)
-    i ^= t
-    return i
+    np.bitwise_and(wide, np.uint64(below * ones), out=wide)  # x &= w
+    mix(5)  # (x <= w now: the same as x ^= x >> 5)
+    return x
