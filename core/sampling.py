@@ -283,6 +283,16 @@ def _permutation_batch(tasks) -> list:
     return out
 
 
+def _ramp_slots(first, lengths, layout) -> np.ndarray:
+    """(sum lengths,) int64: the ``layout`` slots of elements 0, 1, ... lengths[p] - 1 of each p in
+    turn (``first`` (sum lengths,) int64: the index of each element's p's element 0)."""
+    slot = np.arange(first.size)
+    slot -= first
+    slot *= np.repeat(layout.stride, lengths)
+    slot += np.repeat(layout.base, lengths)
+    return slot
+
+
 def _select(mask, a, b) -> np.ndarray:
     """``a`` where ``mask`` else ``b`` (same-shape unsigned arrays), by bit operations (np.where is
     several times slower on small unsigned types)."""
@@ -309,18 +319,19 @@ class _Grid:
         start = np.cumsum(counts) - counts
         self._first = np.repeat(start, counts)  # (N,) first sample of each sample's pixel
         self._inv = np.repeat(1.0 / np.maximum(counts, 1), counts)  # 1 / n_p
-        e = np.arange(size)
-        self._slot = e * np.repeat(self.n.stride, counts)
-        self._slot += np.repeat(self.n.base - start * self.n.stride, counts)  # sample s's slot
+        self._slot = _ramp_slots(self._first, counts, self.n)  # (N,) sample s's slot
         self._cols = np.repeat(m, k)  # (R,) columns of each grid row, rows in (pixel, j) order
-        pixel = np.repeat(np.arange(counts.size), k)  # (R,)
         row0 = np.cumsum(self._cols) - self._cols  # (R,) first sample of each row
-        jm = row0 - start[pixel]  # j m_p
-        self._jm = np.repeat(jm.astype(st), self._cols)  # (N,) its first y stratum
-        self._row_slot = self.k.base[pixel] + jm // np.maximum(m[pixel], 1) * self.k.stride[pixel]  # (R,)
-        e -= np.repeat(row0, self._cols)  # (N,) column i of each sample
-        self._ik = (e * np.repeat(k, counts)).astype(st)  # (N,) i k_p: its first x stratum
-        self._col_slot = np.repeat(self.m.base, counts) + e * np.repeat(self.m.stride, counts)
+        self._row_slot = _ramp_slots(np.repeat(np.cumsum(k) - k, k), k, self.k)  # (R,) row j's slot
+        row0 -= np.repeat(start, k)  # j m_p
+        self._jm = np.repeat(row0.astype(st), self._cols)  # (N,) its first y stratum
+        row0 += np.repeat(start, k)
+        i = np.arange(size)
+        i -= np.repeat(row0, self._cols)  # (N,) column i of each sample
+        self._col_slot = np.repeat(self.m.base, counts)
+        self._col_slot += i * np.repeat(self.m.stride, counts)  # (N,) its column's slot
+        i *= np.repeat(k, counts)
+        self._ik = i.astype(st)  # (N,) i k_p: its first x stratum
 
     def strata(self, columns, rows):
         """(a, b) (N,) unsigned: each pixel's correlated multi-jittered set (``_multi_jitter``) in
@@ -332,14 +343,16 @@ class _Grid:
 
     def points(self, a, b, r, out) -> np.ndarray:
         """``out`` (N, 2) float64 in [0, 1)^2 (columns 0, 1 filled, returned): ((a, b) + r) / n
-        for strata a, b (N,) < n and uniforms r (2, N) in [0, 1)."""
-        top = np.nextafter(1.0, 0.0)
+        for strata a, b (N,) < n and uniforms r (2, N) in [0, 1) (overwritten: no temporaries)."""
         for c, s in enumerate((a, b)):
-            x = s.astype(np.float64)
-            x += r[c]
-            x *= self._inv
-            np.minimum(x, top, out=out[:, c])
+            np.minimum(self._scale(s, r[c]), np.nextafter(1.0, 0.0), out=out[:, c])
         return out
+
+    def _scale(self, s, r) -> np.ndarray:
+        """``r`` (N,) float64 overwritten with (s + r) / n per sample (s (N,) ints)."""
+        np.add(r, s, out=r)
+        r *= self._inv
+        return r
 
     def pair(self, perm) -> np.ndarray:
         """(N,) int64: the sample that sample s of pixel p takes its cell from, perm_p(s) of the
@@ -348,11 +361,9 @@ class _Grid:
 
     def latin(self, perm, r) -> np.ndarray:
         """(N,) float64 in [0, 1): (perm_p(s) + r) / n_p per sample (``perm`` at the ``n`` layout's
-        slots, r (N,) uniforms in [0, 1)): one value per 1/n_p stratum of each pixel."""
-        x = np.take(perm, self._slot).astype(np.float64)
-        x += r
-        x *= self._inv
-        return np.minimum(x, np.nextafter(1.0, 0.0), out=x)
+        slots, r (N,) uniforms in [0, 1), overwritten and returned): one value per 1/n_p stratum
+        of each pixel."""
+        return np.minimum(self._scale(np.take(perm, self._slot), r), np.nextafter(1.0, 0.0), out=r)
 
 
 def _latin(stratum, n, rng) -> np.ndarray:
