@@ -210,7 +210,8 @@ class _Layout:
         for shift in (1, 2, 4, 8, 16):
             d |= d >> shift
         d = np.where(lengths > 0, d + 1, 0)
-        order = np.argsort(d, kind="stable")
+        self.code = np.where(lengths > 0, np.log2(np.maximum(d, 1)) + 1, 0).astype(np.uint8)  # 1 + log2 D
+        order = np.argsort(self.code, kind="stable")  # (a radix sort)
         d_sorted = d[order]
         first = np.flatnonzero(np.concatenate([[True], d_sorted[1:] != d_sorted[:-1]])) if d.size else order
         count = np.diff(np.append(first, d.size))
@@ -229,56 +230,67 @@ def _permutation_batch(tasks) -> list:
     narrowest for the longest of all), row t holding each pixel p's permutation of [0, lengths[p])
     chosen by keys[t, p], element x at the layout's slot (the other slots: undefined), the same
     as ``_permute`` gives. Per block of pixels with one power of two D >= their length, all
-    columns (table, pixel) at once, the mask scalar and the keys per column: the hash of every
-    x < D, one more round on the in-range elements' out-of-range values (most come back in
+    columns (task, table, pixel) at once, the mask scalar and the keys per column: the hash of
+    every x < D, one more round on the in-range elements' out-of-range values (most come back in
     range), cycle walking on the few left (jointly for all blocks, by lookups of the hash of the
     out-of-range values, kept in place), the rotation by the key modulo the length."""
-    blocks = {}  # D -> [(task, pixels, first slot)]
+    blocks = {}  # D -> [(task, pixels, first slot)], the columns in (task, table, pixel) order
     for t, (layout, _) in enumerate(tasks):
         for size, members, slot in layout.groups:
             blocks.setdefault(size, []).append((t, members, slot))
-    top = max(blocks, default=1) - 1
+    sizes = sorted(blocks)
+    top = sizes[-1] - 1 if sizes else 0
     dt = np.uint8 if top < 1 << 8 else np.uint16 if top < 1 << 16 else np.uint32
     out = [np.empty((keys.shape[0], layout.size), dt) for layout, keys in tasks]
-    sizes = sorted(blocks)
-    widths = [sum(tasks[t][1].shape[0] * m.size for t, m, _ in blocks[size]) for size in sizes]
-    hashed = np.empty(sum(size * cols for size, cols in zip(sizes, widths)), dt)  # every block, D x cols
-    done, walk, at = [], [], 0  # per block: (values, lengths, keys, parts), the slots left to walk
-    for size, cols in zip(sizes, widths):
-        parts = blocks[size]
-        lengths = np.concatenate([np.tile(tasks[t][0].lengths[m], tasks[t][1].shape[0]) for t, m, _ in parts])
-        keys = np.concatenate([tasks[t][1][:, m].reshape(-1) for t, m, _ in parts])
-        words, w, x = _round_keys(keys, dt), dt(size - 1), np.arange(size, dtype=dt)[:, None]
+    if not sizes:
+        return out
+    # every column's length and key, in block order (by D, then task, table, pixel)
+    column_size = np.concatenate([np.tile(layout.code, keys.shape[0]) for layout, keys in tasks])
+    order = np.argsort(column_size, kind="stable")  # (a radix sort of uint8 codes 1 + log2 D)
+    lengths = np.concatenate([np.tile(layout.lengths, keys.shape[0]) for layout, keys in tasks])[order]
+    keys = np.concatenate([keys.reshape(-1) for _, keys in tasks])[order]
+    words, last = _round_keys(keys, dt), (lengths - 1).astype(dt)
+    codes = [size.bit_length() for size in sizes]
+    ends = np.searchsorted(column_size[order], codes, side="right")
+    starts = np.searchsorted(column_size[order], codes, side="left")
+    hashed = np.empty(int(((ends - starts) * np.array(sizes)).sum()), dt)  # every block, D x columns
+    done, walk, at = [], [], 0  # per block: (values, its columns); the slots left to walk
+    for size, c0, c1 in zip(sizes, starts.tolist(), ends.tolist()):
+        cols, cut = c1 - c0, slice(c0, c1)
         values = hashed[at:at + size * cols].reshape(size, cols)
-        values[...] = _permute_round(x, w, words)  # (row x, column c: the hash of x under c's key)
-        last = (lengths - 1).astype(dt)
-        if lengths.min() < size:
-            inside = x <= last  # the in-range elements (the others keep their hash, for the walks)
-            values[...] = _select(inside & (values > last), _permute_round(values, w, words), values)
-            left = np.flatnonzero(inside & (values > last))
-            column = left % cols
-            walk.append((left + at, column + at, np.full(left.size, cols), np.take(last, column)))
-        done.append((values, lengths, keys, parts))
+        if size == 1:  # length 1
+            values[...] = 0
+        else:
+            x, w, kw, lb = np.arange(size, dtype=dt)[:, None], dt(size - 1), tuple(k[cut] for k in words), last[cut]
+            values[...] = _permute_round(x, w, kw)  # (row x, column c: the hash of x under c's key)
+            if int(lb.min()) < size - 1:
+                inside = x <= lb  # the in-range elements (the others keep their hash, for the walks)
+                values[...] = _select(inside & (values > lb), _permute_round(values, w, kw), values)
+                left = np.flatnonzero(inside & (values > lb))
+                column = left % cols
+                walk.append((left + at, column + at, np.full(left.size, cols), np.take(lb, column)))
+        done.append((values, cut))
         at += size * cols
     if walk:  # the hash of value y of column c: at slot y * cols + c of its block
-        slot, start, stride, last = (np.concatenate(a) for a in zip(*walk))
+        slot, start, stride, lb = (np.concatenate(a) for a in zip(*walk))
         y = np.take(hashed, slot)
         while slot.size:
             y = np.take(hashed, y.astype(np.int64) * stride + start)
             np.put(hashed, slot, y)
-            more = np.flatnonzero(y > last)
-            slot, start, stride, last, y = slot[more], start[more], stride[more], last[more], y[more]
-    for values, lengths, keys, parts in done:
-        # (value + key mod length) mod length, in dt's wrap-around: less the length past the cut
-        rot = keys % lengths.astype(np.uint32)
-        past = values > (lengths - 1 - rot).astype(dt)
-        values += rot.astype(dt)
-        values -= past * lengths.astype(dt)  # (not subtract's where=: slow when broadcasting)
+            more = np.flatnonzero(y > lb)
+            slot, start, stride, lb, y = slot[more], start[more], stride[more], lb[more], y[more]
+    for (values, cut), size in zip(done, sizes):
+        if size > 1:  # (value + key mod length) mod length, in dt's wrap-around: less the length past the cut
+            n = lengths[cut]
+            rot = keys[cut] % n.astype(np.uint32)
+            past = values > (n - 1 - rot).astype(dt)
+            values += rot.astype(dt)
+            values -= past * n.astype(dt)  # (not subtract's where=: slow when broadcasting)
         col = 0
-        for t, members, slot in parts:  # columns (table, pixel) to each task's rows
+        for t, members, slot in blocks[size]:  # columns (table, pixel) to each task's rows
             n_tab, g = tasks[t][1].shape[0], members.size
-            out[t][:, slot:slot + values.shape[0] * g] = (
-                values[:, col:col + n_tab * g].reshape(-1, n_tab, g).transpose(1, 0, 2).reshape(n_tab, -1))
+            out[t][:, slot:slot + size * g] = (
+                values[:, col:col + n_tab * g].reshape(size, n_tab, g).transpose(1, 0, 2).reshape(n_tab, -1))
             col += n_tab * g
     return out
 
