@@ -161,3 +161,65 @@ def test_without_shading_dims_the_camera_dims_are_the_same_and_light_bsdf_absent
     assert bare.light is None and bare.bsdf is None
     for name in ("px", "lens", "time", "pixel"):
         np.testing.assert_array_equal(getattr(bare, name), getattr(full, name))
+
+
+def _cells_ok(u, v, m, k):
+    """The n = m k points (u, v) in [0, 1)^2 fill the m x k grid one per cell."""
+    cells = np.floor(u * m).astype(int) * k + np.floor(v * k).astype(int)
+    return np.array_equal(np.sort(cells), np.arange(m * k))
+
+
+def _columns(n):
+    return max(d for d in range(1, int(np.sqrt(n)) + 1) if n % d == 0)
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_mixed_counts_give_every_pixel_a_stratified_set(k):
+    """Counts that differ between pixels (the adaptive renderer's calls): every pixel's samples are
+    multi-jittered over pixel, lens, BSDF and light squares (one per grid cell and per 1/n
+    stratum of each axis) and Latin-hypercube in time, lobe and light choice."""
+    counts = np.array([1, 2, 3, 7, 33, 200, 0, 16, 5, 64, 31, 300])
+    pix = np.arange(counts.size) * 3 + 1
+    s = stratified_samples(counts, pix, 5, np.random.default_rng(21), curve=None, light_samples=k)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    assert len(s) == counts.sum() and s.light.shape == (counts.sum(), k, 3)
+    for p, n in enumerate(counts):
+        sl = slice(starts[p], starts[p + 1])
+        assert np.all(s.pixel[sl] == pix[p])
+        fx, fy = s.px[sl, 0] - pix[p] % 5, s.px[sl, 1] - pix[p] // 5
+        if n == 0:
+            continue
+        m = _columns(n)
+        light = s.light[sl].reshape(-1, 3)
+        for u, v in ((fx, fy), (s.lens[sl, 0], s.lens[sl, 1]), (s.bsdf[sl, 0], s.bsdf[sl, 1])):
+            assert _strata_ok(u, n) and _strata_ok(v, n) and _cells_ok(u, v, m, n // m)
+        for vals in (s.time[sl], s.bsdf[sl, 2]):
+            assert _strata_ok(vals, n)
+        mk = _columns(n * k)
+        assert _cells_ok(light[:, 0], light[:, 1], mk, n * k // mk)
+        for c in range(3):
+            assert _strata_ok(light[:, c], n * k)
+
+
+def test_mixed_counts_pair_the_dimensions_at_random():
+    """Pooled over many pixels with differing counts, the dimensions of a sample are uncorrelated
+    (the pairing permutations), and the same generator state gives the same samples."""
+    counts = np.random.default_rng(5).integers(2, 40, 400)
+    s = stratified_samples(counts, np.zeros(counts.size, int), 1, np.random.default_rng(6))
+    again = stratified_samples(counts, np.zeros(counts.size, int), 1, np.random.default_rng(6))
+    for name in ("px", "lens", "time", "light", "bsdf"):
+        np.testing.assert_array_equal(getattr(s, name), getattr(again, name))
+    cols = [s.px[:, 0], s.px[:, 1], s.lens[:, 0], s.lens[:, 1], s.time, s.light[:, 0, 0], s.light[:, 0, 1],
+            s.light[:, 0, 2], s.bsdf[:, 0], s.bsdf[:, 1], s.bsdf[:, 2]]
+    corr = np.corrcoef(np.stack(cols))
+    assert np.abs(corr - np.eye(len(cols))).max() < 0.05  # 8000 samples: noise ~ 0.011
+
+
+def test_mixed_counts_beyond_the_narrow_types():
+    """Pixels of more than 2^16 samples beside small ones (32-bit permutations, strata)."""
+    counts = np.array([70001, 3])
+    s = stratified_samples(counts, np.array([0, 1]), 2, np.random.default_rng(8), shading=False)
+    big = slice(0, 70001)
+    for vals in (s.px[big, 0], s.px[big, 1], s.lens[big, 0], s.lens[big, 1], s.time[big]):
+        assert _strata_ok(vals, 70001)
+    assert _strata_ok(s.px[70001:, 0] - 1, 3) and _strata_ok(s.time[70001:], 3)
