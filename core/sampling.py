@@ -133,10 +133,13 @@ def _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
     ``_permutation_batch`` (pixels blocked by the power of two above their length: uniform work
     per element, however many distinct counts), each multi-jittered set's strata in its pixels'
     natural cell order (``_Grid.strata``), taken through a permutation to pair it with the
-    others (``_Grid.pair``); uniform numbers drawn per set."""
+    others (``_Grid.pair``). All keys drawn first (the shading ones also without shading: the
+    camera dims stay the same), then the uniform numbers set by set, each used at once."""
     u = np.uint32
     seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)  # per pixel
+    sh = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)
     g = _Grid(counts)
+    gl = g if k == 1 else _Grid(counts * k)  # the pixels' n * k light samples
     n_total = g.size
     asked = {}  # (grid, "n" | "m" | "k") -> keys (P,) of the permutations to build, in one batch
 
@@ -147,53 +150,47 @@ def _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
     def mj(grid, key):  # the column and row shuffles of a multi-jittered set, as _multi_jitter's
         return ask(grid, "m", key * u(0xA511E9B3)), ask(grid, "k", key * u(0x63D83595))
 
-    if dims[0] or dims[1]:
-        px_sets, px_r = mj(g, seeds[:, 0]), rng.random((2, n_total))
-    if dims[2] or dims[3]:
-        lens_pair, lens_sets = ask(g, "n", seeds[:, 1]), mj(g, seeds[:, 1] * u(0x68E31DA4))
-        lens_r = rng.random((2, n_total))
-    if dims[4]:
-        time_set, time_r = ask(g, "n", seeds[:, 2]), rng.random(n_total)
+    px_sets = mj(g, seeds[:, 0]) if dims[0] or dims[1] else None
+    lens_sets = (ask(g, "n", seeds[:, 1]),) + mj(g, seeds[:, 1] * u(0x68E31DA4)) if dims[2] or dims[3] else None
+    time_set = ask(g, "n", seeds[:, 2]) if dims[4] else None
     if shading:
-        sh = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)  # per pixel
-        bsdf_pair, bsdf_sets, bsdf_lobe = ask(g, "n", sh[:, 0]), mj(g, sh[:, 0] * u(0x2C1B3C6D)), ask(g, "n", sh[:, 1])
-        bsdf_r, bsdf_t = rng.random((2, n_total)), rng.random(n_total)
-        gl = g if k == 1 else _Grid(counts * k)  # the pixels' n * k light samples
-        light_pair, light_sets = ask(gl, "n", sh[:, 2]), mj(gl, sh[:, 2] * u(0x297A2D39))
+        bsdf_sets = (ask(g, "n", sh[:, 0]),) + mj(g, sh[:, 0] * u(0x2C1B3C6D))
+        bsdf_lobe = ask(g, "n", sh[:, 1])
+        light_sets = (ask(gl, "n", sh[:, 2]),) + mj(gl, sh[:, 2] * u(0x297A2D39))
         light_pick = ask(gl, "n", sh[:, 3])
-        light_r, light_t = rng.random((2, gl.size)), rng.random(gl.size)
     built = _permutation_batch([(getattr(grid, domain), np.stack(keys)) for (grid, domain), keys in asked.items()])
     built = dict(zip(asked, built))
 
     def perm(h):  # the (slots,) permutations asked as h
         return built[h[0], h[1]][h[2]]
 
-    def jittered(grid, sets, r, out, pairing=None):  # a multi-jittered set, its cells through pairing
-        a, b = grid.strata(perm(sets[0]), perm(sets[1]))
-        if pairing is not None:
-            at = grid.pair(perm(pairing))
+    def jittered(grid, sets, out):  # the multi-jittered set sets[-2:], its cells through sets[0]
+        a, b = grid.strata(perm(sets[-2]), perm(sets[-1]))
+        if len(sets) == 3:
+            at = grid.pair(perm(sets[0]))
             a, b = np.take(a, at), np.take(b, at)
-        return grid.points(a, b, r, out)
+        return grid.points(a, b, rng.random((2, grid.size)), out)
 
-    px = np.full((n_total, 2), 0.5)
-    if dims[0] or dims[1]:
-        px = _masked(jittered(g, px_sets, px_r, px), dims[:2])
+    px = np.empty((n_total, 2))
+    if px_sets is None:
+        px[...] = 0.5
+    else:
+        px = _masked(jittered(g, px_sets, px), dims[:2])
     px += np.repeat(np.stack([pixel_index % width, pixel_index // width], axis=1).astype(np.float64), counts, axis=0)
-    lens = np.full((n_total, 2), 0.5)
-    if dims[2] or dims[3]:
-        lens = _masked(jittered(g, lens_sets, lens_r, lens, lens_pair), dims[2:4])
+    lens = np.full((n_total, 2), 0.5) if lens_sets is None else _masked(jittered(g, lens_sets, np.empty((n_total, 2))),
+                                                                        dims[2:4])
     time = np.full(n_total, 0.5)
-    if dims[4]:
-        time = g.latin(perm(time_set), time_r)
+    if time_set is not None:
+        time = g.latin(perm(time_set), rng.random(n_total))
         time = time if curve is None else shutter_time(time, curve)
     light = bsdf = None
     if shading:
         bsdf = np.empty((n_total, 3))
-        jittered(g, bsdf_sets, bsdf_r, bsdf[:, :2], bsdf_pair)
-        bsdf[:, 2] = g.latin(perm(bsdf_lobe), bsdf_t)
+        jittered(g, bsdf_sets, bsdf[:, :2])
+        bsdf[:, 2] = g.latin(perm(bsdf_lobe), rng.random(n_total))
         light = np.empty((gl.size, 3))  # rows (pixel, q): light sample q % k of camera sample q // k
-        jittered(gl, light_sets, light_r, light[:, :2], light_pair)
-        light[:, 2] = gl.latin(perm(light_pick), light_t)
+        jittered(gl, light_sets, light[:, :2])
+        light[:, 2] = gl.latin(perm(light_pick), rng.random(gl.size))
         light = light.reshape(n_total, k, 3)
     return Samples(px=px, lens=lens, time=time, pixel=np.repeat(pixel_index, counts), light=light, bsdf=bsdf)
 
