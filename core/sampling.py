@@ -128,8 +128,8 @@ def _shading_dims(s, counts, n, m, k, rng, spread):
 
 
 def _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> Samples:
-    """``stratified_samples`` for counts that differ between pixels: the same sets, keys and
-    permutations as ``_equal_samples``, every permutation of the call built in one
+    """``stratified_samples`` for counts that differ between pixels: the same sets and keys as
+    ``_equal_samples`` (the same permutation for a length and key), every permutation of the call built in one
     ``_permutation_batch`` (pixels blocked by the power of two above their length: uniform work
     per element, however many distinct counts), each multi-jittered set's strata in its pixels'
     natural cell order (``_Grid.strata``), taken through a permutation to pair it with the
@@ -139,7 +139,6 @@ def _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
     seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)  # per pixel
     sh = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)
     g = _Grid(counts)
-    gl = g if k == 1 else _Grid(counts * k)  # the pixels' n * k light samples
     n_total = g.size
     asked = {}  # (grid, "n" | "m" | "k") -> keys (P,) of the permutations to build, in one batch
 
@@ -156,6 +155,7 @@ def _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
     if shading:
         bsdf_sets = (ask(g, "n", sh[:, 0]),) + mj(g, sh[:, 0] * u(0x2C1B3C6D))
         bsdf_lobe = ask(g, "n", sh[:, 1])
+        gl = g if k == 1 else _Grid(counts * k)  # the pixels' n * k light samples
         light_sets = (ask(gl, "n", sh[:, 2]),) + mj(gl, sh[:, 2] * u(0x297A2D39))
         light_pick = ask(gl, "n", sh[:, 3])
     built = _permutation_batch([(getattr(grid, domain), np.stack(keys)) for (grid, domain), keys in asked.items()])
