@@ -267,8 +267,7 @@ class SampleChunk:
     pixel in the order listed), est (N, 3) radiance (non-finite replaced by 0), bad (count of
     those); of the hit samples (None when none hit): hit_pixel (H,), depth (H,) m, albedo (H, 3),
     normal (H, 3); of the hit samples that can have motion (None without motion): vec_pixel (V,),
-    vector (V, 4) px. sums: the same values summed per pixel (PixelSums) when every pixel of the
-    chunk has the same few samples, else None."""
+    vector (V, 4) px."""
 
     pixel: np.ndarray
     est: np.ndarray
@@ -279,68 +278,6 @@ class SampleChunk:
     normal: np.ndarray | None = None
     vec_pixel: np.ndarray | None = None
     vector: np.ndarray | None = None
-    sums: "PixelSums | None" = None
-
-
-@dataclass
-class PixelSums:
-    """Per-pixel sums of a chunk whose P pixels have ``spp`` samples each (the samples of a pixel
-    added one after the other, as ``np.bincount`` adds them: the same sums): pixels (P,) flat
-    pixels, rgb (P, 3) radiance sum, depth (P,) minimum depth (MISS_DEPTH where no sample hit),
-    albedo, normal (P, 3) and vector (P, 4) sums (None where the chunk has none)."""
-
-    pixels: np.ndarray
-    spp: int
-    rgb: np.ndarray
-    depth: np.ndarray
-    albedo: np.ndarray | None = None
-    normal: np.ndarray | None = None
-    vector: np.ndarray | None = None
-
-
-REGULAR_SPP = 16  # at most this many samples per pixel are summed one after the other per pixel
-
-
-def _regular_sums(x, k) -> np.ndarray:
-    """(n // k, c) sums of each run of ``k`` consecutive rows of ``x`` (n, c), added in row order
-    (one call per sample of a pixel: the (c, P, k) view of a column-major ``x``)."""
-    per = x.T.reshape(x.shape[1], -1, k) if not x.flags.c_contiguous else x.reshape(-1, k, x.shape[1])
-    first = (lambda j: per[:, :, j]) if not x.flags.c_contiguous else (lambda j: per[:, j].T)
-    tot = first(0).copy()
-    for j in range(1, k):  # loop over the samples of a pixel (a few)
-        tot += first(j)
-    return tot.T
-
-
-def _spread(values, rows, n, fill=0.0) -> np.ndarray:
-    """(n, c) column-major rows ``values`` (len(rows), c) put at ``rows`` (sorted, or None for
-    every row), ``fill`` elsewhere."""
-    if rows is None:
-        return values
-    out = np.full((n, values.shape[1]), fill, order="F")
-    geometry.put_rows(out, rows, values)
-    return out
-
-
-def _pixel_sums(out: SampleChunk, counts, pixels, hit, vec_rows) -> "PixelSums | None":
-    """PixelSums of chunk ``out`` (``trace_chunk``'s) when ``counts`` (P,) are all the same and at
-    most REGULAR_SPP; hit (H,) / vec_rows (V,) the sample rows of its hit / vector values."""
-    n = out.pixel.size
-    if n == 0 or not np.all(counts == counts[0]) or counts[0] > REGULAR_SPP:
-        return None
-    k = int(counts[0])
-    s = PixelSums(pixels=pixels, spp=k, rgb=_regular_sums(out.est, k), depth=np.full(pixels.size, MISS_DEPTH))
-    if out.hit_pixel is None:
-        return s
-    every = None if hit.size == n else hit
-    depth = np.full(n, MISS_DEPTH)
-    depth[hit] = out.depth
-    s.depth = depth.reshape(-1, k).min(axis=1)
-    s.albedo = _regular_sums(_spread(out.albedo, every, n), k)
-    s.normal = _regular_sums(_spread(out.normal, every, n), k)
-    if out.vector is not None:
-        s.vector = _regular_sums(_spread(out.vector, hit[vec_rows] if vec_rows.size < n else None, n), k)
-    return s
 
 
 def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
@@ -356,7 +293,6 @@ def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
     bad = est.size - int(np.count_nonzero(fin))
     out = SampleChunk(pixel=smp.pixel, est=est if bad == 0 else np.where(fin, est, 0.0), bad=bad)
     if hit.size == 0:
-        out.sums = _pixel_sums(out, counts, pixels, hit, None)
         return out
     every = hit.size == len(smp)
     hp, th = (smp.pixel, smp.time) if every else (smp.pixel[hit], smp.time[hit])
@@ -378,9 +314,6 @@ def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
         q1, _ = cam.project(p + v * (1.0 - tm)[:, None], np.ones(m.size))
         mv = np.concatenate([q0 - qc, qc - q1], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
         out.vec_pixel, out.vector = hp[m], _finite(mv)
-        out.sums = _pixel_sums(out, counts, pixels, hit, m)
-    else:
-        out.sums = _pixel_sums(out, counts, pixels, hit, None)
     return out
 
 
@@ -398,17 +331,8 @@ class PassSums:
         self.vector = np.zeros((npx, 4))
 
     def add(self, c: SampleChunk) -> None:
-        """Accumulate chunk ``c``: its PixelSums if it has them (distinct pixels: a scatter per
-        column), else summing over its span of pixels only (not the whole image)."""
+        """Accumulate chunk ``c``, summing over its span of pixels only (not the whole image)."""
         if c.pixel.size == 0:
-            return
-        s = c.sums
-        if s is not None:
-            self.count[s.pixels] += s.spp
-            self.depth[s.pixels] = np.minimum(self.depth[s.pixels], s.depth)
-            for acc, part in ((self.albedo, s.albedo), (self.normal, s.normal), (self.vector, s.vector)):
-                if part is not None:  # (loop over the three passes)
-                    geometry.add_rows(acc, s.pixels, part)
             return
         lo = int(c.pixel.min())
         size = int(c.pixel.max()) + 1 - lo
@@ -491,8 +415,12 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
     consumed = 0
     for (chunk, spp_c), c in in_order(jobs, workers, cancel, "covblur-uniform"):
         bad += c.bad
-        if c.sums is not None:  # the pixel sums from the worker (a pixel's rows are distinct)
-            geometry.add_rows(rgb, chunk, c.sums.rgb)
+        if spp_c <= 16:  # the pixel's samples (grouped by pixel) one after the other, as
+            per = c.est.reshape(len(chunk), spp_c, 3)  # bincount adds them, on (P, spp, 3)
+            tot = per[:, 0].copy()
+            for j in range(1, spp_c):  # loop over the samples of a pixel (a few)
+                tot += per[:, j]
+            geometry.add_rows(rgb, chunk, tot)  # (a pixel's rows are distinct)
         else:  # sums over the chunk's span of pixels, not the whole image
             lo = int(chunk.min())
             size = int(chunk.max()) + 1 - lo

@@ -310,35 +310,3 @@ def test_stratified_light_and_bsdf_dims_lower_the_variance_and_stay_unbiased():
     # 0.04 of the 16-spp error) falls below 1/16 of it
     assert np.mean((s - ref) ** 2) < np.mean(err_s) / 16
     ctx.accel.close()
-
-
-@pytest.mark.parametrize("spp", [1, 3, 5])
-def test_pixel_sums_of_regular_chunks_equal_the_binned_sums(spp):
-    # a chunk whose pixels all have spp samples carries per-pixel sums from the worker: the
-    # passes must be the very sums PassSums bins from the per-sample values (some rays miss,
-    # some hit a moving plane: depth, albedo, normal and vector all take part)
-    b = SceneBuilder(12, 10, 3)
-    m = b.material(diffuse=(0.6, 0.4, 0.2), specular_weight=0.3, roughness=0.4)
-    v, f, _ = plane_mesh(0.6, 0.6)
-    b.mesh(v, f, m, xform=[translate(0.3 * k, 0, 0) @ rotate((0, 0, 1), 0.2 * k) for k in range(3)])
-    b.rect_light((5, 5, 5), 1.0, 1.0, translate(0, 0, 3))
-    _top_down(b, height=2.0, lens=35.0)
-    scene = b.build()
-    ctx = uniform.TraceContext(scene, RenderSettings(mode="uniform", spp=spp, seed=2, threads=1))
-    pixels = np.random.default_rng(3).permutation(120)[:90]
-    c = uniform.trace_chunk(ctx, (2, 0), np.full(pixels.size, spp), pixels)
-    assert c.sums is not None and c.hit_pixel.size < c.pixel.size and c.vec_pixel.size > 0
-    summed, binned = uniform.PassSums(120), uniform.PassSums(120)
-    summed.add(c)
-    sums, c.sums = c.sums, None
-    binned.add(c)
-    for name in ("count", "depth", "albedo", "normal", "vector"):
-        np.testing.assert_array_equal(getattr(summed, name), getattr(binned, name), err_msg=name)
-    rgb = np.zeros((120, 3))
-    for k in range(3):
-        rgb[:, k] = np.bincount(c.pixel, c.est[:, k], 120)
-    got = np.zeros((120, 3))
-    got[sums.pixels] = sums.rgb
-    np.testing.assert_array_equal(got, rgb)
-    # uneven counts: no pixel sums (PassSums bins the samples)
-    assert uniform.trace_chunk(ctx, (2, 1), np.arange(pixels.size) % 3 + 1, pixels).sums is None
