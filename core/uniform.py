@@ -266,8 +266,8 @@ class SampleChunk:
     """Per-sample values of one traced chunk: pixel (N,) flat pixel of each sample (grouped by
     pixel in the order listed), est (N, 3) radiance (non-finite replaced by 0), bad (count of
     those); of the hit samples (None when none hit): hit_pixel (H,), depth (H,) m, albedo (H, 3),
-    normal (H, 3); of the hit samples that can have motion (None without motion): vec_pixel (V,),
-    vector (V, 4) px."""
+    normal (H, 3), hit_rows (H,) their sample rows; of the hit samples that can have motion (None
+    without motion): vec_pixel (V,), vector (V, 4) px, vec_rows (V,) their sample rows."""
 
     pixel: np.ndarray
     est: np.ndarray
@@ -278,6 +278,8 @@ class SampleChunk:
     normal: np.ndarray | None = None
     vec_pixel: np.ndarray | None = None
     vector: np.ndarray | None = None
+    hit_rows: np.ndarray | None = None
+    vec_rows: np.ndarray | None = None
 
 
 def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
@@ -301,7 +303,7 @@ def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
         dep = geometry.dot_rows(p - cam.position(th), cam.forward(th))
     else:
         dep = geometry.dot_rows(p - cam.position(np.zeros(1))[0], cam.forward(np.zeros(1))[0])
-    out.hit_pixel, out.depth = hp, np.where(dep > 0, dep, MISS_DEPTH)
+    out.hit_pixel, out.depth, out.hit_rows = hp, np.where(dep > 0, dep, MISS_DEPTH), hit
     out.albedo, out.normal = sh.kd + sh.ks, surf.ns  # albedo as materials.albedo
     if ctx.has_motion:
         v = surf.velocity
@@ -313,7 +315,7 @@ def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
         qc, _ = cam.project(p + v * (0.5 - tm)[:, None], np.full(m.size, 0.5))
         q1, _ = cam.project(p + v * (1.0 - tm)[:, None], np.ones(m.size))
         mv = np.concatenate([q0 - qc, qc - q1], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
-        out.vec_pixel, out.vector = hp[m], _finite(mv)
+        out.vec_pixel, out.vector, out.vec_rows = hp[m], _finite(mv), hit[m]
     return out
 
 
@@ -330,9 +332,14 @@ class PassSums:
         self.normal = np.zeros((npx, 3))
         self.vector = np.zeros((npx, 4))
 
-    def add(self, c: SampleChunk) -> None:
-        """Accumulate chunk ``c``, summing over its span of pixels only (not the whole image)."""
+    def add(self, c: SampleChunk, pixels=None, spp: int = 0) -> None:
+        """Accumulate chunk ``c``, summing over its span of pixels only (not the whole image), or,
+        given its distinct ``pixels`` (P,) with ``spp`` samples each (c.pixel their repeat),
+        over those pixels only (bins per pixel of the chunk, a scatter per column)."""
         if c.pixel.size == 0:
+            return
+        if pixels is not None and spp > 0:
+            self._add_regular(c, pixels, spp)
             return
         lo = int(c.pixel.min())
         size = int(c.pixel.max()) + 1 - lo
@@ -345,6 +352,24 @@ class PassSums:
             self.normal[span] += _bin_rows(c.hit_pixel - lo, c.normal, size, bins)
         if c.vec_pixel is not None:
             self.vector[span] += _bin_rows(c.vec_pixel - lo, c.vector, size, {})
+
+    def _add_regular(self, c: SampleChunk, pixels, spp: int) -> None:
+        self.count[pixels] += spp
+        size = pixels.size
+        if c.hit_pixel is not None:
+            np.minimum.at(self.depth, c.hit_pixel, c.depth)
+            bins = {}
+            local = c.hit_rows // spp  # the pixel of each hit in the chunk's order
+            geometry.add_rows(self.albedo, pixels, _bin_rows(local, c.albedo, size, bins))
+            geometry.add_rows(self.normal, pixels, _bin_rows(local, c.normal, size, bins))
+        if c.vec_pixel is not None and c.vec_rows.size:
+            local = c.vec_rows // spp  # (ascending) only the pixels that have vector samples
+            new = np.empty(local.size, bool)
+            new[0] = True
+            np.not_equal(local[1:], local[:-1], out=new[1:])
+            run = np.cumsum(new) - 1
+            at = np.flatnonzero(new)
+            geometry.add_rows(self.vector, pixels[local[at]], _bin_rows(run, c.vector, at.size, {}))
 
     def result(self, w, h, done) -> dict:
         """The passes (H, W, C) float32; Depth 0 outside the ``done`` (NPX,) pixels."""
@@ -426,7 +451,7 @@ def render_uniform(scene, settings, progress, cancel) -> Result:
             size = int(chunk.max()) + 1 - lo
             for k in range(3):
                 rgb[lo:lo + size, k] += np.bincount(c.pixel - lo, c.est[:, k], size)
-        sums.add(c)
+        sums.add(c, chunk, spp_c)
         done[chunk] = True
         samples += len(c.pixel)
         consumed += 1

@@ -310,3 +310,29 @@ def test_stratified_light_and_bsdf_dims_lower_the_variance_and_stay_unbiased():
     # 0.04 of the 16-spp error) falls below 1/16 of it
     assert np.mean((s - ref) ** 2) < np.mean(err_s) / 16
     ctx.accel.close()
+
+
+@pytest.mark.parametrize("spp", [1, 3])
+def test_pass_sums_over_a_chunks_own_pixels_equal_the_span_sums(spp):
+    # render_uniform hands PassSums.add the chunk's distinct pixels and spp: bins per pixel of
+    # the chunk (vector samples only where there are some) must give the very same sums
+    b = SceneBuilder(12, 10, 3)
+    m = b.material(diffuse=(0.6, 0.4, 0.2), specular_weight=0.3, roughness=0.4)
+    v, f, _ = plane_mesh(0.6, 0.6)
+    b.mesh(v, f, m, xform=[translate(0.3 * k, 0, 0) @ rotate((0, 0, 1), 0.2 * k) for k in range(3)])
+    v, f, _ = plane_mesh(1.6, 1.6)
+    b.mesh(v, f, b.material(diffuse=(0.3, 0.3, 0.3)), xform=translate(-0.8, 0, -0.5))  # still, half the view
+    b.rect_light((5, 5, 5), 1.0, 1.0, translate(0, 0, 3))
+    _top_down(b, height=2.0, lens=35.0)
+    scene = b.build()
+    ctx = uniform.TraceContext(scene, RenderSettings(mode="uniform", spp=spp, seed=2, threads=1))
+    pixels = np.random.default_rng(3).permutation(120)[:90]
+    c = uniform.trace_chunk(ctx, (2, 0), np.full(pixels.size, spp), pixels)
+    assert 0 < c.hit_pixel.size < c.pixel.size and 0 < c.vec_pixel.size < c.hit_pixel.size
+    own, span = uniform.PassSums(120), uniform.PassSums(120)
+    for sums in (own, span):  # twice: sums added to sums already there
+        sums.add(c, pixels, spp) if sums is own else sums.add(c)
+        sums.add(c, pixels, spp) if sums is own else sums.add(c)
+    for name in ("count", "depth", "albedo", "normal", "vector"):
+        np.testing.assert_array_equal(getattr(own, name), getattr(span, name), err_msg=name)
+    assert np.count_nonzero(own.vector.any(axis=1)) > 0 and np.all(own.count[pixels] == 2 * spp)
