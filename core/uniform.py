@@ -311,9 +311,11 @@ def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
         # points can have a non-zero vector
         m = np.flatnonzero(_positive(np.abs(v))) if not cam.moving else np.arange(hit.size)
         v, p, tm = take_rows(v, m), take_rows(p, m), th[m]
-        q0, _ = cam.project(p - v * tm[:, None], np.zeros(m.size))
-        qc, _ = cam.project(p + v * (0.5 - tm)[:, None], np.full(m.size, 0.5))
-        q1, _ = cam.project(p + v * (1.0 - tm)[:, None], np.ones(m.size))
+        # the points at shutter times 0, 0.5 and 1, projected in one call (rows stacked)
+        q, _ = cam.project(np.concatenate([p - v * tm[:, None], p + v * (0.5 - tm)[:, None],
+                                           p + v * (1.0 - tm)[:, None]]),
+                           np.repeat(np.array([0.0, 0.5, 1.0]), m.size))
+        q0, qc, q1 = q[:m.size], q[m.size:2 * m.size], q[2 * m.size:]
         mv = np.concatenate([q0 - qc, qc - q1], axis=1) * np.array([1.0, -1.0, 1.0, -1.0])
         out.vec_pixel, out.vector, out.vec_rows = hp[m], _finite(mv), hit[m]
     return out
