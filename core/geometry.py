@@ -329,7 +329,8 @@ class Surface:
     (-1 on misses); obj (N,) int32 (-1 on misses); tri (N,) int64 (-1 on misses);
     velocity (N, 3) dp/dt in metres per shutter unit; front (N,) bool: the ray hit the side the
     object-space winding (counter-clockwise) faces, also under mirroring transforms; offset (N,) ray_offset for new rays leaving p (along ng);
-    t (N,) hit distance; valid (N,) bool."""
+    t (N,) hit distance; valid (N,) bool. ``hit_surface`` builds the (N, k) arrays column-major
+    (``rows_like``); the row helpers of this module take either layout."""
 
     p: np.ndarray
     ng: np.ndarray
