@@ -492,7 +492,6 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
     if present.size and (present[0] == _STILL or present[-1] == _SHIFTED):
         # rows in the table (it holds zeros for the others): every row at once
         p, ng, nrm, extent = _still_rows(table, tri, u, v)
-        groups = [(np.flatnonzero(kind == k), k) for k in present if k in (_RIGID, _DEFORMING)]
         if present[-1] == _SHIFTED:
             motion = motion if motion is not None else MotionKeys(scene.object_xform)
             rows = np.flatnonzero(kind == _SHIFTED)
@@ -501,13 +500,15 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
                         p, vel, extent, np.take(table.reach, tri[rows]))
     else:
         p, ng, nrm, extent = rows_like(n), rows_like(n), rows_like(n), np.empty(n)
-        groups = [(np.flatnonzero(kind == k), k) for k in present]
-    for rows, k in groups:  # loop over (at most two) kinds of moving hits: position, normals, extent
+    keyed = [k for k in present if k in (_RIGID, _DEFORMING)]
+    if keyed:  # the hits evaluated from the keys, both kinds in one batch (vertex keys
+        # interpolated for all of them: exact for still vertices, whose rate is then zero)
+        rows = np.flatnonzero(kind == keyed[0]) if len(keyed) == 1 else np.flatnonzero((kind == _RIGID) | (kind == _DEFORMING))
         tr, ur, vr = tri[rows], u[rows], v[rows]
         w = np.stack([1.0 - ur - vr, ur, vr], axis=1)               # (n, 3) corner weights
         motion = motion if motion is not None else MotionKeys(scene.object_xform)
         t_rows = time[idx][rows] if isinstance(idx, np.ndarray) else time[rows]
-        mp, mng, mnrm, extent[rows], mvel = _moving_rows(scene, motion, tr, t_rows, w, rigid=k == _RIGID)
+        mp, mng, mnrm, extent[rows], mvel = _moving_rows(scene, motion, tr, t_rows, w, rigid=keyed == [_RIGID])
         for a, b in ((p, mp), (ng, mng), (nrm, mnrm), (vel, mvel)):  # loop over four fields
             put_rows(a, rows, b)
     d = dir if not isinstance(idx, np.ndarray) else take_rows(dir, idx)
