@@ -136,6 +136,8 @@ class LightTable:
         self._emitters()
         self.prob = self._selection()
         self.cdf = np.cumsum(self.prob)
+        lit = np.flatnonzero(self.prob > 0)
+        self.single = int(lit[0]) if lit.size == 1 else None  # the only entry ``sample`` can pick
 
     # ---- geometry of lights at sample times ----
     def frames(self, idx: np.ndarray, time: np.ndarray):
@@ -364,16 +366,22 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
     light = np.full(n, -1, np.int64)
     if lt.cdf.size == 0 or lt.cdf[-1] <= 0 or n == 0:
         return LightSample(*_no_samples(n), light)
-    x = u_light * lt.cdf[-1]
-    pick = np.minimum(np.searchsorted(lt.cdf, x, side="right"), lt.n + 1)
-    pick = np.where(lt.prob[pick] > 0, pick, np.argmax(lt.prob))
-    sel = lt.prob[pick]
-    one = int(pick[0])
-    if one < lt.n and pick.min() == pick.max() and _same_block(int(lt.type[one]), LIGHT_RECT):
+    if lt.single is not None:  # one entry can be picked: every row picks it
+        pick, sel, one = None, np.full(n, lt.prob[lt.single]), lt.single
+    else:
+        x = u_light * lt.cdf[-1]
+        pick = np.minimum(np.searchsorted(lt.cdf, x, side="right"), lt.n + 1)
+        pick = np.where(lt.prob[pick] > 0, pick, np.argmax(lt.prob))
+        sel = lt.prob[pick]
+        one = int(pick[0])
+    if one < lt.n and (pick is None or pick.min() == pick.max()) and _same_block(int(lt.type[one]), LIGHT_RECT):
         # one area light for every row (the common case): its table entries broadcast as (3,) vectors
         light[:] = one
         c, ex, ey, zn, A, _ = lt.geometry(one, time)
         return LightSample(*_sample_area(lt, one, p, u, sel, c, ex, ey, zn, A), np.zeros(n, bool), light)
+    if pick is None:
+        pick = np.full(n, one)
+        x = u_light * lt.cdf[-1]
     world = pick == lt.n
     wi, dist, rad, pdf, delta = _no_samples(n)
     if np.any(world):

@@ -222,3 +222,26 @@ def test_functions_accept_a_scene_instead_of_a_table():
     t = lights.sample(lights.LightTable(scene), np.zeros((50, 3)), np.zeros(50), u, ul)
     np.testing.assert_array_equal(a.pdf, t.pdf)
     assert len(lights.hit_emission(scene, np.zeros((50, 3)), a.wi, np.zeros(50), np.full(50, np.inf))) == 1
+
+
+@pytest.mark.parametrize("setup", [
+    lambda b: b.rect_light((3, 2, 1), 1.0, 0.5, translate(0, 0, 2)),                   # one area light
+    lambda b: b.point_light((3, 2, 1), (0.5, 0, 2)),                                    # one point light
+    lambda b: b.set_world((0.3, 0.4, 0.5)),                                              # the world alone
+    lambda b: (b.rect_light((3, 2, 1), 1.0, 0.5, translate(0, 0, 2)), b.set_world((0.3, 0.4, 0.5))),
+])
+def test_a_single_pickable_light_is_sampled_as_by_the_selection(setup):
+    # with one entry of positive selection probability, sample skips the selection search:
+    # the very samples the search gives
+    lt = _table(setup)
+    assert lt.single == (int(np.flatnonzero(lt.prob > 0)[0]) if np.count_nonzero(lt.prob > 0) == 1 else None)
+    rng = np.random.default_rng(5)
+    n = 500
+    p = np.column_stack([rng.uniform(-1, 1, (n, 2)), np.zeros(n)])
+    t, u, ul = rng.random(n), rng.random((n, 2)), rng.random(n)
+    fast = lights.sample(lt, p, t, u, ul)
+    lt.single = None
+    ref = lights.sample(lt, p, t, u, ul)
+    for name in ("wi", "dist", "radiance", "pdf", "delta", "light"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name), err_msg=name)
+    assert np.all(ref.pdf > 0) and (lt.single is None or np.all(ref.light == ref.light[0]))
