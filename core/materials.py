@@ -30,8 +30,10 @@ class Shading:
 
     t, b, n: (N, 3) orthonormal shading frame (n = shading normal); ng (N, 3) geometric normal;
     wo_l (N, 3) ``wo`` in the frame; kd, ks (N, 3) weighted lobe colours ((1 - w) * diffuse * tex,
-    w * specular); alpha (N,); mirror (N,) bool; p_spec (N,) probability of picking the specular lobe.
-    The (N, 3) arrays are column-major (``geometry.rows_like``) when ``prepare`` builds them.
+    w * specular); alpha (N,); mirror (N,) bool; p_spec (N,) probability of picking the specular lobe;
+    glossy (N,) bool: the GGX lobe can reflect (viewer above the shading normal, not a mirror,
+    p_spec > 0). The (N, 3) arrays are column-major (``geometry.rows_like``) when ``prepare``
+    builds them.
     """
 
     t: np.ndarray
@@ -44,6 +46,7 @@ class Shading:
     alpha: np.ndarray
     mirror: np.ndarray
     p_spec: np.ndarray
+    glossy: np.ndarray
 
 
 def frame(n: np.ndarray):
@@ -109,8 +112,10 @@ def prepare(scene, surf, wo: np.ndarray) -> Shading:
     ld, ls = dot_rows(kd, LUMA), dot_rows(ks, LUMA)
     total = ld + ls
     p_spec = np.divide(ls, total, out=np.zeros_like(ls), where=total > 0)
+    mirror = alpha < MIRROR_ALPHA
+    glossy = (wo_l[:, 2] > 0) & ~mirror & (p_spec > 0)
     return Shading(t=t, b=b, n=n, ng=np.asarray(surf.ng, np.float64), wo_l=wo_l, kd=kd, ks=ks,
-                   alpha=alpha, mirror=alpha < MIRROR_ALPHA, p_spec=p_spec)
+                   alpha=alpha, mirror=mirror, p_spec=p_spec, glossy=glossy)
 
 
 def _ggx_lambda(w_l, alpha):
@@ -135,7 +140,7 @@ def _eval_local(sh: Shading, wi_l: np.ndarray, wi: np.ndarray):
     ci *= 1.0 / np.pi
     f = scale_rows(sh.kd, ci)
     pdf = (1.0 - sh.p_spec) * ci
-    glossy = ok & (sh.wo_l[:, 2] > 0) & ~sh.mirror & (sh.p_spec > 0)
+    glossy = ok & sh.glossy
     if np.any(glossy):
         g = np.flatnonzero(glossy)
         wo_g, wi_g, a = take_rows(sh.wo_l, g), take_rows(wi_l, g), sh.alpha[g]
