@@ -490,9 +490,9 @@ def _gather_level(data, vs, w, h, cov, guide):
     vacc = vs * own[:, None]
     interp = _interpolated(level >= SUBSAMPLE_LEVEL, w, h, guide)
     gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
-    p, q, e = _level0_pairs(inv, radius, own, w, h)
+    p, q, e, mirror = _level0_pairs(inv, radius, own, w, h)
     if p.size:
-        _scatter(acc, vacc, p, q, e, data, vs, guide, None if guide is None else guide[0])
+        _scatter(acc, vacc, p, q, e, data, vs, None, None, _mirrored_weights(p, q, e, mirror, guide))
     for k in range(1, int(level.max(initial=0)) + 1):
         p = np.flatnonzero((level == k) & gathered)
         if p.size:
@@ -571,23 +571,26 @@ def _level0_pairs(inv, radius, own, w, h):
     footprint radius of a pixel gathered over blocks (Chebyshev distance, ``_distance_to``) also
     visit the other half, for the pairs whose q is such a pixel. Candidates are the integer
     offsets inside each visited pixel's ellipse, row by row (``_ellipse_rows``), enumerated for
-    all pixels at once."""
+    all pixels at once. Also returns mirror = (n, r): pairs n .. n + R - 1 are the pairs r (R,)
+    int64 reversed, (q[r], p[r]) (``_mirrored_weights``); the pairs 0 .. n - 1 come in
+    non-decreasing p."""
     s2 = FOOTPRINT_SIGMAS ** 2
     mine = np.flatnonzero(own)
     if mine.size == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), (0, np.zeros(0, np.int64))
     i0, i1, i2 = np.ascontiguousarray(inv.T)
     quad = lambda i, xx, xy, yy: i0[i] * xx + i1[i] * xy + i2[i] * yy
     sel, dx, dy = _row_offsets(*_ellipse_rows(inv[mine], np.full(mine.size, np.inf), mine % w, mine // w, w, h, True))
     p = mine[sel]
     q = p + dy * w + dx
-    xx, xy, yy = dx * dx, 2 * dx * dy, dy * dy
-    ok = np.flatnonzero(quad(q, xx, xy, yy) <= s2)                 # p in q's footprint
-    p, q, xx, xy, yy = p[ok], q[ok], xx[ok], xy[ok], yy[ok]
-    quad_p = quad(p, xx, xy, yy)
-    f = np.flatnonzero(quad_p <= s2)
-    r = f[own[q[f]]]
-    ps, qs, es = [p[f], q[r]], [q[f], p[r]], [quad_p[f], quad(q[r], xx[r], xy[r], yy[r])]
+    dx, dy = dx.astype(np.float64), dy.astype(np.float64)
+    xx, xy, yy = dx * dx, 2.0 * dx * dy, dy * dy                   # exact
+    quad_p, quad_q = quad(p, xx, xy, yy), quad(q, xx, xy, yy)     # of d and of -d
+    ok = np.flatnonzero((quad_q <= s2) & (quad_p <= s2))           # p in q's footprint and q in p's
+    p, q, quad_p, quad_q = p[ok], q[ok], quad_p[ok], quad_q[ok]
+    back = np.flatnonzero(own[q])
+    ps, qs, es = [p, q[back]], [q, p[back]], [quad_p, quad_q[back]]
+    mirror = (p.size, back)
     if not own.all():
         dist = _distance_to(~own, w, h, int(np.ceil(radius[mine].max())))
         near = mine[dist[mine] <= radius[mine]]
@@ -597,13 +600,44 @@ def _level0_pairs(inv, radius, own, w, h):
         p = near[sel]
         q = p - dy * w - dx
         ok = np.flatnonzero(~own[q])
-        p, q, xx, xy, yy = p[ok], q[ok], (dx * dx)[ok], (2 * dx * dy)[ok], (dy * dy)[ok]
+        p, q = p[ok], q[ok]
+        xx, xy, yy = (np.asarray(a[ok], np.float64) for a in (dx * dx, 2 * dx * dy, dy * dy))
         quad_p = quad(p, xx, xy, yy)
         ok = (quad_p <= s2) & (quad(q, xx, xy, yy) <= s2)
         ps.append(p[ok])
         qs.append(q[ok])
         es.append(quad_p[ok])
-    return np.concatenate(ps), np.concatenate(qs), np.concatenate(es)
+    return np.concatenate(ps), np.concatenate(qs), np.concatenate(es), mirror
+
+
+def _mirrored_weights(p, q, e, mirror, guide):
+    """``_pair_weights`` (N,) of ``_level0_pairs``' pairs with their ``mirror`` (n, r) and the
+    gather's ``guide`` (g (P, G), t) or None: a pair and its reverse have the same squared guide
+    differences (g_p - g_q)^2 (the same numbers), gathered once for both."""
+    if guide is None:
+        return _pair_weights(p, q, e, None, None)
+    n, r = mirror
+    m = n + r.size
+    x = e * -0.5
+    g, t = guide
+    pf, qf, pb, po, qo = p[:n], q[:n], p[n:m], p[m:], q[m:]
+    scale = lambda tp, i: tp[i] * -0.5 if np.ndim(tp) else tp * -0.5
+    for gc, tp in zip(np.ascontiguousarray(g.T), t):
+        d = gc[pf]
+        d -= gc[qf]
+        d *= d
+        db = d[r]
+        d *= scale(tp, pf)
+        x[:n] += d
+        db *= scale(tp, pb)
+        x[n:m] += db
+        if m < p.size:
+            d = gc[po]
+            d -= gc[qo]
+            d *= d
+            d *= scale(tp, po)
+            x[m:] += d
+    return np.exp(x, out=x)
 
 
 def _distance_to(mask: np.ndarray, w: int, h: int, cap: int) -> np.ndarray:
@@ -688,11 +722,39 @@ def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc, guide=None):
         _scatter(acc, vacc, p[sel], q, e, bdata, bvs, guide, None if guide is None else bg)
 
 
-def _scatter(acc, vacc, p, q, e, data, vs, guide_p, guide_q):
+def _scatter(acc, vacc, p, q, e, data, vs, guide_p, guide_q, wq=None):
     """acc[p] += w data[q], vacc[p] += w^2 vs[q] summed over pairs (p (N,), q (N,)) with
     w = exp(-e / 2) (times the guide weight exp(-sum_k t_pk (g_pk - h_qk)^2 / 2) for guide_p =
-    (g (P, G), t as in ``_gather_levels``) and guide_q = h (Q, G)). Column by column on 1D
-    arrays: gathers and bincounts of contiguous rows."""
+    (g (P, G), t as in ``_gather_levels``) and guide_q = h (Q, G)), or the given weights ``wq``
+    (N,). Pairs sorted by p in runs of REDUCE_RUN or more on average (the block levels') are
+    summed per run by one np.add.reduceat over the gathered (K + J, N) columns; others column
+    by column on 1D arrays, by gathers and bincounts."""
+    if wq is None:
+        wq = _pair_weights(p, q, e, guide_p, guide_q)
+    n, k = acc.shape
+    if p.size and not np.any(p[1:] < p[:-1]):
+        starts = np.flatnonzero(np.r_[True, p[1:] != p[:-1]])
+        if p.size >= REDUCE_RUN * starts.size:
+            cols = np.take(np.ascontiguousarray(np.concatenate([data, vs], 1).T), q, axis=1)
+            cols[:k] *= wq
+            cols[k:] *= wq * wq
+            sums = np.add.reduceat(cols, starts, axis=1)
+            tgt = p[starts]
+            acc[tgt] += sums[:k].T
+            vacc[tgt] += sums[k:].T
+            return
+    for i, col in enumerate(np.ascontiguousarray(data.T)):
+        acc[:, i] += np.bincount(p, wq * col[q], n)
+    ww = wq * wq
+    for i, col in enumerate(np.ascontiguousarray(vs.T)):
+        vacc[:, i] += np.bincount(p, ww * col[q], n)
+
+
+REDUCE_RUN = 12   # _scatter: pairs per target pixel from which a sorted run is summed by reduceat
+
+
+def _pair_weights(p, q, e, guide_p, guide_q):
+    """The weights w (N,) of ``_scatter``'s pairs."""
     x = e * -0.5
     if guide_p is not None:
         g, t = guide_p
@@ -702,13 +764,7 @@ def _scatter(acc, vacc, p, q, e, data, vs, guide_p, guide_q):
             d *= d
             d *= tp[p] * -0.5 if np.ndim(tp) else tp * -0.5
             x += d
-    wq = np.exp(x, out=x)
-    n = acc.shape[0]
-    for k, col in enumerate(np.ascontiguousarray(data.T)):
-        acc[:, k] += np.bincount(p, wq * col[q], n)
-    ww = wq * wq
-    for k, col in enumerate(np.ascontiguousarray(vs.T)):
-        vacc[:, k] += np.bincount(p, ww * col[q], n)
+    return np.exp(x, out=x)
 
 
 def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,

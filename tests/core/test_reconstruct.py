@@ -73,9 +73,12 @@ def test_level0_pairs_match_brute_force_with_block_level_neighbours():
         own = _levels(cov) == 0
         assert 10 < own.sum() < h * w
         inv, radius = _inverse2(cov), footprint_radius(cov)
-        p, q, e = _level0_pairs(inv, radius, own, w, h)
+        p, q, e, (n, r) = _level0_pairs(inv, radius, own, w, h)
         got = {(a, b): x for a, b, x in zip(p.tolist(), q.tolist(), e.tolist())}
         assert len(got) == p.size
+        assert np.all(np.diff(p[:n]) >= 0) and r.size > 0       # sorted half plane, then its mirror
+        np.testing.assert_array_equal(p[n:n + r.size], q[r])
+        np.testing.assert_array_equal(q[n:n + r.size], p[r])
         want = {}
         for a in np.flatnonzero(own):
             for b in range(h * w):
