@@ -252,8 +252,7 @@ def _block_pairs(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
     ey = np.sqrt(s2 * ia / det) * tol
     y0 = np.maximum(np.floor((cpy - ey) / b), 0).astype(np.int64)
     y1 = np.minimum(np.floor((cpy + ey) / b), bh - 1).astype(np.int64)
-    row, k = _expand(y1 - y0 + 1)
-    by = y0[row] + k
+    row, by = _expand(y1 - y0 + 1, y0)
     er = ey[row]
     lo = np.maximum(by * b - cpy[row], -er)
     hi = np.minimum((by + 1) * b - cpy[row], er)
@@ -265,13 +264,13 @@ def _block_pairs(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
     pad = 1e-9 * (np.abs(xr) + np.abs(xl)) + 1e-9
     x0 = np.maximum(np.floor((cpx[row] + xl - pad) / b), 0).astype(np.int64)
     x1 = np.minimum(np.floor((cpx[row] + xr + pad) / b), bw - 1).astype(np.int64)
-    col, k = _expand(x1 - x0 + 1)
+    col, q = _expand(x1 - x0 + 1, by * bw + x0)
     row = row[col]
-    q = by[col] * bw + x0[col] + k
     ex, ey_ = cx[q] - cpx[row], cy[q] - cpy[row]
-    quad = ia[row] * ex * ex + (2.0 * ib[row]) * ex * ey_ + ic[row] * ey_ * ey_
-    reach2 = (reach + b / np.sqrt(2.0)) ** 2
-    keep = np.flatnonzero((bcount[q] > 0) & (quad <= s2) & (reach2[q] >= ex * ex + ey_ * ey_))
+    ib2 = 2.0 * ib
+    quad = ia[row] * ex * ex + ib2[row] * ex * ey_ + ic[row] * ey_ * ey_
+    reach2 = np.where(bcount > 0, (reach + b / np.sqrt(2.0)) ** 2, -1.0)   # -1: empty, never kept
+    keep = np.flatnonzero((quad <= s2) & (reach2[q] >= ex * ex + ey_ * ey_))
     return row[keep], q[keep], quad[keep]
 
 
@@ -470,14 +469,17 @@ def _gather_levels(data, vs, w, h, covs, guide=None, workers: int = 1):
     count-weighted mean guide at the block levels (cross-bilateral). ``workers`` > 1: the
     levels are gathered on that many threads (independent of each other: the results do not
     depend on the thread count)."""
+    cols = [data.T, vs.T] if guide is None else [data.T, vs.T, guide[0].T * data[:, -1]]
+    cols = np.concatenate(cols, 0)          # (K + J (+ G), P): what the blocks sum
     if workers > 1 and len(covs) > 1:
         with ThreadPoolExecutor(min(int(workers), len(covs)), thread_name_prefix="covblur-gather") as pool:
-            return list(pool.map(lambda cov: _gather_level(data, vs, w, h, cov, guide), covs))
-    return [_gather_level(data, vs, w, h, cov, guide) for cov in covs]
+            return list(pool.map(lambda cov: _gather_level(data, vs, w, h, cov, guide, cols), covs))
+    return [_gather_level(data, vs, w, h, cov, guide, cols) for cov in covs]
 
 
-def _gather_level(data, vs, w, h, cov, guide):
-    """One filter image's (means, variances) of ``_gather_levels``."""
+def _gather_level(data, vs, w, h, cov, guide, cols):
+    """One filter image's (means, variances) of ``_gather_levels`` (``cols``: its per-pixel
+    columns (K + J (+ G), P) summed over blocks, ``_gather_blocks``)."""
     counts = data[:, -1]
     c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
     inv = _inverse2(c)
@@ -496,7 +498,7 @@ def _gather_level(data, vs, w, h, cov, guide):
     for k in range(1, int(level.max(initial=0)) + 1):
         p = np.flatnonzero((level == k) & gathered)
         if p.size:
-            _gather_blocks(data, vs, w, h, radius, inv, p, 2 ** k, acc, vacc, guide)
+            _gather_blocks(cols, data.shape[1], w, h, radius, inv, p, 2 ** k, acc, vacc, guide)
     wsum = acc[:, -1]
     ws = np.maximum(wsum, 1e-300)
     mean = acc[:, :-1] / ws[:, None]
@@ -659,13 +661,14 @@ def _distance_to(mask: np.ndarray, w: int, h: int, cap: int) -> np.ndarray:
     return dist.ravel()
 
 
-def _expand(n: np.ndarray):
-    """For counts n (M,) int: (owner (T,), local (T,)) int64, item i repeated max(n_i, 0) times
-    with local ranks 0 .. n_i - 1: the vectorised form of ``for i: for j in range(n_i)``."""
+def _expand(n: np.ndarray, start: np.ndarray):
+    """For counts n (M,) int and starts (M,) int: (owner (T,), value (T,)) int64, item i
+    repeated max(n_i, 0) times with values start_i .. start_i + n_i - 1: the vectorised form of
+    ``for i: for j in range(start_i, start_i + n_i)``."""
     n = np.maximum(n, 0)
     owner = np.repeat(np.arange(n.size), n)
     first = np.cumsum(n) - n
-    return owner, np.arange(owner.size) - first[owner]
+    return owner, np.arange(owner.size) + (start - first)[owner]
 
 
 def _ellipse_rows(inv, clip, px, py, w, h, half):
@@ -682,8 +685,7 @@ def _ellipse_rows(inv, clip, px, py, w, h, half):
     ext = np.minimum(np.sqrt(s2 * a / det) * tol, clip)            # y half-extent: 2 sqrt(F_yy)
     y1 = np.minimum(np.floor(ext), h - 1 - py).astype(np.int64)
     y0 = np.zeros_like(y1) if half else np.maximum(-np.floor(ext), -py).astype(np.int64)
-    row, k = _expand(y1 - y0 + 1)
-    dy = y0[row] + k
+    row, dy = _expand(y1 - y0 + 1, y0)
     ar = a[row]
     hw = np.sqrt(np.maximum(s2 * ar - dy * dy * det[row], 0.0)) / ar * tol + 1e-9
     xc = -b[row] * dy / ar
@@ -697,23 +699,25 @@ def _ellipse_rows(inv, clip, px, py, w, h, half):
 
 def _row_offsets(row, dy, x0, x1):
     """The offsets of ``_ellipse_rows``' rows: (pixel (T,), dx (T,), dy (T,)) int64."""
-    col, k = _expand(x1 - x0 + 1)
-    return row[col], x0[col] + k, dy[col]
+    col, dx = _expand(x1 - x0 + 1, x0)
+    return row[col], dx, dy[col]
 
 
 LEVEL0_RADIUS = 4.0   # px (blocks at coarser levels): widest footprint gathered pixel by pixel
 BLOCK_ANISOTROPY = 4.0   # _levels: footprints more elongated than this count as this elongated
 
 
-def _gather_blocks(data, vs, w, h, radius, inv, p, b, acc, vacc, guide=None):
+def _gather_blocks(cols, k, w, h, radius, inv, p, b, acc, vacc, guide=None):
     """Add to pixels ``p`` (flat) the Gaussian-weighted sums of the b x b blocks of samples in
     their footprints (see ``gather``), each block weighted at its member pixels' centres averaged
-    by sample count (and by the guide, see ``_gather_levels``). data (P, K), vs (P, J) as there;
+    by sample count (and by the guide, see ``_gather_levels``). cols (K + J (+ G), P): the
+    columns of data (P, K) and vs (P, J) as there (then the guide values times the counts);
     acc (P, K), vacc (P, J) accumulators."""
-    block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, data[:, -1], b, w, h)
-    k, j, nb = data.shape[1], vs.shape[1], bw * bh
-    cols = [data.T, vs.T] if guide is None else [data.T, vs.T, guide[0].T * data[:, -1]]
-    sums = np.stack([np.bincount(block_of_pixel, col, nb) for col in np.concatenate(cols, 0) * member], 1)
+    block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, cols[k - 1], b, w, h)
+    j, nb = vacc.shape[1], bw * bh
+    idx = np.flatnonzero(member)            # the others would add zeros
+    bop = block_of_pixel[idx]
+    sums = np.stack([np.bincount(bop, col, nb) for col in np.take(cols, idx, axis=1)], 1)
     bdata, bvs = sums[:, :k], sums[:, k:k + j]
     if guide is not None:
         bg = sums[:, k + j:] / np.maximum(bdata[:, -1], 1e-300)[:, None]
