@@ -241,29 +241,31 @@ def _block_neighbours(p, rad, b, w, bw, bh, cx, cy, bcount, reach, inv):
 def _block_pairs(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
     """The blocks of ``_block_neighbours`` for pixels ``p`` (M,), all at once: (sel (T,) index into
     p, q (T,) block, quad (T,) d^T F_p^-1 d of the block centre). Candidates: per row of blocks
-    (y band [b by, b (by + 1)]), the columns spanned by p's footprint ellipse over that band
-    (its extreme x within the band: at the band's point nearest the ellipse's leftmost or
-    rightmost point), widened by 1e-9 relative; the tests are those of ``_block_neighbours``."""
+    (its centres' y band [b by + 0.5, b (by + 1) - 0.5], within its pixels' centres), the
+    columns whose centres' x band meets p's footprint ellipse over that y band (its extreme x
+    within the band: at the band's point nearest the ellipse's leftmost or rightmost point),
+    widened by 1e-9 relative; the tests are those of ``_block_neighbours``."""
     s2 = FOOTPRINT_SIGMAS ** 2
     ia, ib, ic = inv[p, 0], inv[p, 1], inv[p, 2]
     det = np.maximum(ia * ic - ib * ib, 1e-300)
     tol = 1.0 + 1e-9
     cpx, cpy = p % w + 0.5, p // w + 0.5
     ey = np.sqrt(s2 * ia / det) * tol
-    y0 = np.maximum(np.floor((cpy - ey) / b), 0).astype(np.int64)
-    y1 = np.minimum(np.floor((cpy + ey) / b), bh - 1).astype(np.int64)
+    # a block's centre lies within its pixels' centres: y in [b by + 0.5, b (by + 1) - 0.5]
+    y0 = np.maximum(np.ceil((cpy - ey + 0.5) / b - 1.0), 0).astype(np.int64)
+    y1 = np.minimum(np.floor((cpy + ey - 0.5) / b), bh - 1).astype(np.int64)
     row, by = _expand(y1 - y0 + 1, y0)
     er = ey[row]
-    lo = np.maximum(by * b - cpy[row], -er)
-    hi = np.minimum((by + 1) * b - cpy[row], er)
+    lo = np.maximum(by * b + 0.5 - cpy[row], -er)
+    hi = np.minimum((by + 1) * b - 0.5 - cpy[row], er)
     ar, br, dr = ia[row], ib[row], det[row]
     ystar = -2.0 * br / np.sqrt(ic[row] * dr)             # y of the ellipse's rightmost point
     yr, yl = np.clip(ystar, lo, hi), np.clip(-ystar, lo, hi)
     xr = (-br * yr + np.sqrt(np.maximum(s2 * ar - yr * yr * dr, 0.0))) / ar
     xl = (-br * yl - np.sqrt(np.maximum(s2 * ar - yl * yl * dr, 0.0))) / ar
     pad = 1e-9 * (np.abs(xr) + np.abs(xl)) + 1e-9
-    x0 = np.maximum(np.floor((cpx[row] + xl - pad) / b), 0).astype(np.int64)
-    x1 = np.minimum(np.floor((cpx[row] + xr + pad) / b), bw - 1).astype(np.int64)
+    x0 = np.maximum(np.ceil((cpx[row] + xl - pad + 0.5) / b - 1.0), 0).astype(np.int64)
+    x1 = np.minimum(np.floor((cpx[row] + xr + pad - 0.5) / b), bw - 1).astype(np.int64)
     col, q = _expand(x1 - x0 + 1, by * bw + x0)
     row = row[col]
     ex, ey_ = cx[q] - cpx[row], cy[q] - cpy[row]
@@ -717,7 +719,7 @@ def _gather_blocks(cols, k, w, h, radius, inv, p, b, acc, vacc, guide=None):
     j, nb = vacc.shape[1], bw * bh
     idx = np.flatnonzero(member)            # the others would add zeros
     bop = block_of_pixel[idx]
-    sums = np.stack([np.bincount(bop, col, nb) for col in np.take(cols, idx, axis=1)], 1)
+    sums = np.stack([np.bincount(bop, col[idx], nb) for col in cols], 1)
     bdata, bvs = sums[:, :k], sums[:, k:k + j]
     if guide is not None:
         bg = sums[:, k + j:] / np.maximum(bdata[:, -1], 1e-300)[:, None]
