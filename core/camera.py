@@ -97,6 +97,8 @@ class Camera:
         ``with_tmax`` also ``clip_tmax(px)`` (N,)."""
         if self._rotation0:
             return self._rays_still(px, lens, with_tmax)
+        if not self.moving:
+            return self._rays_fixed(px, lens, with_tmax)
         org, d, cos = self.rays_camera(px, lens)
         org = org + scale_rows(d, self.clip[0] / cos)
         if self.moving:
@@ -109,6 +111,56 @@ class Camera:
             dir_w = transform_rows(d, a)
         if not self._rotation0:
             scale_rows(dir_w, 1.0 / np.sqrt(dot_rows(dir_w, dir_w)), out=dir_w)
+        if with_tmax:
+            return org_w, dir_w, (self.clip[1] - self.clip[0]) / cos
+        return org_w, dir_w
+
+    def _rays_fixed(self, px, lens, with_tmax):
+        """``rays`` of a still camera (any linear part), column by column: the operations of
+        ``rays_camera`` then one transform and a renormalisation, in the same order (the same
+        rays), on contiguous (N,) columns instead of strided (N, 3) ones."""
+        tp = self.tan_plane(px)
+        dx, dy = tp[:, 0].copy(), tp[:, 1].copy()
+        r2 = dx * dx
+        r2 += dy * dy
+        r2 += 1.0
+        cos = 1.0 / np.sqrt(r2)
+        n = tp.shape[0]
+        if self.aperture_radius > 0:
+            lp = self.lens_point(lens)
+            ox, oy = lp[:, 0], lp[:, 1]
+            dx -= ox / self.focus_distance
+            dy -= oy / self.focus_distance
+        else:
+            ox = oy = np.zeros(n)
+        r2 = dx * dx  # |d|^2 with d = (dx, dy, -1)
+        r2 += dy * dy
+        r2 += 1.0
+        inv = 1.0 / np.sqrt(r2)
+        dx *= inv
+        dy *= inv
+        dz = -inv                                # (-1 * inv)
+        step = self.clip[0] / cos                # from the lens point to the near clip plane
+        cols = [ox + dx * step, oy + dy * step, 0.0 + dz * step]
+        a, b = self.motion.lin0[0], self.motion.trans[0, 0]
+        org_w, dir_w = np.empty((n, 3)), np.empty((n, 3))
+        w = []
+        for i in range(3):  # loop over the world axes (transform_rows' sums)
+            o = cols[0] * a[i, 0]
+            o += cols[1] * a[i, 1]
+            o += cols[2] * a[i, 2]
+            o += b[i]
+            org_w[:, i] = o
+            c = dx * a[i, 0]
+            c += dy * a[i, 1]
+            c += dz * a[i, 2]
+            w.append(c)
+        r2 = w[0] * w[0]
+        r2 += w[1] * w[1]
+        r2 += w[2] * w[2]
+        inv = 1.0 / np.sqrt(r2)
+        for i in range(3):  # loop over the world axes
+            np.multiply(w[i], inv, out=dir_w[:, i])
         if with_tmax:
             return org_w, dir_w, (self.clip[1] - self.clip[0]) / cos
         return org_w, dir_w

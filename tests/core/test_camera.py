@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from core.build import SceneBuilder, look_at, rotate, translate
+from core.build import SceneBuilder, look_at, rotate, scale, translate
 from core.camera import Camera
 from core.scene import FIT_HORIZONTAL, FIT_VERTICAL
 
@@ -157,3 +157,27 @@ def test_project_inverts_rays_with_shift_aspect_and_motion():
     behind = cam.position(t[:3]) - 2 * cam.forward(t[:3])
     px_b, depth_b = cam.project(behind, t[:3])
     assert np.all(depth_b < 0) and np.all(px_b == 0)
+
+
+@pytest.mark.parametrize("fstop", [None, 2.8])
+def test_still_scaled_camera_rays_equal_the_camera_space_rays_transformed(fstop):
+    # a still camera whose matrix is not a pure rotation (exported cameras carry a scale) builds
+    # its rays column by column: the very rays of rays_camera, moved to the near clip, under
+    # the camera matrix, renormalised
+    from core.geometry import dot_rows, scale_rows, transform_rows
+    b = SceneBuilder(32, 18, 1)
+    b.set_camera(look_at((1, -6, 2), (0, 0, 0.5)) @ scale(1.3, 1.3, 1.3), lens_mm=40, fstop=fstop,
+                 focus_distance=5.0)
+    cam = Camera(b.build())
+    assert not cam.moving and not cam._rotation0 and (cam.aperture_radius > 0) == (fstop is not None)
+    rng = np.random.default_rng(2)
+    px, lens = rng.random((500, 2)) * [32, 18], rng.random((500, 2))
+    org, d, tmax = cam.rays(px, lens, np.zeros(500), with_tmax=True)
+    o, dc, cos = cam.rays_camera(px, lens)
+    o = o + scale_rows(dc, cam.clip[0] / cos)
+    a, t = cam.motion.lin0[0], cam.motion.trans[0, 0]
+    ref_d = transform_rows(dc, a)
+    scale_rows(ref_d, 1.0 / np.sqrt(dot_rows(ref_d, ref_d)), out=ref_d)
+    np.testing.assert_array_equal(org, transform_rows(o, a, t))
+    np.testing.assert_array_equal(d, ref_d)
+    np.testing.assert_array_equal(tmax, cam.clip_tmax(px))
