@@ -473,26 +473,33 @@ def _gather_levels(data, vs, w, h, covs, guide=None, workers: int = 1):
     depend on the thread count)."""
     cols = [data.T, vs.T] if guide is None else [data.T, vs.T, guide[0].T * data[:, -1]]
     cols = np.concatenate(cols, 0)          # (K + J (+ G), P): what the blocks sum
+    covs = [np.asarray(cov, np.float64).reshape(-1, 2, 2) for cov in covs]
+    levels = []
+    for c in covs:
+        level = _levels(c)
+        if np.count_nonzero(level) < BLOCK_MIN_SHARE * level.size:
+            level[:] = 0        # a few wide footprints: cheaper pixel by pixel than in blocks
+        levels.append(level)
+    blk = np.logical_or.reduce([level >= SUBSAMPLE_LEVEL for level in levels])
+    ipairs = _interp_pairs(blk, w, h, guide) if blk.any() else None     # shared by the levels
+    run = lambda i: _gather_level(data, vs, w, h, covs[i], levels[i], guide, cols, ipairs)
     if workers > 1 and len(covs) > 1:
         with ThreadPoolExecutor(min(int(workers), len(covs)), thread_name_prefix="covblur-gather") as pool:
-            return list(pool.map(lambda cov: _gather_level(data, vs, w, h, cov, guide, cols), covs))
-    return [_gather_level(data, vs, w, h, cov, guide, cols) for cov in covs]
+            return list(pool.map(run, range(len(covs))))
+    return [run(i) for i in range(len(covs))]
 
 
-def _gather_level(data, vs, w, h, cov, guide, cols):
-    """One filter image's (means, variances) of ``_gather_levels`` (``cols``: its per-pixel
-    columns (K + J (+ G), P) summed over blocks, ``_gather_blocks``)."""
+def _gather_level(data, vs, w, h, c, level, guide, cols, ipairs):
+    """One filter image's (means, variances) of ``_gather_levels``: filters c (P, 2, 2), their
+    pyramid ``level`` (P,), ``cols``: the per-pixel columns (K + J (+ G), P) summed over blocks
+    (``_gather_blocks``), ``ipairs``: ``_interp_pairs`` of all the levels' block pixels."""
     counts = data[:, -1]
-    c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
     inv = _inverse2(c)
     radius = footprint_radius(c)
-    level = _levels(c)
-    if np.count_nonzero(level) < BLOCK_MIN_SHARE * level.size:
-        level[:] = 0            # a few wide footprints: cheaper pixel by pixel than in blocks
     own = level == 0            # level 0: the pixel's own samples with weight 1, neighbours'
     acc = data * own[:, None]   # at their centres
     vacc = vs * own[:, None]
-    interp = _interpolated(level >= SUBSAMPLE_LEVEL, w, h, guide)
+    interp = _interpolated(level >= SUBSAMPLE_LEVEL, w, h, guide, ipairs)
     gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
     p, q, e, mirror = _level0_pairs(inv, radius, own, w, h)
     if p.size:
@@ -524,20 +531,39 @@ INTERP_MIN = 0.5        # the block levels' odd pixels interpolate the even-even
                         # leaves less than this of the weight (``_interpolated``)
 
 
-def _interpolated(blk, w, h, guide):
+def _interpolated(blk, w, h, guide, pairs=None):
     """Which of the pixels ``blk`` (P,) bool (wide filters, gathered over blocks) take their level
     from the gathered pixels around them instead of a gather of their own: every pixel with even
     x and y is gathered; the others interpolate bilinearly the gathered ``blk`` pixels of their
     2 x 2 cell's corners, each weight times the guide's exp(-sum_k t_pk (g_pk - g_qk)^2 / 2)
     (``_gather_levels``), unless less than INTERP_MIN of the weight is left (then gathered).
+    ``pairs``: ``_interp_pairs`` of a superset of ``blk`` with the same guide (its entries
+    between ``blk`` pixels are this one's, in the same order), or None (computed here).
     Returns None (no such pixel) or (skip (P,) bool, target (T,), source (T,), weight (T,))."""
     if not blk.any():
         return None
     x, y = np.arange(w * h) % w, np.arange(w * h) // w
-    anchor = blk & (x % 2 == 0) & (y % 2 == 0)
-    p = np.flatnonzero(blk & ~anchor)
+    p = np.flatnonzero(blk & ((x % 2 == 1) | (y % 2 == 1)))
     if p.size == 0:
         return None
+    if pairs is None:
+        tgt, src, u = _interp_pairs(blk, w, h, guide)
+    else:
+        sel = np.flatnonzero(blk[pairs[0]] & blk[pairs[1]])
+        tgt, src, u = (a[sel] for a in pairs)
+    um = np.bincount(tgt, u, w * h)
+    skip = np.zeros(w * h, bool)
+    skip[p] = um[p] >= INTERP_MIN
+    keep = skip[tgt]
+    return skip, tgt[keep], src[keep], u[keep]
+
+
+def _interp_pairs(blk, w, h, guide):
+    """``_interpolated``'s bilinear weights before its INTERP_MIN test: (target (T,), source (T,),
+    weight (T,)), corner by corner of the 2 x 2 cells, each in target order."""
+    x, y = np.arange(w * h) % w, np.arange(w * h) // w
+    anchor = blk & (x % 2 == 0) & (y % 2 == 0)
+    p = np.flatnonzero(blk & ~anchor)
     px, py = x[p], y[p]
     tg, sr, uu = [], [], []
     for ax in (0, 1):
@@ -558,12 +584,7 @@ def _interpolated(blk, w, h, guide):
                     e += (tc[p[i]] if np.ndim(tc) else tc) * d * d
                 u = u * np.exp(-0.5 * e)
             tg.append(p[i]); sr.append(q); uu.append(u)
-    tgt, src, u = np.concatenate(tg), np.concatenate(sr), np.concatenate(uu)
-    um = np.bincount(tgt, u, w * h)
-    skip = np.zeros(w * h, bool)
-    skip[p] = um[p] >= INTERP_MIN
-    keep = skip[tgt]
-    return skip, tgt[keep], src[keep], u[keep]
+    return np.concatenate(tg), np.concatenate(sr), np.concatenate(uu)
 
 
 def _level0_pairs(inv, radius, own, w, h):
