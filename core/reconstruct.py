@@ -647,22 +647,45 @@ def _mirrored_weights(p, q, e, mirror, guide):
     g, t = guide
     pf, qf, pb, po, qo = p[:n], q[:n], p[n:m], p[m:], q[m:]
     scale = lambda tp, i: tp[i] * -0.5 if np.ndim(tp) else tp * -0.5
-    for gc, tp in zip(np.ascontiguousarray(g.T), t):
-        d = gc[pf]
-        d -= gc[qf]
-        d *= d
+    gt = np.ascontiguousarray(g.T)
+    for cols, tp in _guide_groups(t):
+        d = _squared_differences(gt, gt, cols, pf, qf)
         db = d[r]
         d *= scale(tp, pf)
         x[:n] += d
         db *= scale(tp, pb)
         x[n:m] += db
         if m < p.size:
-            d = gc[po]
-            d -= gc[qo]
-            d *= d
+            d = _squared_differences(gt, gt, cols, po, qo)
             d *= scale(tp, po)
             x[m:] += d
     return np.exp(x, out=x)
+
+
+def _guide_groups(t):
+    """The guide's columns grouped by tolerance: [(column indices, t_k)], runs of columns with the
+    same scalar t_k together (the Normal pass's three), each per-pixel t_k (P,) alone."""
+    groups = []
+    for k, tk in enumerate(t):
+        if groups and not np.ndim(tk) and not np.ndim(groups[-1][1]) and groups[-1][1] == tk:
+            groups[-1][0].append(k)
+        else:
+            groups.append(([k], tk))
+    return groups
+
+
+def _squared_differences(gp, gq, cols, p, q):
+    """sum over k in ``cols`` of (gp[k, p] - gq[k, q])^2 (N,), guide columns gp (G, P), gq (G, Q)."""
+    out = None
+    for k in cols:
+        d = gp[k][p]
+        d -= gq[k][q]
+        d *= d
+        if out is None:
+            out = d
+        else:
+            out += d
+    return out
 
 
 def _distance_to(mask: np.ndarray, w: int, h: int, cap: int) -> np.ndarray:
@@ -785,10 +808,9 @@ def _pair_weights(p, q, e, guide_p, guide_q):
     x = e * -0.5
     if guide_p is not None:
         g, t = guide_p
-        for gp, tp, gq in zip(np.ascontiguousarray(g.T), t, np.ascontiguousarray(guide_q.T)):
-            d = gp[p]
-            d -= gq[q]
-            d *= d
+        gp, gq = np.ascontiguousarray(g.T), np.ascontiguousarray(guide_q.T)
+        for cols, tp in _guide_groups(t):
+            d = _squared_differences(gp, gq, cols, p, q)
             d *= tp[p] * -0.5 if np.ndim(tp) else tp * -0.5
             x += d
     return np.exp(x, out=x)
@@ -946,10 +968,14 @@ def _least_error(L: np.ndarray, V: np.ndarray, w: int, h: int) -> np.ndarray:
     inc = np.maximum(inc, 0.0) / rel
     bias2 = np.cumsum(inc[::-1], axis=0)[::-1]           # level i: increments i .. n-1
     err = np.maximum(np.concatenate([V3[:n] + bias2, V3[n:]]).reshape(n + 1, -1), 1e-300)
-    wt = (err.min(axis=0) / err) ** LEVEL_WEIGHT_POWER   # 1 for the least, (0, 1) for the others
+    ratio = err.min(axis=0) / err                        # 1 for the least, (0, 1) for the others
+    # x^1.25 as x x^(1/4) (within 2 ulp, 5 x faster than the power)
+    wt = ratio * np.sqrt(np.sqrt(ratio)) if LEVEL_WEIGHT_POWER == 1.25 else ratio ** LEVEL_WEIGHT_POWER
     wt = np.where(wt < LEVEL_WEIGHT_CUT, 0.0, wt)
-    wt[1:, np.argmin(err, axis=0) == 0] = 0.0            # ties keep the widest
-    return np.einsum("lp,lpc->pc", wt, L) / wt.sum(axis=0)[:, None]
+    wt[1:] = np.where(np.argmin(err, axis=0) == 0, 0.0, wt[1:])   # ties keep the widest
+    c = L.shape[-1]
+    mix = (np.repeat(wt, c, axis=1) * L.reshape(n + 1, -1)).sum(axis=0).reshape(-1, c)
+    return mix / wt.sum(axis=0)[:, None]
 
 
 def _box_mean(a: np.ndarray, r: int, mode: str = "edge") -> np.ndarray:
@@ -958,8 +984,16 @@ def _box_mean(a: np.ndarray, r: int, mode: str = "edge") -> np.ndarray:
     if r <= 0:
         return a
     k = 2 * r + 1
-    p = np.pad(a, [(0, 0)] * (a.ndim - 2) + [(r, r), (r, r)], mode=mode)
     h, w = a.shape[-2:]
+    p = np.zeros(a.shape[:-2] + (h + 2 * r, w + 2 * r), a.dtype)   # np.pad's values, 10 x faster
+    p[..., r:r + h, r:r + w] = a
+    if mode == "edge":
+        p[..., :r, r:r + w] = a[..., :1, :]
+        p[..., r + h:, r:r + w] = a[..., -1:, :]
+        p[..., :, :r] = p[..., :, r:r + 1]
+        p[..., :, r + w:] = p[..., :, r + w - 1:r + w]
+    elif mode != "constant":
+        raise ValueError(f"mode must be 'edge' or 'constant', got {mode!r}")
     rows = p[..., 0:h, :].copy()
     for i in range(1, k):
         rows += p[..., i:i + h, :]
