@@ -116,6 +116,35 @@ def test_gather_matches_brute_force_with_mutual_footprints():
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
 
 
+def test_guided_gather_matches_brute_force_weights():
+    # every pair's weight exp(-e_p / 2 - sum_k t_pk (g_pk - g_qk)^2 / 2): three guide columns of
+    # one scalar tolerance (summed before scaling), one per-pixel tolerance (the mirrored pairs
+    # take their target's); footprints within LEVEL0_RADIUS
+    rng = np.random.default_rng(8)
+    h, w = 9, 11
+    n = h * w
+    cov = _random_filters(rng, h, w, smax=1.9).reshape(-1, 2, 2)
+    counts = rng.integers(0, 6, n).astype(np.float64)
+    data = np.concatenate([rng.random((n, 2)) * counts[:, None], counts[:, None]], 1)
+    vs = rng.random((n, 2)) * counts[:, None]
+    g = rng.normal(size=(n, 4))
+    t = [3.0, 3.0, 3.0, rng.uniform(0.5, 4.0, n)]
+    (mean, var), = _gather_levels(data, vs, w, h, [cov.reshape(h, w, 2, 2)], (g, t))
+    for a in range(n):
+        num, vnum, den = data[a, :-1].copy(), vs[a].copy(), data[a, -1]
+        for b in range(n):
+            d = np.array([b % w - a % w, b // w - a // w], float)
+            if b == a or not (_inside(cov[a], d) and _inside(cov[b], d)):
+                continue
+            e = d @ np.linalg.solve(cov[a], d) + sum(np.broadcast_to(tk, n)[a] * (g[a, k] - g[b, k]) ** 2
+                                                     for k, tk in enumerate(t))
+            wt = np.exp(-0.5 * e)
+            num, vnum, den = num + wt * data[b, :-1], vnum + wt * wt * vs[b], den + wt * data[b, -1]
+        if den > 1e-12:
+            np.testing.assert_allclose(mean[a], num / den, rtol=1e-10)
+            np.testing.assert_allclose(var[a], vnum / den ** 2, rtol=1e-10)
+
+
 def test_narrow_filters_give_the_box_mean_and_wide_filters_smooth():
     rng = np.random.default_rng(4)
     grid, px, value, pixel = _random_grid(rng, 16, 20, max_count=4)
