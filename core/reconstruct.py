@@ -6,8 +6,10 @@ filter on determinants visits, for each integer offset d in a window, all pixels
 reaches that far (pixels sorted by footprint radius, so each offset touches only a prefix): a
 Python loop over offsets, never over pixels or samples. The gather enumerates the integer offsets
 inside every footprint ellipse at once, row by row (``_ellipse_rows``); its pixel pairs are
-mutual, so it visits half the offsets and keeps each pair both ways (``_level0_pairs``). The
-pairs found are summed with one bincount per column. The gather works on per-pixel sums only (a pixel's samples are weighted
+mutual, so it visits half the offsets and keeps each pair both ways (``_level0_pairs``; a pair
+and its mirror share their guide differences, ``_mirrored_weights``). The pairs found are
+summed with one bincount per column, or per run of a pixel's blocks by one reduceat
+(``_scatter``). The gather works on per-pixel sums only (a pixel's samples are weighted
 at its centre; wide footprints gather blocks of pixels), so its cost does not grow with the
 sample count.
 
