@@ -23,3 +23,15 @@ def test_every_setting_is_exposed_and_passed_through(factory_scene):
     assert unchanged == []
     assert (got.mode, got.spp, got.covariance_paths, got.covariance_tile) == ("uniform", 7, 5, 3)
     assert (got.time_budget, got.error_target, got.seed) == (12.5, 0.125, 11)  # exact in float32
+
+
+def test_fresh_scene_renders_with_the_core_defaults(factory_scene):
+    # the add-on's defaults and core.RenderSettings' stay one set of numbers (max_samples once
+    # differed between what was measured in the core and what F12 used); threads come from
+    # Blender's own setting (auto: 0)
+    props = importlib.import_module(MODULE + ".covblur_addon.properties")
+    got = props.render_settings(factory_scene)
+    default = core.RenderSettings()
+    differ = [f.name for f in dataclasses.fields(core.RenderSettings)
+              if f.name not in NOT_USER_SETTINGS and getattr(got, f.name) != getattr(default, f.name)]
+    assert differ == []
