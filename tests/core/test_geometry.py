@@ -14,6 +14,14 @@ def _trace(scene, org, d, t):
     return acc, h, surface(scene, h, t, d, acc.motion)
 
 
+
+def _downward_rays(rng, n, xs, ys):
+    """n rays from z = 6 over the box xs x ys, pointing down within about 3 degrees, at random
+    shutter times: (origins (n, 3), directions (n, 3), times (n,))."""
+    org = np.column_stack([rng.uniform(*xs, n), rng.uniform(*ys, n), np.full(n, 6.0)])
+    d = np.column_stack([rng.normal(0, 0.05, (n, 2)), -np.ones(n)])
+    return org, d, rng.random(n)
+
 def test_motion_keys_reproduce_keys_and_interpolate():
     keys = np.stack([translate(1, 2, 3) @ rotate((1, 1, 0), 0.4) @ scale(2, 1, 0.5),
                      translate(-1, 0, 3) @ rotate((1, 1, 0), 2.0) @ scale(2, 1, 0.5)])
@@ -265,11 +273,8 @@ def test_surface_of_a_mixed_batch_equals_the_surfaces_of_its_rays():
     b.mesh(v, f, m1, xform=[translate(0.4 * k, 0, 1) @ rotate((0, 0, 1), 0.3 * k) for k in range(3)])  # rigid
     b.mesh(pv, pf, m1, uvs=puv, vertex_keys=np.stack([pv + [5, 0, 0.2 * k] for k in range(3)]))  # deforming
     scene = b.build()
-    rng = np.random.default_rng(4)
     n = 200
-    org = np.column_stack([rng.uniform(-2, 8, n), rng.uniform(-2.5, 2.5, n), np.full(n, 6.0)])
-    d = np.column_stack([rng.normal(0, 0.05, (n, 2)), -np.ones(n)])
-    t = rng.random(n)
+    org, d, t = _downward_rays(np.random.default_rng(4), n, (-2, 8), (-2.5, 2.5))
     acc, h, s = _trace(scene, org, d, t)
     kinds = np.where(h.tri < 0, -1, scene.tri_object[np.maximum(h.tri, 0)])
     assert {-1, 0, 1, 2} <= set(kinds.tolist())
@@ -325,11 +330,8 @@ def test_translating_objects_from_the_triangle_table_match_their_keys():
     lin = rotate((1, 2, 0), 0.7) @ scale(1.5, -0.8, 1.2)
     b.mesh(v, f, m0, uvs=uv, normals=v, xform=[translate(0.7 * k, 0.2 * k * k, 1) @ lin for k in range(3)])
     scene = b.build()
-    rng = np.random.default_rng(8)
     n = 400
-    org = np.column_stack([rng.uniform(-1, 2.5, n), rng.uniform(-1.2, 1.6, n), np.full(n, 6.0)])
-    d = np.column_stack([rng.normal(0, 0.05, (n, 2)), -np.ones(n)])
-    t = rng.random(n)
+    org, d, t = _downward_rays(np.random.default_rng(8), n, (-1, 2.5), (-1.2, 1.6))
     acc, h, s = _trace(scene, org, d, t)
     assert np.all(acc.triangles.kind == _SHIFTED) and np.count_nonzero(s.valid) > n // 4
     ref = surface(scene, dataclasses.replace(h, triangles=None), t, d, acc.motion)
