@@ -87,11 +87,6 @@ def _inverse2(c: np.ndarray) -> np.ndarray:
     return np.stack([c[:, 1, 1], -c[:, 0, 1], c[:, 0, 0]], -1) / det[:, None]
 
 
-def _quad(inv: np.ndarray, dx, dy):
-    """d^T F^-1 d for inverse rows (..., 3) and offsets dx, dy (broadcast)."""
-    return inv[..., 0] * dx * dx + 2.0 * inv[..., 1] * dx * dy + inv[..., 2] * dy * dy
-
-
 def _disk_offsets(rmax: int):
     """Integer offsets (n, 2) int64 (dx, dy) with |d| <= rmax, sorted by norm (stable; (0, 0)
     first), and their norms (n,) float64."""
@@ -101,41 +96,6 @@ def _disk_offsets(rmax: int):
     keep = norm <= rmax + 1e-9
     by_norm = np.argsort(norm[keep], kind="stable")
     return np.stack([dx[keep][by_norm], dy[keep][by_norm]], -1), norm[keep][by_norm]
-
-
-class _Neighbours:
-    """Pairs (p, q = p + d) of pixels for each integer offset d, such that q lies in p's footprint
-    (callers test whether p lies in q's). Built once per filter image."""
-
-    def __init__(self, cov: np.ndarray, width: int, height: int):
-        self.w, self.h = int(width), int(height)
-        c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
-        self.inv = _inverse2(c)
-        radius = footprint_radius(c)
-        self.order = np.argsort(-radius, kind="stable")
-        self.sorted_radius = radius[self.order]
-        rmax = int(np.ceil(self.sorted_radius[0])) if radius.size else 0
-        self.offsets, self.norms = _disk_offsets(rmax)
-
-    def pairs(self):
-        """Yield (dx, dy, p (k,), q (k,), quad (k,)) flat pixel indices and d^T F_p^-1 d for every
-        offset. The image is padded by the widest radius, so a table lookup replaces bounds tests."""
-        neg = -self.sorted_radius
-        rmax = int(np.ceil(self.sorted_radius[0])) if neg.size else 0
-        pw = self.w + 2 * rmax
-        unpad = np.pad(np.arange(self.w * self.h).reshape(self.h, self.w), rmax, constant_values=-1).ravel()
-        base = (self.order // self.w + rmax) * pw + self.order % self.w + rmax
-        i0, i1, i2 = np.ascontiguousarray(self.inv[self.order].T)
-        s2 = FOOTPRINT_SIGMAS ** 2
-        for (dx, dy), n in zip(self.offsets, self.norms):
-            k = int(np.searchsorted(neg, -n, side="right"))  # pixels with radius >= |d|
-            if k == 0:
-                continue
-            q = unpad[base[:k] + (dy * pw + dx)]
-            quad = i0[:k] * (dx * dx) + i1[:k] * (2 * dx * dy) + i2[:k] * (dy * dy)
-            idx = np.flatnonzero((q >= 0) & (quad <= s2))
-            if idx.size:
-                yield int(dx), int(dy), self.order[idx], q[idx], quad[idx]
 
 
 def max_filter(key: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -153,18 +113,53 @@ def max_filter(key: np.ndarray, cov: np.ndarray) -> np.ndarray:
     level = _levels(c)
     best = k.copy()
     src = np.arange(h * w)
-    small = np.where(level[:, None, None] == 0, c, MIN_FILTER_STD ** 2 * np.eye(2))
     inv = _inverse2(c)
-    for dx, dy, p, q, _ in _Neighbours(small, w, h).pairs():
-        ok = (level[p] == 0) & (k[q] > best[p]) & (_quad(inv[q], dx, dy) <= FOOTPRINT_SIGMAS ** 2)
-        p, q = p[ok], q[ok]
-        best[p] = k[q]
-        src[p] = q
+    _max_pixels(k, radius, inv, np.flatnonzero(level == 0), w, h, best, src)
     for lv in range(1, int(level.max(initial=0)) + 1):
         p = np.flatnonzero(level == lv)
         if p.size:
             _max_blocks(k, radius, inv, p, 2 ** lv, w, h, best, src)
     return src
+
+
+def _max_pixels(k, radius, inv, p, w, h, best, src):
+    """Max filter for pixels ``p`` with footprints up to LEVEL0_RADIUS, pixel by pixel (see
+    ``max_filter``): offsets d by norm (``_disk_offsets``' order: the first of equal keys wins),
+    each visiting the pixels whose radius reaches |d|; the footprint tests run only for the pairs
+    whose key beats p's best so far. The image is padded by the widest radius with keys of -inf,
+    so a table lookup replaces bounds tests."""
+    rad = radius[p]
+    by_radius = np.argsort(-rad, kind="stable")
+    p = p[by_radius]
+    neg = -rad[by_radius]
+    rmax = int(np.ceil(-neg[0])) if neg.size else 0
+    pw = w + 2 * rmax
+    pad = lambda a, fill: np.pad(a.reshape(h, w), rmax, constant_values=fill).ravel()
+    kpad, unpad = pad(k, -np.inf), pad(np.arange(w * h), -1)
+    i0, i1, i2 = inv[:, 0], inv[:, 1], inv[:, 2]
+    base = (p // w + rmax) * pw + p % w + rmax
+    top = best[p]
+    arg = p.copy()
+    s2 = FOOTPRINT_SIGMAS ** 2
+    offsets, norms = _disk_offsets(rmax)
+    ks = np.searchsorted(neg, -norms, side="right")      # pixels with radius >= |d|
+    for (dx, dy), kk in zip(offsets, ks):
+        if kk == 0:
+            continue
+        qp = base[:kk] + (dy * pw + dx)
+        kq = kpad[qp]
+        c = np.flatnonzero(kq > top[:kk])
+        if c.size == 0:
+            continue
+        pc, q = p[c], unpad[qp[c]]
+        quad_p = i0[pc] * (dx * dx) + i1[pc] * (2 * dx * dy) + i2[pc] * (dy * dy)
+        quad_q = i0[q] * dx * dx + 2.0 * i1[q] * dx * dy + i2[q] * dy * dy
+        keep = (quad_p <= s2) & (quad_q <= s2)
+        c, q = c[keep], q[keep]
+        top[c] = kq[c]
+        arg[c] = q
+    best[p] = top
+    src[p] = arg
 
 
 def _levels(cov):
@@ -206,47 +201,14 @@ def _blocks(radius, counts, b, w, h):
     return block_of_pixel, (bw, bh), member, bcount, cx, cy, reach
 
 
-def _block_neighbours(p, rad, b, w, bw, bh, cx, cy, bcount, reach, inv):
-    """Yield (sel, q, quad) for pixels ``p`` (footprint radii ``rad``) and the blocks q around them
-    whose (count-weighted) centre lies in p's footprint and whose narrowest member reaches p. An
-    offset of (ox, oy) blocks puts a block's centre at least b (|o| - 1) + 1 px away per axis, so
-    each offset visits only the pixels (sorted by radius) whose footprint reaches that far. The
-    block grid is padded by the offset span with empty blocks, so no bounds test is needed."""
-    order = np.argsort(-rad, kind="stable")
-    p = p[order]
-    neg = -rad[order]
-    span = int(np.ceil(rad.max(initial=0.0) / b)) + 1
-    pw = bw + 2 * span
-    pad = lambda a, fill: np.pad(a.reshape(bh, bw), span, constant_values=fill).ravel()
-    ok = bcount > 0
-    pcx, pcy = pad(cx, 0.0), pad(cy, 0.0)
-    reach2 = pad(np.where(ok, (reach + b / np.sqrt(2.0)) ** 2, -1.0), -1.0)   # -1: empty, never kept
-    unpad = pad(np.arange(bw * bh), -1)
-    base = ((p // w) // b + span) * pw + (p % w) // b + span
-    cpx, cpy = p % w + 0.5, p // w + 0.5
-    ia, ib, id_ = inv[p, 0], 2.0 * inv[p, 1], inv[p, 2]
-    s2 = FOOTPRINT_SIGMAS ** 2
-    o = np.arange(-span, span + 1)
-    oy_, ox_ = (a.ravel() for a in np.meshgrid(o, o, indexing="ij"))      # row by row, as yielded
-    gap = lambda v: np.maximum(np.abs(v) - 1, 0) * b + (v != 0)
-    ks = np.searchsorted(neg, -np.hypot(gap(ox_), gap(oy_)), side="right")  # pixels with radius >= near
-    for i in np.flatnonzero(ks):
-        ox, oy, k = int(ox_[i]), int(oy_[i]), int(ks[i])
-        q = base[:k] + (oy * pw + ox)
-        ex, ey = pcx[q] - cpx[:k], pcy[q] - cpy[:k]
-        quad = ia[:k] * ex * ex + ib[:k] * ex * ey + id_[:k] * ey * ey
-        keep = np.flatnonzero((quad <= s2) & (reach2[q] >= ex * ex + ey * ey))
-        if keep.size:
-            yield order[keep], unpad[q[keep]], quad[keep]
-
-
 def _block_pairs(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
-    """The blocks of ``_block_neighbours`` for pixels ``p`` (M,), all at once: (sel (T,) index into
-    p, q (T,) block, quad (T,) d^T F_p^-1 d of the block centre). Candidates: per row of blocks
+    """The blocks around pixels ``p`` (M,) whose (count-weighted) centre lies in p's footprint and
+    whose narrowest member reaches p (the centre within its radius + b / sqrt(2)), all at once:
+    (sel (T,) index into p, q (T,) block, quad (T,) d^T F_p^-1 d of the block centre). Candidates: per row of blocks
     (its centres' y band [b by + 0.5, b (by + 1) - 0.5], within its pixels' centres), the
     columns whose centres' x band meets p's footprint ellipse over that y band (its extreme x
     within the band: at the band's point nearest the ellipse's leftmost or rightmost point),
-    widened by 1e-9 relative; the tests are those of ``_block_neighbours``."""
+    widened by 1e-9 relative; the tests are those of ``_max_blocks``."""
     s2 = FOOTPRINT_SIGMAS ** 2
     ia, ib, ic = inv[p, 0], inv[p, 1], inv[p, 2]
     det = np.maximum(ia * ic - ib * ib, 1e-300)
@@ -279,7 +241,17 @@ def _block_pairs(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
 
 
 def _max_blocks(k, radius, inv, p, b, w, h, best, src):
-    """Max filter for pixels ``p`` with wide footprints over b x b blocks (see ``max_filter``)."""
+    """Max filter for pixels ``p`` with wide footprints over b x b blocks (see ``max_filter``): of
+    the blocks whose (member-weighted) centre lies in p's footprint and whose narrowest member
+    reaches p (the centre within its radius + b / sqrt(2)), the largest block key, the lowest
+    block index among equal keys, kept where it exceeds p's ``best``; src is that block's first
+    pixel of largest key. An offset of (ox, oy) blocks puts a block's centre at least
+    b (|o| - 1) + 1 px away per axis, so each offset visits only the pixels (sorted by radius)
+    whose footprint reaches that far. The blocks are ranked by (key descending, index
+    ascending), so the offsets may be visited in any order: nearest first, each testing the
+    geometry only for the pixels whose block there outranks the best found so far (few, once the
+    near blocks have been seen; 2 x faster than testing every pair). The block grid is padded
+    by the offset span with blocks that outrank no one, so no bounds test is needed."""
     block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, np.ones(w * h), b, w, h)
     nb = bw * bh
     km = np.where(member, k, -np.inf)
@@ -290,12 +262,48 @@ def _max_blocks(k, radius, inv, p, b, w, h, best, src):
     starts = np.flatnonzero(np.r_[True, blocks[1:] != blocks[:-1]])
     first = np.full(nb, -1)
     first[blocks[starts]] = order[starts]
-    for sel, q, _ in _block_neighbours(p, radius[p], b, w, bw, bh, cx, cy, bcount, reach, inv):
-        pp = p[sel]
-        better = bkey[q] > best[pp]
-        pp, q = pp[better], q[better]
-        best[pp] = bkey[q]
-        src[pp] = first[q]
+    by_rank = np.argsort(-bkey, kind="stable")          # blocks by key, lower index first among equals
+    rank = np.empty(nb, np.int64)
+    rank[by_rank] = np.arange(nb)
+    rad = radius[p]
+    by_radius = np.argsort(-rad, kind="stable")
+    p = p[by_radius]
+    neg = -rad[by_radius]
+    own = np.searchsorted(-bkey[by_rank], -best[p], side="left")   # blocks outranking p: rank < own
+    top = own.copy()
+    span = int(np.ceil(rad.max(initial=0.0) / b)) + 1
+    pw = bw + 2 * span
+    pad = lambda a, fill: np.pad(a.reshape(bh, bw), span, constant_values=fill).ravel()
+    prank = pad(rank, nb)                                # padding: outranks no one
+    pcx, pcy = pad(cx, 0.0), pad(cy, 0.0)
+    reach2 = pad(np.where(bcount > 0, (reach + b / np.sqrt(2.0)) ** 2, -1.0), -1.0)   # -1: empty, never kept
+    base = ((p // w) // b + span) * pw + (p % w) // b + span
+    cpx, cpy = p % w + 0.5, p // w + 0.5
+    ia, ib, id_ = inv[p, 0], 2.0 * inv[p, 1], inv[p, 2]
+    s2 = FOOTPRINT_SIGMAS ** 2
+    o = np.arange(-span, span + 1)
+    oy_, ox_ = (a.ravel() for a in np.meshgrid(o, o, indexing="ij"))
+    gap = lambda v: np.maximum(np.abs(v) - 1, 0) * b + (v != 0)
+    near = np.hypot(gap(ox_), gap(oy_))
+    ks = np.searchsorted(neg, -near, side="right")       # pixels with radius >= near
+    for i in np.argsort(near, kind="stable"):
+        kk = int(ks[i])
+        if kk == 0:
+            continue
+        q = base[:kk] + int(oy_[i] * pw + ox_[i])
+        r = prank[q]
+        c = np.flatnonzero(r < top[:kk])
+        if c.size == 0:
+            continue
+        qc = q[c]
+        ex, ey = pcx[qc] - cpx[c], pcy[qc] - cpy[c]
+        quad = ia[c] * ex * ex + ib[c] * ex * ey + id_[c] * ey * ey
+        keep = c[(quad <= s2) & (reach2[qc] >= ex * ex + ey * ey)]
+        top[keep] = r[keep]
+    won = np.flatnonzero(top < own)
+    q = by_rank[top[won]]
+    best[p[won]] = bkey[q]
+    src[p[won]] = first[q]
 
 
 def _stable_order(key: np.ndarray, n: int) -> np.ndarray:

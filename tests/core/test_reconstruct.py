@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from core.reconstruct import (FOOTPRINT_SIGMAS, LEVEL_WEIGHT_CUT, LEVEL_WEIGHT_POWER, MIN_FILTER_STD, NORMAL_STD, SampleGrid, _block_neighbours, _block_pairs, _blocks,
+from core.reconstruct import (FOOTPRINT_SIGMAS, LEVEL_WEIGHT_CUT, LEVEL_WEIGHT_POWER, MIN_FILTER_STD, NORMAL_STD, SampleGrid, _block_pairs, _blocks,
                               _gather_levels, _interpolated, _inverse2, _least_error, _level0_pairs, _levels,
                               _stable_order, clamp_filter, filter_params, footprint_radius, gather, gather_moments,
                               max_filter, reconstruct)
@@ -209,6 +209,41 @@ def test_wide_filters_gather_blocks_close_to_the_exact_gaussian():
     assert spot[20, 24] == pytest.approx(100.0) and spot.sum() == pytest.approx(100.0)
 
 
+def _block_neighbours(p, rad, b, w, bw, bh, cx, cy, bcount, reach, inv):
+    """Reference offset-by-offset block search (the max filter's before its ranked pruning).
+    Yield (sel, q, quad) for pixels ``p`` (footprint radii ``rad``) and the blocks q around them
+    whose (count-weighted) centre lies in p's footprint and whose narrowest member reaches p. An
+    offset of (ox, oy) blocks puts a block's centre at least b (|o| - 1) + 1 px away per axis, so
+    each offset visits only the pixels (sorted by radius) whose footprint reaches that far. The
+    block grid is padded by the offset span with empty blocks, so no bounds test is needed."""
+    order = np.argsort(-rad, kind="stable")
+    p = p[order]
+    neg = -rad[order]
+    span = int(np.ceil(rad.max(initial=0.0) / b)) + 1
+    pw = bw + 2 * span
+    pad = lambda a, fill: np.pad(a.reshape(bh, bw), span, constant_values=fill).ravel()
+    ok = bcount > 0
+    pcx, pcy = pad(cx, 0.0), pad(cy, 0.0)
+    reach2 = pad(np.where(ok, (reach + b / np.sqrt(2.0)) ** 2, -1.0), -1.0)   # -1: empty, never kept
+    unpad = pad(np.arange(bw * bh), -1)
+    base = ((p // w) // b + span) * pw + (p % w) // b + span
+    cpx, cpy = p % w + 0.5, p // w + 0.5
+    ia, ib, id_ = inv[p, 0], 2.0 * inv[p, 1], inv[p, 2]
+    s2 = FOOTPRINT_SIGMAS ** 2
+    o = np.arange(-span, span + 1)
+    oy_, ox_ = (a.ravel() for a in np.meshgrid(o, o, indexing="ij"))      # row by row, as yielded
+    gap = lambda v: np.maximum(np.abs(v) - 1, 0) * b + (v != 0)
+    ks = np.searchsorted(neg, -np.hypot(gap(ox_), gap(oy_)), side="right")  # pixels with radius >= near
+    for i in np.flatnonzero(ks):
+        ox, oy, k = int(ox_[i]), int(oy_[i]), int(ks[i])
+        q = base[:k] + (oy * pw + ox)
+        ex, ey = pcx[q] - cpx[:k], pcy[q] - cpy[:k]
+        quad = ia[:k] * ex * ex + ib[:k] * ex * ey + id_[:k] * ey * ey
+        keep = np.flatnonzero((quad <= s2) & (reach2[q] >= ex * ex + ey * ey))
+        if keep.size:
+            yield order[keep], unpad[q[keep]], quad[keep]
+
+
 def test_block_pairs_find_the_blocks_of_the_per_offset_search():
     # the gather's all-at-once block search (ellipse rows over block bands) against the max
     # filter's offset-by-offset one, on elongated, tilted wide footprints and uneven counts
@@ -227,6 +262,36 @@ def test_block_pairs_find_the_blocks_of_the_per_offset_search():
                 for s, t, x in zip(ss, qq, ee)}
         assert len(got) == sel.size and got.keys() == want.keys() and len(want) > 10 * p.size
         np.testing.assert_allclose([got[k] for k in want], list(want.values()), rtol=1e-12)
+
+
+def test_max_filter_of_block_levels_matches_the_offset_by_offset_search():
+    # block-level pixels: the largest key of the reference search's blocks, the first block in
+    # row-major offset order among equal keys (keys quantised so ties abound), kept only where
+    # it exceeds the pixel's own key; level-0 pixels are the brute-force test's
+    rng = np.random.default_rng(21)
+    h, w = 34, 41
+    cov = _random_filters(rng, h, w, smax=9.0)
+    key = np.round(rng.random((h, w)) * 6.0)
+    key[3, 4] = np.nan                                   # a non-finite key counts as the largest
+    src = max_filter(key, cov)
+    c = cov.reshape(-1, 2, 2)
+    k = np.where(np.isfinite(key), key, np.inf).ravel()
+    inv, radius, level = _inverse2(c), footprint_radius(c), _levels(c)
+    checked = 0
+    for lv in range(1, level.max() + 1):
+        b, p = 2 ** lv, np.flatnonzero(level == lv)
+        block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, np.ones(h * w), b, w, h)
+        km = np.where(member, k, -np.inf)
+        best, want = k[p].copy(), p.copy()
+        for sel, q, _ in _block_neighbours(p, radius[p], b, w, bw, bh, cx, cy, bcount, reach, inv):
+            for s, t in zip(sel, q):
+                top = km[block_of_pixel == t].max()
+                if top > best[s]:
+                    best[s] = top
+                    want[s] = np.flatnonzero((block_of_pixel == t) & (km == top))[0]
+        np.testing.assert_array_equal(src[p], want)
+        checked += np.count_nonzero(want != p)
+    assert checked > 50 and np.count_nonzero(level > 0) > 200
 
 
 def test_max_filter_of_wide_footprints_picks_reachable_higher_keys():
