@@ -257,11 +257,9 @@ def _max_blocks(k, radius, inv, p, b, w, h, best, src):
     km = np.where(member, k, -np.inf)
     bkey = np.full(nb, -np.inf)
     np.maximum.at(bkey, block_of_pixel, km)
-    order = np.lexsort((-km, block_of_pixel))           # per block, its largest key first
-    blocks = block_of_pixel[order]
-    starts = np.flatnonzero(np.r_[True, blocks[1:] != blocks[:-1]])
-    first = np.full(nb, -1)
-    first[blocks[starts]] = order[starts]
+    top_px = np.flatnonzero(member & (km == bkey[block_of_pixel]))
+    first = np.full(nb, w * h)                           # each member block's first pixel of its key
+    np.minimum.at(first, block_of_pixel[top_px], top_px)
     by_rank = np.argsort(-bkey, kind="stable")          # blocks by key, lower index first among equals
     rank = np.empty(nb, np.int64)
     rank[by_rank] = np.arange(nb)
