@@ -72,29 +72,38 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
 
 def _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> Samples:
     """``stratified_samples`` for one count n for every pixel: scalar lengths and masks (table
-    lookups for short permutations, masks for power-of-two ones, the ``_Spread`` multiply)."""
+    lookups for short permutations, masks for power-of-two ones, the ``_Spread`` multiply), the
+    permutations of the sample indices built per pixel (``_permute_tiled``), the (N, 2) and
+    (N, 3) outputs stored column by column (``geometry.rows_like``'s layout: contiguous columns)."""
     seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)  # per pixel
     n = np.uint32(counts[0])
     m = _grid_columns(counts[:1]).astype(np.uint32)[0]
     spread = _Spread(int(n))
-    s = np.tile(np.arange(int(n), dtype=np.uint32), counts.size)  # sample index in its pixel
-    n_total = s.size
+    s = np.arange(int(n), dtype=np.uint32)  # sample index in its pixel, the same for every pixel
+    n_total = s.size * counts.size
     pixel = spread(pixel_index)
 
-    px = np.full((n_total, 2), 0.5)
+    px = np.empty((n_total, 2), order="F")
     if dims[0] or dims[1]:
-        px = _masked(_multi_jitter(s, n, m, seeds[:, 0], rng, spread), dims[:2])
-    px[:, 0] += spread(pixel_index % width)
-    px[:, 1] += spread(pixel_index // width)
+        _multi_jitter(s, n, m, seeds[:, 0], rng, spread, out=px, tiled=True)
+        px[:, ~dims[:2]] = 0.5
+    else:
+        px[...] = 0.5
+    for c, offset in enumerate((pixel_index % width, pixel_index // width)):  # (contiguous columns: views)
+        col = px[:, c].reshape(counts.size, s.size)
+        col += offset.astype(np.float64)[:, None]
 
-    lens = np.full((n_total, 2), 0.5)
+    lens = np.full((n_total, 2), 0.5, order="F")
     if dims[2] or dims[3]:
-        s_lens = _permute(s, n, seeds[:, 1], spread)
-        lens = _masked(_multi_jitter(s_lens, n, m, seeds[:, 1] * np.uint32(0x68E31DA4), rng, spread), dims[2:4])
+        s_lens = _permute_tiled(s, n, seeds[:, 1], spread)
+        _multi_jitter(s_lens, n, m, seeds[:, 1] * np.uint32(0x68E31DA4), rng, spread, out=lens)
+        lens[:, ~dims[2:4]] = 0.5
 
     time = np.full(n_total, 0.5)
     if dims[4]:
-        u = (_permute(s, n, seeds[:, 2], spread) + rng.random(n_total)) / np.maximum(n, 1)
+        u = _permute_tiled(s, n, seeds[:, 2], spread, np.float64)
+        u += rng.random(n_total)
+        u /= np.maximum(n, 1)
         time = u if curve is None else shutter_time(u, curve)
     light = bsdf = None
     if shading:
@@ -103,15 +112,15 @@ def _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
 
 
 def _shading_dims(s, counts, n, m, k, rng, spread):
-    """Per-pixel stratified light (N, k, 3) and BSDF (N, 3) random numbers for samples ``s`` of
-    ``n`` (grid columns ``m``) of the pixels with ``counts`` samples (``spread``: their _Spread),
-    one count n for every pixel; see the module docstring."""
-    n_total = s.size
+    """Per-pixel stratified light (N, k, 3) and BSDF (N, 3) random numbers for the samples ``s``
+    (n,) of each pixel (grid columns ``m``) of the pixels with ``counts`` samples (``spread``: their
+    _Spread), one count n for every pixel; see the module docstring."""
+    n_total = s.size * counts.size
     seeds = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)  # per pixel
-    bsdf = np.empty((n_total, 3))
-    _multi_jitter(_permute(s, n, seeds[:, 0], spread), n, m, seeds[:, 0] * np.uint32(0x2C1B3C6D), rng, spread,
-                  out=bsdf)
-    bsdf[:, 2] = _latin(_permute(s, n, seeds[:, 1], spread), n, rng)
+    bsdf = np.empty((n_total, 3), order="F")
+    _multi_jitter(_permute_tiled(s, n, seeds[:, 0], spread), n, m, seeds[:, 0] * np.uint32(0x2C1B3C6D), rng,
+                  spread, out=bsdf)
+    bsdf[:, 2] = _latin(_permute_tiled(s, n, seeds[:, 1], spread, np.float64), n, rng)
     if k == 1:
         sk, nk, mk, spread_k = s, n, m, spread
     else:  # light sample j of camera sample s is sample j * n + s of the pixel's n * k
@@ -119,11 +128,11 @@ def _shading_dims(s, counts, n, m, k, rng, spread):
         nk = n * np.uint32(k)
         mk = _grid_columns(counts[:1] * k).astype(np.uint32)[0]
         spread_k = _Spread(int(nk))
-    light = np.empty((n_total * k, 3))
+    light = np.empty((n_total * k, 3), order="F" if k == 1 else "C")  # (k = 1: (N, 1, 3) is a view)
     sd = seeds
-    _multi_jitter(_permute(sk, nk, sd[:, 2], spread_k), nk, mk, sd[:, 2] * np.uint32(0x297A2D39), rng, spread_k,
-                  out=light)
-    light[:, 2] = _latin(_permute(sk, nk, sd[:, 3], spread_k), nk, rng)
+    _multi_jitter(_permute_tiled(sk, nk, sd[:, 2], spread_k), nk, mk, sd[:, 2] * np.uint32(0x297A2D39), rng,
+                  spread_k, out=light)
+    light[:, 2] = _latin(_permute_tiled(sk, nk, sd[:, 3], spread_k, np.float64), nk, rng)
     return light.reshape(n_total, k, 3), bsdf
 
 
@@ -429,28 +438,38 @@ def _grid_columns(counts: np.ndarray) -> np.ndarray:
     return m
 
 
-def _multi_jitter(s, n, m, seed, rng, spread, out=None) -> np.ndarray:
+def _multi_jitter(s, n, m, seed, rng, spread, out=None, tiled=False) -> np.ndarray:
     """(N, 2) in [0, 1)^2 (columns 0, 1 of ``out`` (N, >= 2) if given, returned): sample ``s`` (uint32)
     of ``n`` in an m x k multi-jittered pattern (k = n / m; n, m uint32 scalars: one count for every
     pixel), shuffled per pixel ``seed`` (P,) (``spread``: the pixels' _Spread to samples)
     as Kensler's correlated multi-jittered sampling (Pixar technical memo 13-01): one sample per
-    grid cell and per 1/n stratum of each axis."""
+    grid cell and per 1/n stratum of each axis. ``tiled``: ``s`` (n,) is every pixel's sample
+    indices (N = P n; the per-sample arrays built per pixel, the same values)."""
     k = n // np.maximum(m, 1)
     if m & (m - 1) == 0:  # a power-of-two column count: masks and shifts
         i, j = s & (m - 1), s >> np.uint32(int(m).bit_length() - 1)
     else:
         i, j = s % m, s // m
-    sx = _permute(i, m, seed * np.uint32(0xA511E9B3), spread, np.float64)
-    sy = _permute(j, k, seed * np.uint32(0x63D83595), spread, np.float64)
-    r = rng.random((s.size, 2))
-    out = np.empty((s.size, 2)) if out is None else out
+    if tiled:
+        sx = _permute_tiled(i, m, seed * np.uint32(0xA511E9B3), spread, np.float64)
+        sy = _permute_tiled(j, k, seed * np.uint32(0x63D83595), spread, np.float64)
+    else:
+        sx = _permute(i, m, seed * np.uint32(0xA511E9B3), spread, np.float64)
+        sy = _permute(j, k, seed * np.uint32(0x63D83595), spread, np.float64)
+    size = sx.size
+    r = rng.random((size, 2))
+    out = np.empty((size, 2), order="F") if out is None else out
     top = np.nextafter(1.0, 0.0)
     fk, fm = np.asarray(k, np.float64), np.asarray(m, np.float64)  # (integers: exact in float64)
     for c, (a, b, da, db) in enumerate(((i, sy, fk, fm), (j, sx, fm, fk))):  # (i + (sy + r) / k) / m, ...
         x = b  # (float64: the same sums as the mixed-type ones, without their slow casts)
         x += r[:, c]
         x /= da
-        x += a.astype(np.float64)
+        if tiled:  # the same a for every pixel: a broadcast add on a view
+            xv = x.reshape(-1, a.size)
+            xv += a.astype(np.float64)
+        else:
+            x += a.astype(np.float64)
         x /= db
         np.minimum(x, top, out=out[:, c])
     return out
@@ -511,6 +530,24 @@ def _permute(i, length, p, spread=None, dtype=np.uint32) -> np.ndarray:
     x = x.astype(np.uint32)
     x += p % ln if spread is None else spread(p % ln)
     return np.where(x >= ln, x - ln, x).astype(dtype, copy=False)
+
+
+def _permute_tiled(pattern, length, p, spread, dtype=np.uint32) -> np.ndarray:
+    """(P q,) uint32 (or ``dtype``): element ``pattern[j]`` (q,) uint32 of pixel p's permutation of
+    [0, length) (``length`` a uint32 scalar, keys ``p`` (P,) uint32), pixel by pixel: the same as
+    ``_permute(np.tile(pattern, P), length, p, spread)`` (``spread``: the _Spread of q). A short
+    power-of-two length takes each pixel's whole permutation from the table at once."""
+    b = int(np.maximum(length, 1) - np.uint32(1)).bit_length()
+    if b > _TABLE_BITS or int(length) != 1 << b:
+        return _permute(np.tile(pattern, p.size), length, p, spread, dtype)
+    if b == 0:  # length 1
+        return np.zeros(pattern.size * p.size, dtype)
+    _, final, final_f = _hash_tables(b)
+    table = (final_f if dtype == np.float64 else final).reshape(-1, 1 << b)  # (classes, 2^b)
+    rows = np.take(table, _key_class(p, b) >> np.uint32(b), axis=0)  # (P, 2^b): each pixel's permutation
+    if pattern.size != 1 << b or np.any(pattern != np.arange(1 << b)):
+        rows = np.take(rows, pattern, axis=1)
+    return rows.reshape(-1).astype(dtype, copy=False)
 
 
 _TABLE_BITS = 3  # lengths up to 2^3 permute by table lookup (tables of 2^(6 b - 1) entries)
