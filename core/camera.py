@@ -58,7 +58,7 @@ class Camera:
     def tan_plane(self, px) -> np.ndarray:
         """(N, 2) tan-space image-plane coordinates (x right, y up) of pixel positions px (N, 2)."""
         px = np.asarray(px, np.float64)
-        out = np.empty((px.shape[0], 2))
+        out = np.empty((px.shape[0], 2), order="F")  # (column by column: contiguous columns)
         np.multiply(px[:, 0] - (0.5 * self.width - self._shift_px[0]), self._q, out=out[:, 0])
         np.multiply(0.5 * self.height - px[:, 1], self._qy, out=out[:, 1])
         out[:, 1] += self._shift_px[1] * self._q
@@ -191,18 +191,18 @@ class Camera:
         n = tp.shape[0]
         org_w, dir_w = np.empty((n, 3)), np.empty((n, 3))
         step = inv_cos * self.clip[0]            # from the lens point to the near clip plane
-        for i in range(3):  # loop over the world axes
-            col = dir_w[:, i]
-            np.multiply(dx, a[i, 0], out=col)
+        for i in range(3):  # loop over the world axes (contiguous temporaries, one strided store each)
+            col = dx * a[i, 0]
             col += dy * a[i, 1]
             col -= a[i, 2]
             col *= inv_len
-            o = org_w[:, i]
-            np.multiply(col, step, out=o)
+            dir_w[:, i] = col
+            o = np.multiply(col, step, out=col)
             o += b[i]
             if lensed:
                 o += lp[:, 0] * a[i, 0]
                 o += lp[:, 1] * a[i, 1]
+            org_w[:, i] = o
         if with_tmax:
             return org_w, dir_w, (self.clip[1] - self.clip[0]) * inv_cos
         return org_w, dir_w
@@ -262,7 +262,7 @@ def _concentric_disk(u) -> np.ndarray:
     ratio *= np.pi / 4
     phi = np.where(big_a, ratio, (np.pi / 2) - ratio)
     phi[centre] = 0.0
-    out = np.empty((u.shape[0], 2))
+    out = np.empty((u.shape[0], 2), order="F")
     phi = phi.astype(np.float32)
     np.multiply(r, np.cos(phi), out=out[:, 0])
     np.multiply(r, np.sin(phi), out=out[:, 1])
