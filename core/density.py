@@ -87,18 +87,29 @@ def active_block(S, mask, filter_window=DEFAULT_FILTER_WINDOW):
     return 0.5 * (A + np.swapaxes(A, 1, 2)), ok
 
 
-def _input_block(S, m):
+def _input_block(S, m, order=None):
     """The active block (N, n, n) of S (..., 5, 5), symmetrised, entries clipped to
-    +-SPECTRUM_MAX, non-finite rows zeroed, and the (N,) bool of finite rows."""
+    +-SPECTRUM_MAX, non-finite rows zeroed, and the (N,) bool of finite rows; ``order`` (n,)
+    permutes the active dims (rows and columns). One flat take per triangle of the 5 x 5 rows
+    (a fancy index on both axes was 4 x slower)."""
     S = np.asarray(S, np.float64)
     if S.shape[-2:] != (5, 5):
         raise ValueError(f"covariances must be (..., 5, 5), got {S.shape}")
-    S = S.reshape(-1, 5, 5)
-    ok = np.isfinite(S).all(axis=(1, 2))
+    S = S.reshape(-1, 25)
+    lo, hi = (float(S.min()), float(S.max())) if S.size else (0.0, 0.0)   # NaN if any is
+    if -SPECTRUM_MAX <= lo and hi <= SPECTRUM_MAX:      # all finite and in range: nothing to do
+        ok = np.ones(S.shape[0], bool)
+    else:
+        ok = np.isfinite(S).all(axis=1)
+        S = np.clip(np.where(ok[:, None], S, 0.0), -SPECTRUM_MAX, SPECTRUM_MAX)
     idx = np.flatnonzero(m)
-    A = np.where(ok[:, None, None], S, 0.0)[:, idx[:, None], idx[None, :]]
-    A = np.clip(A, -SPECTRUM_MAX, SPECTRUM_MAX)
-    return 0.5 * (A + np.swapaxes(A, 1, 2)), ok
+    if order is not None:
+        idx = idx[order]
+    n = idx.size
+    A = np.take(S, (idx[:, None] * 5 + idx[None, :]).ravel(), axis=1)
+    A += np.take(S, (idx[None, :] * 5 + idx[:, None]).ravel(), axis=1)
+    A *= 0.5
+    return A.reshape(-1, n, n), ok
 
 
 def image_spectrum(A):
@@ -120,11 +131,11 @@ def _analyse(S, mask, filter_window):
     definite that way, every row goes through ``active_block``'s eigenvalue clipping and an
     eigen-decomposition floored at the smallest window variance (huge or rank-deficient input)."""
     m = _mask(mask)
-    A, ok = _input_block(S, m)
-    last = np.r_[2:A.shape[-1], 0:2]
+    last = np.r_[2:int(m.sum()), 0:2]
+    A, ok = _input_block(S, m, last)
     window = window_variances(m, filter_window)
     try:
-        L = np.linalg.cholesky((A + np.diag(window))[:, last[:, None], last[None, :]])
+        L = np.linalg.cholesky(A + np.diag(window[last]))
     except np.linalg.LinAlgError:
         A, ok = active_block(S, m, filter_window)
         lam, V = np.linalg.eigh(A)

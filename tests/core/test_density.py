@@ -152,3 +152,26 @@ def test_indefinite_row_takes_the_clipped_path_for_the_batch():
     assert np.allclose(dn.density(bad, M5, max_samples=1e9), dn.density(clipped, M5, max_samples=1e9))
     assert np.allclose(dn.image_filter(bad, M5), dn.image_filter(clipped, M5))
     assert np.allclose(dn.density(bad, M5, max_samples=1e9)[[0, 2]], dn.density(S[[0, 2]], M5, max_samples=1e9))
+
+
+def test_rows_are_analysed_alike_whether_or_not_the_batch_needs_clipping():
+    # a batch whose entries are all finite and within SPECTRUM_MAX skips the clip and the
+    # finiteness mask; adding a non-finite and an out-of-range row must leave the other rows'
+    # results bit for bit, and the out-of-range row equals its clipped copy
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(6, 5, 5))
+    S = A @ np.swapaxes(A, 1, 2) * np.logspace(-3, 2, 6)[:, None, None]
+    bad = np.concatenate([S, np.zeros((2, 5, 5))])
+    bad[6, 1, 3] = np.inf
+    bad[7] = S[0]
+    bad[7, 0, 0] = 3.0 * dn.SPECTRUM_MAX
+    for mask in (M5, M2, dn.active_mask(True, False), dn.active_mask(False, True)):
+        n, F = dn.density_and_filter(S, mask, 1e-6, 1e9)
+        nb, Fb = dn.density_and_filter(bad, mask, 1e-6, 1e9)
+        np.testing.assert_array_equal(nb[:6], n)
+        np.testing.assert_array_equal(Fb[:6], F)
+        clipped = S[:1].copy()
+        clipped[0, 0, 0] = dn.SPECTRUM_MAX
+        nc, Fc = dn.density_and_filter(clipped, mask, 1e-6, 1e9)
+        assert nb[7] == nc[0] and np.array_equal(Fb[7], Fc[0])
+        assert nb[6] == 1e9                                # non-finite row: the documented fallback
