@@ -75,14 +75,17 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float)
     dims ``mask`` (5,) bool, resolution (W, H) and the filter_window setting (px std)."""
     w, h = (int(v) for v in resolution)
     npx = w * h
-    S = np.zeros((npx, 5, 5))
-    S[pixels] = field.S
+    if pixels.size == npx and np.array_equal(pixels, np.arange(npx)):
+        S = np.asarray(field.S, np.float64).reshape(npx, 5, 5)   # the whole image: no copy
+    else:
+        S = np.zeros((npx, 5, 5))
+        S[pixels] = field.S
     key, F = dn.density_and_filter(S, mask, DENSITY_FLOOR, DENSITY_CEIL, window)
     F = clamp_filter(F, window)
     # each pixel takes the covariance of the max filter's pick; density and filter are per-row
     # functions of it, so they are gathered rather than analysed again
     src = max_filter(key.reshape(h, w), F.reshape(h, w, 2, 2))
-    S, dens, F = S[src], key[src], F[src]
+    S, dens, F = np.take(S, src, axis=0), key[src], np.take(F, src, axis=0)
     conf = np.zeros(npx, bool)
     if mask[2] and mask[4]:
         conf[pixels] = ((field.occluded >= CONFLUENCE_OCCLUDED) & (field.defocus >= CONFLUENCE_PIXELS)

@@ -41,3 +41,26 @@ def test_silhouette_pixels_get_a_larger_budget_share():
     assert SILHOUETTE_WEIGHT > 1
     np.testing.assert_allclose(pl.weight[7], SILHOUETTE_WEIGHT * pl.weight[8])
     np.testing.assert_allclose(pl.weight[np.arange(npx) != 7], pl.weight[8])
+
+
+def test_a_region_plan_is_the_whole_image_plan_with_zero_covariance_outside():
+    # the region path (a scatter into a zeroed image) and the whole-image path (field.S used
+    # as it is) agree bit for bit
+    rng = np.random.default_rng(3)
+    w, h = 9, 7
+    npx = w * h
+    A = rng.normal(size=(npx, 5, 5)) * 0.05
+    S = A @ np.swapaxes(A, 1, 2)
+    region = np.flatnonzero((np.arange(npx) % w >= 2) & (np.arange(npx) // w < 5))
+    zeros = lambda dtype=float: np.zeros(npx, dtype)
+    inside = np.zeros(npx, bool)
+    inside[region] = True
+    full = SimpleNamespace(S=np.where(inside[:, None, None], S, 0.0), occluded=zeros(),
+                           defocus=rng.uniform(0, 3, npx) * inside, motion=rng.uniform(0, 3, npx) * inside,
+                           mirror=zeros(), silhouette=(rng.random(npx) < 0.2) & inside)
+    part = SimpleNamespace(**{k: v[region] for k, v in vars(full).items()})
+    mask = np.array([True, True, True, True, True])
+    a, b = plan(full, np.arange(npx), mask, (w, h), 8.0), plan(part, region, mask, (w, h), 8.0)
+    for name in ("S", "density", "weight", "F", "confluence", "sharp"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert np.unique(a.density).size > 3 and a.weight.max() > a.weight.min()
