@@ -275,11 +275,12 @@ def rows_like(n: int, k: int = 3, dtype=np.float64) -> np.ndarray:
 
 
 def take_rows(a, rows) -> np.ndarray:
-    """``a[rows]`` for an (N, k) array ``a`` (rows (M,) int), in ``a``'s memory layout: np.take
+    """``a[rows]`` for an (N, ...) array ``a`` (rows (M,) int), in ``a``'s memory layout: np.take
     along the contiguous axis (several times faster than 2-D fancy indexing; a column-major
-    ``a`` gathered through its transpose stays column-major)."""
-    if a.ndim == 2 and not _c_rows(a):
-        return np.take(a.T, rows, axis=1).T
+    ``a`` gathered through its transpose stays column-major, without the C-ordered copy np.take
+    would make of it)."""
+    if a.ndim >= 2 and not _c_rows(a):
+        return np.take(a.T, rows, axis=a.ndim - 1).T
     return np.take(a, rows, axis=0)
 
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import textures
-from .geometry import MotionKeys, dot_rows, put_rows, scale_rows, world_corners
+from .geometry import MotionKeys, dot_rows, put_rows, scale_rows, take_rows, world_corners
 from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
 
 WORLD = -2  # light index used for the world in LightSample.light
@@ -402,7 +402,7 @@ def sample(lt: LightTable, p: np.ndarray, time: np.ndarray, u: np.ndarray, u_lig
     l = pick[rows]
     light[rows] = l
     full = rows.size == n
-    pr, ur, sel_r = (p, u, sel) if full else (np.take(p, rows, axis=0), np.take(u, rows, axis=0), sel[rows])
+    pr, ur, sel_r = (p, u, sel) if full else (np.take(p, rows, axis=0), take_rows(u, rows), sel[rows])
     # one light for all these rows: its table entries broadcast as (3,) vectors
     one = int(l[0]) if l.min() == l.max() else None
     li = l if one is None else one

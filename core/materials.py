@@ -204,7 +204,7 @@ def sample_shading(sh: Shading, u: np.ndarray, u_lobe: np.ndarray):
     glossy = spec & ~sh.mirror
     if np.any(glossy):
         g = np.flatnonzero(glossy)
-        put_rows(wi_l, g, _ggx_vndf(take_rows(sh.wo_l, g), sh.alpha[g], np.take(u, g, axis=0)))
+        put_rows(wi_l, g, _ggx_vndf(take_rows(sh.wo_l, g), sh.alpha[g], take_rows(u, g)))
     delta = spec & sh.mirror
     if np.any(delta):
         d = np.flatnonzero(delta)

@@ -101,7 +101,7 @@ def _trace_shading(ctx: TraceContext, px, lens, time, rng, u_light=None, u_bsdf=
     if lit.size:
         rows = h[lit]
         def take(a):  # (rows are sorted and distinct: every row is the array itself)
-            return a if a is None or rows.size == n else np.take(a, rows, axis=0)
+            return a if a is None or rows.size == n else take_rows(a, rows)
         lo = _direct(ctx, s.rows(lit), _sub(sh, lit), take(time), rng, take(u_light), take(u_bsdf))
         if rows.size == n:
             out += lo
