@@ -239,8 +239,12 @@ def dot_rows(a, b) -> np.ndarray:
     memory layout (C or column-major, as ``rows_like`` makes); the same sums in the same order."""
     if a.ndim == 1:
         a, b = b, a
-    if b.ndim == 1:
-        return a[:, 0] * b[0] + a[:, 1] * b[1] + a[:, 2] * b[2]
+    if b.ndim == 1:  # (in place with one temporary: fresh (N,) arrays cost more than the products)
+        out = a[:, 0] * b[0]
+        tmp = a[:, 1] * b[1]
+        out += tmp
+        out += np.multiply(a[:, 2], b[2], out=tmp)
+        return out
     if _c_rows(a) and _c_rows(b) and a.shape != b.shape:  # (broadcasting rows)
         prod = a * b
         out = prod[:, 0] + prod[:, 1]
@@ -261,8 +265,9 @@ def dot_rows(a, b) -> np.ndarray:
             o += pr[:, 2]
         return out
     out = a[:, 0] * b[:, 0]  # a column-major operand: contiguous column products
-    out += a[:, 1] * b[:, 1]
-    out += a[:, 2] * b[:, 2]
+    tmp = a[:, 1] * b[:, 1]
+    out += tmp
+    out += np.multiply(a[:, 2], b[:, 2], out=tmp)
     return out
 
 
@@ -315,9 +320,14 @@ def transform_rows(x, a, b=None) -> np.ndarray:
     ``dot_rows``)."""
     out = np.empty((x.shape[0], 3))
     x0, x1, x2 = x[:, 0], x[:, 1], x[:, 2]
+    col, tmp = np.empty(x.shape[0]), np.empty(x.shape[0])  # (reused: fresh arrays cost more)
     for i in range(3):  # loop over the three output columns
-        col = x0 * a[i, 0] + x1 * a[i, 1] + x2 * a[i, 2]
-        out[:, i] = col if b is None else col + b[i]
+        np.multiply(x0, a[i, 0], out=col)
+        col += np.multiply(x1, a[i, 1], out=tmp)
+        col += np.multiply(x2, a[i, 2], out=tmp)
+        if b is not None:
+            col += b[i]
+        out[:, i] = col
     return out
 
 
