@@ -14,7 +14,9 @@ Stages (names passed to ``progress``):
                    budget of what it can afford after its pilot round; an error target decides the
                    total round by round
   "reconstruction" reconstruct.reconstruct: Gaussian gather with each pixel's filter at several
-                   widths, the widest unbiased one kept
+                   widths, the widest unbiased one kept; above FILTER_REFERENCE_SPP samples per
+                   pixel on average, every filter narrowed by (mean / FILTER_REFERENCE_SPP)^(-1/6)
+                   in std (``budget_filters``)
 Which pixels are filtered, and how wide, is prediction.plan's (see there). The variance round goes
 beyond the paper, whose counts come from the prediction alone: the covariance sees frequency
 content, not the variance of the light sampling (soft-shadow and glossy noise), which the first
@@ -46,7 +48,7 @@ from .allocate import allocate, budget_for_error, budget_for_time, estimated_rel
 from .covariance_pass import CovarianceTracer
 from .occlusion_grid import OcclusionGrid
 from .prediction import plan
-from .reconstruct import SampleGrid, filter_params, reconstruct
+from .reconstruct import SampleGrid, clamp_filter, filter_params, reconstruct
 from .result import Result
 from .uniform import PassSums, TraceContext, finite32, trace_chunk
 from .workers import in_order, switch_interval
@@ -58,6 +60,8 @@ SAMPLES_PER_CHUNK = 65536      # radiance samples per chunk at 1 light sample, s
 #                                0.839 -> 0.803 s against 32768, as core.uniform's)
 VARIANCE_SHARE = 0.4           # share of a plain budget spent last, placed by the samples'
 #                                variance (allocate.variance_weights; module docstring)
+FILTER_REFERENCE_SPP = 32      # mean samples per pixel up to which the eq. 24 filters are used as
+#                                they are (``budget_filters``)
 TIME_RESERVE = 0.1             # share of a time budget kept for reconstruction and bookkeeping
 STAGE_SPAN = {"setup": (0.0, 0.05), "covariance": (0.05, 0.25), "density": (0.25, 0.3),
               "sampling": (0.3, 0.95), "reconstruction": (0.95, 1.0)}
@@ -121,6 +125,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     t = _time.perf_counter()
     report("reconstruction", 0.0)
     sgrid = acc.grid(w, h)
+    F = budget_filters(pl.F, spent.sum() / max(pixels.size, 1), window)
     if cancelled or cancel():
         cancelled = True
         rgb = sgrid.box()
@@ -128,7 +133,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         albedo = (passes.albedo / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
         normal = (passes.normal / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
         with switch_interval():
-            rgb = reconstruct(sgrid, pl.F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal,
+            rgb = reconstruct(sgrid, F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal,
                               workers=workers)
     stats["reconstruction"] = _time.perf_counter() - t
     report("reconstruction", 1.0)
@@ -141,7 +146,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     image[..., 3] = done.reshape(h, w)
     out = passes.result(w, h, done)
     out["SampleDensity"] = _predicted_counts(pl, pixels, int(spent.sum()), settings, npx).reshape(h, w, 1)
-    out["Filter"] = filter_params(pl.F).reshape(h, w, 3)
+    out["Filter"] = filter_params(F).reshape(h, w, 3)
     iu = np.triu_indices(5)
     out["Covariance"] = finite32(pl.S[:, iu[0], iu[1]]).reshape(h, w, 15)
     out["Confluence"] = pl.confluence.reshape(h, w, 1).astype(np.float32)
@@ -149,6 +154,27 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     stats["confluence_pixels"] = int(pl.confluence.sum())
     stats["mirror_pixels"] = int(pl.sharp.sum())
     return Result(image=image, passes=out, stats=stats, cancelled=cancelled, warnings=warnings)
+
+
+def budget_filters(F, mean_spp, window) -> np.ndarray:
+    """The plan's filters F (..., 2, 2) px^2 for a render of ``mean_spp`` samples per pixel on
+    average: unchanged up to FILTER_REFERENCE_SPP, above it scaled by
+    s^2 = (mean_spp / FILTER_REFERENCE_SPP)^(-1/3) (std by the -1/6 power) and clamped again
+    (reconstruct.clamp_filter, the filter_window setting ``window``). A Gaussian gather of std
+    sigma over n samples per pixel has squared bias ~ sigma^4 and variance ~ 1 / (n sigma^2) in 2D,
+    least in sum at sigma ~ n^(-1/6); eq. 24's filter does not depend on n, and the bias left
+    in the reconstruction grew with the budget (docs/math.md section 3). Measured: equal-spp
+    relMSE ratio adaptive/uniform, 160x90, seeds 1-3, 4096-spp references, snooker / helicopter,
+    every filter's std times a fixed 1 / 0.8 / 0.65 / 1.25:
+      32 spp:  0.219 / 0.393, 0.222 / 0.399, 0.251 / 0.457, 0.246 / 0.446
+      64 spp:  0.241 / 0.433, 0.234 / 0.422, 0.256 / 0.459
+      128 spp: 0.293 / 0.447, 0.265 / 0.420, 0.273 / 0.430, 0.333 / 0.526
+    (n^(-1/6) from 32 spp: 0.89 at 64, 0.79 at 128). Scaling by each pixel's own count
+    (n_p / 32)^(-1/6) instead: 0.226 / 0.388, 0.254 / 0.420, 0.289 / 0.425."""
+    ratio = float(mean_spp) / FILTER_REFERENCE_SPP
+    if ratio <= 1.0:
+        return F
+    return clamp_filter(np.asarray(F) * ratio ** (-1.0 / 3.0), window)
 
 
 def _sample(ctx, settings, pixels, pl, size, cancel, deadline, tick, workers, stats):

@@ -157,3 +157,20 @@ def test_reconstruction_keeps_the_widest_unbiased_filter_level():
     err_far = np.abs(out - exact)[:, far].mean()
     assert err_far < 1.3 * np.abs(wide - exact)[:, far].mean()
     assert err_far < 0.5 * np.abs(sgrid.box() - exact)[:, far].mean()
+
+
+def test_filters_narrow_as_the_budget_grows_past_the_reference():
+    from core.adaptive import FILTER_REFERENCE_SPP, budget_filters
+    from core.reconstruct import MIN_FILTER_STD
+    F = np.array([np.diag([9.0, 1.0]), np.eye(2) * MIN_FILTER_STD ** 2])
+    assert budget_filters(F, FILTER_REFERENCE_SPP, 8.0) is F                # up to it: as planned
+    got = budget_filters(F, 4 * FILTER_REFERENCE_SPP, 8.0)
+    np.testing.assert_allclose(got[0], F[0] * 4 ** (-1 / 3))                # std x 4^(-1/6)
+    np.testing.assert_allclose(got[1], F[1])                                # the narrowest stays
+    # the Filter pass shows the filters the reconstruction used
+    scene = _moving_plane((0.6, 0, 0))
+    lo = _centre(_render(scene, spp=FILTER_REFERENCE_SPP).passes["Filter"])[..., 0]
+    hi = _centre(_render(scene, spp=4 * FILTER_REFERENCE_SPP).passes["Filter"])[..., 0]
+    wide = lo > 2 * MIN_FILTER_STD
+    assert wide.mean() > 0.5
+    np.testing.assert_allclose(hi[wide] / lo[wide], 4 ** (-1 / 6), rtol=1e-5)
