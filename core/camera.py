@@ -191,17 +191,18 @@ class Camera:
         n = tp.shape[0]
         org_w, dir_w = np.empty((n, 3)), np.empty((n, 3))
         step = inv_cos * self.clip[0]            # from the lens point to the near clip plane
+        col, tmp = np.empty(n), np.empty(n)  # (reused: fresh (N,) arrays cost more than the products)
         for i in range(3):  # loop over the world axes (contiguous temporaries, one strided store each)
-            col = dx * a[i, 0]
-            col += dy * a[i, 1]
+            np.multiply(dx, a[i, 0], out=col)
+            col += np.multiply(dy, a[i, 1], out=tmp)
             col -= a[i, 2]
             col *= inv_len
             dir_w[:, i] = col
             o = np.multiply(col, step, out=col)
             o += b[i]
             if lensed:
-                o += lp[:, 0] * a[i, 0]
-                o += lp[:, 1] * a[i, 1]
+                o += np.multiply(lp[:, 0], a[i, 0], out=tmp)
+                o += np.multiply(lp[:, 1], a[i, 1], out=tmp)
             org_w[:, i] = o
         if with_tmax:
             return org_w, dir_w, (self.clip[1] - self.clip[0]) * inv_cos

@@ -479,8 +479,13 @@ def _sample_area(lt, l, p, u, sel, c, ex, ey, zn, A):
         sx, sy = np.where(rect, sx, dx), np.where(rect, sy, dy)
     if c.ndim == 1:  # one light: the point q - p by columns
         v = np.empty_like(p)
-        for i in range(3):  # loop over the three coordinates
-            v[:, i] = (c[i] + sx * ex[i] + sy * ey[i]) - p[:, i]
+        col, tmp = np.empty(p.shape[0]), np.empty(p.shape[0])  # (reused: fresh arrays cost more)
+        for i in range(3):  # loop over the three coordinates: (c + sx ex + sy ey) - p
+            np.multiply(sx, ex[i], out=col)
+            col += c[i]
+            col += np.multiply(sy, ey[i], out=tmp)
+            col -= p[:, i]
+            v[:, i] = col
     else:
         v = (c + sx[:, None] * ex + sy[:, None] * ey) - p
     dd = _norm(v)

@@ -211,8 +211,12 @@ def sample_shading(sh: Shading, u: np.ndarray, u_lobe: np.ndarray):
         put_rows(wi_l, d, np.take(sh.wo_l, d, axis=0) * np.array([-1.0, -1.0, 1.0]))
     wi = np.empty_like(wi_l)
     x, y, z = wi_l[:, 0], wi_l[:, 1], wi_l[:, 2]
+    col, tmp = np.empty(x.shape[0]), np.empty(x.shape[0])  # (reused: fresh (N,) arrays cost more)
     for c in range(3):  # loop over the world axes: wi = x t + y b + z n
-        wi[:, c] = x * sh.t[:, c] + y * sh.b[:, c] + z * sh.n[:, c]
+        np.multiply(x, sh.t[:, c], out=col)
+        col += np.multiply(y, sh.b[:, c], out=tmp)
+        col += np.multiply(z, sh.n[:, c], out=tmp)
+        wi[:, c] = col
     f, pdf = _eval_local(sh, wi_l, wi)
     weight = scale_rows(f, np.divide(1.0, pdf, out=np.zeros_like(pdf), where=pdf > 0))
     if np.any(delta):
