@@ -385,8 +385,12 @@ class _Grid:
 
 
 def _latin(stratum, n, rng) -> np.ndarray:
-    """(N,) in [0, 1): one jittered value in stratum ``stratum`` of ``n`` (uint32 arrays)."""
-    return np.minimum((stratum + rng.random(stratum.size)) / np.maximum(n, 1), np.nextafter(1.0, 0.0))
+    """(N,) in [0, 1): one jittered value in stratum ``stratum`` (N,) of ``n`` (a uint32 scalar),
+    computed in place in the uniform numbers' array."""
+    r = rng.random(stratum.size)
+    r += stratum  # (= stratum + r exactly)
+    r /= np.maximum(n, 1)
+    return np.minimum(r, np.nextafter(1.0, 0.0), out=r)
 
 
 def shutter_time(u, curve) -> np.ndarray:
