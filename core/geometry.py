@@ -341,11 +341,14 @@ def ray_offset(p, extent=None) -> np.ndarray:
     against self-intersection: OFFSET_REL times the largest coordinate magnitude of ``p`` or of
     ``extent`` (N,) (e.g. the hit triangle's largest vertex coordinate), at least OFFSET_MIN.
     Relative, so it works from millimetre to kilometre scenes."""
-    a = np.abs(np.asarray(p, np.float64))
-    mag = np.maximum(np.maximum(a[..., 0], a[..., 1]), a[..., 2])  # (column ops: no axis reduction)
+    a = np.asarray(p, np.float64).reshape(-1, 3)
+    mag, tmp = np.abs(a[:, 0]), np.abs(a[:, 1])  # (column ops, no axis reduction, one temporary)
+    np.maximum(mag, tmp, out=mag)
+    np.maximum(mag, np.abs(a[:, 2], out=tmp), out=mag)
     if extent is not None:
-        mag = np.maximum(mag, np.asarray(extent, np.float64))
-    return np.maximum(OFFSET_REL * mag, OFFSET_MIN)
+        np.maximum(mag, np.asarray(extent, np.float64).reshape(-1), out=mag)
+    mag *= OFFSET_REL
+    return np.maximum(mag, OFFSET_MIN, out=mag).reshape(np.shape(p)[:-1])
 
 
 @dataclass
