@@ -146,7 +146,8 @@ def _direct(ctx, s, sh, t, rng, u_light=None, u_bsdf=None):
                 target = pr + wi * np.where(fin, dist, 0.0)[:, None]
                 seg = np.where(fin[:, None], target - org, wi)
             seg_len = np.sqrt(geometry.dot_rows(seg, seg))
-            sdir = geometry.scale_rows(seg, 1.0 / np.where(seg_len > 0, seg_len, 1.0))
+            inv = np.where(seg_len > 0, seg_len, 1.0)
+            sdir = geometry.scale_rows(seg, np.divide(1.0, inv, out=inv), out=seg)  # (in place: seg is done)
             tmax = np.where(fin, seg_len - 2.0 * geometry.ray_offset(target), _FAR)
             blocked = ctx.accel.occluded(org, sdir, t[r], np.maximum(tmax, 0.0))
             pl = ls.pdf[r]
