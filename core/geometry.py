@@ -545,9 +545,9 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
     d = dir if not isinstance(idx, np.ndarray) else take_rows(dir, idx)
     # (sign products and a masked fallback: broadcast np.where on (n, 3) is slow)
     front = dot_rows(ng, d) < 0
-    ng = scale_rows(ng, front * 2.0 - 1.0)
+    ng = scale_rows(ng, front * 2.0 - 1.0, out=ng)  # (in place: ng and nrm are this call's own arrays)
     ns_len = np.sqrt(dot_rows(nrm, nrm))
-    ns = scale_rows(nrm, 1.0 / np.maximum(ns_len, 1e-300))
+    ns = scale_rows(nrm, 1.0 / np.maximum(ns_len, 1e-300), out=nrm)
     flat = np.flatnonzero(~(ns_len > 1e-12))
     if flat.size:  # no usable shading normal: the geometric one
         ns[flat] = ng[flat]
