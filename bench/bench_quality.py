@@ -57,6 +57,11 @@ def scene_setup(name, args, out):
     return scene, ref, args.spp, dict(threads=1, covariance_paths=args.paths)
 
 
+def _number(value: str):
+    """``value`` as an int if it is one, else as a float."""
+    return int(value) if value.lstrip("-").isdigit() else float(value)
+
+
 def override(assignments):
     """Apply ``module.NAME=value`` overrides (value parsed as int, else float)."""
     for a in assignments:
@@ -65,7 +70,7 @@ def override(assignments):
         mod = importlib.import_module(module)
         if not hasattr(mod, name):
             raise SystemExit(f"{module} has no constant {name}")
-        setattr(mod, name, int(value) if value.lstrip("-").isdigit() else float(value))
+        setattr(mod, name, _number(value))
 
 
 def settings_overrides(assignments) -> dict:
@@ -76,7 +81,7 @@ def settings_overrides(assignments) -> dict:
         name, value = a.split("=", 1)
         if name not in fields:
             raise SystemExit(f"RenderSettings has no field {name}")
-        out[name] = None if value.lower() == "none" else int(value) if value.lstrip("-").isdigit() else float(value)
+        out[name] = None if value.lower() == "none" else _number(value)
     return out
 
 

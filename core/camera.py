@@ -99,18 +99,12 @@ class Camera:
             return self._rays_still(px, lens, with_tmax)
         if not self.moving:
             return self._rays_fixed(px, lens, with_tmax)
-        org, d, cos = self.rays_camera(px, lens)
+        org, d, cos = self.rays_camera(px, lens)       # a moving camera: per-ray transforms
         org = org + scale_rows(d, self.clip[0] / cos)
-        if self.moving:
-            a, b = self.motion.at(np.broadcast_to(np.asarray(time, np.float64), (org.shape[0],)))
-            org_w = apply(a, b, org)
-            dir_w = np.einsum("nij,nj->ni", a, d)
-        else:  # one matrix for every ray
-            a, b = self.motion.lin0[0], self.motion.trans[0, 0]
-            org_w = transform_rows(org, a, b)
-            dir_w = transform_rows(d, a)
-        if not self._rotation0:
-            scale_rows(dir_w, 1.0 / np.sqrt(dot_rows(dir_w, dir_w)), out=dir_w)
+        a, b = self.motion.at(np.broadcast_to(np.asarray(time, np.float64), (org.shape[0],)))
+        org_w = apply(a, b, org)
+        dir_w = np.einsum("nij,nj->ni", a, d)
+        scale_rows(dir_w, 1.0 / np.sqrt(dot_rows(dir_w, dir_w)), out=dir_w)
         if with_tmax:
             return org_w, dir_w, (self.clip[1] - self.clip[0]) / cos
         return org_w, dir_w
