@@ -2,7 +2,8 @@
 
 Usage:
     .venv/bin/python bench/bench_adaptive.py [--scenes snooker helicopter] [--scale 0.25]
-        [--spp 32] [--paths 16] [--tile T] [--ref-spp 256] [--repeat 1] [--out /tmp/covblur_bench_adaptive]
+        [--spp 32] [--paths 16] [--tile T] [--ref-spp 256] [--repeat 1] [--seeds 1]
+        [--out /tmp/covblur_bench_adaptive]
 
 Per scene: export the sample .blend through the extension (cached as <out>/<scene>.npz), render a
 converged uniform reference (``--ref-spp``, its own seed; cached in <out>), one adaptive render at ``--spp`` mean
@@ -83,17 +84,20 @@ def timed(scene, repeat=1, **kw):
     return best
 
 
-def equal_time_uniform(scene, ref, t_ada, spp, repeat, tol=0.03, tries=5):
+def equal_time_uniform(scene, ref, t_ada, spp, repeat, seeds=(1,), tol=0.03, tries=5):
     """Uniform relMSE at the adaptive render's wall time ``t_ada``: (relMSE, spp, seconds) of the
     uniform render closest in time, its relMSE interpolated log-log in time between the two
     renders that bracket ``t_ada`` (or scaled as 1 / time from the closest one when none
     brackets it). Budgets: spp / 8 and spp / 2 first, then secant steps on time until a render
     is within ``tol`` of ``t_ada``: a linear fit of two low budgets alone misjudged the time of
-    the equal-time render by up to 40%."""
+    the equal-time render by up to 40%. The search renders seeds[0]; the budgets the result uses
+    then take the mean relMSE over ``seeds`` (the others rendered once, untimed)."""
     runs = []                                         # (spp, seconds, relMSE)
+    results = {}
 
     def run(n):
-        r, t = timed(scene, mode="uniform", spp=n, seed=1, repeat=repeat)
+        r, t = timed(scene, mode="uniform", spp=n, seed=seeds[0], repeat=repeat)
+        results[n] = r
         runs.append((n, t, relmse(r.image[..., :3], ref)))
 
     for n in sorted({max(1, spp // 8), max(2, spp // 2)}):
@@ -110,10 +114,12 @@ def equal_time_uniform(scene, ref, t_ada, spp, repeat, tol=0.03, tries=5):
         if n in {x[0] for x in runs}:
             break
         run(n)
-    runs.sort(key=lambda x: x[1])
-    best = min(runs, key=lambda x: abs(x[1] - t_ada))
-    below = [x for x in runs if x[1] <= t_ada]
-    above = [x for x in runs if x[1] > t_ada]
+    best, below, above = _around(runs, t_ada)
+    if len(seeds) > 1:
+        used = {best[0]} | ({below[-1][0], above[0][0]} if below and above else set())
+        runs = [(n, t, mean_relmse(scene, ref, seeds, results[n], mode="uniform", spp=n) if n in used else e)
+                for n, t, e in runs]
+        best, below, above = _around(runs, t_ada)
     if below and above:
         (_, ta, ea), (_, tb, eb) = below[-1], above[0]
         f = np.log(t_ada / ta) / np.log(tb / ta)
@@ -121,6 +127,21 @@ def equal_time_uniform(scene, ref, t_ada, spp, repeat, tol=0.03, tries=5):
     else:
         e = best[2] * best[1] / t_ada
     return e, best[0], best[1]
+
+
+def _around(runs, t):
+    """(the run closest to time ``t``, the runs up to ``t``, the runs after it), runs by time."""
+    runs = sorted(runs, key=lambda x: x[1])
+    return (min(runs, key=lambda x: abs(x[1] - t)), [x for x in runs if x[1] <= t],
+            [x for x in runs if x[1] > t])
+
+
+def mean_relmse(scene, ref, seeds, first, **kw):
+    """Mean relMSE over ``seeds`` of renders with RenderSettings(**kw): ``first`` is the Result of
+    seeds[0], the others are rendered here."""
+    errs = [relmse(first.image[..., :3], ref)]
+    errs += [relmse(core.render(scene, RenderSettings(seed=s, **kw)).image[..., :3], ref) for s in seeds[1:]]
+    return float(np.mean(errs))
 
 
 def bench(name, args, out):
@@ -137,11 +158,12 @@ def bench(name, args, out):
         print(f"  reference {args.ref_spp} spp: {t_ref:.1f} s", file=sys.stderr)
     tile = {} if args.tile is None else dict(covariance_tile=args.tile)
     rep = dict(repeat=args.repeat)
+    seeds = tuple(range(1, max(1, args.seeds) + 1))
     ada, t_ada = timed(scene, spp=args.spp, covariance_paths=args.paths, seed=1, **rep, **tile)
-    e_ada = relmse(ada.image[..., :3], ref)
-    e_uni, spp_eq, t_uni = equal_time_uniform(scene, ref, t_ada, args.spp, args.repeat)
+    e_ada = mean_relmse(scene, ref, seeds, ada, spp=args.spp, covariance_paths=args.paths, **tile)
+    e_uni, spp_eq, t_uni = equal_time_uniform(scene, ref, t_ada, args.spp, args.repeat, seeds)
     uni_same, _ = timed(scene, mode="uniform", spp=args.spp, seed=1)
-    e_same = relmse(uni_same.image[..., :3], ref)
+    e_same = mean_relmse(scene, ref, seeds, uni_same, mode="uniform", spp=args.spp)
     still = pinhole_still(scene)
     ada_still, t_still = timed(still, spp=args.spp, covariance_paths=args.paths, seed=1, **rep, **tile)
     st = ada.stats
@@ -166,6 +188,7 @@ def main(argv=None):
     ap.add_argument("--tile", type=int, default=None, help="covariance_tile (default: the setting's)")
     ap.add_argument("--ref-spp", type=int, default=256)
     ap.add_argument("--repeat", type=int, default=1, help="renders per timed configuration, fastest kept")
+    ap.add_argument("--seeds", type=int, default=1, help="errors averaged over seeds 1..N")
     ap.add_argument("--out", default=str(pathlib.Path(tempfile.gettempdir()) / "covblur_bench_adaptive"))
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out)
@@ -173,7 +196,7 @@ def main(argv=None):
     rows = [bench(n, args, out) for n in args.scenes]
     head = ("scene | res | spp | K / tile | total s | setup | covariance | density | sampling | reconstruction "
             "| cov % | rec % | relMSE adaptive | uniform spp nearest equal time (s) | relMSE uniform at equal time | ratio "
-            "| ratio at equal spp | pinhole-still cov s / sampling s / total s")
+            f"| ratio at equal spp | pinhole-still cov s / sampling s / total s (errors: mean of {args.seeds} seed(s))")
     lines = ["| " + head + " |", "|" + "---|" * (head.count("|") + 1)]
     for r in rows:
         lines.append(
