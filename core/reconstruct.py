@@ -479,7 +479,9 @@ def _gather_levels(data, vs, w, h, covs, guide=None, workers: int = 1):
     count-weighted mean guide at the block levels (cross-bilateral). ``workers`` > 1: the
     levels are gathered on that many threads (independent of each other: the results do not
     depend on the thread count)."""
-    cols = [data.T, vs.T] if guide is None else [data.T, vs.T, guide[0].T * data[:, -1]]
+    if guide is not None:                   # guide rows (G, P) from here on
+        guide = (np.ascontiguousarray(np.asarray(guide[0], np.float64).T), guide[1])
+    cols = [data.T, vs.T] if guide is None else [data.T, vs.T, guide[0] * data[:, -1]]
     cols = np.concatenate(cols, 0)          # (K + J (+ G), P): what the blocks sum
     covs = [np.asarray(cov, np.float64).reshape(-1, 2, 2) for cov in covs]
     levels = []
@@ -499,8 +501,11 @@ def _gather_levels(data, vs, w, h, covs, guide=None, workers: int = 1):
 
 def _gather_level(data, vs, w, h, c, level, guide, cols, ipairs):
     """One filter image's (means, variances) of ``_gather_levels``: filters c (P, 2, 2), their
-    pyramid ``level`` (P,), ``cols``: the per-pixel columns (K + J (+ G), P) summed over blocks
-    (``_gather_blocks``), ``ipairs``: ``_interp_pairs`` of all the levels' block pixels."""
+    pyramid ``level`` (P,), ``guide`` (rows (G, P), t) or None, ``cols``: the per-pixel columns
+    (K + J (+ G), P) (what the pairs sum; over blocks ``_gather_blocks``), ``ipairs``:
+    ``_interp_pairs`` of all the levels' block pixels. The level-0 pairs are found and summed
+    LEVEL0_CHUNK own pixels at a time, so that their temporaries stay small (snooker 320x180:
+    -12% for ``reconstruct``; the same sums but for the order of additions)."""
     counts = data[:, -1]
     inv = _inverse2(c)
     radius = footprint_radius(c)
@@ -509,9 +514,12 @@ def _gather_level(data, vs, w, h, c, level, guide, cols, ipairs):
     vacc = vs * own[:, None]
     interp = _interpolated(level >= SUBSAMPLE_LEVEL, w, h, guide, ipairs)
     gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
-    p, q, e, mirror = _level0_pairs(inv, radius, own, w, h)
-    if p.size:
-        _scatter(acc, vacc, p, q, e, data, vs, None, None, _mirrored_weights(p, q, e, mirror, guide))
+    mine = np.flatnonzero(own)
+    dist = None if own.all() or mine.size == 0 else _distance_to(~own, w, h, int(np.ceil(radius[mine].max())))
+    for start in range(0, mine.size, LEVEL0_CHUNK):     # chunks: temporaries stay in the cache
+        p, q, e, mirror = _level0_pairs(inv, radius, own, w, h, mine[start:start + LEVEL0_CHUNK], dist)
+        if p.size:
+            _scatter(acc, vacc, p, q, e, cols, None, None, _mirrored_weights(p, q, e, mirror, guide))
     for k in range(1, int(level.max(initial=0)) + 1):
         p = np.flatnonzero((level == k) & gathered)
         if p.size:
@@ -544,7 +552,7 @@ def _interpolated(blk, w, h, guide, pairs=None):
     from the gathered pixels around them instead of a gather of their own: every pixel with even
     x and y is gathered; the others interpolate bilinearly the gathered ``blk`` pixels of their
     2 x 2 cell's corners, each weight times the guide's exp(-sum_k t_pk (g_pk - g_qk)^2 / 2)
-    (``_gather_levels``), unless less than INTERP_MIN of the weight is left (then gathered).
+    (``guide``: rows g (G, P) and t as in ``_gather_levels``, or None), unless less than INTERP_MIN of the weight is left (then gathered).
     ``pairs``: ``_interp_pairs`` of a superset of ``blk`` with the same guide (its entries
     between ``blk`` pixels are this one's, in the same order), or None (computed here).
     Returns None (no such pixel) or (skip (P,) bool, target (T,), source (T,), weight (T,))."""
@@ -587,7 +595,7 @@ def _interp_pairs(blk, w, h, guide):
             if guide is not None:
                 g, t = guide
                 e = np.zeros(i.size)
-                for gc, tc in zip(np.asarray(g).T, t):
+                for gc, tc in zip(g, t):
                     d = gc[p[i]] - gc[q]
                     e += (tc[p[i]] if np.ndim(tc) else tc) * d * d
                 u = u * np.exp(-0.5 * e)
@@ -595,7 +603,7 @@ def _interp_pairs(blk, w, h, guide):
     return np.concatenate(tg), np.concatenate(sr), np.concatenate(uu)
 
 
-def _level0_pairs(inv, radius, own, w, h):
+def _level0_pairs(inv, radius, own, w, h, mine=None, dist=None):
     """The level-0 pairs (p, q, d^T F_p^-1 d) (N,) of the gather: own[p] (P,) bool, q = p + d in
     the image, d != 0, q in p's footprint and p in q's (``inv`` (P, 3) inverse filter rows,
     ``radius`` (P,) footprint radii). The test is symmetric (the quadratic forms of d and -d are
@@ -608,7 +616,7 @@ def _level0_pairs(inv, radius, own, w, h):
     int64 reversed, (q[r], p[r]) (``_mirrored_weights``); the pairs 0 .. n - 1 come in
     non-decreasing p."""
     s2 = FOOTPRINT_SIGMAS ** 2
-    mine = np.flatnonzero(own)
+    mine = np.flatnonzero(own) if mine is None else mine
     if mine.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), (0, np.zeros(0, np.int64))
     i0, i1, i2 = np.ascontiguousarray(inv.T)
@@ -625,7 +633,8 @@ def _level0_pairs(inv, radius, own, w, h):
     ps, qs, es = [p, q[back]], [q, p[back]], [quad_p, quad_q[back]]
     mirror = (p.size, back)
     if not own.all():
-        dist = _distance_to(~own, w, h, int(np.ceil(radius[mine].max())))
+        if dist is None:
+            dist = _distance_to(~own, w, h, int(np.ceil(radius[np.flatnonzero(own)].max())))
         near = mine[dist[mine] <= radius[mine]]
         # the other half plane: the offsets -d of the half plane, image bounds mirrored
         sel, dx, dy = _row_offsets(*_ellipse_rows(inv[near], np.full(near.size, np.inf), w - 1 - near % w,
@@ -645,17 +654,16 @@ def _level0_pairs(inv, radius, own, w, h):
 
 def _mirrored_weights(p, q, e, mirror, guide):
     """``_pair_weights`` (N,) of ``_level0_pairs``' pairs with their ``mirror`` (n, r) and the
-    gather's ``guide`` (g (P, G), t) or None: a pair and its reverse have the same squared guide
+    gather's ``guide`` (rows (G, P), t) or None: a pair and its reverse have the same squared guide
     differences (g_p - g_q)^2 (the same numbers), gathered once for both."""
     if guide is None:
         return _pair_weights(p, q, e, None, None)
     n, r = mirror
     m = n + r.size
     x = e * -0.5
-    g, t = guide
+    gt, t = guide
     pf, qf, pb, po, qo = p[:n], q[:n], p[n:m], p[m:], q[m:]
     scale = lambda tp, i: tp[i] * -0.5 if np.ndim(tp) else tp * -0.5
-    gt = np.ascontiguousarray(g.T)
     for cols, tp in _guide_groups(t):
         d = _squared_differences(gt, gt, cols, pf, qf)
         db = d[r]
@@ -771,29 +779,33 @@ def _gather_blocks(cols, k, w, h, radius, inv, p, b, acc, vacc, guide=None):
     j, nb = vacc.shape[1], bw * bh
     idx = np.flatnonzero(member)            # the others would add zeros
     bop = block_of_pixel[idx]
-    sums = np.stack([np.bincount(bop, col[idx], nb) for col in cols], 1)
-    bdata, bvs = sums[:, :k], sums[:, k:k + j]
+    sums = np.stack([np.bincount(bop, col[idx], nb) for col in cols[:k + j]])
+    bg = None
     if guide is not None:
-        bg = sums[:, k + j:] / np.maximum(bdata[:, -1], 1e-300)[:, None]
-    sel, q, e = _block_pairs(p, b, w, bw, bh, cx, cy, bcount, reach, inv)
-    if sel.size:
-        _scatter(acc, vacc, p[sel], q, e, bdata, bvs, guide, None if guide is None else bg)
+        bg = np.stack([np.bincount(bop, col[idx], nb) for col in cols[k + j:]]) / np.maximum(sums[k - 1], 1e-300)
+    for start in range(0, p.size, BLOCK_CHUNK):        # chunks: temporaries stay in the cache
+        pc = p[start:start + BLOCK_CHUNK]
+        sel, q, e = _block_pairs(pc, b, w, bw, bh, cx, cy, bcount, reach, inv)
+        if sel.size:
+            _scatter(acc, vacc, pc[sel], q, e, sums, guide, bg)
 
 
-def _scatter(acc, vacc, p, q, e, data, vs, guide_p, guide_q, wq=None):
-    """acc[p] += w data[q], vacc[p] += w^2 vs[q] summed over pairs (p (N,), q (N,)) with
-    w = exp(-e / 2) (times the guide weight exp(-sum_k t_pk (g_pk - h_qk)^2 / 2) for guide_p =
-    (g (P, G), t as in ``_gather_levels``) and guide_q = h (Q, G)), or the given weights ``wq``
-    (N,). Pairs sorted by p in runs of REDUCE_RUN or more on average (the block levels') are
-    summed per run by one np.add.reduceat over the gathered (K + J, N) columns; others column
-    by column on 1D arrays, by gathers and bincounts."""
+def _scatter(acc, vacc, p, q, e, src, guide_p, guide_q, wq=None):
+    """acc[p] += w data[q], vacc[p] += w^2 vs[q] summed over pairs (p (N,), q (N,)), ``src``
+    (K + J (+ more), Q) the rows of the sources' data (K columns, as acc (P, K)) then variance
+    sums (J, as vacc (P, J)), w = exp(-e / 2) (times the guide weight exp(-sum_k t_pk (g_pk -
+    h_qk)^2 / 2) for guide_p = (rows g (G, P), t as in ``_gather_levels``) and guide_q = rows
+    h (G, Q)), or the given weights ``wq`` (N,). Pairs sorted by p in runs of REDUCE_RUN or more
+    on average (the block levels') are summed per run by one np.add.reduceat over the gathered
+    (K + J, N) columns; others column by column on 1D arrays, by gathers and bincounts over the
+    targets' span."""
     if wq is None:
         wq = _pair_weights(p, q, e, guide_p, guide_q)
-    n, k = acc.shape
+    k, j = acc.shape[1], vacc.shape[1]
     if p.size and not np.any(p[1:] < p[:-1]):
         starts = np.flatnonzero(np.r_[True, p[1:] != p[:-1]])
         if p.size >= REDUCE_RUN * starts.size:
-            cols = np.take(np.ascontiguousarray(np.concatenate([data, vs], 1).T), q, axis=1)
+            cols = np.take(src[:k + j], q, axis=1)
             cols[:k] *= wq
             cols[k:] *= wq * wq
             sums = np.add.reduceat(cols, starts, axis=1)
@@ -801,13 +813,17 @@ def _scatter(acc, vacc, p, q, e, data, vs, guide_p, guide_q, wq=None):
             acc[tgt] += sums[:k].T
             vacc[tgt] += sums[k:].T
             return
-    for i, col in enumerate(np.ascontiguousarray(data.T)):
-        acc[:, i] += np.bincount(p, wq * col[q], n)
+    lo, hi = (int(p.min()), int(p.max()) + 1) if p.size else (0, 0)
+    t = p - lo
+    for i in range(k):
+        acc[lo:hi, i] += np.bincount(t, wq * src[i][q], hi - lo)
     ww = wq * wq
-    for i, col in enumerate(np.ascontiguousarray(vs.T)):
-        vacc[:, i] += np.bincount(p, ww * col[q], n)
+    for i in range(j):
+        vacc[lo:hi, i] += np.bincount(t, ww * src[k + i][q], hi - lo)
 
 
+LEVEL0_CHUNK = 8192   # _gather_level: own pixels whose level-0 pairs are found and summed at once
+BLOCK_CHUNK = 2048    # _gather_blocks: pixels whose block pairs are found and summed at once
 REDUCE_RUN = 12   # _scatter: pairs per target pixel from which a sorted run is summed by reduceat
 
 
@@ -815,8 +831,8 @@ def _pair_weights(p, q, e, guide_p, guide_q):
     """The weights w (N,) of ``_scatter``'s pairs."""
     x = e * -0.5
     if guide_p is not None:
-        g, t = guide_p
-        gp, gq = np.ascontiguousarray(g.T), np.ascontiguousarray(guide_q.T)
+        gp, t = guide_p
+        gq = guide_q
         for cols, tp in _guide_groups(t):
             d = _squared_differences(gp, gq, cols, p, q)
             d *= tp[p] * -0.5 if np.ndim(tp) else tp * -0.5

@@ -89,6 +89,35 @@ def test_level0_pairs_match_brute_force_with_block_level_neighbours():
         np.testing.assert_allclose([got[k] for k in want], list(want.values()), rtol=1e-12)
 
 
+def test_level0_pairs_of_pixel_chunks_are_the_whole_image_pairs(monkeypatch):
+    # the gather searches and sums the level-0 pairs a chunk of own pixels at a time: the chunks'
+    # pairs are the whole image's, and the image does not depend on the chunk sizes
+    import core.reconstruct as rec
+    rng = np.random.default_rng(21)
+    h, w = 14, 17
+    cov = _random_filters(rng, h, w, smax=2.4).reshape(-1, 2, 2)
+    cov[rng.random(h * w) < 0.3] *= 9.0
+    own = _levels(cov) == 0
+    inv, radius = _inverse2(cov), footprint_radius(cov)
+    p, q, e, _ = _level0_pairs(inv, radius, own, w, h)
+    mine = np.flatnonzero(own)
+    parts = [_level0_pairs(inv, radius, own, w, h, mine[i:i + 7]) for i in range(0, mine.size, 7)]
+    got = {(a, b): x for part in parts for a, b, x in zip(*(t.tolist() for t in part[:3]))}
+    assert sum(part[0].size for part in parts) == len(got) == p.size
+    assert got == {(a, b): x for a, b, x in zip(p.tolist(), q.tolist(), e.tolist())}
+    grid = _random_grid(rng, h, w)[0]
+    data = np.concatenate([grid.sums(), grid.counts[:, None].astype(np.float64)], 1)
+    vs = rng.random((h * w, 2)) * grid.counts[:, None]
+    guide = (rng.normal(size=(h * w, 2)), [2.0, rng.uniform(0.5, 4.0, h * w)])
+    covs = [cov.reshape(h, w, 2, 2), 0.3 * cov.reshape(h, w, 2, 2)]
+    whole = _gather_levels(data, vs, w, h, covs, guide)
+    monkeypatch.setattr(rec, "LEVEL0_CHUNK", 5)
+    monkeypatch.setattr(rec, "BLOCK_CHUNK", 3)
+    for (m0, v0), (m1, v1) in zip(whole, _gather_levels(data, vs, w, h, covs, guide)):
+        np.testing.assert_allclose(m1, m0, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(v1, v0, rtol=1e-13, atol=1e-15)
+
+
 def _inside(cov, d):
     return d @ np.linalg.solve(cov, d) <= FOOTPRINT_SIGMAS ** 2 + 1e-12
 
@@ -558,7 +587,7 @@ def test_wide_filters_interpolated_between_gathered_pixels_stop_at_a_guide_edge(
     normal[:, 2] = x < 16
     normal[:, 0] = x >= 16
     guide = (normal, [1.0 / NORMAL_STD ** 2] * 3)
-    skip = _interpolated(np.ones(h * w, bool), w, h, guide)[0]
+    skip = _interpolated(np.ones(h * w, bool), w, h, (normal.T, guide[1]))[0]   # guide rows (G, P)
     odd = (x % 2 == 1) | ((np.arange(h * w) // w) % 2 == 1)
     assert not skip[~odd].any() and skip[odd].mean() > 0.9
     (mean, _), = _gather_levels(data, np.zeros((h * w, 1)), w, h, [c.reshape(h, w, 2, 2)], guide)
