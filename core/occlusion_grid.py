@@ -181,31 +181,39 @@ class OcclusionGrid:
             tmax = far if tmax is None else np.minimum(tmax, far)
         return np.clip(tmin, 0.0, 1.0), np.clip(tmax, 0.0, 1.0)
 
-    def _near_occupied(self, seg, n_grp, j, cnt, start, inc):
-        """Which groups of GROUP consecutive samples may meet an occupied voxel: the n_grp (m,)
-        groups of each segment, seg (U,) the segment of each, with middle sample index j (U,)
-        float32 (sample voxel coordinates start + i inc per axis, start, inc lists of three (m,)
-        float32): those whose middle lies in the dilated occupancy. Every sample of a group is
+    def _voxels(self, seg, j, start, inc, last, live):
+        """Padded flat voxel indices (same shape as j, int32) of samples j (float32 sample
+        indices, (U,) or (G, U)) of the segments seg (U,) (voxel coordinates start + j inc per
+        axis, start, inc lists of three (m,) float32). last (m,) float32: the largest j each
+        segment uses, live (m,) bool: the segments with samples; coordinates are monotonic along a
+        segment, so they are clipped (to the empty border 0, n_ax + 1) only if a live segment's
+        sample 0 or ``last`` (same float32 rounding) leaves that range."""
+        flat = None
+        for ax in range(3):   # three axes, not points
+            n_ax = int(self.shape[ax])
+            c = np.take(inc[ax], seg) * j      # np.take: releases the GIL (np.repeat does not)
+            c += np.take(start[ax], seg)
+            s_ax = start[ax]
+            end = inc[ax] * last + s_ax
+            if not np.all(((s_ax >= 0) & (s_ax <= n_ax + 1) & (end >= 0) & (end <= n_ax + 1)) | ~live):
+                np.clip(c, 0, n_ax + 1, out=c)
+            if flat is None:
+                flat = c.astype(np.int32)
+            else:
+                flat *= n_ax + 2
+                flat += c.astype(np.int32)
+        return flat
+
+    def _near_occupied(self, seg, j, live, start, inc, j_last):
+        """Which groups of GROUP consecutive samples may meet an occupied voxel: the groups (U,)
+        of the segments seg (U,) with middle sample index j (U,) float32 (see _voxels; j_last
+        (m,) float32 the middle of each segment's last group, live (m,) bool segments with
+        samples): those whose middle lies in the dilated occupancy. Every sample of a group is
         within (GROUP - 1) / 2 increments of its middle, so at most GROUP / 2 voxels per axis while
         increments are at most 1 voxel; segments with larger ones keep all their groups.
         Returns (U,) bool."""
-        flat = np.zeros(j.size, np.int32)
-        wide = np.zeros(cnt.size, bool)
-        j_last = (n_grp - 0.5) * GROUP - 0.5                  # middle of each segment's last group
-        for ax in range(3):
-            n_ax = int(self.shape[ax])
-            x = np.take(inc[ax], seg)        # np.take: releases the GIL (np.repeat does not)
-            x *= j
-            x += np.take(start[ax], seg)
-            end = inc[ax] * j_last + start[ax]
-            s_ax = start[ax]
-            if not np.all((s_ax >= 0) & (s_ax <= n_ax + 1) & (end >= 0) & (end <= n_ax + 1)):
-                np.maximum(x, 0.0, out=x)
-                np.minimum(x, float(n_ax + 1), out=x)
-            flat *= n_ax + 2
-            flat += x.astype(np.int32)
-            wide |= np.abs(inc[ax]) > 1.0
-        keep = self._dilated[flat]
+        keep = self._dilated[self._voxels(seg, j, start, inc, j_last, live)]
+        wide = (np.abs(inc[0]) > 1.0) | (np.abs(inc[1]) > 1.0) | (np.abs(inc[2]) > 1.0)
         if wide.any():
             keep |= np.take(wide, seg)
         return keep
@@ -219,49 +227,48 @@ class OcclusionGrid:
         m = hi - lo
         if int(cnt.sum()) == 0:
             return
+        live = cnt > 0
         step = (f1[lo:hi] - f0[lo:hi]) / np.maximum(cnt, 1)          # segment fraction per sample
         mid = f0[lo:hi] + 0.5 * step
         # voxel coordinates start + i * inc of sample i (float32: voxel units stay small), +1 for
         # the padded border
         start = [(q0[ax, lo:hi] + mid * dq[ax, lo:hi] + 1.0).astype(np.float32) for ax in range(3)]
         inc = [(step * dq[ax, lo:hi]).astype(np.float32) for ax in range(3)]
-        # samples in groups of GROUP, lanes past a segment's end left empty
+        # samples in groups of GROUP
         n_grp = -(-cnt // GROUP)
         seg = np.repeat(np.arange(m), n_grp)                                # local row of each group
         # first sample index of each group (float32: exact below 2^24)
         first = np.arange(seg.size, dtype=np.float32) - np.take((np.cumsum(n_grp) - n_grp).astype(np.float32), seg)
         first *= GROUP
+        last = (cnt - 1).astype(np.float32)                                 # last sample of each segment
         if self._dilated is not None:       # only groups near occupied voxels
-            keep = np.flatnonzero(self._near_occupied(seg, n_grp, first + 0.5 * (GROUP - 1), cnt, start, inc))
+            j_last = ((n_grp - 0.5) * GROUP - 0.5).astype(np.float32)     # middle of the last group
+            keep = np.flatnonzero(self._near_occupied(seg, first + np.float32(0.5 * (GROUP - 1)), live, start,
+                                                      inc, j_last))
             seg, first = seg[keep], first[keep]
             if seg.size == 0:
                 return
-        # (GROUP, U) lanes by groups (contiguous rows), read back group by group
+        # (GROUP, U) lanes by groups (contiguous rows); lanes past a segment's end repeat its last
+        # sample and are dropped among the hits
+        u = seg.size
         i = first + np.arange(GROUP, dtype=np.float32)[:, None]
-        flat = np.zeros(i.shape, np.int32)
-        last = (cnt - 1).astype(np.float32)
-        for ax in range(3):   # three axes, not points
-            n_ax = int(self.shape[ax])
-            c = np.take(inc[ax], seg) * i
-            c += np.take(start[ax], seg)
-            # coordinates are monotonic along a segment: clip (to the empty border 0, n_ax + 1)
-            # only if a segment's first or last sample (same float32 rounding) leaves that range
-            end = inc[ax] * last + start[ax]
-            s_ax = start[ax]
-            if not np.all(((s_ax >= 0) & (s_ax <= n_ax + 1) & (end >= 0) & (end <= n_ax + 1)) | (cnt == 0)):
-                np.clip(c, 0, n_ax + 1, out=c)
-            flat *= n_ax + 2
-            flat += c.astype(np.int32)
-        flat[i >= np.take(cnt.astype(np.float32), seg)] = 0   # past a segment's end: the empty corner
-        flat = flat.T.reshape(-1)                             # samples in segment order
-        i = i.T.reshape(-1)
-        row = self._padded[flat]
-        hit = np.flatnonzero(row >= 0)
+        np.minimum(i, np.take(last, seg), out=i)
+        row = np.take(self._padded, self._voxels(seg, i, start, inc, last, live))
+        hit = np.flatnonzero((row >= 0).T)                  # samples in segment order
         if hit.size == 0:
             return
-        row, r_hit = row[hit], np.take(seg, hit // GROUP)
-        g = mid[r_hit] + i[hit] * step[r_hit]             # fraction along the segment
+        grp = hit // GROUP
+        lane = hit - grp * GROUP
+        r_hit = np.take(seg, grp)
+        ih = np.take(first, grp) + lane.astype(np.float32)  # sample index (float32, exact)
+        inside = ih <= np.take(last, r_hit)
+        if not inside.all():
+            f = np.flatnonzero(inside)
+            grp, lane, r_hit, ih = np.take(grp, f), np.take(lane, f), np.take(r_hit, f), np.take(ih, f)
+        row = np.take(row.reshape(-1), lane * u + grp)
+        g = np.take(mid, r_hit) + ih * np.take(step, r_hit)   # fraction along the segment
         c = np.take(self._cov6, row, axis=1)              # (6, hits) upper-triangle entries
+        n_hit = row.size
         # samples near a segment end on a surface: summed per end class (projected by the caller)
         cls = None
         tr = c[0] + c[3] + c[5]
@@ -271,7 +278,7 @@ class OcclusionGrid:
             near_h = np.flatnonzero(dist < np.take(near, r_hit + lo))
             if near_h.size:
                 if cls is None:
-                    cls = np.zeros(hit.size, np.int32)
+                    cls = np.zeros(n_hit, np.int32)
                 cls[near_h] += 1 << bit
                 # the projection removes n^T C n from the trace of each such sample
                 nn = np.take(normal[:, lo:hi], np.take(r_hit, near_h), axis=1)
