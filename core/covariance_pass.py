@@ -105,17 +105,24 @@ class CovarianceTracer:
             lin = np.eye(3)[None].repeat(s.size, 0) if ctx.motion is None else ctx.motion.lin0[obj[s]]
             self.K_world[s] = curvature.to_world(self.K_obj[s], lin)
         self.K_world3 = np.ascontiguousarray(np.moveaxis(self.K_world, 0, -1))     # (3, 3, T)
-        self.tex_tiles = [_texture_tiles(scene.texture(i)) for i in range(scene.tex_shape.shape[0])]
+        # every texture's tile table as rows (c00, c01, c10, c11) of one array, tile (j, i) of
+        # texture x at row tex_off[x] + j * tex_tw[x] + i; a last 1x1 zero table for tex = -1
+        tiles = [_texture_tiles(scene.texture(i)) for i in range(scene.tex_shape.shape[0])] + [np.zeros((1, 1, 2, 2))]
+        self.tex_th = np.array([a.shape[0] for a in tiles], np.int64)
+        self.tex_tw = np.array([a.shape[1] for a in tiles], np.int64)
+        self.tex_off = np.cumsum(self.tex_th * self.tex_tw) - self.tex_th * self.tex_tw
+        self.tex_table = np.concatenate([a.reshape(-1, 4) for a in tiles])
         # surface uv derivatives of textured triangles that do not move, once (moving ones per path)
         n_tri = int(scene.n_triangles)
         self.uv_still = np.zeros(n_tri, bool)
-        self.jp0, self.jp1 = np.zeros((n_tri, 3)), np.zeros((n_tri, 3))   # rows of the uv map's J^+
+        jp0, jp1 = np.zeros((n_tri, 3)), np.zeros((n_tri, 3))   # rows of the uv map's J^+
         if n_tri and scene.tex_shape.shape[0]:
             tex = np.flatnonzero(scene.mat_diffuse_tex[scene.tri_material] >= 0)
             moves = np.any(scene.positions != scene.positions[:1], axis=(0, 2))           # (V,)
             tex = tex[self.tri_still[tex] & ~moves[scene.tri_vertices[tex]].any(axis=1)]
             self.uv_still[tex] = True
-            self.jp0[tex], self.jp1[tex] = ch.texture_rows(*self._uv_derivatives(tex, np.zeros(tex.size)))
+            jp0[tex], jp1[tex] = ch.texture_rows(*self._uv_derivatives(tex, np.zeros(tex.size)))
+        self.jp6 = np.ascontiguousarray(np.concatenate([jp0, jp1], axis=1).T)   # (6, T) component-first
         world = int(scene.world_tex)
         self.env_tiles = (_texture_tiles(scene.texture(world), ENV_TILES)
                           if world >= 0 and ctx.lights.world_lit else None)
@@ -523,27 +530,25 @@ class CovarianceTracer:
     def _texture(self, rows, t):
         """World tangent-plane texture spectrum as its factors (10, n) (covariance_chain.
         _texture_in_frame: C_uv's entries and the rows of J^+; 0 where untextured or not
-        finite), or None when nothing is textured."""
-        scene = self.scene
-        tex = scene.mat_diffuse_tex[rows.material]
+        finite), or None when nothing is textured. All textures' tiles are looked up at once
+        (the tables built once, _texture_tiles; untextured rows read the zero table)."""
+        tex = self.scene.mat_diffuse_tex[rows.material]
         has = tex >= 0
         if not np.any(has):
             return None
-        r = np.flatnonzero(has)
-        C = np.zeros((r.size, 2, 2))
-        for i in np.unique(tex[r]):  # loop over textures, not paths
-            sel = tex[r] == i
-            C[sel] = _tile_lookup(self.tex_tiles[i], rows.uv[r[sel]])
-        tri = rows.tri[r]
-        r0, r1 = np.take(self.jp0, tri, axis=0), np.take(self.jp1, tri, axis=0)
-        m = np.flatnonzero(~self.uv_still[tri])
+        th, tw = np.take(self.tex_th, tex), np.take(self.tex_tw, tex)   # tex -1: the last (zero) table
+        uv = rows.uv
+        u = np.where(np.isfinite(uv[:, 0]), uv[:, 0], 0.0) % 1.0           # repeat wrapping, v up
+        v = np.where(np.isfinite(uv[:, 1]), uv[:, 1], 0.0) % 1.0
+        i = np.minimum((u * tw).astype(np.int64), tw - 1)
+        j = np.minimum(((1.0 - v) * th).astype(np.int64), th - 1)
+        C = np.take(self.tex_table, np.take(self.tex_off, tex) + j * tw + i, axis=0)     # (n, 4)
+        tri = rows.tri
+        Tf = np.concatenate([C.T, np.take(self.jp6, tri, axis=1)])      # J^+ rows: 0 untextured
+        m = np.flatnonzero(has & ~self.uv_still[tri])
         if m.size:
-            r0[m], r1[m] = ch.texture_rows(*self._uv_derivatives(tri[m], t[r[m]]))
-        Tf = np.concatenate([C.reshape(-1, 4).T, _vec(r0), _vec(r1)])
-        if r.size < t.size:
-            out = np.zeros((10, t.size))
-            out[:, r] = Tf
-            Tf = out
+            r0, r1 = ch.texture_rows(*self._uv_derivatives(tri[m], t[m]))
+            Tf[4:7, m], Tf[7:10, m] = r0.T, r1.T
         return np.where(np.isfinite(Tf), Tf, 0.0)
 
     def _uv_derivatives(self, tri, t):
