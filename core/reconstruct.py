@@ -55,8 +55,9 @@ def clamp_filter(cov: np.ndarray, window) -> np.ndarray:
     non-finite input -> the narrowest filter. Returns float64 (..., 2, 2)."""
     c = np.asarray(cov, np.float64)
     c = 0.5 * (c + np.swapaxes(c, -1, -2))
-    bad = ~np.all(np.isfinite(c), axis=(-1, -2))
-    c = np.where(bad[..., None, None], 0.0, c)
+    finite = np.isfinite(c)
+    if not finite.all():
+        c = np.where(np.all(finite, axis=(-1, -2))[..., None, None], c, 0.0)
     lo = MIN_FILTER_STD ** 2
     hi = np.maximum(np.asarray(window, np.float64), MIN_FILTER_STD) ** 2
     return clamp_2x2(c, lo, hi)
@@ -516,8 +517,9 @@ def _gather_level(data, vs, w, h, c, level, guide, cols, ipairs):
     gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
     mine = np.flatnonzero(own)
     dist = None if own.all() or mine.size == 0 else _distance_to(~own, w, h, int(np.ceil(radius[mine].max())))
+    irows = np.ascontiguousarray(inv.T)
     for start in range(0, mine.size, LEVEL0_CHUNK):     # chunks: temporaries stay in the cache
-        p, q, e, mirror = _level0_pairs(inv, radius, own, w, h, mine[start:start + LEVEL0_CHUNK], dist)
+        p, q, e, mirror = _level0_pairs(inv, radius, own, w, h, mine[start:start + LEVEL0_CHUNK], dist, irows)
         if p.size:
             _scatter(acc, vacc, p, q, e, cols, None, None, _mirrored_weights(p, q, e, mirror, guide))
     for k in range(1, int(level.max(initial=0)) + 1):
@@ -528,16 +530,19 @@ def _gather_level(data, vs, w, h, c, level, guide, cols, ipairs):
     ws = np.maximum(wsum, 1e-300)
     mean = acc[:, :-1] / ws[:, None]
     var = vacc / ws[:, None] / ws[:, None]
-    weak = wsum < 1e-12
+    weak = (wsum < 1e-12) & gathered    # the interpolated pixels are set below
     if np.any(weak):
         n = np.maximum(counts[weak], 1)
         mean[weak] = data[weak, :-1] / n[:, None]
         var[weak] = vs[weak] / (n * n)[:, None]
     if interp is not None:
-        skip, tgt, src, u = interp
-        um = np.maximum(np.bincount(tgt, u, skip.size)[skip], 1e-300)
+        _, tgt, src, u = interp
+        um = np.maximum(u[0] + u[1] + u[2] + u[3], 1e-300)
         for a_ in (mean, var):
-            a_[skip] = np.stack([np.bincount(tgt, u * col[src], skip.size)[skip] for col in a_.T], -1) / um[:, None]
+            x = a_[src[0]] * u[0][:, None]
+            for c in range(1, 4):
+                x += a_[src[c]] * u[c][:, None]
+            a_[tgt] = x / um[:, None]
     return mean, var
 
 
@@ -553,57 +558,62 @@ def _interpolated(blk, w, h, guide, pairs=None):
     x and y is gathered; the others interpolate bilinearly the gathered ``blk`` pixels of their
     2 x 2 cell's corners, each weight times the guide's exp(-sum_k t_pk (g_pk - g_qk)^2 / 2)
     (``guide``: rows g (G, P) and t as in ``_gather_levels``, or None), unless less than INTERP_MIN of the weight is left (then gathered).
-    ``pairs``: ``_interp_pairs`` of a superset of ``blk`` with the same guide (its entries
-    between ``blk`` pixels are this one's, in the same order), or None (computed here).
-    Returns None (no such pixel) or (skip (P,) bool, target (T,), source (T,), weight (T,))."""
+    ``pairs``: ``_interp_pairs`` of a superset of ``blk`` with the same guide (its weights
+    between ``blk`` pixels are this one's), or None (computed here). Returns None (no such pixel)
+    or (skip (P,) bool, the skipped pixels (T,) in order, their corners' sources (4, T) and
+    weights (4, T) as ``_interp_pairs``)."""
     if not blk.any():
-        return None
-    x, y = np.arange(w * h) % w, np.arange(w * h) // w
-    p = np.flatnonzero(blk & ((x % 2 == 1) | (y % 2 == 1)))
-    if p.size == 0:
         return None
     if pairs is None:
         tgt, src, u = _interp_pairs(blk, w, h, guide)
     else:
-        sel = np.flatnonzero(blk[pairs[0]] & blk[pairs[1]])
-        tgt, src, u = (a[sel] for a in pairs)
-    um = np.bincount(tgt, u, w * h)
+        tgt, src, u = pairs
+        sel = np.flatnonzero(blk[tgt])
+        tgt, src = tgt[sel], src[:, sel]
+        u = np.where(blk[src], u[:, sel], 0.0)
+    if tgt.size == 0:
+        return None
+    ok = np.flatnonzero(u[0] + u[1] + u[2] + u[3] >= INTERP_MIN)
     skip = np.zeros(w * h, bool)
-    skip[p] = um[p] >= INTERP_MIN
-    keep = skip[tgt]
-    return skip, tgt[keep], src[keep], u[keep]
+    skip[tgt[ok]] = True
+    return skip, tgt[ok], src[:, ok], u[:, ok]
 
 
 def _interp_pairs(blk, w, h, guide):
-    """``_interpolated``'s bilinear weights before its INTERP_MIN test: (target (T,), source (T,),
-    weight (T,)), corner by corner of the 2 x 2 cells, each in target order."""
+    """``_interpolated``'s bilinear weights before its INTERP_MIN test: (target (T,) the ``blk``
+    pixels other than the even-even ones, in order; source (4, T), weight (4, T)): the corners
+    (ax, ay) = (0, 0), (0, 1), (1, 0), (1, 1) of each target's 2 x 2 cell, a missing corner
+    (outside the image, not a ``blk`` pixel, or of bilinear weight 0) with weight 0 and the
+    target as its source. Corner-major rows summed in order are the sums of a bincount over the
+    corners' pairs, bit for bit."""
     x, y = np.arange(w * h) % w, np.arange(w * h) // w
     anchor = blk & (x % 2 == 0) & (y % 2 == 0)
     p = np.flatnonzero(blk & ~anchor)
     px, py = x[p], y[p]
-    tg, sr, uu = [], [], []
-    for ax in (0, 1):
-        for ay in (0, 1):
-            bx = np.where(px % 2 == 0, 1.0 - ax, 0.5)
-            by = np.where(py % 2 == 0, 1.0 - ay, 0.5)
-            qx, qy = px - px % 2 + 2 * ax, py - py % 2 + 2 * ay
-            inside = (qx < w) & (qy < h) & (bx * by > 0)
-            i = np.flatnonzero(inside)
-            q = qy[i] * w + qx[i]
-            i, q = i[anchor[q]], q[anchor[q]]
-            u = bx[i] * by[i]
-            if guide is not None:
-                g, t = guide
-                e = np.zeros(i.size)
-                for gc, tc in zip(g, t):
-                    d = gc[p[i]] - gc[q]
-                    e += (tc[p[i]] if np.ndim(tc) else tc) * d * d
-                u = u * np.exp(-0.5 * e)
-            tg.append(p[i]); sr.append(q); uu.append(u)
-    return np.concatenate(tg), np.concatenate(sr), np.concatenate(uu)
+    src = np.repeat(p[None], 4, axis=0)
+    uu = np.zeros((4, p.size))
+    for corner, (ax, ay) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+        bx = np.where(px % 2 == 0, 1.0 - ax, 0.5)
+        by = np.where(py % 2 == 0, 1.0 - ay, 0.5)
+        qx, qy = px - px % 2 + 2 * ax, py - py % 2 + 2 * ay
+        inside = (qx < w) & (qy < h) & (bx * by > 0)
+        i = np.flatnonzero(inside)
+        q = qy[i] * w + qx[i]
+        i, q = i[anchor[q]], q[anchor[q]]
+        u = bx[i] * by[i]
+        if guide is not None:
+            g, t = guide
+            e = np.zeros(i.size)
+            for gc, tc in zip(g, t):
+                d = gc[p[i]] - gc[q]
+                e += (tc[p[i]] if np.ndim(tc) else tc) * d * d
+            u = u * np.exp(-0.5 * e)
+        src[corner, i] = q
+        uu[corner, i] = u
+    return p, src, uu
 
 
-def _level0_pairs(inv, radius, own, w, h, mine=None, dist=None):
+def _level0_pairs(inv, radius, own, w, h, mine=None, dist=None, irows=None):
     """The level-0 pairs (p, q, d^T F_p^-1 d) (N,) of the gather: own[p] (P,) bool, q = p + d in
     the image, d != 0, q in p's footprint and p in q's (``inv`` (P, 3) inverse filter rows,
     ``radius`` (P,) footprint radii). The test is symmetric (the quadratic forms of d and -d are
@@ -614,17 +624,16 @@ def _level0_pairs(inv, radius, own, w, h, mine=None, dist=None):
     offsets inside each visited pixel's ellipse, row by row (``_ellipse_rows``), enumerated for
     all pixels at once. Also returns mirror = (n, r): pairs n .. n + R - 1 are the pairs r (R,)
     int64 reversed, (q[r], p[r]) (``_mirrored_weights``); the pairs 0 .. n - 1 come in
-    non-decreasing p."""
+    non-decreasing p. ``mine``: the own pixels to search from (default all; the gather passes
+    chunks), ``dist``: ``_distance_to`` the non-own pixels, ``irows``: inv's rows (3, P)
+    (computed if None)."""
     s2 = FOOTPRINT_SIGMAS ** 2
     mine = np.flatnonzero(own) if mine is None else mine
     if mine.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), (0, np.zeros(0, np.int64))
-    i0, i1, i2 = np.ascontiguousarray(inv.T)
+    i0, i1, i2 = np.ascontiguousarray(inv.T) if irows is None else irows
     quad = lambda i, xx, xy, yy: i0[i] * xx + i1[i] * xy + i2[i] * yy
-    sel, dx, dy = _row_offsets(*_ellipse_rows(inv[mine], np.full(mine.size, np.inf), mine % w, mine // w, w, h, True))
-    p = mine[sel]
-    q = p + dy * w + dx
-    dx, dy = dx.astype(np.float64), dy.astype(np.float64)
+    p, q, dx, dy = _row_offsets(mine, w, *_ellipse_rows(inv[mine], mine % w, mine // w, w, h, True))
     xx, xy, yy = dx * dx, 2.0 * dx * dy, dy * dy                   # exact
     quad_p, quad_q = quad(p, xx, xy, yy), quad(q, xx, xy, yy)     # of d and of -d
     ok = np.flatnonzero((quad_q <= s2) & (quad_p <= s2))           # p in q's footprint and q in p's
@@ -637,13 +646,11 @@ def _level0_pairs(inv, radius, own, w, h, mine=None, dist=None):
             dist = _distance_to(~own, w, h, int(np.ceil(radius[np.flatnonzero(own)].max())))
         near = mine[dist[mine] <= radius[mine]]
         # the other half plane: the offsets -d of the half plane, image bounds mirrored
-        sel, dx, dy = _row_offsets(*_ellipse_rows(inv[near], np.full(near.size, np.inf), w - 1 - near % w,
-                                                  h - 1 - near // w, w, h, True))
-        p = near[sel]
-        q = p - dy * w - dx
+        p, q, dx, dy = _row_offsets(near, w, *_ellipse_rows(inv[near], w - 1 - near % w, h - 1 - near // w, w,
+                                                           h, True), -1)
         ok = np.flatnonzero(~own[q])
-        p, q = p[ok], q[ok]
-        xx, xy, yy = (np.asarray(a[ok], np.float64) for a in (dx * dx, 2 * dx * dy, dy * dy))
+        p, q, dx, dy = p[ok], q[ok], dx[ok], dy[ok]
+        xx, xy, yy = dx * dx, 2.0 * dx * dy, dy * dy
         quad_p = quad(p, xx, xy, yy)
         ok = (quad_p <= s2) & (quad(q, xx, xy, yy) <= s2)
         ps.append(p[ok])
@@ -733,10 +740,10 @@ def _expand(n: np.ndarray, start: np.ndarray):
     return owner, np.arange(owner.size) + (start - first)[owner]
 
 
-def _ellipse_rows(inv, clip, px, py, w, h, half):
+def _ellipse_rows(inv, px, py, w, h, half):
     """The rows of integer offsets d = (dx, dy) inside the footprints d^T F^-1 d <=
     FOOTPRINT_SIGMAS^2 of M pixels (``inv`` (M, 3) inverse rows, at (px, py) (M,) int), with
-    |dx|, |dy| <= ``clip`` (M,) and p + d in the W x H image; ``half``: only dy > 0 or (dy = 0,
+    p + d in the W x H image; ``half``: only dy > 0 or (dy = 0,
     dx > 0), else all (d = 0 included). Each row's dx interval is solved from the quadratic,
     widened by 1e-9 relative so that round-off never loses a boundary offset (callers test the
     quadratic form). Returns (pixel (R,) index into the M, dy (R,), x0 (R,), x1 (R,)) int64."""
@@ -744,25 +751,30 @@ def _ellipse_rows(inv, clip, px, py, w, h, half):
     a, b, c = inv[:, 0], inv[:, 1], inv[:, 2]
     det = np.maximum(a * c - b * b, 1e-300)
     tol = 1.0 + 1e-9
-    ext = np.minimum(np.sqrt(s2 * a / det) * tol, clip)            # y half-extent: 2 sqrt(F_yy)
+    ext = np.sqrt(s2 * a / det) * tol                              # y half-extent: 2 sqrt(F_yy)
     y1 = np.minimum(np.floor(ext), h - 1 - py).astype(np.int64)
     y0 = np.zeros_like(y1) if half else np.maximum(-np.floor(ext), -py).astype(np.int64)
     row, dy = _expand(y1 - y0 + 1, y0)
     ar = a[row]
     hw = np.sqrt(np.maximum(s2 * ar - dy * dy * det[row], 0.0)) / ar * tol + 1e-9
     xc = -b[row] * dy / ar
-    cr = clip[row]
-    x0 = np.maximum(np.maximum(np.ceil(xc - hw), -cr), -px[row])
+    x0 = np.maximum(np.ceil(xc - hw), -px[row])
     if half:
         x0 = np.where(dy == 0, np.maximum(x0, 1.0), x0)
-    x1 = np.minimum(np.minimum(np.floor(xc + hw), cr), w - 1 - px[row])
+    x1 = np.minimum(np.floor(xc + hw), w - 1 - px[row])
     return row, dy, x0.astype(np.int64), x1.astype(np.int64)
 
 
-def _row_offsets(row, dy, x0, x1):
-    """The offsets of ``_ellipse_rows``' rows: (pixel (T,), dx (T,), dy (T,)) int64."""
-    col, dx = _expand(x1 - x0 + 1, x0)
-    return row[col], dx, dy[col]
+def _row_offsets(pix, w, row, dy, x0, x1, sign=1):
+    """The offsets of ``_ellipse_rows``' rows of the pixels ``pix`` (M,) flat in a W-wide image:
+    (pixel (T,), pixel + sign (dx + W dy) (T,) int64, dx (T,), dy (T,) float64), each row's
+    values repeated (no gathers)."""
+    n = np.maximum(x1 - x0 + 1, 0)
+    first = np.cumsum(n) - n
+    p = pix[row]
+    dx = np.arange(first[-1] + n[-1] if n.size else 0) + np.repeat(x0 - first, n)
+    q = np.repeat(p + sign * w * dy, n) + sign * dx
+    return np.repeat(p, n), q, dx.astype(np.float64), np.repeat(dy.astype(np.float64), n)
 
 
 LEVEL0_RADIUS = 4.0   # px (blocks at coarser levels): widest footprint gathered pixel by pixel
@@ -997,8 +1009,9 @@ def _least_error(L: np.ndarray, V: np.ndarray, w: int, h: int) -> np.ndarray:
     wt = ratio * np.sqrt(np.sqrt(ratio)) if LEVEL_WEIGHT_POWER == 1.25 else ratio ** LEVEL_WEIGHT_POWER
     wt = np.where(wt < LEVEL_WEIGHT_CUT, 0.0, wt)
     wt[1:] = np.where(np.argmin(err, axis=0) == 0, 0.0, wt[1:])   # ties keep the widest
-    c = L.shape[-1]
-    mix = (np.repeat(wt, c, axis=1) * L.reshape(n + 1, -1)).sum(axis=0).reshape(-1, c)
+    mix = wt[0][:, None] * L[0]
+    for i in range(1, n + 1):
+        mix += wt[i][:, None] * L[i]
     return mix / wt.sum(axis=0)[:, None]
 
 
