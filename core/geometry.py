@@ -47,6 +47,7 @@ class MotionKeys:
         self.rest_static = np.all(np.abs(self.rest - self.rest[:, :1]) <= REST_SNAP * size, axis=(1, 2, 3))
         self.rest[self.rest_static] = self.rest[self.rest_static, :1]
         self.rest_inv = _inv3(self.rest.reshape(-1, 3, 3)).reshape(self.rest.shape)
+        self.trans_static = np.all(self.trans == self.trans[:, :1], axis=(1, 2))
         self.lin0 = keys[:, 0, :3, :3].copy()
         self.inv0 = _inv3(self.lin0)
         # the linear part is the same at every key: the motion is a pure translation
@@ -65,6 +66,7 @@ class MotionKeys:
             pw, pv = self.seg_perp[..., :1], self.seg_perp[..., 1:]
             axis = w0 * pv - pw * v0 - np.cross(pv, v0)
             self.seg_omega = (2.0 * (self.m - 1)) * self.seg_theta[..., None] * axis
+            self._turn = _turn_maps(axis, rot[:, :-1], self.rest_inv[:, 0])
 
     def _prepare(self, time, index):
         time = np.asarray(time, np.float64).reshape(-1)
@@ -124,14 +126,45 @@ class MotionKeys:
             inv = self.inv0[index]
             return transform_rows(points - self._translation(time, index), inv), transform_rows(vectors, inv)
         seg, f = _segment(time, self.m)
-        q = self._quat(seg, f, index)
+        if self.rest_static[index] and not self.seg_lerp[index].any():
+            # (a translation the same at every key needs no interpolation)
+            b = self.trans[index, 0] if self.trans_static[index] else self._translation(time, index, seg, f)
+            return self._turned_back(index, seg, f, points - b, vectors)
         b = self._translation(time, index, seg, f)
+        q = self._quat(seg, f, index)
         lp, lv = _rotate_inv(q, points - b), _rotate_inv(q, vectors)
         if self.rest_static[index]:
             sinv = self.rest_inv[index, 0]
             return transform_rows(lp, sinv), transform_rows(lv, sinv)
         sinv = _inv3(self._rest(index, seg, f))
         return np.einsum("nij,nj->ni", sinv, lp), np.einsum("nij,nj->ni", sinv, lv)
+
+    def _turned_back(self, index, seg, f, *rows):
+        """``to_local`` of the (n, 3) ``rows`` (points less the translation, vectors) of transform
+        ``index`` (one S at every key, slerp in every key segment) in key segments ``seg`` (n,)
+        at fractions ``f`` (n,): in a segment R(f) = R_a(phi) R0 with a fixed world axis a and
+        phi = 2 theta f, so S^-1 R(f)^T x = (S^-1 R0^T Q^T) R_z(-phi) Q x, Q the segment's basis
+        with a as its third row: two 3 x 3 products per row and one planar rotation, the same
+        map as the quaternion's to round-off (``_turn_maps``). Returns (n, 3) arrays (column-major)."""
+        basis, back = self._turn
+        phi = 2.0 * np.take(self.seg_theta[index], seg) * f
+        c, s = np.cos(phi), np.sin(phi)
+        one = seg.size == 0 or seg.min() == seg.max()
+        parts = [(int(seg[0]) if seg.size else 0, None)] if one else \
+            [(j, np.flatnonzero(seg == j)) for j in range(self.m - 1)]
+        out = [np.empty((3, seg.size)) for _ in rows]
+        for j, at in parts:       # key segments (one where every row lies in the same)
+            cj, sj = (c, s) if at is None else (c[at], s[at])
+            for x, o in zip(rows, out):
+                y = basis[index, j] @ (x.T if at is None else np.take(x, at, axis=0).T)   # (3, n) on Q
+                y0 = cj * y[0] + sj * y[1]
+                y[1] = cj * y[1] - sj * y[0]
+                y[0] = y0
+                if at is None:
+                    np.matmul(back[index, j], y, out=o)
+                else:
+                    o[:, at] = back[index, j] @ y
+        return tuple(o.T for o in out)
 
     def _rest(self, index, seg, f):
         """(n, 3, 3) S interpolated linearly inside key segments ``seg`` (n,) at fractions ``f``
@@ -215,6 +248,21 @@ class MotionKeys:
                     sinv[v] = _inv3(rest[v])
                 ainv[moving] = sinv @ np.swapaxes(rot, -1, -2)
         return a, b, ainv
+
+
+def _turn_maps(axis, rot0, sinv):
+    """Per transform and key segment (K, M - 1, 3, 3) the bases Q (rows e1, e2, a: the segment's
+    unit turning axis a last) and the maps S^-1 R0^T Q^T of ``MotionKeys._turned_back``, from the
+    axes (K, M - 1, 3) (zero where a segment does not turn: then any basis), the rotations at the
+    segments' first keys rot0 (K, M - 1, 3, 3) and S^-1 (K, 3, 3)."""
+    n = np.linalg.norm(axis, axis=-1, keepdims=True)
+    a = np.where(n > 0, axis / np.where(n > 0, n, 1.0), [0.0, 0.0, 1.0])
+    helper = np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    e1 = np.cross(a, helper)
+    e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
+    basis = np.stack([e1, np.cross(a, e1), a], axis=-2)
+    back = sinv[:, None] @ np.swapaxes(rot0, -1, -2) @ np.swapaxes(basis, -1, -2)
+    return basis, back
 
 
 def _at_keys(table, index, seg) -> np.ndarray:

@@ -200,12 +200,16 @@ def test_inverse_transforms_match_numpy_inverse_of_the_interpolated_transform(m)
     t = rng.random(n)
     t[:3] = [0.0, 1.0, 0.5]
     p, v = rng.normal(size=(n, 3)) * 4, rng.normal(size=(n, 3))
+    late = 0.5 + 0.5 * t        # with m = 3, every row in the second key segment
     for o in range(mk.k):
+        for tt in (t, late):
+            a, b = mk.at(tt, np.full(n, o))
+            inv = np.linalg.inv(a)
+            lp, lv = mk.to_local(tt, o, p, v)
+            np.testing.assert_allclose(lp, np.einsum("nij,nj->ni", inv, p - b), rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(lv, np.einsum("nij,nj->ni", inv, v), rtol=1e-10, atol=1e-10)
         a, b = mk.at(t, np.full(n, o))
         inv = np.linalg.inv(a)
-        lp, lv = mk.to_local(t, o, p, v)
-        np.testing.assert_allclose(lp, np.einsum("nij,nj->ni", inv, p - b), rtol=1e-10, atol=1e-10)
-        np.testing.assert_allclose(lv, np.einsum("nij,nj->ni", inv, v), rtol=1e-10, atol=1e-10)
         ainv, binv = mk.inverse_at(t, np.full(n, o))
         np.testing.assert_allclose(ainv, inv, rtol=1e-10, atol=1e-10)
         np.testing.assert_allclose(binv, -np.einsum("nij,nj->ni", inv, b), rtol=1e-10, atol=1e-10)
