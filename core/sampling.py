@@ -236,10 +236,13 @@ def _permutation_batch(tasks) -> list:
     narrowest for the longest of all), row t holding each pixel p's permutation of [0, lengths[p])
     chosen by keys[t, p], element x at the layout's slot (the other slots: undefined), the same
     as ``_permute`` gives. Per block of pixels with one power of two D >= their length, all
-    columns (task, table, pixel) at once, the mask scalar and the keys per column: the hash of
-    every x < D, one more round on the in-range elements' out-of-range values (most come back in
-    range), cycle walking on the few left (jointly for all blocks, by lookups of the hash of the
-    out-of-range values, kept in place), the rotation by the key modulo the length."""
+    columns (task, table, pixel) at once, the mask scalar and the keys per column, in the
+    narrowest type holding D - 1 (elements x-major, or column by column for a block of fewer
+    columns than D: numpy's inner loops run along the longer side): the hash of every x < D (D <=
+    2^_TABLE_BITS: the walked permutations' table instead), in a block of _ROUNDS_FROM elements or
+    more _BLOCK_ROUNDS more rounds on the in-range elements' out-of-range values (most come back
+    in range), cycle walking on the few left (jointly for all blocks, by lookups of the hash of
+    the out-of-range values, kept in place), the rotation by the key modulo the length."""
     blocks = {}  # D -> [(task, pixels, first slot)], the columns in (task, table, pixel) order
     for t, (layout, _) in enumerate(tasks):
         for size, members, slot in layout.groups:
@@ -255,29 +258,38 @@ def _permutation_batch(tasks) -> list:
     order = np.argsort(column_size, kind="stable")  # (a radix sort of uint8 codes 1 + log2 D)
     lengths = np.concatenate([np.tile(layout.lengths, keys.shape[0]) for layout, keys in tasks])[order]
     keys = np.concatenate([keys.reshape(-1) for _, keys in tasks])[order]
-    words, last = _round_keys(keys, dt), (lengths - 1).astype(dt)
     codes = [size.bit_length() for size in sizes]
     ends = np.searchsorted(column_size[order], codes, side="right")
     starts = np.searchsorted(column_size[order], codes, side="left")
     hashed = np.empty(int(((ends - starts) * np.array(sizes)).sum()), dt)  # every block, D x columns
-    done, walk, at = [], [], 0  # per block: (values, its columns); the slots left to walk
+    done, walk, at = [], [], 0  # per block: (values, its columns, pixel-major); the slots left to walk
     for size, c0, c1 in zip(sizes, starts.tolist(), ends.tolist()):
         cols, cut = c1 - c0, slice(c0, c1)
-        values = hashed[at:at + size * cols].reshape(size, cols)
+        long = size > cols and size > 1 << _TABLE_BITS  # few long columns: each column's elements contiguous
+        values = hashed[at:at + size * cols].reshape((cols, size) if long else (size, cols))
         if size == 1:  # length 1
             values[...] = 0
+        elif size <= 1 << _TABLE_BITS:  # the walked permutations' table
+            values[...] = _walked(size, keys[cut], lengths[cut])
         else:
-            x, w, kw, lb = np.arange(size, dtype=dt)[:, None], dt(size - 1), tuple(k[cut] for k in words), last[cut]
-            values[...] = _permute_round(x, w, kw)  # (row x, column c: the hash of x under c's key)
+            bt = np.uint8 if size <= 1 << 8 else np.uint16 if size <= 1 << 16 else np.uint32  # (narrow: exact)
+            x, w, kw, lb = np.arange(size, dtype=bt), bt(size - 1), _round_keys(keys[cut], bt), \
+                (lengths[cut] - 1).astype(bt)
+            x, kw, lb = (x, tuple(k[:, None] for k in kw), lb[:, None]) if long else (x[:, None], kw, lb)
+            h = _permute_round(x, w, kw)  # (element x, column c: the hash of x under c's key)
             if int(lb.min()) < size - 1:
-                inside = x <= lb  # the in-range elements (the others keep their hash, for the walks)
-                values[...] = _select(inside & (values > lb), _permute_round(values, w, kw), values)
-                left = np.flatnonzero(inside & (values > lb))
-                column = left % cols
-                walk.append((left + at, column + at, np.full(left.size, cols), np.take(lb, column)))
-        done.append((values, cut))
+                bad = (x <= lb) & (h > lb)  # in-range elements hashed out of range (the others keep their hash)
+                for _ in range(_BLOCK_ROUNDS if size * cols >= _ROUNDS_FROM else 0):
+                    h = _select(bad, _permute_round(h, w, kw), h)
+                    bad &= h > lb
+                left = np.flatnonzero(bad)
+                column = left // size if long else left % cols
+                start, stride = (column * size, 1) if long else (column, cols)
+                walk.append((left + at, start + at, np.full(left.size, stride), np.take(lb, column).astype(dt)))
+            values[...] = h
+        done.append((values, cut, long))
         at += size * cols
-    if walk:  # the hash of value y of column c: at slot y * cols + c of its block
+    if walk:  # the hash of value y of column c: at slot start + y * stride of its block
         slot, start, stride, lb = (np.concatenate(a) for a in zip(*walk))
         y = np.take(hashed, slot)
         while slot.size:
@@ -285,20 +297,63 @@ def _permutation_batch(tasks) -> list:
             np.put(hashed, slot, y)
             more = np.flatnonzero(y > lb)
             slot, start, stride, lb, y = slot[more], start[more], stride[more], lb[more], y[more]
-    for (values, cut), size in zip(done, sizes):
-        if size > 1:  # (value + key mod length) mod length, in dt's wrap-around: less the length past the cut
+    for (values, cut, long), size in zip(done, sizes):
+        if size > 1:  # (value + key mod length) mod length
             n = lengths[cut]
-            rot = keys[cut] % n.astype(np.uint32)
-            past = values > (n - 1 - rot).astype(dt)
-            values += rot.astype(dt)
-            values -= past * n.astype(dt)  # (not subtract's where=: slow when broadcasting)
+            rot = (keys[cut] % n.astype(np.uint32)).astype(dt)
+            n = n.astype(dt)
+            n, rot = (n[:, None], rot[:, None]) if long else (n, rot)
+            if 2 * size <= np.iinfo(dt).max + 1:  # no wrap-around below 2 size: the less of v and v - n (wrapped)
+                values += rot
+                np.minimum(values, values - n, out=values)
+            else:  # in dt's wrap-around: less the length past the cut
+                past = values > (n - dt(1)) - rot
+                values += rot
+                values -= past * n  # (not subtract's where=: slow when broadcasting)
         col = 0
         for t, members, slot in blocks[size]:  # columns (table, pixel) to each task's rows
             n_tab, g = tasks[t][1].shape[0], members.size
-            out[t][:, slot:slot + size * g] = (
-                values[:, col:col + n_tab * g].reshape(size, n_tab, g).transpose(1, 0, 2).reshape(n_tab, -1))
+            part = values[col:col + n_tab * g].reshape(n_tab, g, size).transpose(0, 2, 1) if long else \
+                values[:, col:col + n_tab * g].reshape(size, n_tab, g).transpose(1, 0, 2)
+            out[t][:, slot:slot + size * g].reshape(n_tab, size, g)[...] = part
             col += n_tab * g
     return out
+
+
+_BLOCK_ROUNDS = 2  # rounds of the hash over a whole block on its values hashed out of range, before the walks,
+_ROUNDS_FROM = 1 << 14  # in blocks of this many elements or more (the others: walks only)
+
+
+def _walked(size: int, keys, lengths) -> np.ndarray:
+    """(size, C) uint8: row x, column c: element x < lengths[c] of the permutation of
+    [0, lengths[c]) by ``_permute_round`` under the mask size - 1 (size <= 2^_TABLE_BITS, a
+    power of two >= 2 above lengths / 2) with cycle walking, before the rotation (rows x >=
+    lengths[c]: 0), for keys (C,) uint32, by one lookup in ``_walk_table``."""
+    b = size.bit_length() - 1
+    at = _key_class(keys, b) << np.uint32(b)  # (class << 2b)
+    at += (lengths.astype(np.uint32) - np.uint32(1)) << np.uint32(b)
+    return np.take(_walk_table(b), at + np.arange(size, dtype=np.uint32)[:, None])
+
+
+def _walk_table(b: int) -> np.ndarray:
+    """(2^(7b-1),) uint8: entry (c << 2b) | (n - 1) << b | x, for every key class c of
+    ``_hash_tables(b)``, length n <= 2^b and x < n, the cycle-walked hash of x (the rounds of
+    class c repeated until the value is below n); 0 for x >= n. Built on first use."""
+    got = _WALKS.get(b)
+    if got is None:
+        d = 1 << b
+        rounds = _hash_tables(b)[0].reshape(-1, d)
+        got = np.zeros((rounds.shape[0], d, d), np.uint8)
+        for n in range(1, d + 1):
+            y = rounds[:, :n]
+            while np.any(y >= n):
+                y = np.where(y >= n, np.take_along_axis(rounds, np.minimum(y, d - 1).astype(np.int64), 1), y)
+            got[:, n - 1, :n] = y
+        got = _WALKS[b] = got.reshape(-1)
+    return got
+
+
+_WALKS = {}  # bits -> _walk_table(bits)
 
 
 def _ramp_slots(first, lengths, layout) -> np.ndarray:

@@ -223,3 +223,22 @@ def test_mixed_counts_beyond_the_narrow_types():
     for vals in (s.px[big, 0], s.px[big, 1], s.lens[big, 0], s.lens[big, 1], s.time[big]):
         assert _strata_ok(vals, 70001)
     assert _strata_ok(s.px[70001:, 0] - 1, 3) and _strata_ok(s.time[70001:], 3)
+
+
+def test_permutation_batch_equals_permute_in_every_block_shape():
+    """Blocks of many short columns (element-major, with the extra whole-block rounds), of few long
+    columns (column by column), and of lengths <= 8 (the walked table) give ``_permute``'s
+    permutations."""
+    from core.sampling import _ROUNDS_FROM, _Layout, _permutation_batch, _permute
+    rng = np.random.default_rng(12)
+    lengths = np.concatenate([rng.integers(17, 33, _ROUNDS_FROM // 32 + 50),  # D = 32: many columns
+                              rng.integers(1, 9, 300),  # tables
+                              [100, 1000, 3000, 5000]])  # few long columns
+    layout = _Layout(lengths)
+    keys = rng.integers(0, 2 ** 32, (2, lengths.size), dtype=np.uint32)
+    batch = _permutation_batch([(layout, keys)])[0]
+    for t in range(2):
+        for p in rng.choice(lengths.size, 200, replace=False).tolist() + list(range(lengths.size - 4, lengths.size)):
+            n = int(lengths[p])
+            want = _permute(np.arange(n, dtype=np.uint32), np.uint32(n), np.full(n, keys[t, p], np.uint32))
+            np.testing.assert_array_equal(batch[t, layout.base[p] + np.arange(n) * layout.stride[p]], want)
