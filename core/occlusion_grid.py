@@ -24,6 +24,7 @@ NEAR_END = 2.0                # voxels from a surface end within which its own n
 STEP = 1.0                    # march step in voxel sizes
 POINTS_PER_CHUNK = 262_144    # march points processed at once (cache-sized temporaries)
 GROUP = 4                     # march samples per group tested at once against the dilated occupancy
+REACH_MARGIN = 1e-3           # voxels: float32 rounding allowance of a group's reach in the group test
 DILATED_FILL_MAX = 0.5        # use the group test when less than this share of voxels is near occupied ones
 
 
@@ -41,9 +42,16 @@ class OcclusionGrid:
         self.hits = hits
         # index with a border of empty voxels: clipped march coordinates need no inside test
         self._padded = np.pad(index, 1, constant_values=-1).reshape(-1)
-        # voxels within 2 of an occupied one (per axis), for skipping groups of empty samples
-        near = _dilate(self._padded.reshape(index.shape[0] + 2, index.shape[1] + 2, index.shape[2] + 2) >= 0, GROUP // 2)
-        self._dilated = near.reshape(-1) if near.mean() < DILATED_FILL_MAX else None
+        # voxels within 1 or 2 of an occupied one per axis, for skipping groups of empty samples:
+        # bit (rx - 1) + 2 (ry - 1) + 4 (rz - 1) set within rx, ry, rz voxels along x, y, z
+        occ = self._padded.reshape(index.shape[0] + 2, index.shape[1] + 2, index.shape[2] + 2) >= 0
+        self._dilated = None
+        if _dilate(occ, (2, 2, 2)).mean() < DILATED_FILL_MAX:
+            bits = np.zeros(occ.size, np.uint8)
+            for code in range(8):
+                radii = (1 + (code & 1), 1 + (code >> 1 & 1), 1 + (code >> 2 & 1))
+                bits |= _dilate(occ, radii).reshape(-1).astype(np.uint8) << code
+            self._dilated = bits
         c9 = np.asarray(cov, np.float64).reshape(-1, 9)
         self._cov6 = np.ascontiguousarray(c9[:, [3 * i + j for i, j in _UPPER]].T)   # (6, K) upper entries
 
@@ -208,11 +216,16 @@ class OcclusionGrid:
         """Which groups of GROUP consecutive samples may meet an occupied voxel: the groups (U,)
         of the segments seg (U,) with middle sample index j (U,) float32 (see _voxels; j_last
         (m,) float32 the middle of each segment's last group, live (m,) bool segments with
-        samples): those whose middle lies in the dilated occupancy. Every sample of a group is
-        within (GROUP - 1) / 2 increments of its middle, so at most GROUP / 2 voxels per axis while
-        increments are at most 1 voxel; segments with larger ones keep all their groups.
+        samples): those whose middle lies in the occupancy dilated by the segment's reach. Every
+        sample of a group is within (GROUP - 1) / 2 = 1.5 increments of its middle, so (float32
+        rounding aside) within r = 1 voxel along an axis where 1.5 |increment| <= 1, else r = 2
+        while increments are at most 1 voxel; segments with larger ones keep all their groups.
         Returns (U,) bool."""
-        keep = self._dilated[self._voxels(seg, j, start, inc, j_last, live)]
+        reach = [np.abs(x) * np.float32(0.5 * (GROUP - 1)) + np.float32(REACH_MARGIN) > 1.0 for x in inc]
+        code = reach[0].astype(np.uint8) | (reach[1].astype(np.uint8) << 1) | (reach[2].astype(np.uint8) << 2)
+        near = np.take(self._dilated, self._voxels(seg, j, start, inc, j_last, live))
+        near &= np.take(np.left_shift(np.uint8(1), code), seg)
+        keep = near != 0
         wide = (np.abs(inc[0]) > 1.0) | (np.abs(inc[1]) > 1.0) | (np.abs(inc[2]) > 1.0)
         if wide.any():
             keep |= np.take(wide, seg)
@@ -328,13 +341,14 @@ def _project_out6(c, nn):
     return out
 
 
-def _dilate(occ, r):
-    """(X, Y, Z) bool: voxels within r voxels of a True one along every axis (box dilation)."""
+def _dilate(occ, radii):
+    """(X, Y, Z) bool: voxels within radii[ax] voxels of a True one along each axis ax (box
+    dilation)."""
     out = occ
     for ax in range(3):
         src = np.moveaxis(out, ax, 0)
         grown = src.copy()
-        for sh in range(1, r + 1):
+        for sh in range(1, radii[ax] + 1):
             grown[sh:] |= src[:-sh]
             grown[:-sh] |= src[sh:]
         out = np.moveaxis(grown, 0, ax)
