@@ -180,25 +180,30 @@ def _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
             a, b = np.take(a, at), np.take(b, at)
         return grid.points(a, b, rng.random((2, grid.size)), out)
 
-    px = np.empty((n_total, 2))
+    px = np.empty((n_total, 2), order="F")  # (columns contiguous, as _equal_samples')
     if px_sets is None:
         px[...] = 0.5
     else:
         px = _masked(jittered(g, px_sets, px), dims[:2])
-    px += np.repeat(np.stack([pixel_index % width, pixel_index // width], axis=1).astype(np.float64), counts, axis=0)
-    lens = np.full((n_total, 2), 0.5) if lens_sets is None else _masked(jittered(g, lens_sets, np.empty((n_total, 2))),
-                                                                        dims[2:4])
-    time = np.full(n_total, 0.5)
-    if time_set is not None:
+    for c, offset in enumerate((pixel_index % width, pixel_index // width)):
+        px[:, c] += np.repeat(offset.astype(np.float64), counts)
+    if lens_sets is None:
+        lens = np.full((n_total, 2), 0.5, order="F")
+    else:
+        lens = _masked(jittered(g, lens_sets, np.empty((n_total, 2), order="F")), dims[2:4])
+    if time_set is None:
+        time = np.full(n_total, 0.5)
+    else:
         time = g.latin(perm(time_set), rng.random(n_total))
         time = time if curve is None else shutter_time(time, curve)
     light = bsdf = None
     if shading:
-        bsdf = np.empty((n_total, 3))
-        jittered(g, bsdf_sets, bsdf[:, :2])
+        bsdf = np.empty((n_total, 3), order="F")
+        jittered(g, bsdf_sets, bsdf)
         bsdf[:, 2] = g.latin(perm(bsdf_lobe), rng.random(n_total))
-        light = np.empty((gl.size, 3))  # rows (pixel, q): light sample q % k of camera sample q // k
-        jittered(gl, light_sets, light[:, :2])
+        # rows (pixel, q): light sample q % k of camera sample q // k (k = 1: (N, 1, 3) is a view)
+        light = np.empty((gl.size, 3), order="F" if k == 1 else "C")
+        jittered(gl, light_sets, light)
         light[:, 2] = gl.latin(perm(light_pick), rng.random(gl.size))
         light = light.reshape(n_total, k, 3)
     return Samples(px=px, lens=lens, time=time, pixel=np.repeat(pixel_index, counts), light=light, bsdf=bsdf)
@@ -708,18 +713,30 @@ def _permute_round(i, w, keys):
     def mul(c):
         np.multiply(x, u(c & top), out=x)
 
+    small = np.size(p27) < size  # keys per column (broadcast): fold the constants into them
+
     np.bitwise_xor(i, p, out=x)
     mul(0xE170893D)
-    x ^= p16
-    mix(4)
-    x ^= p8
+    if small and not below >> 4:  # (nothing between the two xors)
+        x ^= p16 ^ p8
+    else:
+        x ^= p16
+        mix(4)
+        x ^= p8
     mul(0x0929EB3F)
     x ^= p23
     mix(1)
-    x *= p27
-    mul(0x6935FA69)
+    if small:  # x * p27 * c1 (* c2 with nothing between) as one multiply
+        k27 = p27 * u(0x6935FA69 & top)
+        if not below >> 11:
+            k27 *= u(0x74DCB303 & top)
+        x *= k27
+    else:
+        x *= p27
+        mul(0x6935FA69)
     mix(11)
-    mul(0x74DCB303)
+    if not (small and not below >> 11):
+        mul(0x74DCB303)
     mix(2)
     mul(0x9E501CC3)
     mix(2)
