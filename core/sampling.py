@@ -299,7 +299,7 @@ def _permutation_batch(tasks) -> list:
         y = np.take(hashed, slot)
         while slot.size:
             y = np.take(hashed, y.astype(np.int64) * stride + start)
-            np.put(hashed, slot, y)
+            hashed[slot] = y  # (fancy assignment: several times faster than np.put)
             more = np.flatnonzero(y > lb)
             slot, start, stride, lb, y = slot[more], start[more], stride[more], lb[more], y[more]
     for (values, cut, long), size in zip(done, sizes):
@@ -361,14 +361,12 @@ def _walk_table(b: int) -> np.ndarray:
 _WALKS = {}  # bits -> _walk_table(bits)
 
 
-def _ramp_slots(first, lengths, layout) -> np.ndarray:
-    """(sum lengths,) int64: the ``layout`` slots of elements 0, 1, ... lengths[p] - 1 of each p in
-    turn (``first`` (sum lengths,) int64: the index of each element's p's element 0)."""
-    slot = np.arange(first.size)
-    slot -= first
-    slot *= np.repeat(layout.stride, lengths)
-    slot += np.repeat(layout.base, lengths)
-    return slot
+def _ramp_slots(x, lengths, layout) -> np.ndarray:
+    """(sum lengths,) int64: the ``layout`` slots of the elements x (sum lengths,) int64
+    (overwritten and returned) of each p in turn (lengths[p] of them, each x < lengths[p])."""
+    x *= np.repeat(layout.stride, lengths)
+    x += np.repeat(layout.base, lengths)
+    return x
 
 
 def _select(mask, a, b) -> np.ndarray:
@@ -397,19 +395,19 @@ class _Grid:
         start = np.cumsum(counts) - counts
         self._first = np.repeat(start, counts)  # (N,) first sample of each sample's pixel
         self._inv = np.repeat(1.0 / np.maximum(counts, 1), counts)  # 1 / n_p
-        self._slot = _ramp_slots(self._first, counts, self.n)  # (N,) sample s's slot
+        s = np.arange(size)
+        s -= self._first  # (N,) sample index in its pixel
         self._cols = np.repeat(m, k)  # (R,) columns of each grid row, rows in (pixel, j) order
-        row0 = np.cumsum(self._cols) - self._cols  # (R,) first sample of each row
-        self._row_slot = _ramp_slots(np.repeat(np.cumsum(k) - k, k), k, self.k)  # (R,) row j's slot
-        row0 -= np.repeat(start, k)  # j m_p
-        self._jm = np.repeat(row0.astype(st), self._cols)  # (N,) its first y stratum
-        row0 += np.repeat(start, k)
-        i = np.arange(size)
-        i -= np.repeat(row0, self._cols)  # (N,) column i of each sample
-        self._col_slot = np.repeat(self.m.base, counts)
-        self._col_slot += i * np.repeat(self.m.stride, counts)  # (N,) its column's slot
-        i *= np.repeat(k, counts)
-        self._ik = i.astype(st)  # (N,) i k_p: its first x stratum
+        j = np.arange(self._cols.size)
+        j -= np.repeat(np.cumsum(k) - k, k)  # (R,) row j in its pixel
+        self._jm = np.repeat((j * self._cols).astype(st), self._cols)  # (N,) j m_p: its first y stratum
+        self._row_slot = _ramp_slots(j, k, self.k)  # (R,) row j's slot
+        i = s.astype(st)
+        i -= self._jm  # (N,) column i of each sample
+        self._slot = _ramp_slots(s, counts, self.n)  # (N,) sample s's slot
+        self._col_slot = _ramp_slots(i.astype(np.int64), counts, self.m)  # (N,) its column's slot
+        i *= np.repeat(k.astype(st), counts)
+        self._ik = i  # (N,) i k_p: its first x stratum
 
     def strata(self, columns, rows):
         """(a, b) (N,) unsigned: each pixel's correlated multi-jittered set (``_multi_jitter``) in
