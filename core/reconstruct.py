@@ -83,9 +83,9 @@ def footprint_radius(cov: np.ndarray) -> np.ndarray:
 
 
 def _inverse2(c: np.ndarray) -> np.ndarray:
-    """Inverse of (P, 2, 2) positive definite matrices as (P, 3): (a, b, d) of [[a, b], [b, d]]."""
+    """Inverse of (P, 2, 2) positive definite matrices as rows (3, P): (a, b, d) of [[a, b], [b, d]]."""
     det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
-    return np.stack([c[:, 1, 1], -c[:, 0, 1], c[:, 0, 0]], -1) / det[:, None]
+    return np.stack([c[:, 1, 1], -c[:, 0, 1], c[:, 0, 0]]) / det
 
 
 def _disk_offsets(rmax: int):
@@ -137,7 +137,7 @@ def _max_pixels(k, radius, inv, p, w, h, best, src):
     pw = w + 2 * rmax
     pad = lambda a, fill: np.pad(a.reshape(h, w), rmax, constant_values=fill).ravel()
     kpad, unpad = pad(k, -np.inf), pad(np.arange(w * h), -1)
-    i0, i1, i2 = inv[:, 0], inv[:, 1], inv[:, 2]
+    i0, i1, i2 = inv
     base = (p // w + rmax) * pw + p % w + rmax
     top = best[p]
     arg = p.copy()
@@ -211,7 +211,7 @@ def _block_pairs(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
     within the band: at the band's point nearest the ellipse's leftmost or rightmost point),
     widened by 1e-9 relative; the tests are those of ``_max_blocks``."""
     s2 = FOOTPRINT_SIGMAS ** 2
-    ia, ib, ic = inv[p, 0], inv[p, 1], inv[p, 2]
+    ia, ib, ic = (_at(r, p) for r in inv)
     det = np.maximum(ia * ic - ib * ib, 1e-300)
     tol = 1.0 + 1e-9
     cpx, cpy = p % w + 0.5, p // w + 0.5
@@ -220,25 +220,26 @@ def _block_pairs(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
     y0 = np.maximum(np.ceil((cpy - ey + 0.5) / b - 1.0), 0).astype(np.int64)
     y1 = np.minimum(np.floor((cpy + ey - 0.5) / b), bh - 1).astype(np.int64)
     row, by = _expand(y1 - y0 + 1, y0)
-    er = ey[row]
-    lo = np.maximum(by * b + 0.5 - cpy[row], -er)
-    hi = np.minimum((by + 1) * b - 0.5 - cpy[row], er)
-    ar, br, dr = ia[row], ib[row], det[row]
-    ystar = -2.0 * br / np.sqrt(ic[row] * dr)             # y of the ellipse's rightmost point
+    er, cyr = _at(ey, row), _at(cpy, row)
+    lo = np.maximum(by * b + 0.5 - cyr, -er)
+    hi = np.minimum((by + 1) * b - 0.5 - cyr, er)
+    ar, br, dr = _at(ia, row), _at(ib, row), _at(det, row)
+    ystar = -2.0 * br / np.sqrt(_at(ic, row) * dr)             # y of the ellipse's rightmost point
     yr, yl = np.clip(ystar, lo, hi), np.clip(-ystar, lo, hi)
     xr = (-br * yr + np.sqrt(np.maximum(s2 * ar - yr * yr * dr, 0.0))) / ar
     xl = (-br * yl - np.sqrt(np.maximum(s2 * ar - yl * yl * dr, 0.0))) / ar
     pad = 1e-9 * (np.abs(xr) + np.abs(xl)) + 1e-9
-    x0 = np.maximum(np.ceil((cpx[row] + xl - pad + 0.5) / b - 1.0), 0).astype(np.int64)
-    x1 = np.minimum(np.floor((cpx[row] + xr + pad - 0.5) / b), bw - 1).astype(np.int64)
+    cxr = _at(cpx, row)
+    x0 = np.maximum(np.ceil((cxr + xl - pad + 0.5) / b - 1.0), 0).astype(np.int64)
+    x1 = np.minimum(np.floor((cxr + xr + pad - 0.5) / b), bw - 1).astype(np.int64)
     col, q = _expand(x1 - x0 + 1, by * bw + x0)
-    row = row[col]
-    ex, ey_ = cx[q] - cpx[row], cy[q] - cpy[row]
+    row = _at(row, col)
+    ex, ey_ = _at(cx, q) - _at(cpx, row), _at(cy, q) - _at(cpy, row)
     ib2 = 2.0 * ib
-    quad = ia[row] * ex * ex + ib2[row] * ex * ey_ + ic[row] * ey_ * ey_
+    quad = _at(ia, row) * ex * ex + _at(ib2, row) * ex * ey_ + _at(ic, row) * ey_ * ey_
     reach2 = np.where(bcount > 0, (reach + b / np.sqrt(2.0)) ** 2, -1.0)   # -1: empty, never kept
-    keep = np.flatnonzero((quad <= s2) & (reach2[q] >= ex * ex + ey_ * ey_))
-    return row[keep], q[keep], quad[keep]
+    keep = np.flatnonzero((quad <= s2) & (_at(reach2, q) >= ex * ex + ey_ * ey_))
+    return _at(row, keep), _at(q, keep), _at(quad, keep)
 
 
 def _max_blocks(k, radius, inv, p, b, w, h, best, src):
@@ -278,7 +279,7 @@ def _max_blocks(k, radius, inv, p, b, w, h, best, src):
     reach2 = pad(np.where(bcount > 0, (reach + b / np.sqrt(2.0)) ** 2, -1.0), -1.0)   # -1: empty, never kept
     base = ((p // w) // b + span) * pw + (p % w) // b + span
     cpx, cpy = p % w + 0.5, p // w + 0.5
-    ia, ib, id_ = inv[p, 0], 2.0 * inv[p, 1], inv[p, 2]
+    ia, ib, id_ = inv[0][p], 2.0 * inv[1][p], inv[2][p]
     s2 = FOOTPRINT_SIGMAS ** 2
     o = np.arange(-span, span + 1)
     oy_, ox_ = (a.ravel() for a in np.meshgrid(o, o, indexing="ij"))
@@ -517,9 +518,8 @@ def _gather_level(data, vs, w, h, c, level, guide, cols, ipairs):
     gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
     mine = np.flatnonzero(own)
     dist = None if own.all() or mine.size == 0 else _distance_to(~own, w, h, int(np.ceil(radius[mine].max())))
-    irows = np.ascontiguousarray(inv.T)
     for start in range(0, mine.size, LEVEL0_CHUNK):     # chunks: temporaries stay in the cache
-        p, q, e, mirror = _level0_pairs(inv, radius, own, w, h, mine[start:start + LEVEL0_CHUNK], dist, irows)
+        p, q, e, mirror = _level0_pairs(inv, radius, own, w, h, mine[start:start + LEVEL0_CHUNK], dist)
         if p.size:
             _scatter(acc, vacc, p, q, e, cols, None, None, _mirrored_weights(p, q, e, mirror, guide))
     for k in range(1, int(level.max(initial=0)) + 1):
@@ -539,9 +539,9 @@ def _gather_level(data, vs, w, h, c, level, guide, cols, ipairs):
         _, tgt, src, u = interp
         um = np.maximum(u[0] + u[1] + u[2] + u[3], 1e-300)
         for a_ in (mean, var):
-            x = a_[src[0]] * u[0][:, None]
+            x = np.take(a_, src[0], axis=0, mode="clip") * u[0][:, None]
             for c in range(1, 4):
-                x += a_[src[c]] * u[c][:, None]
+                x += np.take(a_, src[c], axis=0, mode="clip") * u[c][:, None]
             a_[tgt] = x / um[:, None]
     return mean, var
 
@@ -613,9 +613,9 @@ def _interp_pairs(blk, w, h, guide):
     return p, src, uu
 
 
-def _level0_pairs(inv, radius, own, w, h, mine=None, dist=None, irows=None):
+def _level0_pairs(inv, radius, own, w, h, mine=None, dist=None):
     """The level-0 pairs (p, q, d^T F_p^-1 d) (N,) of the gather: own[p] (P,) bool, q = p + d in
-    the image, d != 0, q in p's footprint and p in q's (``inv`` (P, 3) inverse filter rows,
+    the image, d != 0, q in p's footprint and p in q's (``inv`` (3, P) inverse filter rows,
     ``radius`` (P,) footprint radii). The test is symmetric (the quadratic forms of d and -d are
     the same numbers), so the own pixels visit only the offsets with dy > 0 or (dy = 0, dx > 0),
     each pair found giving (p, q) and, when q is own too, (q, p); the own pixels within their
@@ -625,37 +625,37 @@ def _level0_pairs(inv, radius, own, w, h, mine=None, dist=None, irows=None):
     all pixels at once. Also returns mirror = (n, r): pairs n .. n + R - 1 are the pairs r (R,)
     int64 reversed, (q[r], p[r]) (``_mirrored_weights``); the pairs 0 .. n - 1 come in
     non-decreasing p. ``mine``: the own pixels to search from (default all; the gather passes
-    chunks), ``dist``: ``_distance_to`` the non-own pixels, ``irows``: inv's rows (3, P)
-    (computed if None)."""
+    chunks), ``dist``: ``_distance_to`` the non-own pixels (computed if None)."""
     s2 = FOOTPRINT_SIGMAS ** 2
     mine = np.flatnonzero(own) if mine is None else mine
     if mine.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), (0, np.zeros(0, np.int64))
-    i0, i1, i2 = np.ascontiguousarray(inv.T) if irows is None else irows
-    quad = lambda i, xx, xy, yy: i0[i] * xx + i1[i] * xy + i2[i] * yy
-    p, q, dx, dy = _row_offsets(mine, w, *_ellipse_rows(inv[mine], mine % w, mine // w, w, h, True))
+    i0, i1, i2 = inv
+    quad = lambda i, xx, xy, yy: _at(i0, i) * xx + _at(i1, i) * xy + _at(i2, i) * yy
+    p, q, dx, dy = _row_offsets(mine, w, *_ellipse_rows(inv[:, mine], mine % w, mine // w, w, h, True))
     xx, xy, yy = dx * dx, 2.0 * dx * dy, dy * dy                   # exact
     quad_p, quad_q = quad(p, xx, xy, yy), quad(q, xx, xy, yy)     # of d and of -d
     ok = np.flatnonzero((quad_q <= s2) & (quad_p <= s2))           # p in q's footprint and q in p's
-    p, q, quad_p, quad_q = p[ok], q[ok], quad_p[ok], quad_q[ok]
-    back = np.flatnonzero(own[q])
-    ps, qs, es = [p, q[back]], [q, p[back]], [quad_p, quad_q[back]]
+    p, q, quad_p, quad_q = (_at(a, ok) for a in (p, q, quad_p, quad_q))
+    back = np.flatnonzero(_at(own, q))
+    ps, qs, es = [p, _at(q, back)], [q, _at(p, back)], [quad_p, _at(quad_q, back)]
     mirror = (p.size, back)
     if not own.all():
         if dist is None:
             dist = _distance_to(~own, w, h, int(np.ceil(radius[np.flatnonzero(own)].max())))
-        near = mine[dist[mine] <= radius[mine]]
+        near = mine[_at(dist, mine) <= _at(radius, mine)]
         # the other half plane: the offsets -d of the half plane, image bounds mirrored
-        p, q, dx, dy = _row_offsets(near, w, *_ellipse_rows(inv[near], w - 1 - near % w, h - 1 - near // w, w,
+        p, q, dx, dy = _row_offsets(near, w, *_ellipse_rows(inv[:, near], w - 1 - near % w, h - 1 - near // w, w,
                                                            h, True), -1)
-        ok = np.flatnonzero(~own[q])
-        p, q, dx, dy = p[ok], q[ok], dx[ok], dy[ok]
+        ok = np.flatnonzero(~_at(own, q))
+        p, q, dx, dy = (_at(a, ok) for a in (p, q, dx, dy))
         xx, xy, yy = dx * dx, 2.0 * dx * dy, dy * dy
         quad_p = quad(p, xx, xy, yy)
         ok = (quad_p <= s2) & (quad(q, xx, xy, yy) <= s2)
-        ps.append(p[ok])
-        qs.append(q[ok])
-        es.append(quad_p[ok])
+        ok = np.flatnonzero(ok)
+        ps.append(_at(p, ok))
+        qs.append(_at(q, ok))
+        es.append(_at(quad_p, ok))
     return np.concatenate(ps), np.concatenate(qs), np.concatenate(es), mirror
 
 
@@ -670,10 +670,10 @@ def _mirrored_weights(p, q, e, mirror, guide):
     x = e * -0.5
     gt, t = guide
     pf, qf, pb, po, qo = p[:n], q[:n], p[n:m], p[m:], q[m:]
-    scale = lambda tp, i: tp[i] * -0.5 if np.ndim(tp) else tp * -0.5
+    scale = lambda tp, i: _at(tp, i) * -0.5 if np.ndim(tp) else tp * -0.5
     for cols, tp in _guide_groups(t):
         d = _squared_differences(gt, gt, cols, pf, qf)
-        db = d[r]
+        db = _at(d, r)
         d *= scale(tp, pf)
         x[:n] += d
         db *= scale(tp, pb)
@@ -701,14 +701,21 @@ def _squared_differences(gp, gq, cols, p, q):
     """sum over k in ``cols`` of (gp[k, p] - gq[k, q])^2 (N,), guide columns gp (G, P), gq (G, Q)."""
     out = None
     for k in cols:
-        d = gp[k][p]
-        d -= gq[k][q]
+        d = _at(gp[k], p)
+        d -= _at(gq[k], q)
         d *= d
         if out is None:
             out = d
         else:
             out += d
     return out
+
+
+def _at(a: np.ndarray, i: np.ndarray) -> np.ndarray:
+    """a[i] of a 1D array for integer indices i known to lie in range: np.take in its "clip"
+    mode, which skips the bounds test that raises (2-3 x faster than fancy indexing; the same
+    values)."""
+    return a.take(i, mode="clip")
 
 
 def _distance_to(mask: np.ndarray, w: int, h: int, cap: int) -> np.ndarray:
@@ -737,31 +744,31 @@ def _expand(n: np.ndarray, start: np.ndarray):
     n = np.maximum(n, 0)
     owner = np.repeat(np.arange(n.size), n)
     first = np.cumsum(n) - n
-    return owner, np.arange(owner.size) + (start - first)[owner]
+    return owner, np.arange(owner.size) + _at(start - first, owner)
 
 
 def _ellipse_rows(inv, px, py, w, h, half):
     """The rows of integer offsets d = (dx, dy) inside the footprints d^T F^-1 d <=
-    FOOTPRINT_SIGMAS^2 of M pixels (``inv`` (M, 3) inverse rows, at (px, py) (M,) int), with
+    FOOTPRINT_SIGMAS^2 of M pixels (``inv`` (3, M) inverse rows, at (px, py) (M,) int), with
     p + d in the W x H image; ``half``: only dy > 0 or (dy = 0,
     dx > 0), else all (d = 0 included). Each row's dx interval is solved from the quadratic,
     widened by 1e-9 relative so that round-off never loses a boundary offset (callers test the
     quadratic form). Returns (pixel (R,) index into the M, dy (R,), x0 (R,), x1 (R,)) int64."""
     s2 = FOOTPRINT_SIGMAS ** 2
-    a, b, c = inv[:, 0], inv[:, 1], inv[:, 2]
+    a, b, c = inv
     det = np.maximum(a * c - b * b, 1e-300)
     tol = 1.0 + 1e-9
     ext = np.sqrt(s2 * a / det) * tol                              # y half-extent: 2 sqrt(F_yy)
     y1 = np.minimum(np.floor(ext), h - 1 - py).astype(np.int64)
     y0 = np.zeros_like(y1) if half else np.maximum(-np.floor(ext), -py).astype(np.int64)
     row, dy = _expand(y1 - y0 + 1, y0)
-    ar = a[row]
-    hw = np.sqrt(np.maximum(s2 * ar - dy * dy * det[row], 0.0)) / ar * tol + 1e-9
-    xc = -b[row] * dy / ar
-    x0 = np.maximum(np.ceil(xc - hw), -px[row])
+    ar, pxr = _at(a, row), _at(px, row)
+    hw = np.sqrt(np.maximum(s2 * ar - dy * dy * _at(det, row), 0.0)) / ar * tol + 1e-9
+    xc = -_at(b, row) * dy / ar
+    x0 = np.maximum(np.ceil(xc - hw), -pxr)
     if half:
         x0 = np.where(dy == 0, np.maximum(x0, 1.0), x0)
-    x1 = np.minimum(np.floor(xc + hw), w - 1 - px[row])
+    x1 = np.minimum(np.floor(xc + hw), w - 1 - pxr)
     return row, dy, x0.astype(np.int64), x1.astype(np.int64)
 
 
@@ -771,7 +778,7 @@ def _row_offsets(pix, w, row, dy, x0, x1, sign=1):
     values repeated (no gathers)."""
     n = np.maximum(x1 - x0 + 1, 0)
     first = np.cumsum(n) - n
-    p = pix[row]
+    p = _at(pix, row)
     dx = np.arange(first[-1] + n[-1] if n.size else 0) + np.repeat(x0 - first, n)
     q = np.repeat(p + sign * w * dy, n) + sign * dx
     return np.repeat(p, n), q, dx.astype(np.float64), np.repeat(dy.astype(np.float64), n)
@@ -790,16 +797,16 @@ def _gather_blocks(cols, k, w, h, radius, inv, p, b, acc, vacc, guide=None):
     block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, cols[k - 1], b, w, h)
     j, nb = vacc.shape[1], bw * bh
     idx = np.flatnonzero(member)            # the others would add zeros
-    bop = block_of_pixel[idx]
-    sums = np.stack([np.bincount(bop, col[idx], nb) for col in cols[:k + j]])
+    bop = _at(block_of_pixel, idx)
+    sums = np.stack([np.bincount(bop, _at(col, idx), nb) for col in cols[:k + j]])
     bg = None
     if guide is not None:
-        bg = np.stack([np.bincount(bop, col[idx], nb) for col in cols[k + j:]]) / np.maximum(sums[k - 1], 1e-300)
+        bg = np.stack([np.bincount(bop, _at(col, idx), nb) for col in cols[k + j:]]) / np.maximum(sums[k - 1], 1e-300)
     for start in range(0, p.size, BLOCK_CHUNK):        # chunks: temporaries stay in the cache
         pc = p[start:start + BLOCK_CHUNK]
         sel, q, e = _block_pairs(pc, b, w, bw, bh, cx, cy, bcount, reach, inv)
         if sel.size:
-            _scatter(acc, vacc, pc[sel], q, e, sums, guide, bg)
+            _scatter(acc, vacc, _at(pc, sel), q, e, sums, guide, bg)
 
 
 def _scatter(acc, vacc, p, q, e, src, guide_p, guide_q, wq=None):
@@ -817,21 +824,21 @@ def _scatter(acc, vacc, p, q, e, src, guide_p, guide_q, wq=None):
     if p.size and not np.any(p[1:] < p[:-1]):
         starts = np.flatnonzero(np.r_[True, p[1:] != p[:-1]])
         if p.size >= REDUCE_RUN * starts.size:
-            cols = np.take(src[:k + j], q, axis=1)
+            cols = np.take(src[:k + j], q, axis=1, mode="clip")
             cols[:k] *= wq
             cols[k:] *= wq * wq
             sums = np.add.reduceat(cols, starts, axis=1)
-            tgt = p[starts]
+            tgt = _at(p, starts)
             acc[tgt] += sums[:k].T
             vacc[tgt] += sums[k:].T
             return
     lo, hi = (int(p.min()), int(p.max()) + 1) if p.size else (0, 0)
     t = p - lo
     for i in range(k):
-        acc[lo:hi, i] += np.bincount(t, wq * src[i][q], hi - lo)
+        acc[lo:hi, i] += np.bincount(t, wq * _at(src[i], q), hi - lo)
     ww = wq * wq
     for i in range(j):
-        vacc[lo:hi, i] += np.bincount(t, ww * src[k + i][q], hi - lo)
+        vacc[lo:hi, i] += np.bincount(t, ww * _at(src[k + i], q), hi - lo)
 
 
 LEVEL0_CHUNK = 8192   # _gather_level: own pixels whose level-0 pairs are found and summed at once
@@ -847,7 +854,7 @@ def _pair_weights(p, q, e, guide_p, guide_q):
         gq = guide_q
         for cols, tp in _guide_groups(t):
             d = _squared_differences(gp, gq, cols, p, q)
-            d *= tp[p] * -0.5 if np.ndim(tp) else tp * -0.5
+            d *= _at(tp, p) * -0.5 if np.ndim(tp) else tp * -0.5
             x += d
     return np.exp(x, out=x)
 

@@ -257,7 +257,7 @@ def _block_neighbours(p, rad, b, w, bw, bh, cx, cy, bcount, reach, inv):
     unpad = pad(np.arange(bw * bh), -1)
     base = ((p // w) // b + span) * pw + (p % w) // b + span
     cpx, cpy = p % w + 0.5, p // w + 0.5
-    ia, ib, id_ = inv[p, 0], 2.0 * inv[p, 1], inv[p, 2]
+    ia, ib, id_ = inv[0][p], 2.0 * inv[1][p], inv[2][p]   # inverse rows (3, P)
     s2 = FOOTPRINT_SIGMAS ** 2
     o = np.arange(-span, span + 1)
     oy_, ox_ = (a.ravel() for a in np.meshgrid(o, o, indexing="ij"))      # row by row, as yielded
