@@ -120,7 +120,7 @@ def _symmetry(X):
 
 
 def _cosine(X, cos_theta):
-    c = np.clip(np.abs(cos_theta), 0.0, 1.0)
+    c = np.minimum(np.abs(cos_theta), 1.0)
     h = np.maximum(0.5 * np.pi - np.arccos(c), COSINE_HORIZON_MIN)
     X[2, 2] += 1.0 / np.pi ** 4
     X[3, 3] += 1.0 / (2.0 * np.pi * h) ** 2
@@ -137,7 +137,8 @@ def _pinv2(a, b, d):
     l1 = 0.5 * (a + d) + r
     l2 = 0.5 * (a + d) - r
     inv_2r = np.divide(0.5, r, out=np.zeros_like(r), where=r > 0)
-    cos2 = np.where(r > 0, h * (2.0 * inv_2r), 1.0)
+    cos2 = h * (2.0 * inv_2r)
+    np.copyto(cos2, 1.0, where=~(r > 0))
     cc, ss, cs = 0.5 + 0.5 * cos2, 0.5 - 0.5 * cos2, b * inv_2r
     tol = PINV_RTOL * np.abs(l1) + 1e-300
     i1 = np.divide(1.0, l1, out=np.zeros_like(l1), where=l1 > tol)
@@ -229,7 +230,7 @@ def _distance(d):
     d = _f(d)
     if np.isnan(d).any():
         raise ValueError("travel distance is NaN")
-    return np.clip(d, -TRAVEL_MAX, TRAVEL_MAX)
+    return np.minimum(np.maximum(d, -TRAVEL_MAX), TRAVEL_MAX)
 
 
 def travel(S, d):

@@ -32,14 +32,18 @@ def _dot(a, b):
 
 
 def _cross(a, b):
-    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))   # rows written in place (no np.stack copy)
+    np.subtract(a[1] * b[2], a[2] * b[1], out=out[0])
+    np.subtract(a[2] * b[0], a[0] * b[2], out=out[1])
+    np.subtract(a[0] * b[1], a[1] * b[0], out=out[2])
+    return out
 
 
 def _unit(a):
     """Unit vectors (3, N), scaled first so tiny inputs do not underflow; zero stays zero."""
     m = np.abs(a).max(axis=0)
-    b = a / np.where(m > 0, m, 1.0)
+    np.copyto(m, 1.0, where=~(m > 0))
+    b = a / m
     return b / np.maximum(np.sqrt(_dot(b, b)), 1e-300)
 
 
@@ -227,7 +231,7 @@ def _reflect(X, ex, ey, n, d_out, B, K=None, T=None, v=None, w=None, cosine_term
     # curvature of flat ones, the second curvature where the lobe removed all angular content):
     # they run on the rows that have them only
     d = _cross(ex, ey)
-    n = np.where(_dot(n, d) > 0, -n, n)
+    n = n * (1.0 - 2.0 * (_dot(n, d) > 0))                 # facing against d (x -1: exact)
     X, ex, ey = _rotate_to(X, ex, ey, _cross(d, n))          # ex normal to the incidence plane
     cos_i = -_dot(d, n)
     mv = _rows_nonzero(v, w) if X.shape[0] > 4 else None    # (4, 4): motion feeds only time
