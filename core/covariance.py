@@ -137,13 +137,20 @@ def _pinv2(a, b, d):
     l1 = 0.5 * (a + d) + r
     l2 = 0.5 * (a + d) - r
     inv_2r = np.divide(0.5, r, out=np.zeros_like(r), where=r > 0)
-    cos2 = h * (2.0 * inv_2r)
-    np.copyto(cos2, 1.0, where=~(r > 0))
+    cos2 = _fill_unless_positive(h * (2.0 * inv_2r), r, 1.0)
     cc, ss, cs = 0.5 + 0.5 * cos2, 0.5 - 0.5 * cos2, b * inv_2r
     tol = PINV_RTOL * np.abs(l1) + 1e-300
     i1 = np.divide(1.0, l1, out=np.zeros_like(l1), where=l1 > tol)
     i2 = np.divide(1.0, l2, out=np.zeros_like(l2), where=l2 > tol)
     return i1 * cc + i2 * ss, (i1 - i2) * cs, i1 * ss + i2 * cc
+
+
+def _fill_unless_positive(x, test, value):
+    """np.where(test > 0, x, value) for a fresh array x (filled in place: np.where costs 3x)."""
+    if np.ndim(x) == 0:
+        return np.where(test > 0, x, value)
+    np.copyto(x, value, where=~(test > 0))
+    return x
 
 
 _REST = (0, 1, 4)

@@ -42,8 +42,7 @@ def _cross(a, b):
 def _unit(a):
     """Unit vectors (3, N), scaled first so tiny inputs do not underflow; zero stays zero."""
     m = np.abs(a).max(axis=0)
-    np.copyto(m, 1.0, where=~(m > 0))
-    b = a / m
+    b = a / cv._fill_unless_positive(m, m, 1.0)
     return b / np.maximum(np.sqrt(_dot(b, b)), 1e-300)
 
 
