@@ -321,7 +321,10 @@ class CovarianceTracer:
         ``rows``, times t, shading sh, light samples ls, the marched segments ``seg`` of paths()).
         dim 4: without the time row and column, then the hits on moving surfaces in full."""
         inp = self._chain_inputs(q, rows, t, sh, ls, seg)
-        X[:dim, :dim, h[q]] = self._chain(inp, dim)
+        idx = h[q]
+        if idx.size == X.shape[-1]:         # every row (h, q sorted and unique): a slice, no scatter
+            idx = slice(None)
+        X[:dim, :dim, idx] = self._chain(inp, dim)
         if dim == 4:
             mv = ch._rows_nonzero(inp["v"], inp["w"])
             if mv is not None:
