@@ -178,7 +178,7 @@ def _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
         if len(sets) == 3:
             at = grid.pair(perm(sets[0]))
             a, b = np.take(a, at), np.take(b, at)
-        return grid.points(a, b, rng.random((2, grid.size)), out)
+        return grid.points(a, b, rng, out)
 
     px = np.empty((n_total, 2), order="F")  # (columns contiguous, as _equal_samples')
     if px_sets is None:
@@ -194,17 +194,17 @@ def _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
     if time_set is None:
         time = np.full(n_total, 0.5)
     else:
-        time = g.latin(perm(time_set), rng.random(n_total))
+        time = g.latin(perm(time_set), rng, np.empty(n_total))
         time = time if curve is None else shutter_time(time, curve)
     light = bsdf = None
     if shading:
         bsdf = np.empty((n_total, 3), order="F")
         jittered(g, bsdf_sets, bsdf)
-        bsdf[:, 2] = g.latin(perm(bsdf_lobe), rng.random(n_total))
+        g.latin(perm(bsdf_lobe), rng, bsdf[:, 2])
         # rows (pixel, q): light sample q % k of camera sample q // k (k = 1: (N, 1, 3) is a view)
         light = np.empty((gl.size, 3), order="F" if k == 1 else "C")
         jittered(gl, light_sets, light)
-        light[:, 2] = gl.latin(perm(light_pick), rng.random(gl.size))
+        gl.latin(perm(light_pick), rng, light[:, 2])
         light = light.reshape(n_total, k, 3)
     return Samples(px=px, lens=lens, time=time, pixel=np.repeat(pixel_index, counts), light=light, bsdf=bsdf)
 
@@ -417,11 +417,12 @@ class _Grid:
         return (self._ik + np.repeat(np.take(rows, self._row_slot), self._cols),
                 self._jm + np.take(columns, self._col_slot))
 
-    def points(self, a, b, r, out) -> np.ndarray:
-        """``out`` (N, 2) float64 in [0, 1)^2 (columns 0, 1 filled, returned): ((a, b) + r) / n
-        for strata a, b (N,) < n and uniforms r (2, N) in [0, 1) (overwritten: no temporaries)."""
+    def points(self, a, b, rng, out) -> np.ndarray:
+        """``out`` (N, >= 2) float64 (columns 0, 1 filled in [0, 1)^2, returned): ((a, b) + r) / n
+        for strata a, b (N,) < n and uniforms r (2, N) in [0, 1) drawn from ``rng`` (row by row:
+        rng.random((2, N))'s numbers)."""
         for c, s in enumerate((a, b)):
-            np.minimum(self._scale(s, r[c]), np.nextafter(1.0, 0.0), out=out[:, c])
+            self.latin(s, rng, out[:, c], slots=False)
         return out
 
     def _scale(self, s, r) -> np.ndarray:
@@ -435,11 +436,15 @@ class _Grid:
         pixel (``perm`` at the ``n`` layout's slots)."""
         return self._first + np.take(perm, self._slot)
 
-    def latin(self, perm, r) -> np.ndarray:
-        """(N,) float64 in [0, 1): (perm_p(s) + r) / n_p per sample (``perm`` at the ``n`` layout's
-        slots, r (N,) uniforms in [0, 1), overwritten and returned): one value per 1/n_p stratum
-        of each pixel."""
-        return np.minimum(self._scale(np.take(perm, self._slot), r), np.nextafter(1.0, 0.0), out=r)
+    def latin(self, perm, rng, out, slots=True) -> np.ndarray:
+        """``out`` (N,) float64 (filled and returned) in [0, 1): (perm_p(s) + r) / n_p per sample
+        (``perm`` at the ``n`` layout's slots, or per sample if not ``slots``; r (N,) uniforms in
+        [0, 1) drawn from ``rng``, into ``out`` if contiguous): one value per 1/n_p stratum of each
+        pixel."""
+        r = out if out.flags.c_contiguous else np.empty(out.shape)
+        rng.random(out=r)
+        np.minimum(self._scale(np.take(perm, self._slot) if slots else perm, r), np.nextafter(1.0, 0.0), out=out)
+        return out
 
 
 def _latin(stratum, n, rng) -> np.ndarray:
