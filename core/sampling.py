@@ -245,8 +245,8 @@ def _permutation_batch(tasks) -> list:
     narrowest type holding D - 1 (elements x-major, or column by column for a block of fewer
     columns than D: numpy's inner loops run along the longer side): the hash of every x < D (D <=
     2^_TABLE_BITS: the walked permutations' table instead), in a block of _ROUNDS_FROM elements or
-    more _BLOCK_ROUNDS more rounds on the in-range elements' out-of-range values (most come back
-    in range), cycle walking on the few left (jointly for all blocks, by lookups of the hash of
+    more up to _BLOCK_ROUNDS more rounds on the in-range elements' out-of-range values (most come
+    back in range), cycle walking on the few left (jointly for all blocks, by lookups of the hash of
     the out-of-range values, kept in place), the rotation by the key modulo the length."""
     blocks = {}  # D -> [(task, pixels, first slot)], the columns in (task, table, pixel) order
     for t, (layout, _) in enumerate(tasks):
@@ -284,7 +284,8 @@ def _permutation_batch(tasks) -> list:
             h = _permute_round(x, w, kw)  # (element x, column c: the hash of x under c's key)
             if int(lb.min()) < size - 1:
                 bad = (x <= lb) & (h > lb)  # in-range elements hashed out of range (the others keep their hash)
-                for _ in range(_BLOCK_ROUNDS if size * cols >= _ROUNDS_FROM else 0):
+                rounds = (_BLOCK_ROUNDS if bt is np.uint8 else 1) if size * cols >= _ROUNDS_FROM else 0
+                for _ in range(rounds):  # (a wider hash costs more per element: fewer rounds)
                     h = _select(bad, _permute_round(h, w, kw), h)
                     bad &= h > lb
                 left = np.flatnonzero(bad)
@@ -325,8 +326,8 @@ def _permutation_batch(tasks) -> list:
     return out
 
 
-_BLOCK_ROUNDS = 2  # rounds of the hash over a whole block on its values hashed out of range, before the walks,
-_ROUNDS_FROM = 1 << 14  # in blocks of this many elements or more (the others: walks only)
+_BLOCK_ROUNDS = 2  # rounds of the hash over a whole uint8 block (16/32-bit: 1) on its values hashed out of range,
+_ROUNDS_FROM = 1 << 14  # before the walks, in blocks of this many elements or more (the others: walks only)
 
 
 def _walked(size: int, keys, lengths) -> np.ndarray:
