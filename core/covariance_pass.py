@@ -399,7 +399,10 @@ class CovarianceTracer:
         if np.any(area):
             q = slice(None) if every else area
             la = li[q]
-            if lt.motion.static[la].all():          # still lights: their key-0 frames
+            if la.size and np.all(la == la[0]) and lt.motion.static[la[0]]:   # one still light: broadcast
+                a, b, tx, ty, nz = (v[..., la[0]:la[0] + 1] for v in self.area0)
+                a, b = np.broadcast_to(a, la.shape), np.broadcast_to(b, la.shape)
+            elif lt.motion.static[la].all():        # still lights: their key-0 frames
                 a, b, tx, ty, nz = (np.take(v, la, axis=-1) for v in self.area0)
             else:
                 a, b, tx, ty, nz = self._area_frames(la, t[r[q]])
@@ -496,12 +499,9 @@ class CovarianceTracer:
                (1, 2): -b * o01, (1, 3): -b * o11}
         bb = b * b
         add.update({(2, 2): bb * o00, (2, 3): bb * o01, (3, 3): bb * o11})
-        Xr = np.take(X, r, axis=2)
-        for (i, j), v in add.items():   # ten entries, not rows
-            Xr[i, j] += v
-            if i != j:
-                Xr[j, i] += v
-        X[..., r] = Xr
+        for (i, j), v in add.items():   # ten entries, not rows: each row's r gathered, added, put back
+            for row in ((X[i, j],) if i == j else (X[i, j], X[j, i])):
+                row[r] = np.take(row, r) + v
         return X
 
     def _lobes(self, sh):

@@ -24,7 +24,7 @@ NEAR_END = 2.0                # voxels from a surface end within which its own n
 STEP = 1.0                    # march step in voxel sizes
 POINTS_PER_CHUNK = 262_144    # march points processed at once (cache-sized temporaries)
 GROUP = 4                     # march samples per group tested at once against the dilated occupancy
-REACH_MARGIN = 1e-3           # voxels: float32 rounding allowance of a group's reach in the group test
+REACH_MARGIN = 1e-3           # voxels: allowance of a group's reach in the group test (plus float32 rounding)
 DILATED_FILL_MAX = 0.5        # use the group test when less than this share of voxels is near occupied ones
 
 
@@ -46,6 +46,9 @@ class OcclusionGrid:
         # bit (rx - 1) + 2 (ry - 1) + 4 (rz - 1) set within rx, ry, rz voxels along x, y, z
         occ = self._padded.reshape(index.shape[0] + 2, index.shape[1] + 2, index.shape[2] + 2) >= 0
         self._dilated = None
+        # float32 coordinates up to the grid's size are rounded twice each: 4 units of roundoff
+        # (2^-24) of that size bound a difference of two, covered with a factor of 4
+        self._reach_margin = np.float32(REACH_MARGIN + 8.0 * np.finfo(np.float32).eps * float(self.shape.max() + 6))
         if _dilate(occ, (2, 2, 2)).mean() < DILATED_FILL_MAX:
             bits = np.zeros(occ.size, np.uint8)
             for code in range(8):
@@ -221,7 +224,7 @@ class OcclusionGrid:
         rounding aside) within r = 1 voxel along an axis where 1.5 |increment| <= 1, else r = 2
         while increments are at most 1 voxel; segments with larger ones keep all their groups.
         Returns (U,) bool."""
-        reach = [np.abs(x) * np.float32(0.5 * (GROUP - 1)) + np.float32(REACH_MARGIN) > 1.0 for x in inc]
+        reach = [np.abs(x) * np.float32(0.5 * (GROUP - 1)) + self._reach_margin > 1.0 for x in inc]
         code = reach[0].astype(np.uint8) | (reach[1].astype(np.uint8) << 1) | (reach[2].astype(np.uint8) << 2)
         near = np.take(self._dilated, self._voxels(seg, j, start, inc, j_last, live))
         near &= np.take(np.left_shift(np.uint8(1), code), seg)

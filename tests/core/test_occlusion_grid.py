@@ -141,3 +141,29 @@ def test_group_skipping_of_empty_space_changes_nothing():
     assert np.count_nonzero(N0.trace(axis1=1, axis2=2)) > 30
     np.testing.assert_array_equal(N, N0)
     np.testing.assert_array_equal(s, s0)
+
+
+def test_group_reach_per_axis_keeps_every_sample_that_meets_something():
+    # segments along an axis and along diagonals grazing a small box at 0 to 3 voxels: the group
+    # test reaches 1 voxel across the axes a group barely moves along, 2 along the others
+    b = SceneBuilder(8, 8)
+    m = b.material()
+    b.mesh(*box_mesh(0.2, 0.2, 0.2)[:2], m)
+    b.mesh(*box_mesh(0.05, 0.05, 0.05)[:2], m, xform=translate(3.0, 3.0, 3.0))   # mostly empty grid
+    g = OcclusionGrid.build(b.build(), 48, np.random.default_rng(1))
+    assert g._dilated is not None
+    rng = np.random.default_rng(5)
+    n = 400
+    off = (rng.integers(0, 4, (n, 1)) + rng.random((n, 1))) * g.cell * np.array([[0.0, 1.0, 1.0]])
+    direction = np.where(np.arange(n)[:, None] % 2 == 0, [1.0, 0.0, 0.0],
+                         rng.normal(size=(n, 3)))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    centre = np.array([0.2, 0.2, 0.2]) * rng.choice([-1.0, 1.0], (n, 3)) + off
+    a, e = centre - 2.0 * direction, centre + 2.0 * direction
+    N, s = g.march(a, e)
+    dilated, g._dilated = g._dilated, None
+    N0, s0 = g.march(a, e)
+    g._dilated = dilated
+    assert np.count_nonzero(N0.trace(axis1=1, axis2=2)) > n // 10
+    np.testing.assert_array_equal(N, N0)
+    np.testing.assert_array_equal(s, s0)
