@@ -22,7 +22,8 @@ the motion frames feeds the time row and column.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -336,7 +337,8 @@ class CovarianceTracer:
         (k, 3)); K, T, v, w None when no row has them."""
         seg_len, N1, s1, o1, dist, N2, s2, o2, px_size, u_wo = seg
         if q.size < t.size:
-            rows, sh, ls = rows.rows(q), _take_rows(sh, q), _take_rows(ls, q)
+            rows, sh, ls = (_take_fields(rows, q, _CHAIN_ROWS), _take_fields(sh, q, _CHAIN_SHADING),
+                            _take_fields(ls, q, _CHAIN_LIGHT))
             t = t[q]
             seg_len, s1, o1, dist, s2, o2, px_size = (a[q] for a in (seg_len, s1, o1, dist, s2, o2, px_size))
             N1, N2, u_wo = (np.take(a, q, axis=1) for a in (N1, N2, u_wo))
@@ -668,7 +670,7 @@ def _sub_inputs(inp, m):
         if a is None:
             out[k] = None
         elif k == "ls":
-            out[k] = _take_rows(a, m)
+            out[k] = _take_fields(a, m, _CHAIN_LIGHT)
         elif k == "p":
             out[k] = np.take(a, m, axis=0)
         else:
@@ -676,9 +678,15 @@ def _sub_inputs(inp, m):
     return out
 
 
-def _take_rows(obj, q):
-    """The dataclass ``obj`` of (N, ...) arrays with rows q (k,) taken from every field."""
-    return type(obj)(**{f.name: np.take(getattr(obj, f.name), q, axis=0) for f in fields(obj)})
+# the fields of the hit rows, shading and light samples the chain reads (_chain_inputs)
+_CHAIN_ROWS = ("p", "ns", "tri", "obj", "material", "uv", "velocity")
+_CHAIN_SHADING = ("kd", "ks", "alpha", "mirror")
+_CHAIN_LIGHT = ("wi", "dist", "light")
+
+
+def _take_fields(obj, q, names):
+    """A namespace of the fields ``names`` of ``obj`` ((N, ...) arrays) at rows q (k,)."""
+    return SimpleNamespace(**{k: np.take(getattr(obj, k), q, axis=0) for k in names})
 
 
 def _luma(rgb):
