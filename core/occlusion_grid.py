@@ -167,8 +167,10 @@ class OcclusionGrid:
             acc += part
         total = acc
         weight = total[0] + total[3] + total[5]        # trace of the (projected) sum
-        s = np.where(weight > 0, np.clip(pos / np.maximum(weight, 1e-300), 0.0, 1.0), 0.5)
-        total *= STEP
+        s = np.minimum(np.maximum(pos / np.maximum(weight, 1e-300), 0.0), 1.0)   # np.clip, cheaper
+        np.copyto(s, 0.5, where=~(weight > 0))
+        if STEP != 1.0:
+            total *= STEP
         return total[list(_FULL6)], s
 
     def _clip_to_grid(self, a, d):
@@ -190,7 +192,7 @@ class OcclusionGrid:
                 far = np.where(moving, far, np.where(inside, np.inf, -np.inf))
             tmin = near if tmin is None else np.maximum(tmin, near)
             tmax = far if tmax is None else np.minimum(tmax, far)
-        return np.clip(tmin, 0.0, 1.0), np.clip(tmax, 0.0, 1.0)
+        return np.minimum(np.maximum(tmin, 0.0), 1.0), np.minimum(np.maximum(tmax, 0.0), 1.0)
 
     def _voxels(self, seg, j, start, inc, last, live):
         """Padded flat voxel indices (same shape as j, int32) of samples j (float32 sample
