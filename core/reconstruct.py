@@ -598,15 +598,17 @@ def _interp_pairs(blk, w, h, guide):
         qx, qy = px - px % 2 + 2 * ax, py - py % 2 + 2 * ay
         inside = (qx < w) & (qy < h) & (bx * by > 0)
         i = np.flatnonzero(inside)
-        q = qy[i] * w + qx[i]
-        i, q = i[anchor[q]], q[anchor[q]]
-        u = bx[i] * by[i]
+        q = _at(qy, i) * w + _at(qx, i)
+        ok = np.flatnonzero(_at(anchor, q))
+        i, q = _at(i, ok), _at(q, ok)
+        u = _at(bx, i) * _at(by, i)
         if guide is not None:
             g, t = guide
             e = np.zeros(i.size)
+            pi = _at(p, i)
             for gc, tc in zip(g, t):
-                d = gc[p[i]] - gc[q]
-                e += (tc[p[i]] if np.ndim(tc) else tc) * d * d
+                d = _at(gc, pi) - _at(gc, q)
+                e += (_at(tc, pi) if np.ndim(tc) else tc) * d * d
             u = u * np.exp(-0.5 * e)
         src[corner, i] = q
         uu[corner, i] = u
@@ -1010,12 +1012,17 @@ def _least_error(L: np.ndarray, V: np.ndarray, w: int, h: int) -> np.ndarray:
     inc = _box_mean(inc * rel, BIAS_SMOOTH) - BIAS_SIGNIFICANCE * sd * _box_mean(noise * rel, BIAS_SMOOTH)
     inc = np.maximum(inc, 0.0) / rel
     bias2 = np.cumsum(inc[::-1], axis=0)[::-1]           # level i: increments i .. n-1
-    err = np.maximum(np.concatenate([V3[:n] + bias2, V3[n:]]).reshape(n + 1, -1), 1e-300)
-    ratio = err.min(axis=0) / err                        # 1 for the least, (0, 1) for the others
+    err = np.empty((n + 1, h * w))
+    np.add(V3[:n].reshape(n, -1), bias2.reshape(n, -1), out=err[:n])
+    err[n] = V3[n].ravel()
+    np.maximum(err, 1e-300, out=err)
+    least = err.min(axis=0)
+    ratio = least / err                                  # 1 for the least, (0, 1) for the others
     # x^1.25 as x x^(1/4) (within 2 ulp, 5 x faster than the power)
     wt = ratio * np.sqrt(np.sqrt(ratio)) if LEVEL_WEIGHT_POWER == 1.25 else ratio ** LEVEL_WEIGHT_POWER
-    wt = np.where(wt < LEVEL_WEIGHT_CUT, 0.0, wt)
-    wt[1:] = np.where(np.argmin(err, axis=0) == 0, 0.0, wt[1:])   # ties keep the widest
+    wt[wt < LEVEL_WEIGHT_CUT] = 0.0
+    widest = (err[0] == least) | np.isnan(err[0])       # np.argmin(err, axis=0) == 0
+    wt[1:, widest] = 0.0                                 # ties keep the widest
     mix = wt[0][:, None] * L[0]
     for i in range(1, n + 1):
         mix += wt[i][:, None] * L[i]
@@ -1038,10 +1045,11 @@ def _box_mean(a: np.ndarray, r: int, mode: str = "edge") -> np.ndarray:
         p[..., :, r + w:] = p[..., :, r + w - 1:r + w]
     elif mode != "constant":
         raise ValueError(f"mode must be 'edge' or 'constant', got {mode!r}")
-    rows = p[..., 0:h, :].copy()
-    for i in range(1, k):
+    rows = p[..., 0:h, :] + p[..., 1:1 + h, :]
+    for i in range(2, k):
         rows += p[..., i:i + h, :]
-    out = rows[..., 0:w].copy()
-    for i in range(1, k):
+    out = rows[..., 0:w] + rows[..., 1:1 + w]
+    for i in range(2, k):
         out += rows[..., i:i + w]
-    return out / (k * k)
+    out /= k * k
+    return out
