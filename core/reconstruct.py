@@ -512,8 +512,8 @@ def _gather_level(data, vs, w, h, c, level, guide, cols, ipairs):
     inv = _inverse2(c)
     radius = footprint_radius(c)
     own = level == 0            # level 0: the pixel's own samples with weight 1, neighbours'
-    acc = data * own[:, None]   # at their centres
-    vacc = vs * own[:, None]
+    ownf = own.astype(np.float64)[:, None]                  # at their centres
+    acc, vacc = data * ownf, vs * ownf
     interp = _interpolated(level >= SUBSAMPLE_LEVEL, w, h, guide, ipairs)
     gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
     mine = np.flatnonzero(own)
