@@ -9,7 +9,7 @@ inside every footprint ellipse at once, row by row (``_ellipse_rows``); its pixe
 mutual, so it visits half the offsets and keeps each pair both ways (``_level0_pairs``; a pair
 and its mirror share their guide differences, ``_mirrored_weights``). The pairs found are
 summed with one bincount per column, or per run of a pixel's blocks by one reduceat
-(``_scatter``). The gather works on per-pixel sums only (a pixel's samples are weighted
+(``_pair_sums``). The gather works on per-pixel sums only (a pixel's samples are weighted
 at its centre; wide footprints gather blocks of pixels), so its cost does not grow with the
 sample count.
 
@@ -478,9 +478,13 @@ def _gather_levels(data, vs, w, h, covs, guide=None, workers: int = 1):
     (means (P, K - 1), variances (P, J)); a pixel whose weights vanish keeps its own mean.
     ``guide`` (values g (P, G), inverse tolerances t: G entries, each a float or (P,)): every
     weight of a pair (p, q) is multiplied by exp(-sum_k t_pk (g_pk - g_qk)^2 / 2), g_q a block's
-    count-weighted mean guide at the block levels (cross-bilateral). ``workers`` > 1: the
-    levels are gathered on that many threads (independent of each other: the results do not
-    depend on the thread count)."""
+    count-weighted mean guide at the block levels (cross-bilateral). Each level is gathered in
+    parts: its setup (``_level_setup``), its level-0 pairs by chunks of LEVEL0_CHUNK own pixels
+    (``_level0_sums``), its block levels (``_block_sums``), then its moments from the parts'
+    sums added in that order (``_level_moments``). ``workers`` > 1: the parts run on that many
+    threads (queued setups first, so a part waits only for what is already running; about
+    10 parts of similar cost instead of 3 levels of unequal cost); the sums are added in the
+    same order, so the results do not depend on the thread count."""
     if guide is not None:                   # guide rows (G, P) from here on
         guide = (np.ascontiguousarray(np.asarray(guide[0], np.float64).T), guide[1])
     cols = [data.T, vs.T] if guide is None else [data.T, vs.T, guide[0] * data[:, -1]]
@@ -494,49 +498,82 @@ def _gather_levels(data, vs, w, h, covs, guide=None, workers: int = 1):
         levels.append(level)
     blk = np.logical_or.reduce([level >= SUBSAMPLE_LEVEL for level in levels])
     ipairs = _interp_pairs(blk, w, h, guide) if blk.any() else None     # shared by the levels
-    run = lambda i: _gather_level(data, vs, w, h, covs[i], levels[i], guide, cols, ipairs)
-    if workers > 1 and len(covs) > 1:
-        with ThreadPoolExecutor(min(int(workers), len(covs)), thread_name_prefix="covblur-gather") as pool:
-            return list(pool.map(run, range(len(covs))))
-    return [run(i) for i in range(len(covs))]
+    pool = ThreadPoolExecutor(int(workers), thread_name_prefix="covblur-gather") if workers > 1 else None
+    submit = (lambda fn, *a: fn(*a)) if pool is None else pool.submit
+    get = (lambda x: x) if pool is None else (lambda x: x.result())
+    k, j = data.shape[1], vs.shape[1]
+    try:
+        setups = [submit(_level_setup, w, h, c, level, guide, ipairs) for c, level in zip(covs, levels)]
+        # the level-0 chunks and the block levels of each level, queued after the setups they wait for
+        chunk = lambda i, a: _level0_sums(get(setups[i]), w, h, a, cols, k, j, guide)
+        block = lambda i, kk: _block_sums(get(setups[i]), w, h, kk, cols, k, j, guide)
+        parts = [[submit(chunk, i, a) for a in range(0, int(np.count_nonzero(level == 0)), LEVEL0_CHUNK)] +
+                 [submit(block, i, kk) for kk in range(1, int(level.max(initial=0)) + 1)]
+                 for i, level in enumerate(levels)]
+        done = [submit(lambda i: _level_moments(data, vs, get(setups[i]), [get(t) for t in parts[i]]), i)
+                for i in range(len(covs))]
+        return [get(d) for d in done]
+    finally:
+        if pool is not None:
+            pool.shutdown()
 
 
-def _gather_level(data, vs, w, h, c, level, guide, cols, ipairs):
-    """One filter image's (means, variances) of ``_gather_levels``: filters c (P, 2, 2), their
-    pyramid ``level`` (P,), ``guide`` (rows (G, P), t) or None, ``cols``: the per-pixel columns
-    (K + J (+ G), P) (what the pairs sum; over blocks ``_gather_blocks``), ``ipairs``:
-    ``_interp_pairs`` of all the levels' block pixels. The level-0 pairs are found and summed
-    LEVEL0_CHUNK own pixels at a time, so that their temporaries stay small (snooker 320x180:
-    -12% for ``reconstruct``; the same sums but for the order of additions)."""
-    counts = data[:, -1]
-    inv = _inverse2(c)
-    radius = footprint_radius(c)
-    own = level == 0            # level 0: the pixel's own samples with weight 1, neighbours'
-    ownf = own.astype(np.float64)[:, None]                  # at their centres
-    acc, vacc = data * ownf, vs * ownf
-    interp = _interpolated(level >= SUBSAMPLE_LEVEL, w, h, guide, ipairs)
-    gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
+@dataclass
+class _LevelSetup:
+    """What the parts of one filter image's gather share (``_level_setup``)."""
+    inv: np.ndarray          # (3, P) inverse filter rows
+    radius: np.ndarray       # (P,) footprint radii, px
+    level: np.ndarray        # (P,) pyramid level
+    own: np.ndarray          # (P,) bool: level 0
+    mine: np.ndarray         # (M,) the own pixels
+    dist: np.ndarray | None  # ``_distance_to`` the non-own pixels (None: all own)
+    interp: tuple | None     # ``_interpolated`` of the block pixels
+    gathered: np.ndarray     # (P,) bool: not interpolated
+
+
+def _level_setup(w, h, c, level, guide, ipairs) -> _LevelSetup:
+    """The ``_LevelSetup`` of filters c (P, 2, 2) at pyramid ``level`` (P,), ``guide`` (rows (G, P),
+    t) or None, ``ipairs``: ``_interp_pairs`` of all the levels' block pixels."""
+    inv, radius = _inverse2(c), footprint_radius(c)
+    own = level == 0
     mine = np.flatnonzero(own)
     dist = None if own.all() or mine.size == 0 else _distance_to(~own, w, h, int(np.ceil(radius[mine].max())))
-    for start in range(0, mine.size, LEVEL0_CHUNK):     # chunks: temporaries stay in the cache
-        p, q, e, mirror = _level0_pairs(inv, radius, own, w, h, mine[start:start + LEVEL0_CHUNK], dist)
-        if p.size:
-            _scatter(acc, vacc, p, q, e, cols, None, None, _mirrored_weights(p, q, e, mirror, guide))
-    for k in range(1, int(level.max(initial=0)) + 1):
-        p = np.flatnonzero((level == k) & gathered)
-        if p.size:
-            _gather_blocks(cols, data.shape[1], w, h, radius, inv, p, 2 ** k, acc, vacc, guide)
+    interp = _interpolated(level >= SUBSAMPLE_LEVEL, w, h, guide, ipairs)
+    gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
+    return _LevelSetup(inv, radius, level, own, mine, dist, interp, gathered)
+
+
+def _level0_sums(st: _LevelSetup, w, h, start, cols, k, j, guide):
+    """The level-0 pairs of the own pixels st.mine[start:start + LEVEL0_CHUNK] and their weighted
+    sums: [``_pair_sums``] (chunks: temporaries stay in the cache; snooker 320x180: -12% for
+    ``reconstruct``, the same sums but for the order of additions)."""
+    p, q, e, mirror = _level0_pairs(st.inv, st.radius, st.own, w, h, st.mine[start:start + LEVEL0_CHUNK], st.dist)
+    return [_pair_sums(p, q, e, cols, k, j, None, None, _mirrored_weights(p, q, e, mirror, guide))] if p.size else []
+
+
+def _level_moments(data, vs, st: _LevelSetup, parts):
+    """One filter image's (means (P, K - 1), variances (P, J)) of ``_gather_levels`` from its
+    setup ``st`` and the ``_pair_sums`` of its parts (lists, added in order): the own pixels
+    start from their own samples with weight 1 (their neighbours' weighted at their centres);
+    a pixel whose weights vanish keeps its own mean, the interpolated pixels take their
+    corners'."""
+    counts = data[:, -1]
+    ownf = st.own.astype(np.float64)[:, None]
+    acc, vacc = data * ownf, vs * ownf
+    for part in parts:
+        for sums in part:
+            _add_sums(acc, vacc, sums)
     wsum = acc[:, -1]
     ws = np.maximum(wsum, 1e-300)
     mean = acc[:, :-1] / ws[:, None]
     var = vacc / ws[:, None] / ws[:, None]
-    weak = (wsum < 1e-12) & gathered    # the interpolated pixels are set below
+    weak = (wsum < 1e-12) & st.gathered    # the interpolated pixels are set below
     if np.any(weak):
         n = np.maximum(counts[weak], 1)
         mean[weak] = data[weak, :-1] / n[:, None]
         var[weak] = vs[weak] / (n * n)[:, None]
-    if interp is not None:
-        _, tgt, src, u = interp
+    if st.interp is not None:
+        _, tgt, src, u = st.interp
         um = np.maximum(u[0] + u[1] + u[2] + u[3], 1e-300)
         for a_ in (mean, var):
             x = np.take(a_, src[0], axis=0, mode="clip") * u[0][:, None]
@@ -790,66 +827,85 @@ LEVEL0_RADIUS = 4.0   # px (blocks at coarser levels): widest footprint gathered
 BLOCK_ANISOTROPY = 4.0   # _levels: footprints more elongated than this count as this elongated
 
 
-def _gather_blocks(cols, k, w, h, radius, inv, p, b, acc, vacc, guide=None):
-    """Add to pixels ``p`` (flat) the Gaussian-weighted sums of the b x b blocks of samples in
-    their footprints (see ``gather``), each block weighted at its member pixels' centres averaged
-    by sample count (and by the guide, see ``_gather_levels``). cols (K + J (+ G), P): the
-    columns of data (P, K) and vs (P, J) as there (then the guide values times the counts);
-    acc (P, K), vacc (P, J) accumulators."""
-    block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, cols[k - 1], b, w, h)
-    j, nb = vacc.shape[1], bw * bh
+def _block_sums(st: _LevelSetup, w, h, kk, cols, k, j, guide=None):
+    """The Gaussian-weighted sums of the b x b blocks of samples (b = 2^kk) in the footprints of
+    the gathered pixels at pyramid level kk (see ``gather``), each block weighted at its member pixels' centres
+    averaged by sample count (and by the guide, see ``_gather_levels``): [``_pair_sums``], by
+    chunks of BLOCK_CHUNK pixels. cols (K + J (+ G), P): the columns of data (P, K) and vs
+    (P, J) as there (then the guide values times the counts)."""
+    p = np.flatnonzero((st.level == kk) & st.gathered)
+    if p.size == 0:
+        return []
+    b = 2 ** kk
+    block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(st.radius, cols[k - 1], b, w, h)
+    nb = bw * bh
     idx = np.flatnonzero(member)            # the others would add zeros
     bop = _at(block_of_pixel, idx)
     sums = np.stack([np.bincount(bop, _at(col, idx), nb) for col in cols[:k + j]])
     bg = None
     if guide is not None:
         bg = np.stack([np.bincount(bop, _at(col, idx), nb) for col in cols[k + j:]]) / np.maximum(sums[k - 1], 1e-300)
+    out = []
     for start in range(0, p.size, BLOCK_CHUNK):        # chunks: temporaries stay in the cache
         pc = p[start:start + BLOCK_CHUNK]
-        sel, q, e = _block_pairs(pc, b, w, bw, bh, cx, cy, bcount, reach, inv)
+        sel, q, e = _block_pairs(pc, b, w, bw, bh, cx, cy, bcount, reach, st.inv)
         if sel.size:
-            _scatter(acc, vacc, _at(pc, sel), q, e, sums, guide, bg)
+            out.append(_pair_sums(_at(pc, sel), q, e, sums, k, j, guide, bg))
+    return out
 
 
-def _scatter(acc, vacc, p, q, e, src, guide_p, guide_q, wq=None):
-    """acc[p] += w data[q], vacc[p] += w^2 vs[q] summed over pairs (p (N,), q (N,)), ``src``
-    (K + J (+ more), Q) the rows of the sources' data (K columns, as acc (P, K)) then variance
-    sums (J, as vacc (P, J)), w = exp(-e / 2) (times the guide weight exp(-sum_k t_pk (g_pk -
-    h_qk)^2 / 2) for guide_p = (rows g (G, P), t as in ``_gather_levels``) and guide_q = rows
-    h (G, Q)), or the given weights ``wq`` (N,). Pairs sorted by p in runs of REDUCE_RUN or more
-    on average (the block levels') are summed per run by one np.add.reduceat over the gathered
-    (K + J, N) columns; others column by column on 1D arrays, by gathers and bincounts over the
-    targets' span."""
+def _pair_sums(p, q, e, src, k, j, guide_p, guide_q, wq=None):
+    """The sums acc[p] += w data[q], vacc[p] += w^2 vs[q] over pairs (p (N,), q (N,)) for
+    ``_add_sums``: ``src`` (K + J (+ more), Q) the rows of the sources' data (``k`` rows) then
+    variance sums (``j`` rows), w = exp(-e / 2) (times the
+    guide weight exp(-sum_k t_pk (g_pk - h_qk)^2 / 2) for guide_p = (rows g (G, P), t as in
+    ``_gather_levels``) and guide_q = rows h (G, Q)), or the given weights ``wq`` (N,). Pairs
+    sorted by p in runs of REDUCE_RUN or more on average (the block levels') are summed per run
+    by one np.add.reduceat over the gathered (K + J, N) columns: ("rows", targets (T,), sums
+    (K + J, T)); others column by column, by gathers and bincounts over the targets' span:
+    ("span", lo, [K + J sums (hi - lo,)])."""
     if wq is None:
         wq = _pair_weights(p, q, e, guide_p, guide_q)
-    k, j = acc.shape[1], vacc.shape[1]
     if p.size and not np.any(p[1:] < p[:-1]):
         starts = np.flatnonzero(np.r_[True, p[1:] != p[:-1]])
         if p.size >= REDUCE_RUN * starts.size:
             cols = np.take(src[:k + j], q, axis=1, mode="clip")
             cols[:k] *= wq
             cols[k:] *= wq * wq
-            sums = np.add.reduceat(cols, starts, axis=1)
-            tgt = _at(p, starts)
-            acc[tgt] += sums[:k].T
-            vacc[tgt] += sums[k:].T
-            return
+            return "rows", _at(p, starts), np.add.reduceat(cols, starts, axis=1)
     lo, hi = (int(p.min()), int(p.max()) + 1) if p.size else (0, 0)
     t = p - lo
-    for i in range(k):
-        acc[lo:hi, i] += np.bincount(t, wq * _at(src[i], q), hi - lo)
+    sums = [np.bincount(t, wq * _at(src[i], q), hi - lo) for i in range(k)]
     ww = wq * wq
-    for i in range(j):
-        vacc[lo:hi, i] += np.bincount(t, ww * _at(src[k + i], q), hi - lo)
+    return "span", lo, sums + [np.bincount(t, ww * _at(src[i], q), hi - lo) for i in range(k, k + j)]
 
 
-LEVEL0_CHUNK = 8192   # _gather_level: own pixels whose level-0 pairs are found and summed at once
-BLOCK_CHUNK = 2048    # _gather_blocks: pixels whose block pairs are found and summed at once
-REDUCE_RUN = 12   # _scatter: pairs per target pixel from which a sorted run is summed by reduceat
+def _add_sums(acc, vacc, sums):
+    """Add ``_pair_sums``' ``sums`` to the accumulators acc (P, K), vacc (P, J)."""
+    k = acc.shape[1]
+    if sums[0] == "rows":
+        _, tgt, x = sums
+        acc[tgt] += x[:k].T
+        vacc[tgt] += x[k:].T
+        return
+    _, lo, cols = sums
+    if not cols or cols[0].size == 0:
+        return
+    hi = lo + cols[0].size
+    for i, col in enumerate(cols):
+        if i < k:
+            acc[lo:hi, i] += col
+        else:
+            vacc[lo:hi, i - k] += col
+
+
+LEVEL0_CHUNK = 8192   # _level0_sums: own pixels whose level-0 pairs are found and summed at once
+BLOCK_CHUNK = 2048    # _block_sums: pixels whose block pairs are found and summed at once
+REDUCE_RUN = 12   # _pair_sums: pairs per target pixel from which a sorted run is summed by reduceat
 
 
 def _pair_weights(p, q, e, guide_p, guide_q):
-    """The weights w (N,) of ``_scatter``'s pairs."""
+    """The weights w (N,) of ``_pair_sums``' pairs."""
     x = e * -0.5
     if guide_p is not None:
         gp, t = guide_p
