@@ -19,6 +19,19 @@ weight in tiles that have some get no chain (they cannot enter the eq. 21 averag
 are still marched for the occluded pass), and the chain runs on the (x, y, theta, phi) block
 alone except for paths on moving surfaces (or with moving lights or camera), as no operator but
 the motion frames feeds the time row and column.
+
+Cost (issue: cheaper covariance pass, all changes bit-identical): at 160x90, K = 16 per 2x2 tile,
+one thread, the pass runs 1.50e9 (helicopter) and 1.05e9 (snooker) instructions (callgrind), 9%
+and 4.5% fewer than before (1.65e9, 1.10e9); times best of 20 on a loaded machine: helicopter 0.207 -> 0.196 s,
+snooker 0.159 -> 0.150 s (320x180: 0.867 -> 0.796, 0.583 -> 0.571). Split at 320x180
+(helicopter): marches ~25%, chain ~30% (~800 ns per path: ~1600 array operations on 16384 rows,
+each at NumPy's per-element rate), ray casting, surfaces, shading and light samples ~25%, the
+rest glue and the block sums. All textures' tiles are one table; the chain's block is written
+through a slice when every row was traced; blockers are added row by row; one still light's
+frame is broadcast; the skipped paths' complement gathers only the fields the chain reads.
+Dropped: the chain on the ten upper entries of the symmetric 4x4 block (13% fewer chain
+instructions, but S moves by up to 2.5e-12 of its largest entry in one snooker tile), np.hypot
+as sqrt (7x cheaper, not bit-identical), full-length blocker rows (not faster at 30% occluded).
 """
 from __future__ import annotations
 

@@ -8,8 +8,20 @@ normal covariance, projected on the ray's frame (silhouette normals lie across t
 facing the ray project to nothing). Near a segment end lying on a surface, that surface's normal is
 projected out of the voxels met (see ``march``): the surfaces a path starts or ends on never occlude
 it, even at grazing angles, while other geometry in those voxels still does. In mostly empty grids
-the march first tests groups of GROUP samples against the occupancy dilated by 2 voxels and
+the march first tests groups of GROUP samples against the occupancy dilated by the group's reach
+(1 voxel along an axis where the group moves at most 2/3 of a voxel per sample, else 2) and
 samples only the groups that can meet something (the same samples, in the same order).
+
+Measured (issue: cheaper covariance pass; bit-identical sums, captured march inputs of a whole
+pass, best of 5, one thread, shared machine): helicopter 320x180 0.249 -> 0.19 s, snooker
+0.154 -> 0.144 s. The per-axis reach keeps 30% fewer groups in the helicopter; lanes past a
+segment's end repeat its last sample instead of a masked store and transposed copies. What stays
+is at NumPy's per-element rate: in the helicopter ~28 samples per segment, 7 group tests, 2.5
+kept groups and 1.2 hits; in the dense snooker grid (no group test pays) the 10 samples and 2
+hits per segment, the end-class bookkeeping of the hits and the per-segment projections. Tried
+and dropped: groups of 8 or 16 before the groups of 4 (most are kept: no fewer tests), pairs
+(twice the tests for a third fewer lanes), int64 voxel indices, np.add.reduceat for the sums
+(slower than np.bincount), 131072 or 524288 points per chunk (slower).
 """
 from __future__ import annotations
 
