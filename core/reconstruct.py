@@ -9,9 +9,10 @@ inside every footprint ellipse at once, row by row (``_ellipse_rows``); its pixe
 mutual, so it visits half the offsets and keeps each pair both ways (``_level0_pairs``; a pair
 and its mirror share their guide differences, ``_mirrored_weights``). The pairs found are
 summed with one bincount per column, or per run of a pixel's blocks by one reduceat
-(``_pair_sums``). The gather works on per-pixel sums only (a pixel's samples are weighted
-at its centre; wide footprints gather blocks of pixels), so its cost does not grow with the
-sample count.
+(``_pair_sums``), a chunk of pixels at a time, each filter image in parts that the workers
+share (``_gather_levels``). The gather works on per-pixel sums only (a pixel's samples are
+weighted at its centre; wide footprints gather blocks of pixels), so its cost does not grow with
+the sample count.
 
 ``reconstruct`` is the renderer's image: the eq. 24 filter and narrower versions of it, each
 pixel keeping the one of least estimated error (variance from the samples, squared bias from the
@@ -23,6 +24,34 @@ low-pass of the demodulated radiance itself, with a tolerance widened by the low
 ratio adaptive/uniform, 160x90, 32 spp, seeds 1-3: helicopter 0.669 -> 0.554, snooker
 0.395 -> 0.367, defocus-and-motion test scene 0.587 -> 0.590). Measurements behind each step:
 docs/math.md section 3.
+
+Cost (fifth session; ``reconstruct`` alone on the captured inputs of 64-spp seed-1 renders,
+interleaved with a copy of the previous module, best of 15-21 on the shared 2-core machine;
+images within 8e-17 of their max): snooker 320x180 323 -> 243 ms CPU on one thread (-25%),
+258 -> 206 ms wall on two workers (-20%); helicopter 320x180 298 -> 213 ms (-29%), 217 -> 193 ms
+(-11%); 160x90 snooker 57 -> 51 ms (-10%), wall 66 -> 59 ms; helicopter 39 -> 33 ms, wall 43 ->
+37 ms. Instructions per snooker reconstruct (callgrind) 2392 M -> 2068 M: most of the time saved
+was the kernel's. Where it went: (1) the level-0 pairs found, weighted and summed LEVEL0_CHUNK
+own pixels at a time, the block pairs BLOCK_CHUNK pixels at a time, into bincounts over the
+chunk's span of targets: temporaries of a few hundred kB instead of tens of MB, which the C
+allocator gave back to the kernel and page-faulted in again (18.5 k -> 12.6 k minor faults per
+reconstruct; the old module with malloc's trim and mmap thresholds raised through the
+environment: 318 -> 277 ms); (2) the hot gathers by np.take in its "clip" mode (``_at``):
+fancy indexing was 27% of the instructions, and take without the raising bounds test is 2-3 x
+faster per element and runs without the GIL; (3) each filter image in parts (setup, level-0
+chunks, block levels, moments) queued on the workers instead of one task per level (snooker's
+three were 76 / 65 / 48 ms: two threads finished at 113 ms instead of ~95), the parts' sums
+added in a fixed order (bit-identical to one thread); (4) the interpolated pixels from
+corner-major rows of sources and weights (4 row gathers instead of 8 bincounts; the same
+sums); (5) smaller: level-0 candidates by repeating each row's values, inverse filters as
+rows, clamp_filter skipping the finite mask of finite input, fewer passes in the level choice
+and the box means. Tried and dropped: chunks of 1024-4096 pixels (more Python per pair; at
+2048 the two-worker wall +6 to +25%); the 9 columns of a pair taken as one row-major gather
+(its strided multiplies: 1.5 x slower); take(out=) into reused buffers (no gain); clamping the
+narrower filters and making the two level choices on the workers too (160x90 wall +3 to +10%,
+320x180 within noise); np.repeat replaced by a cumulative-sum owner index (+3% instructions);
+np.add.at instead of bincount (3 x slower). Left: the bincounts of the level-0 sums (~9% of the
+instructions, holding the GIL), the gathers (~24%), the block pairs.
 """
 from __future__ import annotations
 

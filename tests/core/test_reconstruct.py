@@ -113,9 +113,14 @@ def test_level0_pairs_of_pixel_chunks_are_the_whole_image_pairs(monkeypatch):
     whole = _gather_levels(data, vs, w, h, covs, guide)
     monkeypatch.setattr(rec, "LEVEL0_CHUNK", 5)
     monkeypatch.setattr(rec, "BLOCK_CHUNK", 3)
-    for (m0, v0), (m1, v1) in zip(whole, _gather_levels(data, vs, w, h, covs, guide)):
+    chunked = _gather_levels(data, vs, w, h, covs, guide)
+    for (m0, v0), (m1, v1) in zip(whole, chunked):
         np.testing.assert_allclose(m1, m0, rtol=1e-13, atol=1e-15)
         np.testing.assert_allclose(v1, v0, rtol=1e-13, atol=1e-15)
+    # the parts (setups, chunks, block levels, moments) on three threads: the same sums, bit for bit
+    for (m0, v0), (m1, v1) in zip(chunked, _gather_levels(data, vs, w, h, covs, guide, workers=3)):
+        np.testing.assert_array_equal(m1, m0)
+        np.testing.assert_array_equal(v1, v0)
 
 
 def _inside(cov, d):
