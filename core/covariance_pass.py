@@ -5,9 +5,10 @@ first surface, samples a light there, and carries a 5x5 spectrum covariance from
 sensor: light initialisation (rect, disk, point, spot, sun; a textured world by the angular spectrum
 of its map around the sampled direction, a plain-colour world has none),
 the light's motion frame, travel with the occlusion grid's blocker added where the segment meets
-occluders, reflection (foreshortening, curvature from the shading normals, texture spectrum, cosine,
-BRDF lobe, the receiver's motion frame with translation and spin), travel to the lens with its
-occluders, the camera's motion frame and the thin lens. Per pixel the covariances are averaged with
+occluders (in the occluders' moving frame: the grid's mean velocity of the voxels met), reflection
+(foreshortening, curvature from the shading normals, texture spectrum, cosine, BRDF lobe, the
+receiver's motion frame with translation and spin), travel to the lens with its occluders, the
+camera's motion frame and the thin lens. Per pixel the covariances are averaged with
 the radiance weights of eq. 21 (luminance of the unshadowed light sample; pixels whose paths carry
 no radiance, e.g. mirrors lit only through reflection, fall back to the plain mean).
 
@@ -17,8 +18,15 @@ confusion and the projected motion over the shutter, both in pixels.
 Work that cannot change the field is left out (the field stays bit-identical): paths without
 weight in tiles that have some get no chain (they cannot enter the eq. 21 average; both segments
 are still marched for the occluded pass), and the chain runs on the (x, y, theta, phi) block
-alone except for paths on moving surfaces (or with moving lights or camera), as no operator but
-the motion frames feeds the time row and column.
+alone except for paths on moving surfaces, behind moving occluders (or with moving lights or
+camera), as no operator but the motion frames feeds the time row and column.
+
+Moving occluders (fifth session): equal-spp relMSE ratio adaptive/uniform (bench/bench_quality.py,
+4096-spp references, 160x90), without -> with their moving frame: 32 spp, seeds 1-6, snooker 0.224
+-> 0.219, helicopter 0.385 -> 0.392, test scene 0.538 -> 0.549; 64 spp, seeds 1-6, snooker 0.241
+-> 0.244, helicopter 0.433 -> 0.439 (the helicopter's body under the rotor 0.282 -> 0.226 of
+uniform's error, the rotor 0.310 -> 0.324): no change beyond the seeds' spread. The pass costs about
+7% more on the helicopter (more paths on the 5 x 5 chain).
 
 Cost (issue: cheaper covariance pass, all changes bit-identical): at 160x90, K = 16 per 2x2 tile,
 one thread, the pass runs 1.50e9 (helicopter) and 1.05e9 (snooker) instructions (callgrind), 9%
@@ -291,17 +299,20 @@ class CovarianceTracer:
         # occlusion along both segments for every hit (the occluded pass counts every path)
         p3, ng3 = _vec(rows.p), _vec(rows.ng)
         seg_a, seg_len = self._light_segment(ls, p3)
-        N1, s1 = self.grid.march_components(seg_a, p3, n_b=ng3)
+        moves = self.grid.velocity is not None        # moving occluders: their velocities too
+        N1, s1, *V1 = self.grid.march_components(seg_a, p3, n_b=ng3, velocity=moves)
         lens_pt = _vec(self._lens_points(lens[h], t))
-        N2, s2 = self.grid.march_components(p3, lens_pt, n_a=ng3)
+        N2, s2, *V2 = self.grid.march_components(p3, lens_pt, n_a=ng3, velocity=moves)
         u_wo = ch._unit(_vec(wo))
         o1 = _occluded(N1, ch._unit(-_vec(ls.wi)))
         o2 = _occluded(N2, u_wo)
+        # a blocker only where the segment counts as occluded (the chain adds no other)
+        V1, V2 = (np.where(o, v[0], 0.0) if v else None for o, v in ((o1, V1), (o2, V2)))
         depth = self._depth(rows.p, p3, t)
         px_size = np.maximum(depth, 0.0) / cam.pixels_per_tan       # m per pixel at the receiver
         dl = lens_pt - p3
         dist = np.sqrt(dl[0] * dl[0] + dl[1] * dl[1] + dl[2] * dl[2])
-        seg = (seg_len, N1, s1, o1, dist, N2, s2, o2, px_size, u_wo)
+        seg = (seg_len, N1, s1, o1, dist, N2, s2, o2, px_size, u_wo, V1, V2)
 
         pos = np.isfinite(weight) & (weight > 0)
         if group > 0:                       # hits whose covariance can enter the group's average
@@ -333,30 +344,33 @@ class CovarianceTracer:
     def _trace_into(self, X, h, q, rows, t, sh, ls, seg, dim):
         """X[..., h[q]] = the chain of the hits q (k,) (indices into the hit rows: their surface
         ``rows``, times t, shading sh, light samples ls, the marched segments ``seg`` of paths()).
-        dim 4: without the time row and column, then the hits on moving surfaces in full."""
+        dim 4: without the time row and column, then the hits on moving surfaces, or behind
+        moving occluders, in full."""
         inp = self._chain_inputs(q, rows, t, sh, ls, seg)
         idx = h[q]
         if idx.size == X.shape[-1]:         # every row (h, q sorted and unique): a slice, no scatter
             idx = slice(None)
         X[:dim, :dim, idx] = self._chain(inp, dim)
         if dim == 4:
-            mv = ch._rows_nonzero(inp["v"], inp["w"])
+            mv = ch._rows_nonzero(inp["v"], inp["w"], inp["V1"], inp["V2"])
             if mv is not None:
                 X[:, :, h[q[mv]]] = self._chain(_sub_inputs(inp, mv), 5)
 
     def _chain_inputs(self, q, rows, t, sh, ls, seg):
         """The chain's per-path inputs for the hits q (k,) (see _trace_into): a dict of arrays
         with k rows (component-first ones along their last axis; ``ls`` a LightSample, ``p``
-        (k, 3)); K, T, v, w None when no row has them."""
-        seg_len, N1, s1, o1, dist, N2, s2, o2, px_size, u_wo = seg
+        (k, 3)); K, T, v, w, V1, V2 None when no row has them (V1, V2 (3, k): the occluders'
+        velocities on the two segments)."""
+        seg_len, N1, s1, o1, dist, N2, s2, o2, px_size, u_wo, V1, V2 = seg
         if q.size < t.size:
             rows, sh, ls = (_take_fields(rows, q, _CHAIN_ROWS), _take_fields(sh, q, _CHAIN_SHADING),
                             _take_fields(ls, q, _CHAIN_LIGHT))
             t = t[q]
             seg_len, s1, o1, dist, s2, o2, px_size = (a[q] for a in (seg_len, s1, o1, dist, s2, o2, px_size))
             N1, N2, u_wo = (np.take(a, q, axis=1) for a in (N1, N2, u_wo))
+            V1, V2 = (None if v is None else np.take(v, q, axis=1) for v in (V1, V2))
         return dict(ls=ls, p=rows.p, t=t, seg_len=seg_len, N1=N1, s1=s1, o1=o1, dist=dist, N2=N2,
-                    s2=s2, o2=o2, px_size=px_size, u_wo=u_wo, ns=_vec(rows.ns),
+                    s2=s2, o2=o2, px_size=px_size, u_wo=u_wo, V1=_any(V1), V2=_any(V2), ns=_vec(rows.ns),
                     B=self._lobes(sh), K=self._shape(rows, t),
                     T=self._texture(rows, t), v=_opt_vec(self._velocity(rows)),
                     w=_opt_vec(self._spin(rows, t)))
@@ -368,11 +382,12 @@ class CovarianceTracer:
         t, ls = inp["t"], inp["ls"]
         Xh, ex, ey = self._light(ls, t.size, t, dim)
         Xh = self._light_motion(Xh, ex, ey, ls, inp["p"], t)
-        self._travel_occluded(Xh, ex, ey, inp["N1"], inp["s1"], inp["o1"], inp["seg_len"], inp["px_size"])
+        self._travel_occluded(Xh, ex, ey, inp["N1"], inp["s1"], inp["o1"], inp["seg_len"], inp["px_size"],
+                              inp["V1"])
         Xh, ex, ey = ch._reflect(Xh, ex, ey, inp["ns"], inp["u_wo"], inp["B"], inp["K"], None,
                                  inp["v"], inp["w"], Tf=inp["T"])
         self._travel_occluded(Xh, ex, ey, inp["N2"], inp["s2"], inp["o2"], inp["dist"],
-                              inp["px_size"] * (1.0 - inp["s2"]))
+                              inp["px_size"] * (1.0 - inp["s2"]), inp["V2"])
         self._camera_motion(Xh, ex, ey, t)
         A, _ = cam.to_world(t if cam.moving else t[:1])
         return ch._camera_lens(Xh, ex, ey, A if cam.moving else A[0],     # a still camera: one rotation
@@ -485,14 +500,17 @@ class CovarianceTracer:
         X[..., r] = Xr
         return X
 
-    def _travel_occluded(self, X, ex, ey, N, s, occ, length, edge):
-        """Travel ``length`` (n,) of X (5, 5, n) in place, frame ex, ey (3, n), with the blocker of
-        summed normal moments N (9, n) (occlusion_grid.march_components) added at the fraction s
-        of the way on the rows ``occ`` (n,) bool (_occluded), its edges sharp down to ``edge``
+    def _travel_occluded(self, X, ex, ey, N, s, occ, length, edge, V=None):
+        """Travel ``length`` (n,) of X (dim, dim, n) in place, frame ex, ey (3, n), with the blocker
+        of summed normal moments N (9, n) (occlusion_grid.march_components) added at the fraction
+        s of the way on the rows ``occ`` (n,) bool (_occluded), its edges sharp down to ``edge``
         (n,) metres (the pixel footprint there) or the voxel size, whichever is smaller: a coarse
         grid then marks more of the image as occluded (oversampling, as the paper notes) rather
         than blurring shadows. Travel composes (T(a) T(b) = T(a + b)), so X travels the whole
-        length and the blocker only the rest of the way."""
+        length and the blocker only the rest of the way. V (3, n) or None: the blocker's world
+        velocity (m per shutter unit); with the time row (dim 5) the blocker enters in its moving
+        frame (cv.from_moving_frame: its spatial spectrum sheared into time), as the receiver's
+        own motion does in the reflection."""
         cell = self.grid.cell
         cv._travel(X, cv._distance(length))
         r = np.flatnonzero(occ)
@@ -514,7 +532,14 @@ class CovarianceTracer:
                (1, 2): -b * o01, (1, 3): -b * o11}
         bb = b * b
         add.update({(2, 2): bb * o00, (2, 3): bb * o01, (3, 3): bb * o11})
-        for (i, j), v in add.items():   # ten entries, not rows: each row's r gathered, added, put back
+        if V is not None and X.shape[0] == 5:
+            # from the blocker's moving frame: x_world = x + v t on its spatial block, then travel
+            Vr = np.take(V, r, axis=1)
+            vx, vy = ch._dot(Vr, exr), ch._dot(Vr, eyr)
+            ox, oy = -(vx * o00 + vy * o01), -(vx * o01 + vy * o11)
+            add.update({(0, 4): ox, (1, 4): oy, (2, 4): -b * ox, (3, 4): -b * oy,
+                        (4, 4): vx * vx * o00 + 2.0 * vx * vy * o01 + vy * vy * o11})
+        for (i, j), v in add.items():   # entries, not rows: each row's r gathered, added, put back
             for row in ((X[i, j],) if i == j else (X[i, j], X[j, i])):
                 row[r] = np.take(row, r) + v
         return X
@@ -713,6 +738,11 @@ _dot = geometry.dot_rows
 def _vec(a):
     """(n, 3) rows -> contiguous component-first (3, n) float64."""
     return np.ascontiguousarray(np.asarray(a, np.float64).T)
+
+
+def _any(a):
+    """``a``, or None when it is None or all zero."""
+    return a if a is not None and np.any(a) else None
 
 
 def _opt_vec(a):

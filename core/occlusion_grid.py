@@ -37,15 +37,17 @@ STEP = 1.0                    # march step in voxel sizes
 POINTS_PER_CHUNK = 262_144    # march points processed at once (cache-sized temporaries)
 GROUP = 4                     # march samples per group tested at once against the dilated occupancy
 REACH_MARGIN = 1e-3           # voxels: allowance of a group's reach in the group test (plus float32 rounding)
+MOTION_H = 1e-3               # shutter units: half step of the samples' velocity differences
 DILATED_FILL_MAX = 0.5        # use the group test when less than this share of voxels is near occupied ones
 
 
 class OcclusionGrid:
     """Sparse voxel grid. origin (3,) world corner, cell (float, m), shape (3,) int voxels,
     index (nx, ny, nz) int32 row into ``cov`` (-1: empty), cov (K, 3, 3) float64 E[n n^T] per
-    occupied voxel, hits (K,) samples per voxel."""
+    occupied voxel, hits (K,) samples per voxel, velocity (K, 3) float64 the samples' mean world
+    velocity (m per shutter unit), or None when nothing in the grid moves."""
 
-    def __init__(self, origin, cell, shape, index, cov, hits):
+    def __init__(self, origin, cell, shape, index, cov, hits, velocity=None):
         self.origin = np.asarray(origin, np.float64)
         self.cell = float(cell)
         self.shape = np.asarray(shape, np.int64)
@@ -69,6 +71,9 @@ class OcclusionGrid:
             self._dilated = bits
         c9 = np.asarray(cov, np.float64).reshape(-1, 9)
         self._cov6 = np.ascontiguousarray(c9[:, [3 * i + j for i, j in _UPPER]].T)   # (6, K) upper entries
+        moves = velocity is not None and bool(np.any(velocity))
+        self.velocity = np.asarray(velocity, np.float64) if moves else None
+        self._vel3 = np.ascontiguousarray(self.velocity.T) if moves else None      # (3, K)
 
     @property
     def occupied(self) -> int:
@@ -78,8 +83,9 @@ class OcclusionGrid:
     @classmethod
     def build(cls, scene, resolution: int, rng: np.random.Generator) -> "OcclusionGrid":
         """Fill a grid of ``resolution`` voxels along the longest side of the scene's bounds (over
-        all motion keys) from area-weighted surface samples at random shutter times. Degenerate and
-        non-finite triangles are ignored; an empty scene gives an empty grid."""
+        all motion keys) from area-weighted surface samples at random shutter times, with each
+        voxel's mean sample velocity (central differences of MOTION_H shutter units). Degenerate
+        and non-finite triangles are ignored; an empty scene gives an empty grid."""
         res = int(resolution)
         if res < 1:
             raise ValueError(f"grid_resolution must be at least 1, got {resolution}")
@@ -103,11 +109,18 @@ class OcclusionGrid:
         n = int(np.clip(SAMPLES_PER_CELL_AREA * total / cell ** 2, MIN_SURFACE_SAMPLES, MAX_SURFACE_SAMPLES))
         tri = rng.choice(area.size, n, p=area / total)
         t = rng.random(n) if scene.motion_keys > 1 else np.zeros(n)
-        verts = world_corners(scene, MotionKeys(scene.object_xform), tri, t)
+        keys = MotionKeys(scene.object_xform)
+        verts = world_corners(scene, keys, tri, t)
         r1, r2 = rng.random(n), rng.random(n)
         s = np.sqrt(r1)
         w = np.stack([1 - s, s * (1 - r2), s * r2], 1)
         p = np.einsum("nc,nci->ni", w, verts)
+        vel = None
+        if scene.motion_keys > 1:
+            t0, t1 = np.clip(t - MOTION_H, 0.0, 1.0), np.clip(t + MOTION_H, 0.0, 1.0)
+            p0 = np.einsum("nc,nci->ni", w, world_corners(scene, keys, tri, t0))
+            p1 = np.einsum("nc,nci->ni", w, world_corners(scene, keys, tri, t1))
+            vel = (p1 - p0) / (t1 - t0)[:, None]
         nrm = np.cross(verts[:, 1] - verts[:, 0], verts[:, 2] - verts[:, 0])
         length = np.linalg.norm(nrm, axis=1)
         good = np.isfinite(length) & (length > 0) & np.all(np.isfinite(p), axis=1)
@@ -115,6 +128,8 @@ class OcclusionGrid:
         ijk = np.floor((p - lo) / cell).astype(np.int64)
         inside = np.all((ijk >= 0) & (ijk < shape), axis=1)
         ijk, nrm = ijk[inside], nrm[inside]
+        if vel is not None:
+            vel = vel[good][inside]
         flat = (ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]
         cells, inverse, hits = np.unique(flat, return_inverse=True, return_counts=True)
         outer = nrm[:, :, None] * nrm[:, None, :]
@@ -122,7 +137,10 @@ class OcclusionGrid:
         cov = (cov / hits[:, None]).reshape(-1, 3, 3)
         index = np.full(int(np.prod(shape)), -1, np.int32)
         index[cells] = np.arange(cells.size, dtype=np.int32)
-        return cls(lo, cell, shape, index.reshape(tuple(shape)), cov, hits)
+        if vel is not None:
+            vel = np.stack([np.bincount(inverse, vel[:, k], cells.size) for k in range(3)], -1) / hits[:, None]
+            vel = np.where(np.isfinite(vel), vel, 0.0)
+        return cls(lo, cell, shape, index.reshape(tuple(shape)), cov, hits, vel)
 
     def march(self, a: np.ndarray, b: np.ndarray, n_a=None, n_b=None):
         """Sum the normal covariances met along segments a -> b (N, 3) world, sampled every STEP
@@ -139,15 +157,20 @@ class OcclusionGrid:
                                          np.ascontiguousarray(np.asarray(b, np.float64).T), *ends)
         return np.ascontiguousarray(total.T).reshape(n, 3, 3), s
 
-    def march_components(self, a: np.ndarray, b: np.ndarray, n_a=None, n_b=None):
+    def march_components(self, a: np.ndarray, b: np.ndarray, n_a=None, n_b=None, velocity=False):
         """``march`` on component-first arrays: a, b (3, N) float64 world, n_a, n_b None or
-        (3, N) unit normals. Returns (N_cov (9, N) float64, row-major 3x3 entries first; s (N,))."""
+        (3, N) unit normals. Returns (N_cov (9, N) float64, row-major 3x3 entries first; s (N,)),
+        and with ``velocity`` a third array V (3, N): the voxels' mean velocity weighted by the
+        trace of their covariance (before the end projections), 0 where none is met or nothing
+        moves."""
         n = a.shape[1]
         given = [e for e in (n_a, n_b) if e is not None]
         total = np.zeros((6, 1 << len(given), n))   # per end class: near none, the first, ... end
         pos = np.zeros(n)
+        vel = np.zeros((4, n)) if velocity and self._vel3 is not None else None   # sums, trace
         if self.occupied == 0 or n == 0:
-            return np.zeros((9, n)), np.full(n, 0.5)
+            out = np.zeros((9, n)), np.full(n, 0.5)
+            return out + (np.zeros((3, n)),) if velocity else out
         bad = ~(np.isfinite(a).all(axis=0) & np.isfinite(b).all(axis=0))
         if bad.any():                             # non-finite segments meet nothing
             a = np.where(bad, 0.0, a)
@@ -166,7 +189,7 @@ class OcclusionGrid:
         while start < n:
             base = cum[start - 1] if start else 0
             stop = min(max(int(np.searchsorted(cum, base + POINTS_PER_CHUNK, side="right")), start + 1), n)
-            self._march_chunk(start, stop, q0, dq, f0, f1, steps, near, (n_a, n_b), total, pos)
+            self._march_chunk(start, stop, q0, dq, f0, f1, steps, near, (n_a, n_b), total, pos, vel)
             start = stop
         # samples near an end on a surface: projected once per segment and end class
         # (P (sum C) P = sum P C P: the normal is the segment's, not the sample's)
@@ -183,7 +206,10 @@ class OcclusionGrid:
         np.copyto(s, 0.5, where=~(weight > 0))
         if STEP != 1.0:
             total *= STEP
-        return total[list(_FULL6)], s
+        if not velocity:
+            return total[list(_FULL6)], s
+        v = np.zeros((3, n)) if vel is None else vel[:3] / np.maximum(vel[3], 1e-300)
+        return total[list(_FULL6)], s, v
 
     def _clip_to_grid(self, a, d):
         """Parameters (tmin, tmax) (N,) of the part of segments a + t d (a, d (3, N)), t in [0, 1],
@@ -248,11 +274,12 @@ class OcclusionGrid:
             keep |= np.take(wide, seg)
         return keep
 
-    def _march_chunk(self, lo, hi, q0, dq, f0, f1, steps, near, ends, total, pos):
+    def _march_chunk(self, lo, hi, q0, dq, f0, f1, steps, near, ends, total, pos, vel=None):
         """Segments lo:hi of a march (component-first arrays, see march_components): adds their
         summed upper covariance entries to total (6, end classes, N) (class bit b set: samples
-        within NEAR_END of the b-th given end normal) and their trace-weighted sample positions to
-        pos (N,) (weights after the end projections)."""
+        within NEAR_END of the b-th given end normal), their trace-weighted sample positions to
+        pos (N,) (weights after the end projections) and, given vel (4, N), their trace-weighted
+        voxel velocities and traces (before the projections) to it."""
         cnt = steps[lo:hi]
         m = hi - lo
         if int(cnt.sum()) == 0:
@@ -327,6 +354,10 @@ class OcclusionGrid:
         for j in range(6):
             total[j, :n_cls, lo:hi] += np.bincount(idx, c[j], m * n_cls).reshape(n_cls, m)
         pos[lo:hi] += np.bincount(r_hit, wg, m)
+        if vel is not None:
+            for k in range(3):   # three components, not rows
+                vel[k, lo:hi] += np.bincount(r_hit, tr * np.take(self._vel3[k], row), m)
+            vel[3, lo:hi] += np.bincount(r_hit, tr, m)
 
 
 _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))   # the six entries of a symmetric 3x3

@@ -84,7 +84,8 @@ def test_groups_whose_weighted_paths_fail_trace_the_skipped_ones(spot_lit, monke
 
 def test_the_image_and_lens_block_does_not_need_the_time_row(monkeypatch):
     """The (x, y, theta, phi) block of a chain is the same without the time row and column, which
-    stay 0 where no motion reaches; a moving box makes both kinds of paths."""
+    stay 0 where no motion reaches (no moving receiver, no moving occluder on either segment); a
+    moving box makes both kinds of paths."""
     from core.build import box_mesh, rotate, sphere_mesh
 
     b = SceneBuilder(12, 8, motion_keys=2)
@@ -108,7 +109,9 @@ def test_the_image_and_lens_block_does_not_need_the_time_row(monkeypatch):
     inp = chains[0]
     X4, X5 = real(inp, 4), real(inp, 5)
     moving = np.any(inp["v"] != 0, axis=0) | np.any(inp["w"] != 0, axis=0)
-    assert 20 < moving.sum() < moving.size - 20
+    behind = np.any(inp["V1"] != 0, axis=0) | np.any(inp["V2"] != 0, axis=0)   # the box's shadow
+    assert 20 < moving.sum() and behind.sum() > 20 and (moving | behind).sum() < moving.size - 20
+    moving |= behind
     np.testing.assert_array_equal(X4, X5[:4, :4])
     assert np.all(X5[4, :, ~moving] == 0) and np.all(X5[:, 4, ~moving] == 0)
     assert np.all(np.abs(X5[4, 4, moving]) > 0)
