@@ -626,3 +626,13 @@ def test_levels_gathered_on_threads_give_the_same_image():
     one = reconstruct(grid, F, 8.0, albedo=albedo)
     two = reconstruct(grid, F, 8.0, albedo=albedo, workers=2)
     np.testing.assert_array_equal(one, two)
+
+
+def test_channel_mean_is_numpys_mean_bit_for_bit():
+    from core.reconstruct import _channel_mean
+    rng = np.random.default_rng(31)
+    for shape in [(50, 1), (50, 2), (50, 3), (7, 9, 3), (40, 7), (40, 8), (40, 11)]:
+        for scale in (1.0, 1e-300, 1e300):
+            a = rng.normal(size=shape) * scale
+            np.testing.assert_array_equal(_channel_mean(a), np.mean(a, axis=-1))
+            np.testing.assert_array_equal(_channel_mean(a[..., ::2]), np.mean(a[..., ::2], axis=-1))
