@@ -45,7 +45,10 @@ added in a fixed order (bit-identical to one thread); (4) the interpolated pixel
 corner-major rows of sources and weights (4 row gathers instead of 8 bincounts; the same
 sums); (5) smaller: level-0 candidates by repeating each row's values, inverse filters as
 rows, clamp_filter skipping the finite mask of finite input, fewer passes in the level choice
-and the box means. Tried and dropped: chunks of 1024-4096 pixels (more Python per pair; at
+and the box means, channel means by column sums (``_channel_mean``). In the renderer
+(bench/bench_adaptive.py --scale 1.0 --spp 64 --paths 16 --ref-spp 4096 --repeat 2, noisy: the
+before run was on a busier machine): reconstruction stage snooker 0.34 s (4.0% of 8.45 s) ->
+0.23 s (4.1% of 5.66 s), helicopter 0.30 s (4.9%) -> 0.23 s (3.8%). Tried and dropped: chunks of 1024-4096 pixels (more Python per pair; at
 2048 the two-worker wall +6 to +25%); the 9 columns of a pair taken as one row-major gather
 (its strided multiplies: 1.5 x slower); take(out=) into reused buffers (no gain); clamping the
 narrower filters and making the two level choices on the workers too (160x90 wall +3 to +10%,
