@@ -6,7 +6,7 @@ Geometry is split by how it moves over the shutter:
   each ray is moved into it by the inverse of the object's transform interpolated at the ray's
   time (``geometry.MotionKeys``, as the camera and Cycles), which is exact for the interpolated
   motion. The direction is not renormalised, so hit distances are world distances. Rays are first
-  culled against a sphere holding the object over the whole shutter;
+  culled against a world box holding the object over the whole shutter (``_swept_box``);
 - deforming objects (vertex keys varying): time-sliced BVHs in world space. Each key interval is
   cut into enough slices that the geometry moves by at most ~2% of its size per slice (at most
   ``max_slices`` slices per object); a slice holds the geometry at its centre time and answers the
@@ -15,6 +15,9 @@ Geometry is split by how it moves over the shutter:
   hit point on the surface at the ray's exact time from the slice's barycentrics.
 Triangles with non-finite vertices, or zero area at every key, are dropped with a message in
 ``Accel.warnings``. embreex releases the GIL, so each batch is split over a thread pool.
+The box cull of moving groups is conservative: the boxes are padded for the float32 rounding of the
+rays and of embree's arithmetic (``_RaySlabs``), so a culled ray cannot hit, and the surviving rays
+are cast exactly as without the cull.
 """
 from __future__ import annotations
 
@@ -32,6 +35,11 @@ from .geometry import MotionKeys, TriangleTable, apply, dot_rows
 _T_MAX32 = np.float32(1e37)  # embree's "no limit"
 _MIN_CHUNK = 8192            # rays per thread below which a batch is not split
 _SLICE_MOTION = 0.02         # fraction of an object's size a deforming slice may move
+# box padding per unit of coordinate magnitude (of the rays and the box): ~70 float32 ulps, far
+# above the rounding of rays to float32 and of embree's float32 intersection arithmetic
+_F32_PAD = 4e-6
+_BOX_SAMPLES = 256           # transform samples per key segment for a rigid object's swept box
+_BOX_POINTS = 512            # more vertices than this: the swept box of the local box's corners
 
 
 @dataclass
@@ -60,9 +68,11 @@ class _Group:
     tri_map: np.ndarray             # (T_group,) local primitive -> scene triangle index
     obj: int = -1                   # object index (rigid, deform)
     slice_edges: np.ndarray | None = None  # (S+1,) shutter times bounding the slices (deform)
-    centre: np.ndarray | None = None       # world sphere holding the object over the shutter
-    radius: float = 0.0
-    n_slices: int = 1
+    lo: np.ndarray | None = None           # (3,) world box holding the object over the shutter
+    hi: np.ndarray | None = None
+    mag: float = 0.0                       # coordinate magnitude of the box and the transform's origin
+    cond: float = 1.0                      # condition number of the object's scale (rigid): rounding in
+    n_slices: int = 1                      # its local frame is this much larger in the world
 
 
 class Accel:
@@ -132,19 +142,8 @@ class Accel:
             self.warnings.append(f"object '{name}': dropped {count} zero-area triangle(s)")
 
     def _add_rigid(self, o, ids, local32):
-        lo, hi = local32.reshape(-1, 3).min(0).astype(np.float64), local32.reshape(-1, 3).max(0).astype(np.float64)
-        centre = 0.5 * (lo + hi)
-        r_local = 0.5 * np.linalg.norm(hi - lo)
-        smax = np.max(np.linalg.svd(self.motion.rest[o], compute_uv=False))  # largest scale over keys
-        # a sphere holding the object over the whole shutter: the centre's path sampled finely,
-        # padded by the largest step between samples
-        ts = np.linspace(0.0, 1.0, 64 * (self.motion.m - 1) + 1)
-        a, b = self.motion.at(ts, np.full(ts.size, o))
-        path = apply(a, b, np.broadcast_to(centre, (ts.size, 3)))
-        mid = 0.5 * (path.min(0) + path.max(0))
-        step = np.max(np.linalg.norm(np.diff(path, axis=0), axis=1))
-        radius = (np.max(np.linalg.norm(path - mid, axis=1)) + step + r_local * smax) * (1 + 1e-6) + 1e-30
-        self.groups.append(_Group("rigid", [_bvh(local32)], ids, obj=o, centre=mid, radius=float(radius)))
+        lo, hi, mag, cond = _swept_box(self.motion, o, local32)
+        self.groups.append(_Group("rigid", [_bvh(local32)], ids, obj=o, lo=lo, hi=hi, mag=mag, cond=cond))
 
     def _add_deforming(self, o, ids, local_keys, max_slices, name):
         """local_keys (M, t, 3, 3) object-space corners per key of object o's triangles."""
@@ -177,10 +176,9 @@ class Accel:
             bvhs.append(_bvh(world32))
             lo_all = np.minimum(lo_all, world32.reshape(-1, 3).min(0))
             hi_all = np.maximum(hi_all, world32.reshape(-1, 3).max(0))
-        centre = 0.5 * (lo_all + hi_all)
-        radius = float(0.5 * np.linalg.norm(hi_all - lo_all) * (1 + 1e-6) + 1e-30)
+        mag = float(max(np.max(np.abs(lo_all)), np.max(np.abs(hi_all))))
         self.groups.append(_Group("deform", bvhs, ids, obj=o, slice_edges=edges, n_slices=len(bvhs),
-                                  centre=centre, radius=radius))
+                                  lo=lo_all.astype(np.float64), hi=hi_all.astype(np.float64), mag=mag))
 
     def _world(self, o, local, t):
         a, b = self.motion.at(np.array([t]), np.array([o]))
@@ -192,14 +190,14 @@ class Accel:
         units of |dir|) at shutter times ``time`` (N,) (or a scalar), up to ``tmax`` (N,) or
         scalar (None = unlimited). Rays with non-finite or zero components miss."""
         org, dir, time, limit, valid = self._prepare(org, dir, time, tmax)
-        dots = _RayDots(org, dir) if self._moving_groups else None
+        slabs = _RaySlabs(org, dir, valid) if self._moving_groups else None
         n = org.shape[0]
         best = np.where(valid, limit, 0.0)
         tri = np.full(n, -1, np.int64)
         u = np.zeros(n)
         v = np.zeros(n)
         for g in self.groups:
-            for rays, o_l, d_l in self._rays_for(g, org, dir, time, best, valid, dots):
+            for rays, o_l, d_l in self._rays_for(g, org, dir, time, best, valid, slabs):
                 lim = best if rays[1].size == n else best[rays[1]]  # (the rays are distinct)
                 res = self._run(g.bvhs[rays[0]], o_l, d_l, lim, "INTERSECT")
                 prim = res["primID"]
@@ -217,13 +215,13 @@ class Accel:
         dir (N, 3) world space at shutter times ``time`` (N,). Shorten tmax by the offset at
         the far end when the target is itself geometry."""
         org, dir, time, limit, valid = self._prepare(org, dir, time, tmax)
-        dots = _RayDots(org, dir) if self._moving_groups else None
+        slabs = _RaySlabs(org, dir, valid) if self._moving_groups else None
         blocked = np.zeros(org.shape[0], bool)
         for g in self.groups:
             active = valid & ~blocked
             if not active.any():
                 break
-            for rays, o_l, d_l in self._rays_for(g, org, dir, time, limit, active, dots):
+            for rays, o_l, d_l in self._rays_for(g, org, dir, time, limit, active, slabs):
                 res = self._run(g.bvhs[rays[0]], o_l, d_l, limit[rays[1]], "OCCLUDED")
                 blocked[rays[1][res >= 0]] = True
         return blocked
@@ -244,9 +242,9 @@ class Accel:
     def _moving_groups(self) -> bool:
         return any(g.kind != "static" for g in self.groups)
 
-    def _rays_for(self, g, org, dir, time, limit, active, dots):
-        """Yield ((bvh index, ray ids), org32, dir32) batches of the rays group g must see
-        (dots: the queries' _RayDots, for the bounding-sphere cull of moving groups)."""
+    def _rays_for(self, g, org, dir, time, limit, active, slabs):
+        """Yield ((bvh index, ray ids), org, dir) batches of the rays group g must see (slabs:
+        the query's _RaySlabs, for the box cull of moving groups)."""
         if g.kind == "static":
             if active.all():
                 yield (0, np.arange(active.size)), org, dir
@@ -255,7 +253,7 @@ class Accel:
             if ids.size:
                 yield (0, ids), np.take(org, ids, axis=0), np.take(dir, ids, axis=0)
             return
-        ids = np.flatnonzero(active & dots.cull(org, dir, limit, g.centre, g.radius))
+        ids = slabs.cull(g, limit, active)
         if ids.size == 0:
             return
         if g.kind == "deform":
@@ -333,23 +331,80 @@ def _object_ranges(tri_obj, n_obj):
     return first, last
 
 
-class _RayDots:
-    """Per-query dot products of rays (N,): dd = |dir|^2, od = org.dir, oo = |org|^2, so each
-    moving group's bounding-sphere cull costs two matrix-vector products."""
+def _swept_box(motion, o, local32):
+    """World box (lo (3,), hi (3,)) holding rigid object ``o`` (triangles ``local32`` (t, 3, 3)
+    float32 object space) over the whole shutter, its coordinate magnitude (with the transform's
+    origin) and its scale's condition number. The vertices (or the corners of their local box,
+    for large objects) are moved by ``motion`` at _BOX_SAMPLES times per key segment; between
+    two samples a point strays from the earlier one by at most its rotation's chord (at most its
+    step plus the translation's) plus the translation's step, so the box of the samples is padded
+    by twice the largest step of a point and of the translation. Also clipped to the box of a
+    sphere holding the object (its centre's path, padded by its step, plus its radius times the
+    largest scale over the keys), which bounds the object independently."""
+    pts = np.unique(local32.reshape(-1, 3), axis=0).astype(np.float64)
+    lo_l, hi_l = pts.min(0), pts.max(0)
+    if pts.shape[0] > _BOX_POINTS:
+        pts = np.stack(np.meshgrid(*zip(lo_l, hi_l), indexing="ij"), axis=-1).reshape(-1, 3)
+    ts = np.linspace(0.0, 1.0, _BOX_SAMPLES * (motion.m - 1) + 1)
+    a, b = motion.at(ts, np.full(ts.size, o))
+    world = np.einsum("kij,vj->kvi", a, pts) + b[:, None]             # (samples, points, 3)
+    step = np.max(np.linalg.norm(np.diff(world, axis=0), axis=2)) if ts.size > 1 else 0.0
+    shift = np.max(np.linalg.norm(np.diff(b, axis=0), axis=1)) if ts.size > 1 else 0.0
+    pad = 2.0 * (step + shift)
+    lo, hi = world.min(axis=(0, 1)) - pad, world.max(axis=(0, 1)) + pad
+    sv = np.linalg.svd(motion.rest[o], compute_uv=False)               # (M, 3) scales per key
+    centre = 0.5 * (lo_l + hi_l)
+    path = apply(a, b, np.broadcast_to(centre, (ts.size, 3)))
+    mid = 0.5 * (path.min(0) + path.max(0))
+    c_step = np.max(np.linalg.norm(np.diff(path, axis=0), axis=1)) if ts.size > 1 else 0.0
+    radius = np.max(np.linalg.norm(path - mid, axis=1)) + c_step + 0.5 * np.linalg.norm(hi_l - lo_l) * np.max(sv)
+    lo, hi = np.maximum(lo, mid - radius), np.minimum(hi, mid + radius)
+    mag = float(max(np.max(np.abs(lo)), np.max(np.abs(hi)), np.max(np.abs(b))))
+    cond = float(np.max(sv) / max(np.min(sv), 1e-300))
+    return lo, hi, mag, cond
 
-    def __init__(self, org, dir):
-        self.dd = np.maximum(dot_rows(dir, dir), 1e-300)
-        self.od = dot_rows(org, dir)
-        self.oo = dot_rows(org, org)
 
-    def cull(self, org, dir, tmax, centre, radius) -> np.ndarray:
-        """(N,) bool: the ray segments [0, tmax] pass within ``radius`` of ``centre`` (3,),
-        padded for the rounding of the expanded products (a conservative test)."""
-        cc = float(centre @ centre)
-        oc_d = dot_rows(dir, centre) - self.od              # (centre - org) . dir
-        s = oc_d / self.dd
-        oc2 = cc - 2.0 * dot_rows(org, centre) + self.oo    # |centre - org|^2
-        d2 = np.maximum(oc2 - s * oc_d, 0.0)
-        r2 = (radius * (1 + 1e-9) + 1e-30) ** 2 + 1e-12 * (self.oo + cc)
-        half = np.sqrt(np.maximum(r2 - d2, 0.0) / self.dd)
-        return (d2 <= r2) & (s + half >= 0) & (s - half <= tmax)
+class _RaySlabs:
+    """Per-query data of rays (N,) for the box culls of moving groups: the origins and the
+    reciprocal directions column by column (3, N), and the largest origin coordinate."""
+
+    def __init__(self, org, dir, valid):
+        self.org = np.ascontiguousarray(org.T)                           # (3, N)
+        self.inv = np.empty_like(self.org)
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            np.divide(1.0, dir.T, out=self.inv)
+        mag = max(float(org.max()), -float(org.min())) if org.size else 0.0
+        if not np.isfinite(mag):  # (rays with non-finite origins are not valid and not cast)
+            mag = float(np.abs(org[valid]).max(initial=0.0))
+        self.mag = mag
+        self._buf = np.empty((5, org.shape[0]))
+
+    def cull(self, g, tmax, active) -> np.ndarray:
+        """Sorted ids of the ``active`` (N,) bool rays whose segments [0, tmax (N,)] meet group
+        g's box, padded by _F32_PAD times the coordinate magnitudes (of the rays and of the box,
+        times the scale's condition number for a rigid object's local frame): a conservative
+        slab test, rounding included (the slab distances' relative error, a few float64 ulps, is
+        far below the padding). A ray lying in the plane of a padded face (0 * inf) is culled:
+        it cannot meet the box inside."""
+        pad = _F32_PAD * g.cond * (self.mag + g.mag) + 1e-30
+        lo, hi = g.lo - pad, g.hi + pad
+        t1, t2, t3, near, far = self._buf
+        with np.errstate(over="ignore", invalid="ignore"):
+            for a in range(3):  # loop over the three axes
+                np.subtract(lo[a], self.org[a], out=t1)
+                t1 *= self.inv[a]
+                np.subtract(hi[a], self.org[a], out=t2)
+                t2 *= self.inv[a]
+                if a == 0:
+                    np.minimum(t1, t2, out=near)
+                    np.maximum(t1, t2, out=far)
+                else:
+                    np.maximum(t1, t2, out=t3)
+                    np.minimum(t1, t2, out=t1)
+                    np.maximum(near, t1, out=near)
+                    np.minimum(far, t3, out=far)
+            ok = near <= far
+            ok &= far >= 0.0
+            ok &= near <= tmax
+        ok &= active
+        return np.flatnonzero(ok)

@@ -176,3 +176,65 @@ def test_deforming_and_moving_object_combines_both_motions():
     np.testing.assert_allclose(s.p[:, 2], 0.2 * t, atol=1e-6)
     np.testing.assert_allclose(s.velocity, np.tile([0.6, 0, 0.2], (4, 1)), atol=1e-6)
     assert np.all(np.abs((5 - h.t) - 0.2 * t) <= 0.2 * np.diff(acc.groups[0].slice_edges).max())
+
+
+@pytest.mark.parametrize("motion", ["spin", "scale", "deform"])
+def test_box_cull_keeps_every_ray_that_hits_grazing_rays_included(motion):
+    from core.accel import _RaySlabs
+    from core.geometry import world_corners
+    v, f, _ = plane_mesh(1, 1)
+    v = v * [1.0, 0.2, 1.0]                                          # a flat blade, 1 x 0.2
+    b = SceneBuilder(4, 4, 3)
+    if motion == "spin":
+        keys = [translate(5, 0, 0.3 * k) @ rotate((0, 0.1, 1.0), 1.4 * k) for k in range(3)]
+        b.mesh(v, f, b.material(), xform=keys)
+    elif motion == "scale":
+        keys = [translate(5, 0, 0) @ rotate((1, 0, 0), 0.5 * k) @ scale(1, 1 + 3 * k, 1) for k in range(3)]
+        b.mesh(v, f, b.material(), xform=keys)
+    else:
+        b.mesh(v, f, b.material(), vertex_keys=np.stack([v + [0.4 * k, 0, 0.2 * k * k] for k in range(3)]),
+               xform=translate(5, 0, 0))
+    scene = b.build()
+    acc, ref = Accel(scene, threads=1), Accel(scene, threads=1)
+    (g,) = ref.groups
+    assert g.kind == ("deform" if motion == "deform" else "rigid")
+    g.lo, g.hi = np.full(3, -np.inf), np.full(3, np.inf)             # no cull: every ray is cast
+    rng = np.random.default_rng(3)
+    n = 6000
+    t = rng.random(n)
+    tri = rng.integers(0, scene.n_triangles, n)
+    corners = world_corners(scene, acc.motion, tri, t)               # (n, 3, 3) at each ray's time
+    w = rng.dirichlet([0.3, 0.3, 0.3], n)
+    third = n // 3
+    w[:third, 2] = 0.0                                               # aimed at edges
+    w[third:2 * third] = np.eye(3)[rng.integers(0, 3, third)]       # aimed at vertices
+    w /= w.sum(1, keepdims=True)
+    target = np.einsum("nc,nci->ni", w, corners)
+    far = rng.random(n) < 0.3
+    org = rng.normal(size=(n, 3)) * np.where(far, 1e4, 3.0)[:, None] + [5, 0, 0]
+    d = target - org
+    for tmax in (None, 1.0 + 1e-9 * rng.random(n)):                 # (segments ending at the target)
+        h, r = acc.intersect(org, d, t, tmax), ref.intersect(org, d, t, tmax)
+        assert r.hit.mean() > 0.2
+        for a, b_ in zip((h.t, h.tri, h.u, h.v), (r.t, r.tri, r.u, r.v)):
+            np.testing.assert_array_equal(a, b_)
+        lim = np.inf if tmax is None else tmax
+        np.testing.assert_array_equal(acc.occluded(org, d, t, lim), ref.occluded(org, d, t, lim))
+    # the cull is not vacuous: rays passing 0.3 m beside the swept box are dropped, rays through it kept
+    lo, hi = acc.groups[0].lo, acc.groups[0].hi
+    mid = 0.5 * (lo + hi)
+    side = np.array([mid - [mid[0] - lo[0] + 0.3, 0, 0], mid + [hi[0] - mid[0] + 0.3, 0, 0], mid, mid])
+    dirs = np.array([[0, 0, 1.0], [0, 0, -1], [0, 0, 1], [0, 1, 0]])
+    kept = _RaySlabs(side - 10 * dirs, dirs, np.ones(4, bool)).cull(acc.groups[0], np.full(4, np.inf), np.ones(4, bool))
+    assert kept.tolist() == [2, 3]
+
+
+def test_swept_box_of_a_spinning_blade_is_flat():
+    v, f, _ = plane_mesh(1, 1)
+    b = SceneBuilder(4, 4, 3)
+    b.mesh(v * [1.0, 0.1, 1.0], f, b.material(), xform=[translate(0, 0, 2) @ rotate((0, 0, 1), 2.0 * k) for k in range(3)])
+    (g,) = Accel(b.build()).groups
+    size = g.hi - g.lo
+    # a bounding sphere would be 1 m thick; the box is thin in z and about 1 m across
+    assert size[2] < 0.05 and 0.95 < size[0] < 1.1 and 0.95 < size[1] < 1.1
+    assert g.lo[2] < 2.0 < g.hi[2]
