@@ -116,11 +116,14 @@ class OcclusionGrid:
         w = np.stack([1 - s, s * (1 - r2), s * r2], 1)
         p = np.einsum("nc,nci->ni", w, verts)
         vel = None
-        if scene.motion_keys > 1:
-            t0, t1 = np.clip(t - MOTION_H, 0.0, 1.0), np.clip(t + MOTION_H, 0.0, 1.0)
-            p0 = np.einsum("nc,nci->ni", w, world_corners(scene, keys, tri, t0))
-            p1 = np.einsum("nc,nci->ni", w, world_corners(scene, keys, tri, t1))
-            vel = (p1 - p0) / (t1 - t0)[:, None]
+        moving = np.flatnonzero(np.any(corners != corners[:1], axis=(0, 2, 3))[tri]) if scene.motion_keys > 1 else []
+        if len(moving):        # velocities of the samples on triangles that move
+            vel = np.zeros((n, 3))
+            tm, wm = t[moving], w[moving]
+            t0, t1 = np.clip(tm - MOTION_H, 0.0, 1.0), np.clip(tm + MOTION_H, 0.0, 1.0)
+            p0 = np.einsum("nc,nci->ni", wm, world_corners(scene, keys, tri[moving], t0))
+            p1 = np.einsum("nc,nci->ni", wm, world_corners(scene, keys, tri[moving], t1))
+            vel[moving] = (p1 - p0) / (t1 - t0)[:, None]
         nrm = np.cross(verts[:, 1] - verts[:, 0], verts[:, 2] - verts[:, 0])
         length = np.linalg.norm(nrm, axis=1)
         good = np.isfinite(length) & (length > 0) & np.all(np.isfinite(p), axis=1)
