@@ -38,6 +38,8 @@ _SLICE_MOTION = 0.02         # fraction of an object's size a deforming slice ma
 # box padding per unit of coordinate magnitude (of the rays and the box): ~70 float32 ulps, far
 # above the rounding of rays to float32 and of embree's float32 intersection arithmetic
 _F32_PAD = 4e-6
+_CULL_BLOCK = 8192           # rays per block of a box cull (its temporaries stay in cache)
+_INV_MAX = 1e200             # reciprocal direction component standing for a zero component
 _BOX_SAMPLES = 256           # transform samples per key segment for a rigid object's swept box
 _BOX_POINTS = 512            # more vertices than this: the swept box of the local box's corners
 
@@ -198,10 +200,16 @@ class Accel:
         v = np.zeros(n)
         for g in self.groups:
             for rays, o_l, d_l in self._rays_for(g, org, dir, time, best, valid, slabs):
-                lim = best if rays[1].size == n else best[rays[1]]  # (the rays are distinct)
-                res = self._run(g.bvhs[rays[0]], o_l, d_l, lim, "INTERSECT")
+                every = rays[1].size == n  # (the rays are distinct: all of them, in order)
+                res = self._run(g.bvhs[rays[0]], o_l, d_l, best if every else best[rays[1]], "INTERSECT")
                 prim = res["primID"]
                 hit = prim >= 0
+                if every:  # (masked copies: no gather and scatter of the rows)
+                    np.copyto(best, res["tfar"], where=hit)
+                    np.copyto(tri, np.take(g.tri_map, prim), where=hit)
+                    np.copyto(u, res["u"], where=hit)
+                    np.copyto(v, res["v"], where=hit)
+                    continue
                 idx = rays[1][hit]
                 best[idx] = res["tfar"][hit]
                 tri[idx] = g.tri_map[prim[hit]]
@@ -365,46 +373,56 @@ def _swept_box(motion, o, local32):
 
 
 class _RaySlabs:
-    """Per-query data of rays (N,) for the box culls of moving groups: the origins and the
-    reciprocal directions column by column (3, N), and the largest origin coordinate."""
+    """Per-query data of rays (N,) for the box culls of moving groups: the origins (N, 3), the
+    reciprocal directions and their magnitudes column by column (3, N) (a zero component's
+    +-inf clipped to +-_INV_MAX: the ray then moves by less than 1e-200 m per unit of t along
+    that axis), and the largest origin coordinate."""
 
     def __init__(self, org, dir, valid):
-        self.org = np.ascontiguousarray(org.T)                           # (3, N)
-        self.inv = np.empty_like(self.org)
-        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        self.org = org
+        self.inv = np.empty((3, org.shape[0]))
+        with np.errstate(divide="ignore", over="ignore"):
             np.divide(1.0, dir.T, out=self.inv)
+        np.minimum(self.inv, _INV_MAX, out=self.inv)
+        np.maximum(self.inv, -_INV_MAX, out=self.inv)
+        self.abs_inv = np.abs(self.inv)
         mag = max(float(org.max()), -float(org.min())) if org.size else 0.0
         if not np.isfinite(mag):  # (rays with non-finite origins are not valid and not cast)
             mag = float(np.abs(org[valid]).max(initial=0.0))
         self.mag = mag
-        self._buf = np.empty((5, org.shape[0]))
+        self._buf = np.empty((5, min(org.shape[0], _CULL_BLOCK)))
 
     def cull(self, g, tmax, active) -> np.ndarray:
         """Sorted ids of the ``active`` (N,) bool rays whose segments [0, tmax (N,)] meet group
         g's box, padded by _F32_PAD times the coordinate magnitudes (of the rays and of the box,
         times the scale's condition number for a rigid object's local frame): a conservative
-        slab test, rounding included (the slab distances' relative error, a few float64 ulps, is
-        far below the padding). A ray lying in the plane of a padded face (0 * inf) is culled:
-        it cannot meet the box inside."""
+        slab test, rounding included (the slab distances' error, a few float64 ulps of
+        (|centre - org| + half size) / |dir|, is far below the padding's). With centre c and
+        half size h, the slab of an axis spans (c - o) / d -+ h / |d| (finite for the clipped
+        reciprocals unless |c - o| > 1e108 m: then +-inf, and culled as it should be)."""
         pad = _F32_PAD * g.cond * (self.mag + g.mag) + 1e-30
-        lo, hi = g.lo - pad, g.hi + pad
-        t1, t2, t3, near, far = self._buf
-        with np.errstate(over="ignore", invalid="ignore"):
-            for a in range(3):  # loop over the three axes
-                np.subtract(lo[a], self.org[a], out=t1)
-                t1 *= self.inv[a]
-                np.subtract(hi[a], self.org[a], out=t2)
-                t2 *= self.inv[a]
-                if a == 0:
-                    np.minimum(t1, t2, out=near)
-                    np.maximum(t1, t2, out=far)
-                else:
-                    np.maximum(t1, t2, out=t3)
-                    np.minimum(t1, t2, out=t1)
-                    np.maximum(near, t1, out=near)
-                    np.minimum(far, t3, out=far)
-            ok = near <= far
-            ok &= far >= 0.0
-            ok &= near <= tmax
+        centre, half = 0.5 * (g.lo + g.hi), 0.5 * (g.hi - g.lo) + pad
+        n = tmax.shape[0]
+        ok = np.empty(n, bool)
+        s, w, t, near, far = self._buf
+        with np.errstate(over="ignore"):
+            for start in range(0, n, _CULL_BLOCK):  # loop over blocks of rays
+                stop = min(n, start + _CULL_BLOCK)
+                m = stop - start
+                sb, wb, tb, nb, fb = s[:m], w[:m], t[:m], near[:m], far[:m]
+                for a in range(3):  # loop over the three axes
+                    np.subtract(centre[a], self.org[start:stop, a], out=sb)
+                    sb *= self.inv[a, start:stop]
+                    np.multiply(self.abs_inv[a, start:stop], half[a], out=wb)
+                    if a == 0:
+                        np.subtract(sb, wb, out=nb)
+                        np.add(sb, wb, out=fb)
+                    else:
+                        np.maximum(nb, np.subtract(sb, wb, out=tb), out=nb)
+                        np.minimum(fb, np.add(sb, wb, out=tb), out=fb)
+                o = ok[start:stop]
+                np.less_equal(nb, fb, out=o)
+                o &= fb >= 0.0
+                o &= nb <= tmax[start:stop]
         ok &= active
         return np.flatnonzero(ok)

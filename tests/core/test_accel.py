@@ -198,7 +198,7 @@ def test_box_cull_keeps_every_ray_that_hits_grazing_rays_included(motion):
     acc, ref = Accel(scene, threads=1), Accel(scene, threads=1)
     (g,) = ref.groups
     assert g.kind == ("deform" if motion == "deform" else "rigid")
-    g.lo, g.hi = np.full(3, -np.inf), np.full(3, np.inf)             # no cull: every ray is cast
+    g.lo, g.hi = np.full(3, -1e30), np.full(3, 1e30)                 # no cull: every ray is cast
     rng = np.random.default_rng(3)
     n = 6000
     t = rng.random(n)
