@@ -30,7 +30,7 @@ import numpy as np
 from embreex.mesh_construction import TriangleMesh
 from embreex.rtcore_scene import EmbreeScene
 
-from .geometry import MotionKeys, TriangleTable, apply, dot_rows
+from .geometry import MotionKeys, TriangleTable, apply
 
 _T_MAX32 = np.float32(1e37)  # embree's "no limit"
 _MIN_CHUNK = 8192            # rays per thread below which a batch is not split
@@ -235,15 +235,23 @@ class Accel:
         return blocked
 
     def _prepare(self, org, dir, time, tmax):
+        """(org, dir, time, limit, valid) of a query; ``limit`` (N,) is clipped to embree's
+        limit, and is not used for the rays that are not valid (not cast)."""
         org = np.asarray(org, np.float64).reshape(-1, 3)
         dir = np.asarray(dir, np.float64).reshape(-1, 3)
         n = org.shape[0]
         time = np.clip(np.broadcast_to(np.asarray(time, np.float64), (n,)), 0.0, 1.0)
-        limit = np.full(n, np.inf) if tmax is None else np.broadcast_to(np.asarray(tmax, np.float64), (n,)).copy()
-        dd = dot_rows(dir, dir)
-        valid = (np.isfinite(org[:, 0] + org[:, 1] + org[:, 2]) & np.isfinite(dd) & (dd > 0)
-                 & ~np.isnan(limit) & (limit > 0) & np.isfinite(time))
-        limit = np.minimum(np.where(np.isnan(limit), 0.0, limit), float(_T_MAX32))
+        dd = dir[:, 0] * dir[:, 0]  # |dir|^2, column by column
+        tmp = dir[:, 1] * dir[:, 1]
+        dd += tmp
+        dd += np.multiply(dir[:, 2], dir[:, 2], out=tmp)
+        valid = np.isfinite(org[:, 0] + org[:, 1] + org[:, 2]) & np.isfinite(dd) & (dd > 0) & np.isfinite(time)
+        if tmax is None:
+            limit = np.full(n, float(_T_MAX32))
+        else:
+            limit = np.broadcast_to(np.asarray(tmax, np.float64), (n,))
+            valid &= limit > 0  # (False for NaN)
+            limit = np.fmin(limit, float(_T_MAX32))
         return org, dir, np.where(np.isfinite(time), time, 0.0), limit, valid
 
     @property
