@@ -35,11 +35,12 @@ from .geometry import MotionKeys, TriangleTable, apply
 _T_MAX32 = np.float32(1e37)  # embree's "no limit"
 _MIN_CHUNK = 8192            # rays per thread below which a batch is not split
 _SLICE_MOTION = 0.02         # fraction of an object's size a deforming slice may move
-# box padding per unit of coordinate magnitude (of the rays and the box): ~70 float32 ulps, far
+# box padding per unit of coordinate magnitude (of the rays and the box): ~170 float32 ulps, far
 # above the rounding of rays to float32 and of embree's float32 intersection arithmetic
-_F32_PAD = 4e-6
-_CULL_BLOCK = 8192           # rays per block of a box cull (its temporaries stay in cache)
-_INV_MAX = 1e200             # reciprocal direction component standing for a zero component
+_F32_PAD = 1e-5
+_F32_RANGE = 1e18            # coordinates below which the box culls run in float32
+_F32_MIN_DIR = 1e-10         # shortest direction for the float32 box culls
+_CULL_BLOCK = 1 << 16        # bytes per array of a box cull's blocks of rays (temporaries stay in cache)
 _BOX_SAMPLES = 256           # transform samples per key segment for a rigid object's swept box
 _BOX_POINTS = 512            # more vertices than this: the swept box of the local box's corners
 
@@ -191,17 +192,17 @@ class Accel:
         """Closest hits of rays org (N, 3), dir (N, 3) (world, any non-zero length; t is in
         units of |dir|) at shutter times ``time`` (N,) (or a scalar), up to ``tmax`` (N,) or
         scalar (None = unlimited). Rays with non-finite or zero components miss."""
-        org, dir, time, limit, valid = self._prepare(org, dir, time, tmax)
-        slabs = _RaySlabs(org, dir, valid) if self._moving_groups else None
+        org, dir, time, limit, valid, dd = self._prepare(org, dir, time, tmax)
+        rays = self._query_rays(org, dir, time, valid, dd)
         n = org.shape[0]
         best = np.where(valid, limit, 0.0)
         tri = np.full(n, -1, np.int64)
         u = np.zeros(n)
         v = np.zeros(n)
         for g in self.groups:
-            for rays, o_l, d_l in self._rays_for(g, org, dir, time, best, valid, slabs):
-                every = rays[1].size == n  # (the rays are distinct: all of them, in order)
-                res = self._run(g.bvhs[rays[0]], o_l, d_l, best if every else best[rays[1]], "INTERSECT")
+            for (s, ids), o_l, d_l in self._rays_for(g, rays, best, valid):
+                every = ids.size == n  # (the rays are distinct: all of them, in order)
+                res = self._run(g.bvhs[s], o_l, d_l, best if every else best[ids], "INTERSECT")
                 prim = res["primID"]
                 hit = prim >= 0
                 if every:  # (masked copies: no gather and scatter of the rows)
@@ -210,7 +211,7 @@ class Accel:
                     np.copyto(u, res["u"], where=hit)
                     np.copyto(v, res["v"], where=hit)
                     continue
-                idx = rays[1][hit]
+                idx = ids[hit]
                 best[idx] = res["tfar"][hit]
                 tri[idx] = g.tri_map[prim[hit]]
                 u[idx] = res["u"][hit]
@@ -222,21 +223,21 @@ class Accel:
         """(N,) bool: any hit at distance in (0, tmax) (units of |dir|) for rays org (N, 3),
         dir (N, 3) world space at shutter times ``time`` (N,). Shorten tmax by the offset at
         the far end when the target is itself geometry."""
-        org, dir, time, limit, valid = self._prepare(org, dir, time, tmax)
-        slabs = _RaySlabs(org, dir, valid) if self._moving_groups else None
+        org, dir, time, limit, valid, dd = self._prepare(org, dir, time, tmax)
+        rays = self._query_rays(org, dir, time, valid, dd)
         blocked = np.zeros(org.shape[0], bool)
         for g in self.groups:
             active = valid & ~blocked
             if not active.any():
                 break
-            for rays, o_l, d_l in self._rays_for(g, org, dir, time, limit, active, slabs):
-                res = self._run(g.bvhs[rays[0]], o_l, d_l, limit[rays[1]], "OCCLUDED")
-                blocked[rays[1][res >= 0]] = True
+            for (s, ids), o_l, d_l in self._rays_for(g, rays, limit, active):
+                res = self._run(g.bvhs[s], o_l, d_l, limit[ids], "OCCLUDED")
+                blocked[ids[res >= 0]] = True
         return blocked
 
     def _prepare(self, org, dir, time, tmax):
-        """(org, dir, time, limit, valid) of a query; ``limit`` (N,) is clipped to embree's
-        limit, and is not used for the rays that are not valid (not cast)."""
+        """(org, dir, time, limit, valid, |dir|^2) of a query; ``limit`` (N,) is clipped to
+        embree's limit, and is not used for the rays that are not valid (not cast)."""
         org = np.asarray(org, np.float64).reshape(-1, 3)
         dir = np.asarray(dir, np.float64).reshape(-1, 3)
         n = org.shape[0]
@@ -252,37 +253,42 @@ class Accel:
             limit = np.broadcast_to(np.asarray(tmax, np.float64), (n,))
             valid &= limit > 0  # (False for NaN)
             limit = np.fmin(limit, float(_T_MAX32))
-        return org, dir, np.where(np.isfinite(time), time, 0.0), limit, valid
+        return org, dir, np.where(np.isfinite(time), time, 0.0), limit, valid, dd
 
-    @property
-    def _moving_groups(self) -> bool:
-        return any(g.kind != "static" for g in self.groups)
+    def _query_rays(self, org, dir, time, valid, dd) -> "_QueryRays":
+        """The query's rays in float64 and float32 (as embree takes world rays), with the
+        _RaySlabs of the box culls if a group moves (dd (N,): |dir|^2)."""
+        with np.errstate(over="ignore"):  # (coordinates beyond float32's range: inf, as before)
+            org32, dir32 = org.astype(np.float32), dir.astype(np.float32)
+        moving = [g.mag for g in self.groups if g.kind != "static"]
+        slabs = _RaySlabs(org, dir, org32, dir32, valid, dd, max(moving)) if moving else None
+        return _QueryRays(org, dir, time, org32, dir32, slabs)
 
-    def _rays_for(self, g, org, dir, time, limit, active, slabs):
-        """Yield ((bvh index, ray ids), org, dir) batches of the rays group g must see (slabs:
-        the query's _RaySlabs, for the box cull of moving groups)."""
+    def _rays_for(self, g, q, limit, active):
+        """Yield ((bvh index, ray ids), org, dir) batches of the rays of query ``q`` (_QueryRays)
+        group g must see (world rays in float32, rigid objects' local rays in float64)."""
         if g.kind == "static":
             if active.all():
-                yield (0, np.arange(active.size)), org, dir
+                yield (0, np.arange(active.size)), q.org32, q.dir32
                 return
             ids = np.flatnonzero(active)
             if ids.size:
-                yield (0, ids), np.take(org, ids, axis=0), np.take(dir, ids, axis=0)
+                yield (0, ids), np.take(q.org32, ids, axis=0), np.take(q.dir32, ids, axis=0)
             return
-        ids = slabs.cull(g, limit, active)
+        ids = q.slabs.cull(g, limit, active)
         if ids.size == 0:
             return
         if g.kind == "deform":
-            sl = np.clip(np.searchsorted(g.slice_edges, time[ids], side="right") - 1, 0, g.n_slices - 1)
+            sl = np.clip(np.searchsorted(g.slice_edges, q.time[ids], side="right") - 1, 0, g.n_slices - 1)
             order = np.argsort(sl, kind="stable")
             ids, sl = ids[order], sl[order]
             bounds = np.searchsorted(sl, np.arange(g.n_slices + 1))
             for s in range(g.n_slices):  # loop over slices
                 part = ids[bounds[s]:bounds[s + 1]]
                 if part.size:
-                    yield (s, part), np.take(org, part, axis=0), np.take(dir, part, axis=0)
+                    yield (s, part), np.take(q.org32, part, axis=0), np.take(q.dir32, part, axis=0)
             return
-        o_l, d_l = self.motion.to_local(time[ids], g.obj, np.take(org, ids, axis=0), np.take(dir, ids, axis=0))
+        o_l, d_l = self.motion.to_local(q.time[ids], g.obj, np.take(q.org, ids, axis=0), np.take(q.dir, ids, axis=0))
         yield (0, ids), o_l, d_l
 
     def _run(self, bvh, org, dir, tmax, query):
@@ -380,42 +386,66 @@ def _swept_box(motion, o, local32):
     return lo, hi, mag, cond
 
 
+@dataclass
+class _QueryRays:
+    """The rays (N,) of one query: org, dir (N, 3) float64 world, time (N,), their float32
+    copies org32, dir32 (N, 3) and the _RaySlabs of the box culls (None without moving groups)."""
+
+    org: np.ndarray
+    dir: np.ndarray
+    time: np.ndarray
+    org32: np.ndarray
+    dir32: np.ndarray
+    slabs: "_RaySlabs | None"
+
+
 class _RaySlabs:
     """Per-query data of rays (N,) for the box culls of moving groups: the origins (N, 3), the
-    reciprocal directions and their magnitudes column by column (3, N) (a zero component's
-    +-inf clipped to +-_INV_MAX: the ray then moves by less than 1e-200 m per unit of t along
-    that axis), and the largest origin coordinate."""
+    reciprocal directions and their magnitudes column by column (3, N), and the largest origin
+    coordinate ``mag``. In float32 (the rays' float32 copies) when the coordinates stay below
+    _F32_RANGE and every valid direction is longer than _F32_MIN_DIR, else in float64. A zero
+    component's +-inf is clipped to +-1e18 (float32) or +-1e200 (float64): the ray then moves
+    along that axis by 1e-18 (1e-200) per unit of t, which keeps it in a padded slab it starts
+    in up to t = pad / 1e-18 >= 1e13 (mag + box mag), beyond any t at which a direction longer
+    than _F32_MIN_DIR reaches the box (float64: up to t = 1e-30 / 1e-200, beyond embree's limit)."""
 
-    def __init__(self, org, dir, valid):
-        self.org = org
-        self.inv = np.empty((3, org.shape[0]))
-        with np.errstate(divide="ignore", over="ignore"):
-            np.divide(1.0, dir.T, out=self.inv)
-        np.minimum(self.inv, _INV_MAX, out=self.inv)
-        np.maximum(self.inv, -_INV_MAX, out=self.inv)
-        self.abs_inv = np.abs(self.inv)
-        mag = max(float(org.max()), -float(org.min())) if org.size else 0.0
+    def __init__(self, org, dir, org32, dir32, valid, dd, box_mag):
+        with np.errstate(invalid="ignore"):  # (NaN origins: rays that are not valid)
+            mag = max(float(org32.max()), -float(org32.min())) if org.size else 0.0
         if not np.isfinite(mag):  # (rays with non-finite origins are not valid and not cast)
             mag = float(np.abs(org[valid]).max(initial=0.0))
+        single = (max(mag, box_mag) < _F32_RANGE
+                  and float(np.min(dd, where=valid, initial=np.inf)) >= _F32_MIN_DIR ** 2)
+        self.org, d = (org32, dir32) if single else (org, dir)
+        self.dtype = self.org.dtype
+        cap = 1e18 if single else 1e200
+        self.inv = np.empty((3, org.shape[0]), self.dtype)
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            np.divide(1.0, d.T, out=self.inv)
+        np.minimum(self.inv, cap, out=self.inv)
+        np.maximum(self.inv, -cap, out=self.inv)
+        self.abs_inv = np.abs(self.inv)
         self.mag = mag
-        self._buf = np.empty((5, min(org.shape[0], _CULL_BLOCK)))
+        self.block = _CULL_BLOCK // self.dtype.itemsize
+        self._buf = np.empty((5, min(org.shape[0], self.block)), self.dtype)
 
     def cull(self, g, tmax, active) -> np.ndarray:
         """Sorted ids of the ``active`` (N,) bool rays whose segments [0, tmax (N,)] meet group
         g's box, padded by _F32_PAD times the coordinate magnitudes (of the rays and of the box,
         times the scale's condition number for a rigid object's local frame): a conservative
-        slab test, rounding included (the slab distances' error, a few float64 ulps of
-        (|centre - org| + half size) / |dir|, is far below the padding's). With centre c and
-        half size h, the slab of an axis spans (c - o) / d -+ h / |d| (finite for the clipped
-        reciprocals unless |c - o| > 1e108 m: then +-inf, and culled as it should be)."""
+        slab test, rounding included (the slab distances' error, a few ulps of the cull's float
+        type of (|centre - org| + half size) / |dir|, is far below the padding's). With centre c
+        and half size h, the slab of an axis spans (c - o) / d -+ h / |d| (finite for the
+        clipped reciprocals unless it overflows: then +-inf, and culled as it should be)."""
         pad = _F32_PAD * g.cond * (self.mag + g.mag) + 1e-30
-        centre, half = 0.5 * (g.lo + g.hi), 0.5 * (g.hi - g.lo) + pad
+        centre = (0.5 * (g.lo + g.hi)).astype(self.dtype)
+        half = (0.5 * (g.hi - g.lo) + pad).astype(self.dtype)
         n = tmax.shape[0]
         ok = np.empty(n, bool)
         s, w, t, near, far = self._buf
-        with np.errstate(over="ignore"):
-            for start in range(0, n, _CULL_BLOCK):  # loop over blocks of rays
-                stop = min(n, start + _CULL_BLOCK)
+        with np.errstate(over="ignore", invalid="ignore"):  # (NaN: rays that are not active)
+            for start in range(0, n, self.block):  # loop over blocks of rays
+                stop = min(n, start + self.block)
                 m = stop - start
                 sb, wb, tb, nb, fb = s[:m], w[:m], t[:m], near[:m], far[:m]
                 for a in range(3):  # loop over the three axes

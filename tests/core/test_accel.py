@@ -180,7 +180,6 @@ def test_deforming_and_moving_object_combines_both_motions():
 
 @pytest.mark.parametrize("motion", ["spin", "scale", "deform"])
 def test_box_cull_keeps_every_ray_that_hits_grazing_rays_included(motion):
-    from core.accel import _RaySlabs
     from core.geometry import world_corners
     v, f, _ = plane_mesh(1, 1)
     v = v * [1.0, 0.2, 1.0]                                          # a flat blade, 1 x 0.2
@@ -213,20 +212,25 @@ def test_box_cull_keeps_every_ray_that_hits_grazing_rays_included(motion):
     far = rng.random(n) < 0.3
     org = rng.normal(size=(n, 3)) * np.where(far, 1e4, 3.0)[:, None] + [5, 0, 0]
     d = target - org
-    for tmax in (None, 1.0 + 1e-9 * rng.random(n)):                 # (segments ending at the target)
-        h, r = acc.intersect(org, d, t, tmax), ref.intersect(org, d, t, tmax)
+    # (segments ending at the target; directions 1e-12 long: the float64 cull)
+    for tmax, length in ((None, 1.0), (1.0 + 1e-9 * rng.random(n), 1.0), (None, 1e-12)):
+        ds, lim = d * length, None if tmax is None else tmax / length
+        h, r = acc.intersect(org, ds, t, lim), ref.intersect(org, ds, t, lim)
         assert r.hit.mean() > 0.2
         for a, b_ in zip((h.t, h.tri, h.u, h.v), (r.t, r.tri, r.u, r.v)):
             np.testing.assert_array_equal(a, b_)
-        lim = np.inf if tmax is None else tmax
-        np.testing.assert_array_equal(acc.occluded(org, d, t, lim), ref.occluded(org, d, t, lim))
+        lim = np.inf if lim is None else lim
+        np.testing.assert_array_equal(acc.occluded(org, ds, t, lim), ref.occluded(org, ds, t, lim))
     # the cull is not vacuous: rays passing 0.3 m beside the swept box are dropped, rays through it kept
     lo, hi = acc.groups[0].lo, acc.groups[0].hi
     mid = 0.5 * (lo + hi)
     side = np.array([mid - [mid[0] - lo[0] + 0.3, 0, 0], mid + [hi[0] - mid[0] + 0.3, 0, 0], mid, mid])
     dirs = np.array([[0, 0, 1.0], [0, 0, -1], [0, 0, 1], [0, 1, 0]])
-    kept = _RaySlabs(side - 10 * dirs, dirs, np.ones(4, bool)).cull(acc.groups[0], np.full(4, np.inf), np.ones(4, bool))
-    assert kept.tolist() == [2, 3]
+    for length in (1.0, 1e-12):                                       # float32 and float64 culls
+        org, d, time, limit, valid, dd = acc._prepare(side - 10 * dirs, dirs * length, 0.0, None)
+        slabs = acc._query_rays(org, d, time, valid, dd).slabs
+        assert slabs.dtype == (np.float32 if length == 1.0 else np.float64)
+        assert slabs.cull(acc.groups[0], limit, valid).tolist() == [2, 3]
 
 
 def test_swept_box_of_a_spinning_blade_is_flat():
