@@ -30,7 +30,7 @@ import numpy as np
 from embreex.mesh_construction import TriangleMesh
 from embreex.rtcore_scene import EmbreeScene
 
-from .geometry import MotionKeys, TriangleTable, apply
+from .geometry import MotionKeys, TriangleTable, _segment, apply
 
 _T_MAX32 = np.float32(1e37)  # embree's "no limit"
 _MIN_CHUNK = 8192            # rays per thread below which a batch is not split
@@ -236,24 +236,27 @@ class Accel:
         return blocked
 
     def _prepare(self, org, dir, time, tmax):
-        """(org, dir, time, limit, valid, |dir|^2) of a query; ``limit`` (N,) is clipped to
-        embree's limit, and is not used for the rays that are not valid (not cast)."""
+        """(org, dir, time, limit, valid, |dir|^2) of a query; ``time`` (N,) is clipped to the
+        shutter and ``limit`` (N,) to embree's limit, and neither is used for the rays that are
+        not valid (not cast)."""
         org = np.asarray(org, np.float64).reshape(-1, 3)
         dir = np.asarray(dir, np.float64).reshape(-1, 3)
         n = org.shape[0]
-        time = np.clip(np.broadcast_to(np.asarray(time, np.float64), (n,)), 0.0, 1.0)
+        time = np.broadcast_to(np.asarray(time, np.float64), (n,))
+        timed = time == time  # (not NaN; +-inf are clipped to the shutter's ends)
+        time = np.fmax(np.fmin(time, 1.0), 0.0)  # (NaN: 1, for rays that are not valid)
         dd = dir[:, 0] * dir[:, 0]  # |dir|^2, column by column
         tmp = dir[:, 1] * dir[:, 1]
         dd += tmp
         dd += np.multiply(dir[:, 2], dir[:, 2], out=tmp)
-        valid = np.isfinite(org[:, 0] + org[:, 1] + org[:, 2]) & np.isfinite(dd) & (dd > 0) & np.isfinite(time)
+        valid = np.isfinite(org[:, 0] + org[:, 1] + org[:, 2]) & np.isfinite(dd) & (dd > 0) & timed
         if tmax is None:
             limit = np.full(n, float(_T_MAX32))
         else:
             limit = np.broadcast_to(np.asarray(tmax, np.float64), (n,))
             valid &= limit > 0  # (False for NaN)
             limit = np.fmin(limit, float(_T_MAX32))
-        return org, dir, np.where(np.isfinite(time), time, 0.0), limit, valid, dd
+        return org, dir, time, limit, valid, dd
 
     def _query_rays(self, org, dir, time, valid, dd) -> "_QueryRays":
         """The query's rays in float64 and float32 (as embree takes world rays), with the
@@ -288,8 +291,16 @@ class Accel:
                 if part.size:
                     yield (s, part), np.take(q.org32, part, axis=0), np.take(q.dir32, part, axis=0)
             return
-        o_l, d_l = self.motion.to_local(q.time[ids], g.obj, np.take(q.org, ids, axis=0), np.take(q.dir, ids, axis=0))
-        yield (0, ids), o_l, d_l
+        parts = [ids]
+        if self.motion.m > 2:  # one batch per key segment: to_local then maps each in one piece
+            seg, _ = _segment(q.time[ids], self.motion.m)
+            if seg.min() != seg.max():
+                order = np.argsort(seg.astype(np.int16), kind="stable")
+                bounds = np.searchsorted(seg[order], np.arange(self.motion.m))
+                parts = [p for p in np.split(ids[order], bounds[1:-1]) if p.size]
+        for part in parts:  # loop over key segments
+            o_l, d_l = self.motion.to_local(q.time[part], g.obj, np.take(q.org, part, axis=0), np.take(q.dir, part, axis=0))
+            yield (0, part), o_l, d_l
 
     def _run(self, bvh, org, dir, tmax, query):
         org32 = np.ascontiguousarray(org, np.float32)
