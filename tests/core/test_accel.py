@@ -55,8 +55,13 @@ def test_rigid_motion_is_exact_against_still_snapshots(motion):
     org = rng.uniform(-1.5, 1.5, (n, 3)) + [0.7, 0.2, 6.0]
     target = rng.uniform(-0.8, 0.8, (n, 3)) + [0.7, 0.2, 0]
     d = target - org
-    for t in (0.0, 0.3, 0.5, 0.85, 1.0):
+    times = (0.0, 0.3, 0.5, 0.85, 1.0)
+    pick = rng.integers(0, len(times), n)
+    mixed = acc.intersect(org, d, np.take(times, pick))   # rays in every key segment in one query
+    for k, t in enumerate(times):
         h = acc.intersect(org, d, np.full(n, t))
+        np.testing.assert_array_equal(mixed.t[pick == k], h.t[pick == k])
+        np.testing.assert_array_equal(mixed.tri[pick == k], h.tri[pick == k])
         a, b_ = acc.motion.at(np.array([t]))
         xf = np.eye(4)
         xf[:3, :3], xf[:3, 3] = a[0], b_[0]
