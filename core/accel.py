@@ -75,8 +75,8 @@ class _Group:
     lo: np.ndarray | None = None           # (3,) world box holding the object over the shutter
     hi: np.ndarray | None = None
     mag: float = 0.0                       # coordinate magnitude of the box and the transform's origin
-    cond: float = 1.0                      # condition number of the object's scale (rigid): rounding in
-    n_slices: int = 1                      # its local frame is this much larger in the world
+    cond: float = 1.0                      # condition number of a rigid object's scale (its local
+    n_slices: int = 1                      # frame's rounding, seen in the world, is this much larger)
 
 
 class Accel:
