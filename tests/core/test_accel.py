@@ -217,11 +217,12 @@ def test_box_cull_keeps_every_ray_that_hits_grazing_rays_included(motion):
     far = rng.random(n) < 0.3
     org = rng.normal(size=(n, 3)) * np.where(far, 1e4, 3.0)[:, None] + [5, 0, 0]
     d = target - org
+    org[0] = np.nan                                                  # a ray that is not valid (misses)
     # (segments ending at the target; directions 1e-12 long: the float64 cull)
     for tmax, length in ((None, 1.0), (1.0 + 1e-9 * rng.random(n), 1.0), (None, 1e-12)):
         ds, lim = d * length, None if tmax is None else tmax / length
         h, r = acc.intersect(org, ds, t, lim), ref.intersect(org, ds, t, lim)
-        assert r.hit.mean() > 0.2
+        assert r.hit.mean() > 0.2 and not h.hit[0]
         for a, b_ in zip((h.t, h.tri, h.u, h.v), (r.t, r.tri, r.u, r.v)):
             np.testing.assert_array_equal(a, b_)
         lim = np.inf if lim is None else lim
