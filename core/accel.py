@@ -431,17 +431,21 @@ class _RaySlabs:
             mag = max(float(org32.max()), -float(org32.min())) if org.size else 0.0
         if not np.isfinite(mag):  # (rays with non-finite origins are not valid and not cast)
             mag = float(np.abs(org[valid]).max(initial=0.0))
-        single = (max(mag, box_mag) < _F32_RANGE
-                  and float(np.min(dd, where=valid, initial=np.inf)) >= _F32_MIN_DIR ** 2)
+        single = max(mag, box_mag) < _F32_RANGE and (
+            float(dd.min(initial=np.inf)) >= _F32_MIN_DIR ** 2
+            or float(np.min(dd, where=valid, initial=np.inf)) >= _F32_MIN_DIR ** 2)
         self.org, d = (org32, dir32) if single else (org, dir)
         self.dtype = self.org.dtype
         cap = 1e18 if single else 1e200
         self.inv = np.empty((3, org.shape[0]), self.dtype)
         with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
             np.divide(1.0, d.T, out=self.inv)
-        np.minimum(self.inv, cap, out=self.inv)
-        np.maximum(self.inv, -cap, out=self.inv)
         self.abs_inv = np.abs(self.inv)
+        if not self.abs_inv.max(initial=0.0) <= cap:  # (a zero component or a direction this short;
+            # NaN: a ray that is not valid, with maybe others to clip)
+            np.minimum(self.inv, cap, out=self.inv)
+            np.maximum(self.inv, -cap, out=self.inv)
+            np.minimum(self.abs_inv, cap, out=self.abs_inv)
         self.mag = mag
         self.block = _CULL_BLOCK // self.dtype.itemsize
         self._buf = np.empty((5, min(org.shape[0], self.block)), self.dtype)

@@ -230,8 +230,8 @@ def test_box_cull_keeps_every_ray_that_hits_grazing_rays_included(motion):
     # the cull is not vacuous: rays passing 0.3 m beside the swept box are dropped, rays through it kept
     lo, hi = acc.groups[0].lo, acc.groups[0].hi
     mid = 0.5 * (lo + hi)
-    side = np.array([mid - [mid[0] - lo[0] + 0.3, 0, 0], mid + [hi[0] - mid[0] + 0.3, 0, 0], mid, mid])
-    dirs = np.array([[0, 0, 1.0], [0, 0, -1], [0, 0, 1], [0, 1, 0]])
+    side = np.array([mid - [mid[0] - lo[0] + 0.3, 0, 0], mid + [hi[0] - mid[0] + 0.3, 0, 0], mid, mid, mid])
+    dirs = np.array([[0, 0, 1.0], [0, 0, -1], [0, 0, 1], [0, 1, 0], [np.nan, 0, 1]])   # (the last not valid)
     for length in (1.0, 1e-12):                                       # float32 and float64 culls
         org, d, time, limit, valid, dd = acc._prepare(side - 10 * dirs, dirs * length, 0.0, None)
         slabs = acc._query_rays(org, d, time, valid, dd).slabs
