@@ -43,7 +43,7 @@ _F32_MIN_DIR = 1e-10         # shortest direction for the float32 box culls
 _LOCAL_BLOCK = 16384         # rays per batch moved into a rigid object's frame
 _CULL_BLOCK = 1 << 16        # bytes per array of a box cull's blocks of rays (temporaries stay in cache)
 _BOX_SAMPLES = 256           # transform samples per key segment for a rigid object's swept box
-_BOX_POINTS = 512            # more vertices than this: the swept box of the local box's corners
+_BOX_POINTS = 64             # more vertices than this: the swept box of the local box's corners
 
 
 @dataclass
