@@ -19,7 +19,10 @@ Work that cannot change the field is left out (the field stays bit-identical): p
 weight in tiles that have some get no chain (they cannot enter the eq. 21 average; both segments
 are still marched for the occluded pass), and the chain runs on the (x, y, theta, phi) block
 alone except for paths on moving surfaces, behind moving occluders (or with moving lights or
-camera), as no operator but the motion frames feeds the time row and column.
+camera), as no operator but the motion frames feeds the time row and column. Where more than
+MOVING_SPLIT of a chunk's rows need the time row, the still rows run the 4 x 4 chain alone
+instead of with the whole set (helicopter, one thread: 160x90 0.237 -> 0.213 s, 320x180 0.867
+-> 0.837 s; a third of its rows are behind the rotor or on it; snooker, a tenth, unchanged).
 
 Moving occluders (fifth session): equal-spp relMSE ratio adaptive/uniform (bench/bench_quality.py,
 4096-spp references, 160x90), without -> with their moving frame: 32 spp, seeds 1-6, snooker 0.224
@@ -64,6 +67,7 @@ TEXTURE_TILE_MIN = 8             # texels: smallest tile side (windows must span
 OCCLUSION_MIN = 0.25             # projected normal moment (voxels) for a path to count as occluded
 EDGE_MIN_REL = 1e-3              # blocker edge width floor, relative to the voxel size
 POINT_RADIUS_REL = 1e-4          # point-light size floor relative to the scene size
+MOVING_SPLIT = 0.25              # share of 5 x 5 rows above which the still rows skip the full set's 4 x 4 chain
 SKIP_KEEP_MAX = 0.8              # paths(group=): trace every hit when more than this share is needed
 MOTION_H = 1e-3                  # shutter units: half step of the finite differences for velocities
 
@@ -347,14 +351,18 @@ class CovarianceTracer:
         dim 4: without the time row and column, then the hits on moving surfaces, or behind
         moving occluders, in full."""
         inp = self._chain_inputs(q, rows, t, sh, ls, seg)
-        idx = h[q]
-        if idx.size == X.shape[-1]:         # every row (h, q sorted and unique): a slice, no scatter
-            idx = slice(None)
-        X[:dim, :dim, idx] = self._chain(inp, dim)
-        if dim == 4:
-            mv = ch._rows_nonzero(inp["v"], inp["w"], inp["V1"], inp["V2"])
-            if mv is not None:
-                X[:, :, h[q[mv]]] = self._chain(_sub_inputs(inp, mv), 5)
+        mv = ch._rows_nonzero(inp["v"], inp["w"], inp["V1"], inp["V2"]) if dim == 4 else None
+        if mv is not None and mv.size > MOVING_SPLIT * q.size:   # the still rows alone in 4 x 4
+            still = np.setdiff1d(np.arange(q.size), mv, assume_unique=True)
+            if still.size:
+                X[:4, :4, h[q[still]]] = self._chain(_sub_inputs(inp, still), 4)
+        else:
+            idx = h[q]
+            if idx.size == X.shape[-1]:     # every row (h, q sorted and unique): a slice, no scatter
+                idx = slice(None)
+            X[:dim, :dim, idx] = self._chain(inp, dim)
+        if mv is not None:
+            X[:, :, h[q[mv]]] = self._chain(_sub_inputs(inp, mv), 5)
 
     def _chain_inputs(self, q, rows, t, sh, ls, seg):
         """The chain's per-path inputs for the hits q (k,) (see _trace_into): a dict of arrays

@@ -82,10 +82,10 @@ def test_groups_whose_weighted_paths_fail_trace_the_skipped_ones(spot_lit, monke
     np.testing.assert_array_equal(grouped[0][..., again], full[0][..., again])
 
 
-def test_the_image_and_lens_block_does_not_need_the_time_row(monkeypatch):
-    """The (x, y, theta, phi) block of a chain is the same without the time row and column, which
-    stay 0 where no motion reaches (no moving receiver, no moving occluder on either segment); a
-    moving box makes both kinds of paths."""
+@pytest.fixture
+def moving_box():
+    """A tracer over a floor, a glossy sphere and a box moving past them (paths on moving and still
+    surfaces, in and out of the moving box's shadow)."""
     from core.build import box_mesh, rotate, sphere_mesh
 
     b = SceneBuilder(12, 8, motion_keys=2)
@@ -98,14 +98,46 @@ def test_the_image_and_lens_block_does_not_need_the_time_row(monkeypatch):
     b.set_camera(look_at((0, -5, 1), (0, 0, 0)), aperture_radius=0.1, focus_distance=3.0)
     scene = b.build()
     ctx = TraceContext(scene, RenderSettings())
-    tracer = CovarianceTracer(ctx, OcclusionGrid.build(scene, 16, np.random.default_rng(0)))
+    yield CovarianceTracer(ctx, OcclusionGrid.build(scene, 16, np.random.default_rng(0)))
+    ctx.accel.close()
+
+
+def test_still_rows_split_from_the_moving_ones_give_the_same_covariances(moving_box, monkeypatch):
+    """Above MOVING_SPLIT of 5 x 5 rows the still rows run the 4 x 4 chain alone instead of with
+    the whole set: the same covariances, bit for bit."""
+    tracer = moving_box
+    rng = np.random.default_rng(5)
+    n = 2000
+    args = rng.random((n, 2)) * [12, 8], rng.random((n, 2)), rng.random(n)
+    seen = []
+    real = tracer._chain
+    monkeypatch.setattr(tracer, "_chain", lambda inp, dim: (seen.append((dim, inp["t"].size)), real(inp, dim))[1])
+    runs = []
+    for split in (0.0, 2.0):                 # always split, never split
+        monkeypatch.setattr(covariance_pass, "MOVING_SPLIT", split)
+        out = tracer.paths(*args, np.random.default_rng(7))
+        runs.append((list(seen), out))
+        seen.clear()
+    (split_calls, split_out), (whole_calls, whole_out) = runs
+    assert [d for d, _ in split_calls] == [4, 5] == [d for d, _ in whole_calls]
+    (_, still), (_, moving) = split_calls
+    assert still > 100 and moving > 100 and whole_calls[0][1] == still + moving   # the split: no row twice
+    for a, b in zip(split_out, whole_out):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_the_image_and_lens_block_does_not_need_the_time_row(moving_box, monkeypatch):
+    """The (x, y, theta, phi) block of a chain is the same without the time row and column, which
+    stay 0 where no motion reaches (no moving receiver, no moving occluder on either segment); a
+    moving box makes both kinds of paths."""
+    tracer = moving_box
+    monkeypatch.setattr(covariance_pass, "MOVING_SPLIT", 2.0)     # one 4 x 4 chain over every row
     chains = []
     real = tracer._chain
     monkeypatch.setattr(tracer, "_chain", lambda inp, dim: (chains.append(inp), real(inp, dim))[1])
     rng = np.random.default_rng(5)
     n = 2000
     X, *_ = tracer.paths(rng.random((n, 2)) * [12, 8], rng.random((n, 2)), rng.random(n), rng)
-    ctx.accel.close()
     inp = chains[0]
     X4, X5 = real(inp, 4), real(inp, 5)
     moving = np.any(inp["v"] != 0, axis=0) | np.any(inp["w"] != 0, axis=0)
