@@ -213,23 +213,24 @@ def _lens(X, e00, e01, e10, e11, cos_g, a, inv_f, ppx, ppy):
             ((0, a * e01), (1, a * e11), (2, g * e01), (3, g * e11)))
     n = X.shape[0]
     Y = np.empty_like(X)
-    for j, ((k0, c0), *rest) in enumerate(cols):      # Y = X A, column j of Y row by row
-        for i in range(n):
-            y = Y[i, j]
-            np.multiply(c0, X[i, k0], out=y)
-            for k, c in rest:
-                y += c * X[i, k]
+    _by_columns(Y, X, cols, n)                        # Y = X A
     if n > 4:
         Y[:, 4] = X[:, 4]
-    for j, ((k0, c0), *rest) in enumerate(cols):      # X = A^T Y, row j of X entry by entry
-        for i in range(n):
-            x = X[j, i]
-            np.multiply(c0, Y[k0, i], out=x)
-            for k, c in rest:
-                x += c * Y[k, i]
+    _by_columns(X.swapaxes(0, 1), Y.swapaxes(0, 1), cols, n)   # X^T = Y^T A, i.e. X = A^T Y
     if n > 4:
         X[4] = Y[4]
     return X
+
+
+def _by_columns(out, src, cols, n):
+    """out[i, j] = sum over (k, c) of cols[j] of c src[i, k] for rows i < n, entry by entry on the
+    contiguous (batch,) rows of (n, m, batch) arrays (views, transposed or not)."""
+    for j, ((k0, c0), *rest) in enumerate(cols):
+        for i in range(n):
+            o = out[i, j]
+            np.multiply(c0, src[i, k0], out=o)
+            for k, c in rest:
+                o += c * src[i, k]
 
 
 # ---- geometric operators (public, (..., 5, 5) in, new (..., 5, 5) out) -----------------------
