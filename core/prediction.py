@@ -33,6 +33,16 @@ back to back: helicopter 0.654 -> 0.620, snooker 0.437 -> 0.369; defocus-and-mot
 (48x32, 16 spp) 0.583 -> 0.558; 1.5 / 3 / 4 did less well on seeds 1-3, 0.5 worse everywhere;
 with the radiance guide and exponent 0.42, 1.5 against 2: helicopter 0.504 / 0.520, snooker
 0.357 / 0.331, test scene 0.524 / 0.548, seeds 1-6, kept at 2).
+No pixel's share falls below WEIGHT_FLOOR times the mean share: where the prediction sees little
+to sample (a defocused texture's smooth spectrum, a plain surface far from edges) the samples'
+own variance may still be high and the reconstruction keep a narrow level (the helicopter's
+defocused back wall: its albedo has pixel-scale detail, and at 40 samples against uniform's 64
+its error was 1.5 x uniform's; docs/math.md section 3, "Fifth session"). Equal-spp ratio
+adaptive/uniform (bench/bench_quality.py, 4096-spp references, 160x90), floor 0 / 0.65 / 0.8 / 1:
+32 spp seeds 1-6 snooker 0.219 / 0.221 / 0.217 / 0.223, helicopter 0.392 / 0.375 / 0.375 / 0.381,
+test scene 0.549 / 0.559 / 0.538 / 0.541; 64 spp seeds 1-6 snooker 0.244 / 0.249 / 0.241 / 0.248,
+helicopter 0.439 / 0.418 / 0.414 / 0.429; 128 spp seeds 1-3, 0 / 0.8: 0.265 / 0.260 and 0.434 /
+0.411.
 """
 from __future__ import annotations
 
@@ -50,6 +60,7 @@ EDGE_MOTION_STD = 0.29         # ... per px of motion length (std of a box: 1 / 
 SHARP_FILTER_STD = 0.7        # px: the filter of the confluence pixels
 MIRROR_SHARE = 0.5             # fraction of paths on perfect mirrors above which a pixel is not filtered
 DENSITY_EXPONENT = 0.42        # budget shares follow density^0.42 (module docstring)
+WEIGHT_FLOOR = 0.8             # budget shares at least this times the mean share (module docstring)
 SILHOUETTE_WEIGHT = 2.0        # budget share multiplier of silhouette pixels (module docstring)
 DENSITY_FLOOR = 1e-6           # unclamped density floor (relative allocation needs positives)
 DENSITY_CEIL = 1e12
@@ -99,4 +110,5 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float)
     sharp = np.zeros(npx, bool)
     sharp[pixels] = field.mirror >= MIRROR_SHARE
     weight = dens ** DENSITY_EXPONENT * np.where(edge, SILHOUETTE_WEIGHT, 1.0)
+    weight = np.maximum(weight, WEIGHT_FLOOR * np.mean(weight[pixels]))
     return Plan(S=S, density=dens, weight=weight, F=F, confluence=conf, sharp=sharp)

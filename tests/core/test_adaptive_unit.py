@@ -106,9 +106,12 @@ def _shadow_scene():
     return b.build()
 
 
-def test_fig16_shadow_of_a_comb_needs_samples_and_a_coarse_grid_oversamples():
+def test_fig16_shadow_of_a_comb_needs_samples_and_a_coarse_grid_oversamples(monkeypatch):
     # filter_window 3 px: on a 48 px wide image the default 8 px window lets the max filter
-    # (section 6.4) spread the comb's frequencies over most of the frame (the paper's Fig. 20 caveat)
+    # (section 6.4) spread the comb's frequencies over most of the frame (the paper's Fig. 20 caveat).
+    # Without the budget floor (prediction.WEIGHT_FLOOR, tested in test_prediction.py), which
+    # lifts the open floor's share in both renders: the figure is about eq. 23's density.
+    monkeypatch.setattr("core.prediction.WEIGHT_FLOOR", 0.0)
     kw = dict(spp=8, max_samples=64, filter_window=3.0)
     coarse = _render(_shadow_scene(), grid_resolution=8, **kw)
     fine = _render(_shadow_scene(), grid_resolution=64, **kw)

@@ -43,9 +43,29 @@ def test_silhouette_pixels_get_a_larger_budget_share():
     np.testing.assert_allclose(pl.weight[np.arange(npx) != 7], pl.weight[8])
 
 
-def test_a_region_plan_is_the_whole_image_plan_with_zero_covariance_outside():
+def test_budget_shares_stay_above_the_floor_of_the_mean_share():
+    """A pixel the prediction finds nearly empty (no spectrum) still gets WEIGHT_FLOOR of the mean
+    share of density^DENSITY_EXPONENT; the shares above the floor keep their density's."""
+    from core.prediction import DENSITY_EXPONENT, WEIGHT_FLOOR
+    w, h = 8, 4
+    npx = w * h
+    S = np.zeros((npx, 5, 5))
+    S[4:, 0, 0] = S[4:, 1, 1] = 0.3                       # four pixels with nothing to sample first
+    S[-4:, 0, 0] = S[-4:, 1, 1] = 3.0                     # four with much more
+    field = SimpleNamespace(S=S, occluded=np.zeros(npx), defocus=np.zeros(npx), motion=np.zeros(npx),
+                            mirror=np.zeros(npx), silhouette=np.zeros(npx, bool))
+    pl = plan(field, np.arange(npx), np.array([True, True, False, False, False]), (w, h), 8.0)
+    share = pl.density ** DENSITY_EXPONENT
+    floor = WEIGHT_FLOOR * share.mean()
+    assert 0 < WEIGHT_FLOOR < 1 and share[0] < floor < share[4] < share[-1]
+    np.testing.assert_allclose(pl.weight[:4], floor)                   # raised to the floor
+    np.testing.assert_allclose(pl.weight[4:], share[4:])               # the others as they were
+
+
+def test_a_region_plan_is_the_whole_image_plan_with_zero_covariance_outside(monkeypatch):
     # the region path (a scatter into a zeroed image) and the whole-image path (field.S used
-    # as it is) agree bit for bit
+    # as it is) agree bit for bit (the share floor, relative to the rendered pixels' mean, aside)
+    monkeypatch.setattr("core.prediction.WEIGHT_FLOOR", 0.0)
     rng = np.random.default_rng(3)
     w, h = 9, 7
     npx = w * h
