@@ -42,7 +42,9 @@ adaptive/uniform (bench/bench_quality.py, 4096-spp references, 160x90), floor 0 
 32 spp seeds 1-6 snooker 0.219 / 0.221 / 0.217 / 0.223, helicopter 0.392 / 0.375 / 0.375 / 0.381,
 test scene 0.549 / 0.559 / 0.538 / 0.541; 64 spp seeds 1-6 snooker 0.244 / 0.249 / 0.241 / 0.248,
 helicopter 0.439 / 0.418 / 0.414 / 0.429; 128 spp seeds 1-3, 0 / 0.8: 0.265 / 0.260 and 0.434 /
-0.411.
+0.411; at 320x180, 64 spp, seeds 1-3, 0 / 0.5 / 0.8: snooker 0.172 / 0.176 / 0.180 (worse: its
+low-density pixels are smooth table, where the wide filters already do the work), helicopter
+0.315 / 0.325 / 0.291.
 """
 from __future__ import annotations
 
