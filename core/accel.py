@@ -40,7 +40,6 @@ _SLICE_MOTION = 0.02         # fraction of an object's size a deforming slice ma
 _F32_PAD = 1e-5
 _F32_RANGE = 1e18            # coordinates below which the box culls run in float32
 _F32_MIN_DIR = 1e-10         # shortest direction for the float32 box culls
-_LOCAL_BLOCK = 16384         # rays per batch moved into a rigid object's frame
 _CULL_BLOCK = 1 << 16        # bytes per array of a box cull's blocks of rays (temporaries stay in cache)
 _BOX_SAMPLES = 256           # transform samples per key segment for a rigid object's swept box
 _BOX_POINTS = 64             # more vertices than this: the swept box of the local box's corners
@@ -300,13 +299,9 @@ class Accel:
                 bounds = np.searchsorted(seg[order], np.arange(self.motion.m))
                 parts = [p for p in np.split(ids[order], bounds[1:-1]) if p.size]
         for part in parts:  # loop over key segments
-            # (in blocks: to_local's 3 x 3 matrix products on longer batches run OpenBLAS's
-            # threads, whose spinning costs more CPU time than the products)
-            for start in range(0, part.size, _LOCAL_BLOCK):  # loop over blocks of rays
-                rows = part[start:start + _LOCAL_BLOCK]
-                o_l, d_l = self.motion.to_local(q.time[rows], g.obj, np.take(q.org, rows, axis=0),
-                                                np.take(q.dir, rows, axis=0))
-                yield (0, rows), o_l, d_l
+            o_l, d_l = self.motion.to_local(q.time[part], g.obj, np.take(q.org, part, axis=0),
+                                            np.take(q.dir, part, axis=0))
+            yield (0, part), o_l, d_l
 
     def _run(self, bvh, org, dir, tmax, query):
         org32 = np.ascontiguousarray(org, np.float32)

@@ -19,6 +19,7 @@ OFFSET_MIN = 1e-9  # metres, floor for points at the origin
 # keys whose S (scale and shear) differ by at most this fraction of their largest entry share key
 # 0's S: about 16 float32 ulps, the rounding of exported matrices, far below any visible motion
 REST_SNAP = 1e-6
+TURN_BLOCK = 16384  # rows per 3 x 3 product of MotionKeys._turned_back (OpenBLAS threads above ~29k)
 
 
 class MotionKeys:
@@ -145,14 +146,24 @@ class MotionKeys:
         at fractions ``f`` (n,): in a segment R(f) = R_a(phi) R0 with a fixed world axis a and
         phi = 2 theta f, so S^-1 R(f)^T x = (S^-1 R0^T Q^T) R_z(-phi) Q x, Q the segment's basis
         with a as its third row: two 3 x 3 products per row and one planar rotation, the same
-        map as the quaternion's to round-off (``_turn_maps``). Returns (n, 3) arrays (column-major)."""
+        map as the quaternion's to round-off (``_turn_maps``). The products go in blocks of
+        TURN_BLOCK rows: longer ones start OpenBLAS's threads (from about 29k rows), whose
+        spinning costs more CPU time than the products and takes the other workers' core.
+        Returns (n, 3) arrays (column-major)."""
+        out = [np.empty((3, seg.size)) for _ in rows]
+        for a in range(0, seg.size, TURN_BLOCK):   # loop over blocks of rows
+            b = a + TURN_BLOCK
+            self._turn_block(index, seg[a:b], f[a:b], [x[a:b] for x in rows], [o[:, a:b] for o in out])
+        return tuple(o.T for o in out)
+
+    def _turn_block(self, index, seg, f, rows, out):
+        """One block of ``_turned_back``: writes each of ``rows`` (n, 3) mapped into ``out``
+        (3, n) views."""
         basis, back = self._turn
         phi = 2.0 * np.take(self.seg_theta[index], seg) * f
         c, s = np.cos(phi), np.sin(phi)
-        one = seg.size == 0 or seg.min() == seg.max()
-        parts = [(int(seg[0]) if seg.size else 0, None)] if one else \
-            [(j, np.flatnonzero(seg == j)) for j in range(self.m - 1)]
-        out = [np.empty((3, seg.size)) for _ in rows]
+        one = seg.min() == seg.max()
+        parts = [(int(seg[0]), None)] if one else [(j, np.flatnonzero(seg == j)) for j in range(self.m - 1)]
         for j, at in parts:       # key segments (one where every row lies in the same)
             cj, sj = (c, s) if at is None else (c[at], s[at])
             for x, o in zip(rows, out):
@@ -161,10 +172,9 @@ class MotionKeys:
                 y[1] = cj * y[1] - sj * y[0]
                 y[0] = y0
                 if at is None:
-                    np.matmul(back[index, j], y, out=o)
+                    o[...] = back[index, j] @ y
                 else:
                     o[:, at] = back[index, j] @ y
-        return tuple(o.T for o in out)
 
     def _rest(self, index, seg, f):
         """(n, 3, 3) S interpolated linearly inside key segments ``seg`` (n,) at fractions ``f``
