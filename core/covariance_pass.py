@@ -54,6 +54,7 @@ import numpy as np
 from . import covariance as cv
 from . import covariance_chain as ch
 from . import curvature, geometry, lights, materials
+from .geometry import MOTION_H
 from .sampling import stratified_samples
 from .workers import in_order
 from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
@@ -69,7 +70,6 @@ EDGE_MIN_REL = 1e-3              # blocker edge width floor, relative to the vox
 POINT_RADIUS_REL = 1e-4          # point-light size floor relative to the scene size
 MOVING_SPLIT = 0.25              # share of 5 x 5 rows above which the still rows skip the full set's 4 x 4 chain
 SKIP_KEEP_MAX = 0.8              # paths(group=): trace every hit when more than this share is needed
-MOTION_H = 1e-3                  # shutter units: half step of the finite differences for velocities
 
 
 @dataclass

@@ -19,6 +19,7 @@ OFFSET_MIN = 1e-9  # metres, floor for points at the origin
 # keys whose S (scale and shear) differ by at most this fraction of their largest entry share key
 # 0's S: about 16 float32 ulps, the rounding of exported matrices, far below any visible motion
 REST_SNAP = 1e-6
+MOTION_H = 1e-3     # shutter units: half step of the central differences that give velocities
 TURN_BLOCK = 16384  # rows per 3 x 3 product of MotionKeys._turned_back (OpenBLAS threads above ~29k)
 
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import MotionKeys, world_corners
+from .geometry import MOTION_H, MotionKeys, world_corners
 
 SAMPLES_PER_CELL_AREA = 8.0   # surface samples per voxel face area of surface (density of the fill)
 MAX_SURFACE_SAMPLES = 2_000_000
@@ -37,7 +37,6 @@ STEP = 1.0                    # march step in voxel sizes
 POINTS_PER_CHUNK = 262_144    # march points processed at once (cache-sized temporaries)
 GROUP = 4                     # march samples per group tested at once against the dilated occupancy
 REACH_MARGIN = 1e-3           # voxels: allowance of a group's reach in the group test (plus float32 rounding)
-MOTION_H = 1e-3               # shutter units: half step of the samples' velocity differences
 DILATED_FILL_MAX = 0.5        # use the group test when less than this share of voxels is near occupied ones
 
 
