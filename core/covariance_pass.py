@@ -82,7 +82,8 @@ class CovarianceField:
     the shutter (px); mirror (P,) fraction of paths that hit a perfect mirror (whose single-bounce
     prediction misses what the mirror reflects); silhouette (P,) bool: the pixel's paths hit more
     than one object (a miss counts as one); paths (int) traced;
-    done (P,) bool pixels whose paths were all traced."""
+    done (P,) bool pixels whose paths were all traced; block (P,) int64 or None: with tiles, the
+    tile each pixel took its field from (0 .. tiles - 1, pixels of one tile share every field)."""
 
     S: np.ndarray
     weight: np.ndarray
@@ -93,6 +94,7 @@ class CovarianceField:
     silhouette: np.ndarray
     paths: int
     done: np.ndarray
+    block: np.ndarray | None = None
 
 
 @dataclass
@@ -182,7 +184,8 @@ class CovarianceTracer:
         f = self._trace_blocks(blocks, k, rng, progress, cancel, tile, workers)
         return CovarianceField(S=f.S[inv], weight=f.weight[inv], occluded=f.occluded[inv],
                                defocus=f.defocus[inv], motion=f.motion[inv], mirror=f.mirror[inv],
-                               silhouette=f.silhouette[inv], paths=f.paths, done=f.done[inv])
+                               silhouette=f.silhouette[inv], paths=f.paths, done=f.done[inv],
+                               block=inv.astype(np.int64, copy=False))
 
     def _trace_blocks(self, pixels, k, rng, progress, cancel, tile, workers) -> CovarianceField:
         """The pass over flat indices (P,) of tile x tile blocks of the image (tile = 1: pixels),

@@ -14,7 +14,7 @@ def test_confluence_pixels_get_the_small_isotropic_filter_and_others_eq24():
     S = np.zeros((npx, 5, 5))
     S[:, 0, 0] = S[:, 1, 1] = 1e-4                      # smooth image content: wide eq. 24 filters
     field = SimpleNamespace(S=S, occluded=np.zeros(npx), defocus=np.zeros(npx), motion=np.zeros(npx),
-                            mirror=np.zeros(npx), silhouette=np.zeros(npx, bool))
+                            mirror=np.zeros(npx), silhouette=np.zeros(npx, bool), block=None)
     field.occluded[0], field.defocus[0], field.motion[0] = 0.5, 2.0, 2.0   # confluence
     field.mirror[5] = 0.9                                                  # a mirror pixel
     mask = np.array([True, True, True, True, True])
@@ -35,7 +35,7 @@ def test_silhouette_pixels_get_a_larger_budget_share():
     S = np.zeros((npx, 5, 5))
     S[:, 0, 0] = S[:, 1, 1] = 1e-2
     field = SimpleNamespace(S=S, occluded=np.zeros(npx), defocus=np.zeros(npx), motion=np.zeros(npx),
-                            mirror=np.zeros(npx), silhouette=np.zeros(npx, bool))
+                            mirror=np.zeros(npx), silhouette=np.zeros(npx, bool), block=None)
     field.silhouette[7] = True
     pl = plan(field, np.arange(npx), np.array([True, True, False, False, False]), (w, h), 8.0)
     assert SILHOUETTE_WEIGHT > 1
@@ -53,7 +53,7 @@ def test_budget_shares_stay_above_the_floor_of_the_mean_share():
     S[4:, 0, 0] = S[4:, 1, 1] = 0.3                       # four pixels with nothing to sample first
     S[-4:, 0, 0] = S[-4:, 1, 1] = 3.0                     # four with much more
     field = SimpleNamespace(S=S, occluded=np.zeros(npx), defocus=np.zeros(npx), motion=np.zeros(npx),
-                            mirror=np.zeros(npx), silhouette=np.zeros(npx, bool))
+                            mirror=np.zeros(npx), silhouette=np.zeros(npx, bool), block=None)
     pl = plan(field, np.arange(npx), np.array([True, True, False, False, False]), (w, h), 8.0)
     share = pl.density ** DENSITY_EXPONENT
     floor = WEIGHT_FLOOR * share.mean()
@@ -78,9 +78,39 @@ def test_a_region_plan_is_the_whole_image_plan_with_zero_covariance_outside(monk
     full = SimpleNamespace(S=np.where(inside[:, None, None], S, 0.0), occluded=zeros(),
                            defocus=rng.uniform(0, 3, npx) * inside, motion=rng.uniform(0, 3, npx) * inside,
                            mirror=zeros(), silhouette=(rng.random(npx) < 0.2) & inside)
-    part = SimpleNamespace(**{k: v[region] for k, v in vars(full).items()})
+    part = SimpleNamespace(**{k: v[region] for k, v in vars(full).items()}, block=None)
+    full.block = None
     mask = np.array([True, True, True, True, True])
     a, b = plan(full, np.arange(npx), mask, (w, h), 8.0), plan(part, region, mask, (w, h), 8.0)
     for name in ("S", "density", "weight", "F", "confluence", "sharp"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert np.unique(a.density).size > 3 and a.weight.max() > a.weight.min()
+
+
+def test_a_tiled_field_is_analysed_once_per_tile_with_the_same_plan(monkeypatch):
+    # a field whose tiles share their rows (CovarianceField.block) gives the plan of the same
+    # field expanded to pixels, bit for bit, and density_and_filter sees one row per tile (plus
+    # the zero row of the pixels outside a region)
+    import core.density as dn
+    rng = np.random.default_rng(5)
+    w, h, t = 8, 6, 2
+    npx = w * h
+    y, x = np.divmod(np.arange(npx), w)
+    block = (y // t) * (w // t) + x // t
+    A = rng.normal(size=(block.max() + 1, 5, 5)) * 0.05
+    S = (A @ np.swapaxes(A, 1, 2))[block]
+    zeros = np.zeros(npx)
+    def field(b):
+        return SimpleNamespace(S=S, occluded=zeros, defocus=rng.uniform(0, 3, npx), motion=zeros,
+                               mirror=zeros, silhouette=np.zeros(npx, bool), block=b)
+    mask = np.array([True, True, True, True, True])
+    rows = []
+    orig = dn.density_and_filter
+    monkeypatch.setattr(dn, "density_and_filter", lambda S, *a: (rows.append(S.shape[0]), orig(S, *a))[1])
+    per_pixel, tiled = field(None), field(block)
+    tiled.defocus = per_pixel.defocus
+    a, b = plan(per_pixel, np.arange(npx), mask, (w, h), 8.0), plan(tiled, np.arange(npx), mask, (w, h), 8.0)
+    assert rows == [npx, block.max() + 1]
+    for name in ("S", "density", "weight", "F", "confluence", "sharp"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert np.unique(a.density).size > 3
