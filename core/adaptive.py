@@ -97,12 +97,13 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
 
     # ---- 1. covariance pass -------------------------------------------------------------------
     t = _time.perf_counter()
+    tile = settings.tile_for(scene.resolution)
     field = tracer.trace(pixels, int(settings.covariance_paths), rng,
                          progress=lambda f: report("covariance", f), cancel=cancel,
-                         tile=int(settings.covariance_tile), workers=workers)
+                         tile=tile, workers=workers)
     stats["covariance"] = _time.perf_counter() - t
     stats["covariance_paths"] = field.paths
-    stats["covariance_tile"] = int(settings.covariance_tile)
+    stats["covariance_tile"] = tile
     if not field.done.all():
         ctx.accel.close()
         return _cancelled_empty(w, h, stats, warnings)

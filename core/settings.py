@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 MODES = ("adaptive", "uniform")
 
 
@@ -16,7 +18,8 @@ class RenderSettings:
     covariance_tile: side in pixels of the square tiles the covariance pass works on: K paths
         per tile, spread over it, and every pixel of a tile takes the tile's covariance (the field
         is smooth away from edges, and the max filter and the silhouette caps guard the edges).
-        1 = per pixel, as in the paper; larger tiles divide the pass's cost by tile^2.
+        1 = per pixel, as in the paper; larger tiles divide the pass's cost by tile^2. 0 (the
+        default) = ``auto_tile``: the tile grows with the image, as the filters do.
     min_samples, max_samples: clamps of the per-pixel sample count in adaptive mode. Keep
         max_samples far above spp: a few pixels (highlights, mirrors, fast-moving edges) draw many
         times the mean. At 256 it bound from 64 spp on (equal-spp relMSE ratio adaptive/uniform,
@@ -38,7 +41,7 @@ class RenderSettings:
     mode: str = "adaptive"
     spp: int = 16
     covariance_paths: int = 16
-    covariance_tile: int = 2
+    covariance_tile: int = 0
     min_samples: int = 1
     max_samples: int = 4096
     time_budget: float | None = None
@@ -53,7 +56,9 @@ class RenderSettings:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        for name in ("spp", "covariance_paths", "covariance_tile", "min_samples", "max_samples", "light_samples",
+        if int(self.covariance_tile) < 0:
+            raise ValueError(f"covariance_tile must be 0 (automatic) or more, got {self.covariance_tile}")
+        for name in ("spp", "covariance_paths", "min_samples", "max_samples", "light_samples",
                      "grid_resolution"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -63,3 +68,25 @@ class RenderSettings:
             raise ValueError(f"filter_window must be positive, got {self.filter_window}")
         if self.time_budget is not None and self.time_budget <= 0:
             raise ValueError(f"time_budget must be positive, got {self.time_budget}")
+
+    def tile_for(self, resolution) -> int:
+        """The covariance tile side (pixels) for an image of ``resolution`` (W, H)."""
+        return int(self.covariance_tile) if self.covariance_tile else auto_tile(resolution)
+
+
+AUTO_TILE_PIXELS = 45      # auto_tile: the image's shorter side over this, ...
+AUTO_TILE_RANGE = (2, 8)   # ... clamped to this range
+
+
+def auto_tile(resolution) -> int:
+    """Covariance tile side for an image of ``resolution`` (W, H) pixels: its shorter side / 45,
+    rounded, in [2, 8] (160x90: 2, 320x180: 4). The eq. 24 filters, in pixels, grow with the
+    image, and the field they come from is as smooth at any size in scene terms. Measured
+    (bench/bench_quality.py --ref-spp 4096 --seeds 1 2 3 --settings covariance_tile=T, equal-spp
+    relMSE ratio adaptive/uniform, snooker / helicopter): 320x180 at 64 spp, tile 2 / 3 / 4 / 6 /
+    8: 0.180 / 0.175 / 0.176 / 0.177 / 0.177 and 0.291 / 0.293 / 0.290 / 0.291 / 0.301, the pass
+    4.5% of a render at tile 4 against 11-15% at 2; 160x90 at 32 spp, tile 1 / 2 / 3 / 4: 0.229 /
+    0.219 / 0.223 / 0.224 and 0.385 / 0.397 / 0.414 / 0.392."""
+    lo, hi = AUTO_TILE_RANGE
+    return int(np.clip(round(min(int(v) for v in resolution) / AUTO_TILE_PIXELS), lo, hi))
+

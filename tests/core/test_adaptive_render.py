@@ -341,3 +341,16 @@ def test_variance_round_spends_the_last_share_where_the_samples_vary(monkeypatch
     near = np.any([hit[dy:dy + 24, dx:dx + 32] for dy in range(5) for dx in range(5)], axis=0)
     assert world.sum() > 200 and np.all(rounds[1][world & ~near] == 0)
     assert rounds[1][~world].mean() > 3 * 8            # uniform would be 8; measured 32
+
+
+def test_automatic_covariance_tile_grows_with_the_image():
+    from core.settings import auto_tile
+
+    assert [auto_tile(r) for r in ((48, 32), (160, 90), (320, 180), (180, 320), (640, 360), (1920, 1080))] == [
+        2, 2, 4, 4, 8, 8]
+    assert RenderSettings().tile_for((320, 180)) == 4
+    assert RenderSettings(covariance_tile=1).tile_for((320, 180)) == 1
+    with pytest.raises(ValueError, match="covariance_tile"):
+        RenderSettings(covariance_tile=-1)
+    scene = defocus_motion_scene(w=15, h=9)
+    assert core.render(scene, RenderSettings(spp=2, covariance_paths=1)).stats["covariance_tile"] == 2
