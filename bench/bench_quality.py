@@ -21,6 +21,7 @@ against a 1024-spp one at 128 spp) adds to both errors and pulls the ratio towar
 from __future__ import annotations
 
 import argparse
+import ast
 import importlib
 import pathlib
 import sys
@@ -58,12 +59,12 @@ def scene_setup(name, args, out):
 
 
 def _number(value: str):
-    """``value`` as an int if it is one, else as a float."""
-    return int(value) if value.lstrip("-").isdigit() else float(value)
+    """``value`` as a Python literal: an int, a float or a tuple of them ("(0.6,0.4)")."""
+    return ast.literal_eval(value)
 
 
 def override(assignments):
-    """Apply ``module.NAME=value`` overrides (value parsed as int, else float)."""
+    """Apply ``module.NAME=value`` overrides (value parsed as a literal: int, float, tuple)."""
     for a in assignments:
         target, value = a.split("=", 1)
         module, name = target.rsplit(".", 1)

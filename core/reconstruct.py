@@ -67,7 +67,7 @@ from .density import clamp_2x2
 
 MIN_FILTER_STD = 0.4      # px: the narrowest filter (about a box pixel filter's std of 0.29)
 FOOTPRINT_SIGMAS = 2.0    # footprint ellipse and gather cut-off, in filter standard deviations
-NARROW_SCALES = (0.6, 0.4)        # std ratios of the narrower levels of ``reconstruct``
+NARROW_SCALES = (0.55, 0.3)       # std ratios of the narrower levels of ``reconstruct``
 BIAS_SMOOTH = 1           # px: half-width of the box averaging the squared-bias estimates
 BIAS_SIGNIFICANCE = 2.0   # a squared-bias increment counts beyond this many of its noise std
 BIAS_RELATIVE_EPS = 0.1  # bias increments averaged relative to (3 x 3 mean of the box level)^2 + this
@@ -76,8 +76,8 @@ LEVEL_WEIGHT_CUT = 0.05   # ... those under this left out
 ALBEDO_FLOOR = 0.05       # demodulation: darker albedo (misses, black surfaces) counts as this
 ALBEDO_NOISE_SHARE = 0.1  # share of the demodulated relative variance taken as the Albedo pass's
 NORMAL_STD = 0.2          # edge-stopping: std of the Gaussian weight on the Normal pass difference
-RADIANCE_GUIDE_STD = 0.1  # edge-stopping on the log of the 3 x 3 low-pass of what is filtered ...
-RADIANCE_GUIDE_NOISE = 8.0  # ... widened by this many times the low-pass's relative variance
+RADIANCE_GUIDE_STD = 0.07  # edge-stopping on the log of the 3 x 3 low-pass of what is filtered ...
+RADIANCE_GUIDE_NOISE = 3.0  # ... widened by this many times the low-pass's relative variance
 RADIANCE_GUIDE_EPS = 0.02   # ... log(value + this): dark pixels' relative noise stays bounded
 
 
