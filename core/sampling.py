@@ -77,7 +77,7 @@ def _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
     (N, 3) outputs stored column by column (``geometry.rows_like``'s layout: contiguous columns)."""
     seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)  # per pixel
     n = np.uint32(counts[0])
-    m = _grid_columns(counts[:1]).astype(np.uint32)[0]
+    m = grid_columns(counts[:1]).astype(np.uint32)[0]
     spread = _Spread(int(n))
     s = np.arange(int(n), dtype=np.uint32)  # sample index in its pixel, the same for every pixel
     n_total = s.size * counts.size
@@ -126,7 +126,7 @@ def _shading_dims(s, counts, n, m, k, rng, spread):
     else:  # light sample j of camera sample s is sample j * n + s of the pixel's n * k
         sk = (s[:, None] + np.arange(k, dtype=np.uint32) * n).reshape(-1)
         nk = n * np.uint32(k)
-        mk = _grid_columns(counts[:1] * k).astype(np.uint32)[0]
+        mk = grid_columns(counts[:1] * k).astype(np.uint32)[0]
         spread_k = _Spread(int(nk))
     light = np.empty((n_total * k, 3), order="F" if k == 1 else "C")  # (k = 1: (N, 1, 3) is a view)
     sd = seeds
@@ -383,11 +383,11 @@ def _select(mask, a, b) -> np.ndarray:
 class _Grid:
     """Per-sample index arrays of the pixels' multi-jitter grids: ``counts`` (P,) int64 samples per
     pixel, grouped by pixel in order, sample s of pixel p in its natural cell (column i = s mod m_p,
-    row j = s div m_p of the m_p x k_p grid, m_p = ``_grid_columns``). size N; n, m, k: the
+    row j = s div m_p of the m_p x k_p grid, m_p = ``grid_columns``). size N; n, m, k: the
     ``_Layout`` of the pixels' permutations of their samples, grid columns and grid rows."""
 
     def __init__(self, counts):
-        m = np.where(counts > 0, _grid_columns(counts), 0)
+        m = np.where(counts > 0, grid_columns(counts), 0)
         k = counts // np.maximum(m, 1)
         self.n, self.m, self.k = _Layout(counts), _Layout(m), _Layout(k)
         self.size = size = int(counts.sum())
@@ -490,7 +490,7 @@ def _masked(x, active) -> np.ndarray:
     return x if active.all() else np.where(active, x, 0.5)
 
 
-def _grid_columns(counts: np.ndarray) -> np.ndarray:
+def grid_columns(counts: np.ndarray) -> np.ndarray:
     """(P,) int64 columns m of the multi-jitter grid of counts n (P,) ints >= 0: the largest
     divisor of n with m * m <= n (1 for n = 0)."""
     counts = np.asarray(counts, np.int64)
