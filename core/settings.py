@@ -86,7 +86,9 @@ def auto_tile(resolution) -> int:
     relMSE ratio adaptive/uniform, snooker / helicopter): 320x180 at 64 spp, tile 2 / 3 / 4 / 6 /
     8: 0.180 / 0.175 / 0.176 / 0.177 / 0.177 and 0.291 / 0.293 / 0.290 / 0.291 / 0.301, the pass
     4.5% of a render at tile 4 against 11-15% at 2; 160x90 at 32 spp, tile 1 / 2 / 3 / 4: 0.229 /
-    0.219 / 0.223 / 0.224 and 0.385 / 0.397 / 0.414 / 0.392."""
+    0.219 / 0.223 / 0.224 and 0.385 / 0.397 / 0.414 / 0.392. With the sixth session's
+    reconstruction: 320x180 tile 4 / 6 0.162 / 0.163 and 0.251 / 0.255; 160x90 (32 spp, seeds
+    1-6, with the test scene) tile 2 / 3 0.207 / 0.210, 0.374 / 0.394, 0.570 / 0.570."""
     lo, hi = AUTO_TILE_RANGE
     return int(np.clip(round(min(int(v) for v in resolution) / AUTO_TILE_PIXELS), lo, hi))
 
