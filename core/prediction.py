@@ -92,7 +92,7 @@ def _density_and_filter(field, pixels, npx, mask, window):
     back = None
     if field.block is not None:
         _, rows, back = np.unique(field.block, return_index=True, return_inverse=True)
-        S = S[rows]
+        S = np.take(S, rows, axis=0)
     if pixels.size < npx or not np.array_equal(pixels, np.arange(npx)):
         S = np.concatenate([S, np.zeros((1, 5, 5))])              # the last row: outside pixels
     key, F = dn.density_and_filter(S, mask, DENSITY_FLOOR, DENSITY_CEIL, window)
