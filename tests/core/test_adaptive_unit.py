@@ -177,3 +177,23 @@ def test_filters_narrow_as_the_budget_grows_past_the_reference():
     wide = lo > 2 * MIN_FILTER_STD
     assert wide.mean() > 0.5
     np.testing.assert_allclose(hi[wide] / lo[wide], 4 ** (-1 / 6), rtol=1e-5)
+
+
+def test_sample_store_sums_runs_and_scattered_samples_alike():
+    # samples grouped by ascending pixel (a sampling chunk) take the run-by-run sums, others
+    # the binned ones; both give every pixel's sums of rgb and rgb^2 and its count exactly
+    from core.adaptive import _SampleStore
+    rng = np.random.default_rng(4)
+    counts = rng.integers(0, 5, 30)
+    pixel = np.repeat(np.arange(30), counts)
+    rgb = rng.random((pixel.size, 3))
+    runs, mixed = _SampleStore(40), _SampleStore(40)
+    runs.add(rgb, pixel)
+    order = rng.permutation(pixel.size)
+    mixed.add(rgb[order], pixel[order])
+    np.testing.assert_array_equal(runs.n[:30], counts)
+    np.testing.assert_array_equal(mixed.n, runs.n)
+    for store in (runs, mixed):
+        np.testing.assert_allclose(store.sum[:30], np.stack([np.bincount(pixel, rgb[:, c], 30) for c in range(3)], 1))
+        np.testing.assert_allclose(store.sq[:30], np.stack([np.bincount(pixel, rgb[:, c] ** 2, 30) for c in range(3)], 1))
+    assert not runs.sum[30:].any() and not mixed.sum[30:].any()
