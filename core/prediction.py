@@ -83,24 +83,25 @@ class Plan:
     sharp: np.ndarray
 
 
-def _density_and_filter(field, pixels, npx, mask, window):
+def _density_and_filter(field, pixels, npx, whole, mask, window):
     """eq. 23's density (npx,) and the clamped eq. 24 filter (npx, 2, 2) of every pixel (those
-    of a zero covariance outside ``pixels``), analysed once per tile of the field (both are
-    per-row functions of S; snooker 320x180 at tile 4, with density._input_block's faster
-    gather, the whole plan 0.43 -> 0.055 s under cProfile)."""
+    of a zero covariance outside ``pixels`` unless ``whole``: they are every pixel in order),
+    analysed once per tile of the field (both are per-row functions of S; snooker 320x180 at
+    tile 4, with density._input_block's faster gather, the whole plan 0.43 -> 0.055 s under
+    cProfile)."""
     S = np.asarray(field.S, np.float64).reshape(-1, 5, 5)
     back = None
     if field.block is not None:
         _, rows, back = np.unique(field.block, return_index=True, return_inverse=True)
         S = np.take(S, rows, axis=0)
-    if pixels.size < npx or not np.array_equal(pixels, np.arange(npx)):
+    if not whole:
         S = np.concatenate([S, np.zeros((1, 5, 5))])              # the last row: outside pixels
     key, F = dn.density_and_filter(S, mask, DENSITY_FLOOR, DENSITY_CEIL, window)
     F = clamp_filter(F, window)
-    if key.shape[0] == npx and back is None:
+    if whole and back is None:
         return key, F
     src = np.arange(pixels.size) if back is None else back
-    if pixels.size < npx or not np.array_equal(pixels, np.arange(npx)):
+    if not whole:
         full = np.full(npx, key.shape[0] - 1)
         full[pixels] = src
         src = full
@@ -112,12 +113,13 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float)
     dims ``mask`` (5,) bool, resolution (W, H) and the filter_window setting (px std)."""
     w, h = (int(v) for v in resolution)
     npx = w * h
-    if pixels.size == npx and np.array_equal(pixels, np.arange(npx)):
+    whole = pixels.size == npx and np.array_equal(pixels, np.arange(npx))
+    if whole:
         S = np.asarray(field.S, np.float64).reshape(npx, 5, 5)   # the whole image: no copy
     else:
         S = np.zeros((npx, 5, 5))
         S[pixels] = field.S
-    key, F = _density_and_filter(field, pixels, npx, mask, window)
+    key, F = _density_and_filter(field, pixels, npx, whole, mask, window)
     # each pixel takes the covariance of the max filter's pick; density and filter are per-row
     # functions of it, so they are gathered rather than analysed again
     src = max_filter(key.reshape(h, w), F.reshape(h, w, 2, 2))

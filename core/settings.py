@@ -3,8 +3,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 MODES = ("adaptive", "uniform")
 
 
@@ -90,5 +88,4 @@ def auto_tile(resolution) -> int:
     reconstruction: 320x180 tile 4 / 6 0.162 / 0.163 and 0.251 / 0.255; 160x90 (32 spp, seeds
     1-6, with the test scene) tile 2 / 3 0.207 / 0.210, 0.374 / 0.394, 0.570 / 0.570."""
     lo, hi = AUTO_TILE_RANGE
-    return int(np.clip(round(min(int(v) for v in resolution) / AUTO_TILE_PIXELS), lo, hi))
-
+    return max(lo, min(hi, round(min(int(v) for v in resolution) / AUTO_TILE_PIXELS)))
