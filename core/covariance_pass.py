@@ -60,7 +60,12 @@ from .workers import in_order
 from .scene import LIGHT_DISK, LIGHT_POINT, LIGHT_RECT, LIGHT_SPOT, LIGHT_SUN
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
-PATHS_PER_CHUNK = 16384          # covariance paths traced at once (cancel / progress granularity)
+PATHS_PER_CHUNK = 32768          # covariance paths traced at once (cancel / progress granularity;
+#                                  16384 until the sixth session: the helicopter's 320x180 pass at
+#                                  tile 4, two workers, best of 5, 0.219-0.248 -> 0.167-0.190 s,
+#                                  fewer NumPy calls per path; peak RSS of a render 233 -> 247 MB;
+#                                  other random streams: equal-spp seeds 1-6 snooker 0.166 -> 0.165,
+#                                  helicopter 0.254 -> 0.259, within the seeds' spread)
 GLOSSY_SHARE_MIN = 0.1           # specular share of the albedo above which the GGX lobe band-limits
 TEXTURE_TILES = 4                # tiles per texture side whose spectrum covariance is tabulated
 ENV_TILES = 16                   # tiles per side of the world map's angular spectrum table
