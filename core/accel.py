@@ -30,7 +30,7 @@ import numpy as np
 from embreex.mesh_construction import TriangleMesh
 from embreex.rtcore_scene import EmbreeScene
 
-from .geometry import MotionKeys, TriangleTable, _segment, apply
+from .geometry import MotionKeys, TriangleTable, apply
 
 _T_MAX32 = np.float32(1e37)  # embree's "no limit"
 _MIN_CHUNK = 8192            # rays per thread below which a batch is not split
@@ -293,7 +293,7 @@ class Accel:
             return
         parts = [ids]
         if self.motion.m > 2:  # one batch per key segment: to_local then maps each in one piece
-            seg, _ = _segment(q.time[ids], self.motion.m)
+            seg, _ = self.motion.segment(q.time[ids])
             if seg.min() != seg.max():
                 order = np.argsort(seg.astype(np.int16), kind="stable")
                 bounds = np.searchsorted(seg[order], np.arange(self.motion.m))

@@ -70,6 +70,11 @@ class MotionKeys:
             self.seg_omega = (2.0 * (self.m - 1)) * self.seg_theta[..., None] * axis
             self._turn = _turn_maps(axis, rot[:, :-1], self.rest_inv[:, 0])
 
+    def segment(self, time):
+        """Key segment (N,) int64 in [0, m - 2] and fraction (N,) in [0, 1] of shutter times
+        ``time`` (N,)."""
+        return _segment(time, self.m)
+
     def _prepare(self, time, index):
         time = np.asarray(time, np.float64).reshape(-1)
         if index is None:
