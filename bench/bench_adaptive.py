@@ -10,8 +10,7 @@ converged uniform reference (``--ref-spp``, its own seed; cached in <out>), one 
 samples per pixel and ``--paths`` covariance paths per pixel (per ``--tile`` tile) (stage times from Result.stats), then
 uniform renders at budgets found by secant steps on their time until one takes within 3% of the
 adaptive render's wall time; the uniform relMSE at equal time is interpolated log-log between the
-two renders bracketing that time (``equal_time_uniform``; only budgets whose pixel grid stratifies
-well, ``well_stratified``). Also renders the same scene as a
+two renders bracketing that time (``equal_time_uniform``). Also renders the same scene as a
 pinhole still (aperture 0, first motion key only) to show the cost falling with the active dims.
 relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels. ``--repeat N`` renders every
 timed configuration N times and keeps the fastest run (renders are deterministic for a seed, so only
@@ -33,7 +32,6 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 import core  # noqa: E402
-from core.sampling import grid_columns  # noqa: E402
 from core.scene import Scene  # noqa: E402
 from core.settings import RenderSettings  # noqa: E402
 
@@ -112,7 +110,7 @@ def equal_time_uniform(scene, ref, t_ada, spp, repeat, seeds=(1,), tol=0.03, tri
         b = (t1 - t0) / (n1 - n0)
         if not b > 0.2 * t0 / n0:          # timing noise: fall back to time proportional to spp
             b = t0 / n0
-        n = well_stratified(int(np.clip(round(n0 + (t_ada - t0) / b), 1, 4 * max(x[0] for x in runs))))
+        n = int(np.clip(round(n0 + (t_ada - t0) / b), 1, 4 * max(x[0] for x in runs)))
         if n in {x[0] for x in runs}:
             break
         run(n)
@@ -129,22 +127,6 @@ def equal_time_uniform(scene, ref, t_ada, spp, repeat, seeds=(1,), tol=0.03, tri
     else:
         e = best[2] * best[1] / t_ada
     return e, best[0], best[1]
-
-
-def well_stratified(n: int) -> int:
-    """The sample count nearest ``n`` (the larger on a tie) whose multi-jitter grid (m x k, m the
-    largest divisor of n up to sqrt(n), core.sampling) has k <= 2 m. Uniform mode stratifies
-    the pixel area in that grid: at a prime count it is 1 x n, and the error is far above the
-    trend (helicopter 320x180, seeds 1-3: relMSE 2.41e-4 / 2.76e-4 / 2.18e-4 / 1.84e-4 at 64 /
-    71 / 72 / 81 spp), so an equal-time search landing on such a count would flatter adaptive."""
-    def good(c):
-        m = int(grid_columns(np.array([c]))[0])
-        return c // m <= 2 * m
-    for d in range(n):
-        for c in (n + d, n - d):
-            if c >= 1 and good(c):
-                return c
-    return n
 
 
 def _around(runs, t):

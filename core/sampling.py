@@ -2,11 +2,13 @@
 
 Each pixel with n samples gets a correlated multi-jittered pattern (Chiu, Shirley and Wang 1994;
 Kensler 2013) over the pixel area and another over the lens square: an m x k grid of cells
-(m * k = n, m the largest divisor of n not above sqrt(n)) with one sample per cell, whose
-projections on each axis also fall one per 1/n stratum. Shutter time is Latin-hypercube
-stratified in n strata and mapped through the shutter curve's inverse CDF. The three patterns
-are paired by per-pixel pseudo-random permutations (Kensler's hashed permutation, no sorting).
-Dimensions a scene does not integrate over are fixed at 0.5.
+(``grid_shape``: m * k = n, m the largest divisor of n not above sqrt(n); for a prime n >= 11,
+whose divisor grid is a 1 x n strip, a squarer grid of m k > n cells of which the n samples take
+n, chosen at random per pixel so that every cell is as likely to be left empty) with at most one
+sample per cell, whose projections on each axis also fall at most one per 1/(m k) stratum.
+Shutter time is Latin-hypercube stratified in n strata and mapped through the shutter curve's
+inverse CDF. The three patterns are paired by per-pixel pseudo-random permutations (Kensler's
+hashed permutation, no sorting). Dimensions a scene does not integrate over are fixed at 0.5.
 
 The shading dimensions are stratified per pixel the same way (as Cycles does for every dimension):
 each light sample's point on the light (a multi-jittered 2D set over the pixel's n * k light
@@ -77,15 +79,19 @@ def _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
     (N, 3) outputs stored column by column (``geometry.rows_like``'s layout: contiguous columns)."""
     seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)  # per pixel
     n = np.uint32(counts[0])
-    m = grid_columns(counts[:1]).astype(np.uint32)[0]
+    m, cells = (np.uint32(v[0]) for v in _shape_and_cells(counts[:1]))
     spread = _Spread(int(n))
     s = np.arange(int(n), dtype=np.uint32)  # sample index in its pixel, the same for every pixel
     n_total = s.size * counts.size
     pixel = spread(pixel_index)
 
     px = np.empty((n_total, 2), order="F")
-    if dims[0] or dims[1]:
+    if (dims[0] or dims[1]) and cells == n:
         _multi_jitter(s, n, m, seeds[:, 0], rng, spread, out=px, tiled=True)
+        px[:, ~dims[:2]] = 0.5
+    elif dims[0] or dims[1]:  # n of the cells, chosen per pixel
+        chosen = _permute_tiled(s, cells, seeds[:, 0] * np.uint32(_CELLS_KEY), spread)
+        _multi_jitter(chosen, cells, m, seeds[:, 0], rng, spread, out=px)
         px[:, ~dims[:2]] = 0.5
     else:
         px[...] = 0.5
@@ -95,8 +101,8 @@ def _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
 
     lens = np.full((n_total, 2), 0.5, order="F")
     if dims[2] or dims[3]:
-        s_lens = _permute_tiled(s, n, seeds[:, 1], spread)
-        _multi_jitter(s_lens, n, m, seeds[:, 1] * np.uint32(0x68E31DA4), rng, spread, out=lens)
+        s_lens = _permute_tiled(s, cells, seeds[:, 1], spread)
+        _multi_jitter(s_lens, cells, m, seeds[:, 1] * np.uint32(0x68E31DA4), rng, spread, out=lens)
         lens[:, ~dims[2:4]] = 0.5
 
     time = np.full(n_total, 0.5)
@@ -107,30 +113,30 @@ def _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
         time = u if curve is None else shutter_time(u, curve)
     light = bsdf = None
     if shading:
-        light, bsdf = _shading_dims(s, counts, n, m, k, rng, spread)
+        light, bsdf = _shading_dims(s, counts, n, m, cells, k, rng, spread)
     return Samples(px=px, lens=lens, time=time, pixel=pixel, light=light, bsdf=bsdf)
 
 
-def _shading_dims(s, counts, n, m, k, rng, spread):
+def _shading_dims(s, counts, n, m, c, k, rng, spread):
     """Per-pixel stratified light (N, k, 3) and BSDF (N, 3) random numbers for the samples ``s``
-    (n,) of each pixel (grid columns ``m``) of the pixels with ``counts`` samples (``spread``: their
-    _Spread), one count n for every pixel; see the module docstring."""
+    (n,) of each pixel (grid columns ``m``, ``c`` cells) of the pixels with ``counts`` samples
+    (``spread``: their _Spread), one count n for every pixel; see the module docstring."""
     n_total = s.size * counts.size
     seeds = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)  # per pixel
     bsdf = np.empty((n_total, 3), order="F")
-    _multi_jitter(_permute_tiled(s, n, seeds[:, 0], spread), n, m, seeds[:, 0] * np.uint32(0x2C1B3C6D), rng,
+    _multi_jitter(_permute_tiled(s, c, seeds[:, 0], spread), c, m, seeds[:, 0] * np.uint32(0x2C1B3C6D), rng,
                   spread, out=bsdf)
     bsdf[:, 2] = _latin(_permute_tiled(s, n, seeds[:, 1], spread, np.float64), n, rng)
     if k == 1:
-        sk, nk, mk, spread_k = s, n, m, spread
+        sk, nk, mk, ck, spread_k = s, n, m, c, spread
     else:  # light sample j of camera sample s is sample j * n + s of the pixel's n * k
         sk = (s[:, None] + np.arange(k, dtype=np.uint32) * n).reshape(-1)
         nk = n * np.uint32(k)
-        mk = grid_columns(counts[:1] * k).astype(np.uint32)[0]
+        mk, ck = (np.uint32(v[0]) for v in _shape_and_cells(counts[:1] * k))
         spread_k = _Spread(int(nk))
     light = np.empty((n_total * k, 3), order="F" if k == 1 else "C")  # (k = 1: (N, 1, 3) is a view)
     sd = seeds
-    _multi_jitter(_permute_tiled(sk, nk, sd[:, 2], spread_k), nk, mk, sd[:, 2] * np.uint32(0x297A2D39), rng,
+    _multi_jitter(_permute_tiled(sk, ck, sd[:, 2], spread_k), ck, mk, sd[:, 2] * np.uint32(0x297A2D39), rng,
                   spread_k, out=light)
     light[:, 2] = _latin(_permute_tiled(sk, nk, sd[:, 3], spread_k, np.float64), nk, rng)
     return light.reshape(n_total, k, 3), bsdf
@@ -149,23 +155,25 @@ def _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
     sh = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)
     g = _Grid(counts)
     n_total = g.size
-    asked = {}  # (grid, "n" | "m" | "k") -> keys (P,) of the permutations to build, in one batch
+    asked = {}  # (grid, "n" | "c" | "m" | "k") -> keys (P,) of the permutations to build, in one batch
 
-    def ask(grid, domain, key):  # a permutation per pixel of its samples, grid columns or rows
+    def ask(grid, domain, key):  # a permutation per pixel of its samples, cells, grid columns or rows
         asked.setdefault((grid, domain), []).append(key)
         return grid, domain, len(asked[grid, domain]) - 1
 
     def mj(grid, key):  # the column and row shuffles of a multi-jittered set, as _multi_jitter's
         return ask(grid, "m", key * u(0xA511E9B3)), ask(grid, "k", key * u(0x63D83595))
 
-    px_sets = mj(g, seeds[:, 0]) if dims[0] or dims[1] else None
-    lens_sets = (ask(g, "n", seeds[:, 1]),) + mj(g, seeds[:, 1] * u(0x68E31DA4)) if dims[2] or dims[3] else None
+    px_sets = None
+    if dims[0] or dims[1]:  # (the choice of n of c cells, where a grid is not full)
+        px_sets = mj(g, seeds[:, 0]) if g.full else (ask(g, "c", seeds[:, 0] * u(_CELLS_KEY)),) + mj(g, seeds[:, 0])
+    lens_sets = (ask(g, "c", seeds[:, 1]),) + mj(g, seeds[:, 1] * u(0x68E31DA4)) if dims[2] or dims[3] else None
     time_set = ask(g, "n", seeds[:, 2]) if dims[4] else None
     if shading:
-        bsdf_sets = (ask(g, "n", sh[:, 0]),) + mj(g, sh[:, 0] * u(0x2C1B3C6D))
+        bsdf_sets = (ask(g, "c", sh[:, 0]),) + mj(g, sh[:, 0] * u(0x2C1B3C6D))
         bsdf_lobe = ask(g, "n", sh[:, 1])
         gl = g if k == 1 else _Grid(counts * k)  # the pixels' n * k light samples
-        light_sets = (ask(gl, "n", sh[:, 2]),) + mj(gl, sh[:, 2] * u(0x297A2D39))
+        light_sets = (ask(gl, "c", sh[:, 2]),) + mj(gl, sh[:, 2] * u(0x297A2D39))
         light_pick = ask(gl, "n", sh[:, 3])
     built = _permutation_batch([(getattr(grid, domain), np.stack(keys)) for (grid, domain), keys in asked.items()])
     built = dict(zip(asked, built))
@@ -173,7 +181,7 @@ def _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
     def perm(h):  # the (slots,) permutations asked as h
         return built[h[0], h[1]][h[2]]
 
-    def jittered(grid, sets, out):  # the multi-jittered set sets[-2:], its cells through sets[0]
+    def jittered(grid, sets, out):  # the multi-jittered set sets[-2:], its samples' cells through sets[0]
         a, b = grid.strata(perm(sets[-2]), perm(sets[-1]))
         if len(sets) == 3:
             at = grid.pair(perm(sets[0]))
@@ -382,69 +390,85 @@ def _select(mask, a, b) -> np.ndarray:
 
 class _Grid:
     """Per-sample index arrays of the pixels' multi-jitter grids: ``counts`` (P,) int64 samples per
-    pixel, grouped by pixel in order, sample s of pixel p in its natural cell (column i = s mod m_p,
-    row j = s div m_p of the m_p x k_p grid, m_p = ``grid_columns``). size N; n, m, k: the
-    ``_Layout`` of the pixels' permutations of their samples, grid columns and grid rows."""
+    pixel, grouped by pixel in order, each pixel's m_p x k_p grid of c_p = m_p k_p >= n_p cells
+    (``grid_shape``), cell t in column i = t mod m_p, row j = t div m_p. size N samples, cells C;
+    n, c, m, k: the ``_Layout`` of the pixels' permutations of their samples, cells, grid columns
+    and grid rows (c is n where every grid is full); full: every pixel has c_p = n_p."""
 
     def __init__(self, counts):
-        m = np.where(counts > 0, grid_columns(counts), 0)
-        k = counts // np.maximum(m, 1)
+        m, k = grid_shape(counts)
+        m = np.where(counts > 0, m, 0)
+        cells = m * k
+        self.full = bool(np.array_equal(cells, counts))
         self.n, self.m, self.k = _Layout(counts), _Layout(m), _Layout(k)
-        self.size = size = int(counts.sum())
-        top = int(counts.max()) - 1 if counts.size else 0
+        self.c = self.n if self.full else _Layout(cells)
+        self.size = int(counts.sum())
+        self.cells = size = int(cells.sum())
+        top = int(cells.max()) - 1 if cells.size else 0
         st = np.uint8 if top < 1 << 8 else np.uint16 if top < 1 << 16 else np.uint32  # strata
         start = np.cumsum(counts) - counts
-        self._first = np.repeat(start, counts)  # (N,) first sample of each sample's pixel
-        self._inv = np.repeat(1.0 / np.maximum(counts, 1), counts)  # 1 / n_p
-        s = np.arange(size)
-        s -= self._first  # (N,) sample index in its pixel
+        first = np.repeat(start, counts)  # (N,) first sample of each sample's pixel
+        self._inv = np.repeat(1.0 / np.maximum(counts, 1), counts)  # (N,) 1 / n_p
+        s = np.arange(self.size)
+        s -= first  # (N,) sample index in its pixel
+        self._slot = _ramp_slots(s.copy(), counts, self.n)  # (N,) sample s's slot
+        if self.full:
+            self._cell_first, self._cell_slot, self._cell_inv = first, self._slot, self._inv
+        else:
+            cstart = np.cumsum(cells) - cells
+            self._cell_first = np.repeat(cstart, counts)  # (N,) first cell of each sample's pixel
+            self._cell_slot = _ramp_slots(s, counts, self.c)  # (N,) sample s's slot in the c layout
+            self._cell_inv = np.repeat(1.0 / np.maximum(cells, 1), counts)  # (N,) 1 / c_p
+            s = np.arange(size)
+            s -= np.repeat(cstart, cells)  # (C,) cell index in its pixel
         self._cols = np.repeat(m, k)  # (R,) columns of each grid row, rows in (pixel, j) order
         j = np.arange(self._cols.size)
         j -= np.repeat(np.cumsum(k) - k, k)  # (R,) row j in its pixel
-        self._jm = np.repeat((j * self._cols).astype(st), self._cols)  # (N,) j m_p: its first y stratum
+        self._jm = np.repeat((j * self._cols).astype(st), self._cols)  # (C,) j m_p: its first y stratum
         self._row_slot = _ramp_slots(j, k, self.k)  # (R,) row j's slot
         i = s.astype(st)
-        i -= self._jm  # (N,) column i of each sample
-        self._slot = _ramp_slots(s, counts, self.n)  # (N,) sample s's slot
-        self._col_slot = _ramp_slots(i.astype(np.int64), counts, self.m)  # (N,) its column's slot
-        i *= np.repeat(k.astype(st), counts)
-        self._ik = i  # (N,) i k_p: its first x stratum
+        i -= self._jm  # (C,) column i of each cell
+        self._col_slot = _ramp_slots(i.astype(np.int64), cells, self.m)  # (C,) its column's slot
+        i *= np.repeat(k.astype(st), cells)
+        self._ik = i  # (C,) i k_p: its first x stratum
 
     def strata(self, columns, rows):
-        """(a, b) (N,) unsigned: each pixel's correlated multi-jittered set (``_multi_jitter``) in
-        natural order as x strata a = i k + rows[j] and y strata b = j m + columns[i] (each in
-        [0, n), one per cell and per 1/n stratum of each axis); columns, rows: permutations at the
-        ``m``, ``k`` layouts' slots."""
+        """(a, b) (C,) unsigned: each pixel's correlated multi-jittered set (``_multi_jitter``) over
+        its cells in natural order as x strata a = i k + rows[j] and y strata b = j m + columns[i]
+        (each in [0, c), one per cell and per 1/c stratum of each axis); columns, rows:
+        permutations at the ``m``, ``k`` layouts' slots."""
         return (self._ik + np.repeat(np.take(rows, self._row_slot), self._cols),
                 self._jm + np.take(columns, self._col_slot))
 
     def points(self, a, b, rng, out) -> np.ndarray:
-        """``out`` (N, >= 2) float64 (columns 0, 1 filled in [0, 1)^2, returned): ((a, b) + r) / n
-        for strata a, b (N,) < n and uniforms r (2, N) in [0, 1) drawn from ``rng`` (row by row:
-        rng.random((2, N))'s numbers)."""
-        for c, s in enumerate((a, b)):
-            self.latin(s, rng, out[:, c], slots=False)
+        """``out`` (N, >= 2) float64 (columns 0, 1 filled in [0, 1)^2, returned): ((a, b) + r) / c
+        for the samples' strata a, b (N,) < c and uniforms r (2, N) in [0, 1) drawn from ``rng``
+        (row by row: rng.random((2, N))'s numbers)."""
+        for col, s in enumerate((a, b)):
+            self._jitter(s, rng, out[:, col], self._cell_inv)
         return out
 
-    def _scale(self, s, r) -> np.ndarray:
-        """``r`` (N,) float64 overwritten with (s + r) / n per sample (s (N,) ints)."""
-        np.add(r, s, out=r)
-        r *= self._inv
-        return r
-
     def pair(self, perm) -> np.ndarray:
-        """(N,) int64: the sample that sample s of pixel p takes its cell from, perm_p(s) of the
-        pixel (``perm`` at the ``n`` layout's slots)."""
-        return self._first + np.take(perm, self._slot)
+        """(N,) int64: the cell that sample s of pixel p takes, perm_p(s) of the pixel's c_p cells
+        (``perm`` at the ``c`` layout's slots): on a full grid a pairing of the samples with the
+        cells, else also the choice of the n_p cells."""
+        return self._cell_first + np.take(perm, self._cell_slot)
 
-    def latin(self, perm, rng, out, slots=True) -> np.ndarray:
+    def latin(self, perm, rng, out) -> np.ndarray:
         """``out`` (N,) float64 (filled and returned) in [0, 1): (perm_p(s) + r) / n_p per sample
-        (``perm`` at the ``n`` layout's slots, or per sample if not ``slots``; r (N,) uniforms in
-        [0, 1) drawn from ``rng``, into ``out`` if contiguous): one value per 1/n_p stratum of each
-        pixel."""
+        (``perm`` at the ``n`` layout's slots; r (N,) uniforms in [0, 1) drawn from ``rng``): one
+        value per 1/n_p stratum of each pixel."""
+        return self._jitter(np.take(perm, self._slot), rng, out, self._inv)
+
+    @staticmethod
+    def _jitter(s, rng, out, inv) -> np.ndarray:
+        """``out`` (N,) float64 (filled and returned): (s + r) * inv, below 1, for strata s (N,),
+        r (N,) uniforms in [0, 1) from ``rng`` (drawn into ``out`` if contiguous)."""
         r = out if out.flags.c_contiguous else np.empty(out.shape)
         rng.random(out=r)
-        np.minimum(self._scale(np.take(perm, self._slot) if slots else perm, r), np.nextafter(1.0, 0.0), out=out)
+        np.add(r, s, out=r)
+        r *= inv
+        np.minimum(r, np.nextafter(1.0, 0.0), out=out)
         return out
 
 
@@ -490,20 +514,66 @@ def _masked(x, active) -> np.ndarray:
     return x if active.all() else np.where(active, x, 0.5)
 
 
-def grid_columns(counts: np.ndarray) -> np.ndarray:
-    """(P,) int64 columns m of the multi-jitter grid of counts n (P,) ints >= 0: the largest
-    divisor of n with m * m <= n (1 for n = 0)."""
+def grid_shape(counts: np.ndarray) -> tuple:
+    """The multi-jitter grids of counts n (P,) ints >= 0: (columns m, rows k) (P,) int64 with m k >=
+    n. m is the largest divisor of n with m * m <= n, except for a prime n >= STRIP_MIN, whose
+    divisor grid is a 1 x n strip (a Latin hypercube): there the m from floor(sqrt n) down to
+    ceil(sqrt(n / 4)) with the fewest empty cells m ceil(n / m) - n (ties: the larger m), k = ceil(n
+    / m), and the n samples take n of the m k cells at random per pixel. n = 0: (1, 0).
+    Measured on 2000-3000 pixels (``tests/core/test_sampling.py``'s integrands): a full divisor
+    grid, however elongated (2 x 13, 2 x 101), beats a squarer one with empty cells on smooth
+    integrands, each empty cell costing an O(1/n) error; a strip of 11 or more loses to the
+    padded grid on edges as well (31: 1.65e-3 -> 8.7e-4, 71: 7.1e-4 -> 2.2e-4 mean squared error
+    of a half-plane's area), below 11 it still wins on edges (7: 8.6e-3 against 9.8e-3 on 2 x 4)."""
     counts = np.asarray(counts, np.int64)
     top = int(counts.max()) if counts.size else 0
     if top <= 4 * counts.size + 4096:  # a table over 0..top: one slice per divisor
         m = np.ones(top + 1, np.int64)
         for d in range(2, math.isqrt(top) + 1):  # (the largest divisor last)
             m[d * d::d] = d
-        return m[counts]
-    m = np.ones_like(counts)
-    for d in range(2, math.isqrt(top) + 1):  # loop over candidate divisors, not over pixels
-        m = np.where((counts % d == 0) & (d * d <= counts), d, m)
-    return m
+        m = m[counts]
+    else:
+        m = np.ones_like(counts)
+        for d in range(2, math.isqrt(top) + 1):  # loop over candidate divisors, not over pixels
+            m = np.where((counts % d == 0) & (d * d <= counts), d, m)
+    strips = (m == 1) & (counts >= STRIP_MIN)
+    if np.any(strips):
+        n, at = np.unique(counts[strips], return_inverse=True)
+        root = _isqrt(n)
+        q = -(-n // 4)
+        lo = _isqrt(q)
+        lo += lo * lo < q                                       # ceil(sqrt(n / 4))
+        best = root.copy()
+        empty = root * -(-n // root) - n
+        for t in range(1, int((root - lo).max()) + 1):          # loop over the candidates' offsets
+            cand = root - t
+            e = cand * -(-n // np.maximum(cand, 1)) - n
+            better = (cand >= lo) & (e < empty)
+            best = np.where(better, cand, best)
+            empty = np.where(better, e, empty)
+        m = m.copy()
+        m[strips] = best[at]
+    return m, -(-counts // m)
+
+
+def _isqrt(n: np.ndarray) -> np.ndarray:
+    """floor(sqrt(n)) (N,) int64 of n (N,) int64 >= 0, exact below 2^52."""
+    r = np.sqrt(n.astype(np.float64)).astype(np.int64)
+    r -= r * r > n
+    r += (r + 1) * (r + 1) <= n
+    return r
+
+
+STRIP_MIN = 11  # grid_shape: primes from this on are sampled on a squarer grid with empty cells
+
+
+def _shape_and_cells(counts) -> tuple:
+    """(columns m (P,), cells m k (P,)) int64 of ``grid_shape``."""
+    m, k = grid_shape(counts)
+    return m, m * k
+
+
+_CELLS_KEY = 0x5BD1E995  # times the pixel set's key: its permutation choosing n of c cells
 
 
 def _multi_jitter(s, n, m, seed, rng, spread, out=None, tiled=False) -> np.ndarray:

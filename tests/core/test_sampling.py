@@ -1,12 +1,23 @@
 import numpy as np
 import pytest
 
-from core.sampling import shutter_time, stratified_samples
+from core.sampling import grid_shape, shutter_time, stratified_samples
 
 
 def _strata_ok(values, n):
     """Every one of the n strata of [0, 1) holds exactly one value."""
     return np.array_equal(np.sort(np.floor(values * n).astype(int)), np.arange(n))
+
+
+def _jittered_ok(u, v, n):
+    """The n points (u, v) in [0, 1)^2 are a multi-jittered set on grid_shape(n)'s m x k grid: at
+    most one per cell and per 1/(m k) stratum of each axis, exactly one where m k = n."""
+    (m,), (k,) = grid_shape([n])
+    cells = np.floor(u * m).astype(int) * k + np.floor(v * k).astype(int)
+    distinct = lambda x: np.unique(x).size == n  # noqa: E731
+    if m * k == n:
+        return _strata_ok(u, n) and _strata_ok(v, n) and np.array_equal(np.sort(cells), np.arange(n))
+    return n < m * k < n + m and distinct(cells) and distinct(np.floor(u * m * k)) and distinct(np.floor(v * m * k))
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 6, 7, 9, 12, 16, 30])
@@ -19,8 +30,8 @@ def test_each_dimension_is_stratified_per_pixel(n):
         assert np.all(s.pixel[sl] == pix)
         fx, fy = s.px[sl, 0] - pix % 8, s.px[sl, 1] - pix // 8
         assert np.all((fx >= 0) & (fx < 1) & (fy >= 0) & (fy < 1))
-        for vals in (fx, fy, s.lens[sl, 0], s.lens[sl, 1], s.time[sl]):
-            assert _strata_ok(vals, n)
+        assert _jittered_ok(fx, fy, n) and _jittered_ok(s.lens[sl, 0], s.lens[sl, 1], n)
+        assert _strata_ok(s.time[sl], n)
 
 
 def test_pixel_area_is_stratified_in_2d_cells():
@@ -102,9 +113,8 @@ def test_light_and_bsdf_dims_are_stratified_per_pixel(n, k):
     for p in range(2):
         light = s.light[p * n:(p + 1) * n].reshape(-1, 3)  # the pixel's n * k light samples
         bsdf = s.bsdf[p * n:(p + 1) * n]
-        for c in range(3):
-            assert _strata_ok(light[:, c], n * k)
-            assert _strata_ok(bsdf[:, c], n)
+        assert _jittered_ok(light[:, 0], light[:, 1], n * k) and _strata_ok(light[:, 2], n * k)
+        assert _jittered_ok(bsdf[:, 0], bsdf[:, 1], n) and _strata_ok(bsdf[:, 2], n)
     # the camera dims are unchanged by asking for light samples
     a = stratified_samples([n], [0], 1, np.random.default_rng(1))
     b = stratified_samples([n], [0], 1, np.random.default_rng(1), light_samples=k)
@@ -118,7 +128,8 @@ def test_light_and_bsdf_dims_with_variable_counts_and_decorrelated_from_the_pixe
     starts = np.concatenate([[0], np.cumsum(counts)])
     for i, n in enumerate(counts):
         sl = slice(starts[i], starts[i + 1])
-        assert _strata_ok(s.light[sl].reshape(-1, 3)[:, 0], 2 * n) and _strata_ok(s.bsdf[sl, 2], n)
+        light = s.light[sl].reshape(-1, 3)
+        assert _jittered_ok(light[:, 0], light[:, 1], 2 * n) and _strata_ok(s.bsdf[sl, 2], n)
     # pooled over many pixels, the shading dims are uncorrelated with the pixel position
     many = stratified_samples(np.full(500, 16), np.zeros(500, int), 1, np.random.default_rng(3))
     cols = [many.px[:, 0], many.px[:, 1], many.light[:, 0, 0], many.light[:, 0, 1], many.light[:, 0, 2],
@@ -163,16 +174,6 @@ def test_without_shading_dims_the_camera_dims_are_the_same_and_light_bsdf_absent
         np.testing.assert_array_equal(getattr(bare, name), getattr(full, name))
 
 
-def _cells_ok(u, v, m, k):
-    """The n = m k points (u, v) in [0, 1)^2 fill the m x k grid one per cell."""
-    cells = np.floor(u * m).astype(int) * k + np.floor(v * k).astype(int)
-    return np.array_equal(np.sort(cells), np.arange(m * k))
-
-
-def _columns(n):
-    return max(d for d in range(1, int(np.sqrt(n)) + 1) if n % d == 0)
-
-
 @pytest.mark.parametrize("k", [1, 3])
 def test_mixed_counts_give_every_pixel_a_stratified_set(k):
     """Counts that differ between pixels (the adaptive renderer's calls): every pixel's samples are
@@ -189,16 +190,12 @@ def test_mixed_counts_give_every_pixel_a_stratified_set(k):
         fx, fy = s.px[sl, 0] - pix[p] % 5, s.px[sl, 1] - pix[p] // 5
         if n == 0:
             continue
-        m = _columns(n)
         light = s.light[sl].reshape(-1, 3)
         for u, v in ((fx, fy), (s.lens[sl, 0], s.lens[sl, 1]), (s.bsdf[sl, 0], s.bsdf[sl, 1])):
-            assert _strata_ok(u, n) and _strata_ok(v, n) and _cells_ok(u, v, m, n // m)
+            assert _jittered_ok(u, v, n)
         for vals in (s.time[sl], s.bsdf[sl, 2]):
             assert _strata_ok(vals, n)
-        mk = _columns(n * k)
-        assert _cells_ok(light[:, 0], light[:, 1], mk, n * k // mk)
-        for c in range(3):
-            assert _strata_ok(light[:, c], n * k)
+        assert _jittered_ok(light[:, 0], light[:, 1], n * k) and _strata_ok(light[:, 2], n * k)
 
 
 def test_mixed_counts_pair_the_dimensions_at_random():
@@ -220,8 +217,8 @@ def test_mixed_counts_beyond_the_narrow_types():
     counts = np.array([70001, 3])
     s = stratified_samples(counts, np.array([0, 1]), 2, np.random.default_rng(8), shading=False)
     big = slice(0, 70001)
-    for vals in (s.px[big, 0], s.px[big, 1], s.lens[big, 0], s.lens[big, 1], s.time[big]):
-        assert _strata_ok(vals, 70001)
+    assert _jittered_ok(s.px[big, 0], s.px[big, 1], 70001) and _jittered_ok(s.lens[big, 0], s.lens[big, 1], 70001)
+    assert _strata_ok(s.time[big], 70001)
     assert _strata_ok(s.px[70001:, 0] - 1, 3) and _strata_ok(s.time[70001:], 3)
 
 
@@ -242,3 +239,52 @@ def test_permutation_batch_equals_permute_in_every_block_shape():
             n = int(lengths[p])
             want = _permute(np.arange(n, dtype=np.uint32), np.uint32(n), np.full(n, keys[t, p], np.uint32))
             np.testing.assert_array_equal(batch[t, layout.base[p] + np.arange(n) * layout.stride[p]], want)
+
+
+def test_grid_shape_avoids_long_strips():
+    """Divisor grids but for primes from STRIP_MIN on (1 x n strips): there the grid with the fewest
+    empty cells (fewer than m) among the not too elongated ones; the table and the per-divisor
+    paths agree."""
+    m, k = grid_shape([0, 1, 2, 3, 4, 5, 7, 8, 11, 13, 16, 26, 27, 31, 32, 37, 64, 71, 72, 97, 127])
+    assert list(zip(m.tolist(), k.tolist())) == [(1, 0), (1, 1), (1, 2), (1, 3), (2, 2), (1, 5), (1, 7), (2, 4),
+                                                 (3, 4), (2, 7), (4, 4), (2, 13), (3, 9), (4, 8), (4, 8), (5, 8),
+                                                 (8, 8), (8, 9), (8, 9), (7, 14), (8, 16)]
+    n = np.random.default_rng(0).integers(0, 20000, 300)
+    big = np.append(n, [10 ** 7, 10 ** 7 + 19])  # past the table: the loop over divisors (the second a prime)
+    for counts in (n, big):
+        m, k = grid_shape(counts)
+        assert np.all(m * k >= counts) and np.all(m * k < counts + m)
+        prime = (counts >= 11) & np.array([all(c % d for d in range(2, int(c ** 0.5) + 1)) for c in counts])
+        assert np.all(m[prime] > 1) and np.all(k[prime] <= 4 * m[prime] + 1)
+        assert np.all((m * k == counts)[~prime])
+    np.testing.assert_array_equal(grid_shape(big)[0][:-2], grid_shape(n)[0])
+
+
+@pytest.mark.parametrize("mixed", [False, True])
+def test_a_grid_with_empty_cells_leaves_each_cell_empty_as_often(mixed):
+    """11 samples on the 3 x 4 grid: over many pixels every cell holds a sample 11/12 of the time (the
+    choice of cells is random per pixel, so the estimate stays unbiased), for one count for every
+    pixel and among differing counts."""
+    pixels = 4000
+    counts = np.full(pixels, 11) if not mixed else np.tile([11, 16], pixels)
+    s = stratified_samples(counts, np.arange(counts.size), 100, np.random.default_rng(11), shading=False)
+    own = np.repeat(counts == 11, counts)
+    tol = 4 * np.sqrt(11 / 12 / 12 / pixels)
+    for u, v in ((s.px[own] % 1.0).T, s.lens[own].T):
+        share = np.bincount(np.floor(u * 3).astype(int) * 4 + np.floor(v * 4).astype(int), minlength=12) / pixels
+        assert share.size == 12 and np.all(np.abs(share - 11 / 12) < tol)
+
+
+def test_a_prime_count_is_stratified_in_2d():
+    """31 samples (the divisor grid would be 1 x 31 strips, a Latin hypercube) integrate a pure 2D
+    interaction sin(2 pi x) sin(2 pi y) with several times less variance than a Latin hypercube."""
+    pixels, n = 2000, 31
+    rng = np.random.default_rng(12)
+    s = stratified_samples(np.full(pixels, n), np.zeros(pixels, int), 1, rng, shading=False)
+    f = lambda x, y: np.sin(2 * np.pi * x) * np.sin(2 * np.pi * y)  # noqa: E731
+    est = f(s.px[:, 0], s.px[:, 1]).reshape(pixels, n).mean(1)
+    x = (rng.permuted(np.tile(np.arange(n), (pixels, 1)), axis=1) + rng.random((pixels, n))) / n
+    y = (np.tile(np.arange(n), (pixels, 1)) + rng.random((pixels, n))) / n
+    latin = f(x, y).mean(1)
+    assert abs(est.mean()) < 4 * est.std() / np.sqrt(pixels)
+    assert est.var() < 0.25 * latin.var()
