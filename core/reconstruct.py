@@ -503,7 +503,7 @@ def gather_moments(grid: SampleGrid, cov: np.ndarray, sample_var: np.ndarray | N
     return mean.reshape(grid.height, grid.width, -1), var.reshape(grid.height, grid.width)
 
 
-def _gather_levels(data, vs, w, h, covs, guide=None, workers: int = 1):
+def _gather_levels(data, vs, w, h, covs, guide=None, workers: int = 1, fine_subsampled: int = 0):
     """The gather of ``gather_moments`` for each filter image of ``covs`` (list of (H, W, 2, 2)) on
     per-pixel columns ``data`` (P, K) (sums of K - 1 quantities over each pixel's samples, then
     the sample count) and variance sums ``vs`` (P, J) (n_q v_q of J quantities): a list of
@@ -516,7 +516,9 @@ def _gather_levels(data, vs, w, h, covs, guide=None, workers: int = 1):
     sums added in that order (``_level_moments``). ``workers`` > 1: the parts run on that many
     threads (queued setups first, so a part waits only for what is already running; about
     10 parts of similar cost instead of 3 levels of unequal cost); the sums are added in the
-    same order, so the results do not depend on the thread count."""
+    same order, so the results do not depend on the thread count. The first ``fine_subsampled``
+    filter images also subsample their level-0 footprints wider than SUBSAMPLE_RADIUS
+    (``_subsampled``)."""
     if guide is not None:                   # guide rows (G, P) from here on
         guide = (np.ascontiguousarray(np.asarray(guide[0], np.float64).T), guide[1])
     cols = [data.T, vs.T] if guide is None else [data.T, vs.T, guide[0] * data[:, -1]]
@@ -528,14 +530,15 @@ def _gather_levels(data, vs, w, h, covs, guide=None, workers: int = 1):
         if np.count_nonzero(level) < BLOCK_MIN_SHARE * level.size:
             level[:] = 0        # a few wide footprints: cheaper pixel by pixel than in blocks
         levels.append(level)
-    blk = np.logical_or.reduce([level >= SUBSAMPLE_LEVEL for level in levels])
+    subs = [_subsampled(c, level, i < fine_subsampled) for i, (c, level) in enumerate(zip(covs, levels))]
+    blk = np.logical_or.reduce(subs)
     ipairs = _interp_pairs(blk, w, h, guide) if blk.any() else None     # shared by the levels
     pool = ThreadPoolExecutor(int(workers), thread_name_prefix="covblur-gather") if workers > 1 else None
     submit = (lambda fn, *a: fn(*a)) if pool is None else pool.submit
     get = (lambda x: x) if pool is None else (lambda x: x.result())
     k, j = data.shape[1], vs.shape[1]
     try:
-        setups = [submit(_level_setup, w, h, c, level, guide, ipairs) for c, level in zip(covs, levels)]
+        setups = [submit(_level_setup, w, h, c, level, sub, guide, ipairs) for c, level, sub in zip(covs, levels, subs)]
         # the level-0 chunks and the block levels of each level, queued after the setups they wait for
         chunk = lambda i, a: _level0_sums(get(setups[i]), w, h, a, cols, k, j, guide)
         block = lambda i, kk: _block_sums(get(setups[i]), w, h, kk, cols, k, j, guide)
@@ -556,23 +559,33 @@ class _LevelSetup:
     inv: np.ndarray          # (3, P) inverse filter rows
     radius: np.ndarray       # (P,) footprint radii, px
     level: np.ndarray        # (P,) pyramid level
-    own: np.ndarray          # (P,) bool: level 0
+    own: np.ndarray          # (P,) bool: level 0 and gathered (the level-0 pairs' targets)
     mine: np.ndarray         # (M,) the own pixels
     dist: np.ndarray | None  # ``_distance_to`` the non-own pixels (None: all own)
-    interp: tuple | None     # ``_interpolated`` of the block pixels
+    interp: tuple | None     # ``_interpolated`` of the subsampled pixels
     gathered: np.ndarray     # (P,) bool: not interpolated
 
 
-def _level_setup(w, h, c, level, guide, ipairs) -> _LevelSetup:
-    """The ``_LevelSetup`` of filters c (P, 2, 2) at pyramid ``level`` (P,), ``guide`` (rows (G, P),
-    t) or None, ``ipairs``: ``_interp_pairs`` of all the levels' block pixels."""
+def _level_setup(w, h, c, level, sub, guide, ipairs) -> _LevelSetup:
+    """The ``_LevelSetup`` of filters c (P, 2, 2) at pyramid ``level`` (P,), ``sub`` (P,) bool its
+    ``_subsampled`` pixels, ``guide`` (rows (G, P), t) or None, ``ipairs``: ``_interp_pairs`` of all
+    the levels' subsampled pixels. The level-0 pixels that interpolate are not own: no pair
+    targets them."""
     inv, radius = _inverse2(c), footprint_radius(c)
-    own = level == 0
+    interp = _interpolated(sub, w, h, guide, ipairs)
+    gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
+    own = (level == 0) & gathered
     mine = np.flatnonzero(own)
     dist = None if own.all() or mine.size == 0 else _distance_to(~own, w, h, int(np.ceil(radius[mine].max())))
-    interp = _interpolated(level >= SUBSAMPLE_LEVEL, w, h, guide, ipairs)
-    gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
     return _LevelSetup(inv, radius, level, own, mine, dist, interp, gathered)
+
+
+def _subsampled(c, level, fine: bool) -> np.ndarray:
+    """(P,) bool: the pixels of filters c (P, 2, 2) at pyramid ``level`` (P,) gathered at even x and
+    y only (``_interpolated``): the block levels from SUBSAMPLE_LEVEL on and, if ``fine``, the
+    level-0 footprints of effective radius above SUBSAMPLE_RADIUS."""
+    blk = level >= SUBSAMPLE_LEVEL
+    return blk | ((level == 0) & (_effective_radius(c) > SUBSAMPLE_RADIUS)) if fine else blk
 
 
 def _level0_sums(st: _LevelSetup, w, h, start, cols, k, j, guide):
@@ -617,6 +630,12 @@ def _level_moments(data, vs, st: _LevelSetup, parts):
 
 BLOCK_MIN_SHARE = 0.01  # the block levels serve only images with at least this share of wide footprints
 SUBSAMPLE_LEVEL = 1     # pixels at block levels from this one on are gathered at even x and y only ...
+SUBSAMPLE_RADIUS = 2.5  # px: ... and, in reconstruct's widest filters, the level-0 ones of effective
+                        # footprint radius above this (captured helicopter / snooker inputs at
+                        # 320x180, seeds 1-6: level-0 pairs -40%, reconstruct -9% / -13% and -2% / -10%
+                        # on one / two workers; equal-spp ratio 0.2540 -> 0.2528, 0.1655 -> 0.1654;
+                        # also in the narrow levels: 0.2524 / 0.1659, and a flat region next to an
+                        # edge no longer kept the widest level alone)
 INTERP_MIN = 0.5        # the block levels' odd pixels interpolate the even-even ones unless the guide
                         # leaves less than this of the weight (``_interpolated``)
 
@@ -970,10 +989,12 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
        demodulated radiance's relative variance, times m_p^2 (too low where the albedo's
        variation dominates the samples' variance).
     2. Levels: gathers with ``cov`` and with NARROW_SCALES times as wide filters (std), each with
-       the variance of its mean (``gather_moments``, from the pixels' sample variances), and the
-       pixels' own means (the box filter) as the narrowest level (its variance from ``_pooled``). With ``normal`` (H, W, 3), the
-       Normal pass (mean shading normal of the pixel's samples, 0 for misses), every weight is
-       also multiplied by exp(-|n_p - n_q|^2 / (2 NORMAL_STD^2)), a cross-bilateral edge stop at
+       the variance of its mean (``gather_moments``, from the pixels' sample variances; the widest
+       one interpolates between even pixels from SUBSAMPLE_RADIUS on, as ``gather`` does at its
+       block levels), and the pixels' own means (the box filter) as the narrowest level (its
+       variance from ``_pooled``). With ``normal`` (H, W, 3), the Normal pass (mean shading
+       normal of the pixel's samples, 0 for misses), every weight is also multiplied by
+       exp(-|n_p - n_q|^2 / (2 NORMAL_STD^2)), a cross-bilateral edge stop at
        silhouettes and creases that the eq. 24 filter cannot see (blurred by defocus and motion
        as the radiance is, like the Albedo pass). With ``radiance_guide`` (default), the log of
        the 3 x 3 low-pass of the filtered values is a further guide (``_guides``): it stops the
@@ -1013,7 +1034,7 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
         var = grid.sample_variance()
         guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
         levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, covs, guide,
-                                workers)
+                                workers, fine_subsampled=1)
         levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))
         L = np.stack([a for a, _ in levels])
         return _least_error(L, np.stack([b[:, 0] for _, b in levels]), w, h).reshape(h, w, -1)
@@ -1032,7 +1053,7 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
     data = np.concatenate([sums / m, m * n1, n1], 1)
     guide = _guides(nguide, data[:, :nc], counts, counts * vd, w, h, radiance_guide)
     levels = _gather_levels(data, np.stack([counts * vd, counts * va], 1), w, h, covs, guide,
-                            workers)
+                            workers, fine_subsampled=1)
     pooled = np.stack([_pooled(vd, counts, w, h), _pooled(va, counts, w, h)], 1)
     levels.append(_box_level(data[:, :-1], counts, pooled))
     E = _least_error(np.stack([a[:, :nc] for a, _ in levels]), np.stack([b[:, 0] for _, b in levels]), w, h)

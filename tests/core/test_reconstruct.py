@@ -601,6 +601,34 @@ def test_wide_filters_interpolated_between_gathered_pixels_stop_at_a_guide_edge(
     assert np.abs(blurred[:, 0] - truth).max() > 0.1                  # without the guide: blurred
 
 
+def test_wide_level0_footprints_of_the_widest_filters_interpolate_between_even_pixels():
+    """fine_subsampled=1 (reconstruct's widest filters): level-0 footprints of effective radius
+    above SUBSAMPLE_RADIUS are gathered at even x and y only, the other pixels interpolating them
+    bilinearly; smaller footprints and the even pixels keep the exact gather."""
+    from core.reconstruct import SUBSAMPLE_RADIUS, _effective_radius
+    rng = np.random.default_rng(15)
+    h, w = 20, 24
+    counts = rng.integers(1, 5, h * w)
+    y, x = np.divmod(np.arange(h * w), w)
+    data = np.stack([np.sin(x / 5.0) * counts + 0.05 * rng.standard_normal(h * w), counts], -1)
+    c = np.where((x < 12)[:, None, None], np.eye(2) * 1.7 ** 2, np.eye(2) * 0.9 ** 2)  # r_eff 3.4 and 1.8
+    wide = _effective_radius(c) > SUBSAMPLE_RADIUS
+    assert (_levels(c) == 0).all() and wide.any() and not wide.all()
+    vs = np.zeros((h * w, 1))
+    (exact, _), = _gather_levels(data, vs, w, h, [c.reshape(h, w, 2, 2)])
+    (fine, _), = _gather_levels(data, vs, w, h, [c.reshape(h, w, 2, 2)], fine_subsampled=1)
+    kept = ~wide | ((x % 2 == 0) & (y % 2 == 0))
+    np.testing.assert_allclose(fine[kept], exact[kept], rtol=1e-12)
+    inner = wide & ~kept & (x < 10) & (y < h - 2)        # all four corners gathered, wide
+    g = exact[:, 0].reshape(h, w)
+    x0, y0 = x[inner] - x[inner] % 2, y[inner] - y[inner] % 2
+    fx, fy = (x[inner] % 2) / 2.0, (y[inner] % 2) / 2.0
+    bilinear = ((1 - fx) * (1 - fy) * g[y0, x0] + fx * (1 - fy) * g[y0, x0 + 2] + (1 - fx) * fy * g[y0 + 2, x0]
+                + fx * fy * g[y0 + 2, x0 + 2])
+    np.testing.assert_allclose(fine[inner, 0], bilinear, rtol=1e-12)
+    assert np.abs(fine[inner, 0] - exact[inner, 0]).max() < 0.05     # a smooth field (amplitude 1): close
+
+
 def test_bias_of_a_bright_neighbour_weighs_by_its_relative_size():
     # levels widest first; a dark unbiased region (columns 0-3) next to a bright region whose
     # levels disagree (bias): the dark pixels beside it still take a low-variance level (its
