@@ -336,13 +336,21 @@ class PassSums:
         self.vector = np.zeros((npx, 4))
 
     def add(self, c: SampleChunk, pixels=None, spp: int = 0) -> None:
-        """Accumulate chunk ``c``, summing over its span of pixels only (not the whole image), or,
-        given its distinct ``pixels`` (P,) with ``spp`` samples each (c.pixel their repeat),
-        over those pixels only (bins per pixel of the chunk, a scatter per column)."""
+        """Accumulate chunk ``c``: given its distinct ``pixels`` (P,) with ``spp`` samples each
+        (c.pixel their repeat, a uniform chunk), per pixel of the chunk; else (an adaptive chunk)
+        its samples grouped by pixel in ascending order run by run, others binned over the
+        chunk's span of pixels. (Runs: helicopter 320x180, 64 spp, one thread, 57 adaptive chunks
+        0.136 -> 0.03 s; the bins' scattered adds cost 8 x a run's reduceat.)"""
         if c.pixel.size == 0:
             return
         if pixels is not None and spp > 0:
             self._add_regular(c, pixels, spp)
+            return
+        runs = _ascending_runs(c.pixel)
+        if runs is not None:   # (so are its hits' and vector samples' pixels, subsequences of it)
+            self.count[runs[0]] += np.diff(np.append(runs[1], c.pixel.size))
+            hits = _ascending_runs(c.hit_pixel)
+            self._add_runs(c, *((None, None) if hits is None else hits), _ascending_runs(c.vec_pixel))
             return
         lo = int(c.pixel.min())
         size = int(c.pixel.max()) + 1 - lo
@@ -356,23 +364,23 @@ class PassSums:
         if c.vec_pixel is not None:
             self.vector[span] += _bin_rows(c.vec_pixel - lo, c.vector, size, {})
 
+    def _add_runs(self, c: SampleChunk, hit_px, hit_starts, vec_runs) -> None:
+        """Add the hit samples of ``c`` in runs (distinct ascending pixels ``hit_px``, the runs'
+        first rows ``hit_starts``; None: no hits) and its vector samples in ``vec_runs`` (pixels,
+        starts) or None (no vector samples)."""
+        if hit_px is not None:
+            self.depth[hit_px] = np.minimum(self.depth[hit_px], np.minimum.reduceat(c.depth, hit_starts))
+            geometry.add_rows(self.albedo, hit_px, np.add.reduceat(c.albedo, hit_starts, axis=0))
+            geometry.add_rows(self.normal, hit_px, np.add.reduceat(c.normal, hit_starts, axis=0))
+        if vec_runs is not None:
+            geometry.add_rows(self.vector, vec_runs[0], np.add.reduceat(c.vector, vec_runs[1], axis=0))
+
     def _add_regular(self, c: SampleChunk, pixels, spp: int) -> None:
         self.count[pixels] += spp
-        size = pixels.size
-        if c.hit_pixel is not None:
-            np.minimum.at(self.depth, c.hit_pixel, c.depth)
-            bins = {}
-            local = c.hit_rows // spp  # the pixel of each hit in the chunk's order
-            geometry.add_rows(self.albedo, pixels, _bin_rows(local, c.albedo, size, bins))
-            geometry.add_rows(self.normal, pixels, _bin_rows(local, c.normal, size, bins))
-        if c.vec_pixel is not None and c.vec_rows.size:
-            local = c.vec_rows // spp  # (ascending) only the pixels that have vector samples
-            new = np.empty(local.size, bool)
-            new[0] = True
-            np.not_equal(local[1:], local[:-1], out=new[1:])
-            run = np.cumsum(new) - 1
-            at = np.flatnonzero(new)
-            geometry.add_rows(self.vector, pixels[local[at]], _bin_rows(run, c.vector, at.size, {}))
+        hits = None if c.hit_pixel is None else _ascending_runs(c.hit_rows // spp)  # chunk-local pixels
+        vec = None if c.vec_pixel is None or c.vec_rows.size == 0 else _ascending_runs(c.vec_rows // spp)
+        self._add_runs(c, *((None, None) if hits is None else (pixels[hits[0]], hits[1])),
+                       None if vec is None else (pixels[vec[0]], vec[1]))
 
     def result(self, w, h, done) -> dict:
         """The passes (H, W, C) float32; Depth 0 outside the ``done`` (NPX,) pixels."""
@@ -383,6 +391,19 @@ class PassSums:
             "Albedo": finite32(self.albedo * inv).reshape(h, w, 3),
             "Normal": finite32(self.normal * inv).reshape(h, w, 3),
         }
+
+
+def _ascending_runs(key):
+    """(distinct keys (R,), first index of each run (R,)) of ``key`` (n,) ints whose equal values
+    come in runs of ascending keys; None if they do not (or ``key`` is None or empty)."""
+    if key is None or key.size == 0:
+        return None
+    new = np.empty(key.size, bool)
+    new[0] = True
+    np.not_equal(key[1:], key[:-1], out=new[1:])
+    starts = np.flatnonzero(new)
+    keys = key[starts]
+    return (keys, starts) if np.all(keys[1:] > keys[:-1]) else None
 
 
 def _bin_rows(pixel, x, size, bins) -> np.ndarray:

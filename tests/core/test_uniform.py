@@ -336,3 +336,36 @@ def test_pass_sums_over_a_chunks_own_pixels_equal_the_span_sums(spp):
     for name in ("count", "depth", "albedo", "normal", "vector"):
         np.testing.assert_array_equal(getattr(own, name), getattr(span, name), err_msg=name)
     assert np.count_nonzero(own.vector.any(axis=1)) > 0 and np.all(own.count[pixels] == 2 * spp)
+
+
+def test_pass_sums_of_an_ascending_chunk_by_runs_equal_the_binned_sums():
+    # an adaptive chunk (samples grouped by pixel in ascending order, counts up to 40) is summed
+    # run by run: the sums of per-sample bins, to round-off
+    b = SceneBuilder(12, 10, 3)
+    m = b.material(diffuse=(0.6, 0.4, 0.2), specular_weight=0.3, roughness=0.4)
+    v, f, _ = plane_mesh(0.6, 0.6)
+    b.mesh(v, f, m, xform=[translate(0.3 * k, 0, 0) @ rotate((0, 0, 1), 0.2 * k) for k in range(3)])
+    v, f, _ = plane_mesh(1.6, 1.6)
+    b.mesh(v, f, b.material(diffuse=(0.3, 0.3, 0.3)), xform=translate(-0.8, 0, -0.5))
+    b.rect_light((5, 5, 5), 1.0, 1.0, translate(0, 0, 3))
+    _top_down(b, height=2.0, lens=35.0)
+    scene = b.build()
+    ctx = uniform.TraceContext(scene, RenderSettings(spp=8, seed=2, threads=1))
+    rng = np.random.default_rng(4)
+    pixels = np.sort(rng.permutation(120)[:70])
+    counts = rng.integers(1, 41, pixels.size)
+    c = uniform.trace_chunk(ctx, (2, 1), counts, pixels)
+    assert 0 < c.hit_pixel.size < c.pixel.size and 0 < c.vec_pixel.size < c.hit_pixel.size
+    runs = uniform.PassSums(120)
+    runs.add(c)
+    runs.add(c)
+    want = {"count": np.bincount(c.pixel, None, 120) * 2.0}
+    for name, px in (("albedo", c.hit_pixel), ("normal", c.hit_pixel), ("vector", c.vec_pixel)):
+        x = getattr(c, name)
+        want[name] = 2 * np.stack([np.bincount(px, x[:, j], 120) for j in range(x.shape[1])], 1)
+    depth = np.full(120, uniform.MISS_DEPTH)
+    np.minimum.at(depth, c.hit_pixel, c.depth)
+    want["depth"] = depth
+    for name, x in want.items():
+        np.testing.assert_allclose(getattr(runs, name), x, rtol=1e-12, atol=1e-12, err_msg=name)
+    assert np.count_nonzero(runs.vector.any(axis=1)) > 0
