@@ -17,7 +17,8 @@ class RenderSettings:
         per tile, spread over it, and every pixel of a tile takes the tile's covariance (the field
         is smooth away from edges, and the max filter and the silhouette caps guard the edges).
         1 = per pixel, as in the paper; larger tiles divide the pass's cost by tile^2. 0 (the
-        default) = ``auto_tile``: the tile grows with the image, as the filters do.
+        default) = ``auto_tile``: the tile grows with the image, as the filters do, and for small
+        sample budgets, which cannot carry the pass's fixed cost.
     min_samples, max_samples: clamps of the per-pixel sample count in adaptive mode. Keep
         max_samples far above spp: a few pixels (highlights, mirrors, fast-moving edges) draw many
         times the mean. At 256 it bound from 64 spp on (equal-spp relMSE ratio adaptive/uniform,
@@ -69,23 +70,42 @@ class RenderSettings:
 
     def tile_for(self, resolution) -> int:
         """The covariance tile side (pixels) for an image of ``resolution`` (W, H)."""
-        return int(self.covariance_tile) if self.covariance_tile else auto_tile(resolution)
+        if self.covariance_tile:
+            return int(self.covariance_tile)
+        spp = None if self.time_budget is not None else int(self.spp)   # (a time budget's is not known yet)
+        return auto_tile(resolution, int(self.covariance_paths), spp)
 
 
 AUTO_TILE_PIXELS = 45      # auto_tile: the image's shorter side over this, ...
 AUTO_TILE_RANGE = (2, 8)   # ... clamped to this range
+AUTO_TILE_SAMPLES_PER_PATH = 12  # ... or larger, for at least this many radiance samples per covariance path
 
 
-def auto_tile(resolution) -> int:
+def auto_tile(resolution, paths: int = 0, spp: int | None = None) -> int:
     """Covariance tile side for an image of ``resolution`` (W, H) pixels: its shorter side / 45,
-    rounded, in [2, 8] (160x90: 2, 320x180: 4). The eq. 24 filters, in pixels, grow with the
-    image, and the field they come from is as smooth at any size in scene terms. Measured
-    (bench/bench_quality.py --ref-spp 4096 --seeds 1 2 3 --settings covariance_tile=T, equal-spp
-    relMSE ratio adaptive/uniform, snooker / helicopter): 320x180 at 64 spp, tile 2 / 3 / 4 / 6 /
-    8: 0.180 / 0.175 / 0.176 / 0.177 / 0.177 and 0.291 / 0.293 / 0.290 / 0.291 / 0.301, the pass
-    4.5% of a render at tile 4 against 11-15% at 2; 160x90 at 32 spp, tile 1 / 2 / 3 / 4: 0.229 /
-    0.219 / 0.223 / 0.224 and 0.385 / 0.397 / 0.414 / 0.392. With the sixth session's
+    rounded, or, given the covariance ``paths`` per tile and the mean ``spp`` (the budget without
+    a time budget), the smallest tile with spp at least AUTO_TILE_SAMPLES_PER_PATH times the
+    paths per pixel (paths / tile^2), whichever is larger, in [2, 8]. The eq. 24 filters, in
+    pixels, grow with the image, and the field they come from is as smooth at any size in scene
+    terms; and the pass is a fixed cost that a small budget cannot carry (160x90: 2 at 64 spp and
+    more, 3 at 32, 4 at 16; 320x180: 4 from 16 spp on).
+
+    Measured (bench/bench_quality.py --ref-spp 4096 --seeds 1 2 3 --settings covariance_tile=T,
+    equal-spp relMSE ratio adaptive/uniform, snooker / helicopter): 320x180 at 64 spp, tile 2 / 3
+    / 4 / 6 / 8: 0.180 / 0.175 / 0.176 / 0.177 / 0.177 and 0.291 / 0.293 / 0.290 / 0.291 / 0.301,
+    the pass 4.5% of a render at tile 4 against 11-15% at 2; 160x90 at 32 spp, tile 1 / 2 / 3 /
+    4: 0.229 / 0.219 / 0.223 / 0.224 and 0.385 / 0.397 / 0.414 / 0.392. With the sixth session's
     reconstruction: 320x180 tile 4 / 6 0.162 / 0.163 and 0.251 / 0.255; 160x90 (32 spp, seeds
-    1-6, with the test scene) tile 2 / 3 0.207 / 0.210, 0.374 / 0.394, 0.570 / 0.570."""
+    1-6, with the test scene) tile 2 / 3 0.207 / 0.210, 0.374 / 0.394, 0.570 / 0.570. Equal time
+    at 160x90 (bench/bench_adaptive.py --scale 0.5 --repeat 3 --seeds 3 --tile T, ratio
+    adaptive/uniform): 32 spp tile 2 / 3: 0.422 / 0.433-0.453 and 0.662 / 0.524-0.595 (the pass
+    14-22% -> 11-14% of the render); 16 spp tile 2 / 4: 0.541 / 0.463 and 1.017 / 0.863 (22-29%
+    -> 9-12%), for 3-6% more error per sample."""
     lo, hi = AUTO_TILE_RANGE
-    return max(lo, min(hi, round(min(int(v) for v in resolution) / AUTO_TILE_PIXELS)))
+    tile = round(min(int(v) for v in resolution) / AUTO_TILE_PIXELS)
+    if paths > 0 and spp:
+        by_budget = 1
+        while by_budget < hi and paths * AUTO_TILE_SAMPLES_PER_PATH > spp * by_budget * by_budget:
+            by_budget += 1
+        tile = max(tile, by_budget)
+    return max(lo, min(hi, tile))

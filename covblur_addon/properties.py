@@ -23,8 +23,8 @@ class CovblurSceneSettings(bpy.types.PropertyGroup):
     covariance_tile: IntProperty(name="Covariance Tile", default=0, min=0, soft_max=8, subtype="PIXEL",
                                  description="Side in pixels of the tiles that share one covariance "
                                              "estimate (1 = per pixel, as in the paper; 0 = automatic, "
-                                             "growing with the resolution: 2 at 160x90, 4 at 320x180, "
-                                             "at most 8)")
+                                             "growing with the resolution and for small sample budgets: "
+                                             "2 at 160x90 and 64 samples, 4 at 320x180, at most 8)")
     min_samples: IntProperty(name="Min Samples", default=1, min=1, soft_max=256,
                              description="Fewest radiance samples a pixel gets in adaptive mode")
     max_samples: IntProperty(name="Max Samples", default=4096, min=1, soft_max=65536,

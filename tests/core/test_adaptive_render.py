@@ -343,14 +343,20 @@ def test_variance_round_spends_the_last_share_where_the_samples_vary(monkeypatch
     assert rounds[1][~world].mean() > 3 * 8            # uniform would be 8; measured 32
 
 
-def test_automatic_covariance_tile_grows_with_the_image():
+def test_automatic_covariance_tile_grows_with_the_image_and_for_small_budgets():
     from core.settings import auto_tile
 
     assert [auto_tile(r) for r in ((48, 32), (160, 90), (320, 180), (180, 320), (640, 360), (1920, 1080))] == [
         2, 2, 4, 4, 8, 8]
-    assert RenderSettings().tile_for((320, 180)) == 4
+    # at least 12 radiance samples per covariance path: 16 paths per tile
+    assert [auto_tile((160, 90), 16, spp) for spp in (128, 64, 48, 32, 16, 8, 4, 1)] == [2, 2, 2, 3, 4, 5, 7, 8]
+    assert [auto_tile((320, 180), 16, spp) for spp in (64, 16, 8)] == [4, 4, 5]
+    assert RenderSettings(spp=64).tile_for((320, 180)) == 4
+    assert RenderSettings(spp=32).tile_for((160, 90)) == 3
+    assert RenderSettings(spp=32, covariance_paths=4).tile_for((160, 90)) == 2
+    assert RenderSettings(spp=4, time_budget=2.0).tile_for((160, 90)) == 2    # the budget comes from the time
     assert RenderSettings(covariance_tile=1).tile_for((320, 180)) == 1
     with pytest.raises(ValueError, match="covariance_tile"):
         RenderSettings(covariance_tile=-1)
     scene = defocus_motion_scene(w=15, h=9)
-    assert core.render(scene, RenderSettings(spp=2, covariance_paths=1)).stats["covariance_tile"] == 2
+    assert core.render(scene, RenderSettings(spp=2, covariance_paths=1)).stats["covariance_tile"] == 3
