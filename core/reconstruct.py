@@ -540,6 +540,7 @@ def _gather_levels(data, vs, w, h, covs, guide=None, workers: int = 1, fine_subs
     try:
         setups = [submit(_level_setup, w, h, c, level, sub, guide, ipairs) for c, level, sub in zip(covs, levels, subs)]
         # the level-0 chunks and the block levels of each level, queued after the setups they wait for
+        # (the chunks of all level-0 pixels: those that interpolate are not own, the last chunks may be empty)
         chunk = lambda i, a: _level0_sums(get(setups[i]), w, h, a, cols, k, j, guide)
         block = lambda i, kk: _block_sums(get(setups[i]), w, h, kk, cols, k, j, guide)
         parts = [[submit(chunk, i, a) for a in range(0, int(np.count_nonzero(level == 0)), LEVEL0_CHUNK)] +
