@@ -48,9 +48,9 @@ rows, clamp_filter skipping the finite mask of finite input, fewer passes in the
 and the box means, channel means by column sums (``_channel_mean``). In the renderer
 (bench/bench_adaptive.py --scale 1.0 --spp 64 --paths 16 --ref-spp 4096 --repeat 2, noisy: the
 before run was on a busier machine): reconstruction stage snooker 0.34 s (4.0% of 8.45 s) ->
-0.23 s (4.1% of 5.66 s), helicopter 0.30 s (4.9%) -> 0.23 s (3.8%). Tried and dropped: chunks of 1024-4096 pixels (more Python per pair; at
-2048 the two-worker wall +6 to +25%); the 9 columns of a pair taken as one row-major gather
-(its strided multiplies: 1.5 x slower); take(out=) into reused buffers (no gain); clamping the
+0.23 s (4.1% of 5.66 s), helicopter 0.30 s (4.9%) -> 0.23 s (3.8%). Tried and dropped: chunks of
+1024-4096 pixels (more Python per pair; at 2048 the two-worker wall +6 to +25%); the 9 columns
+of a pair taken as one row-major gather (its strided multiplies: 1.5 x slower); take(out=) into reused buffers (no gain); clamping the
 narrower filters and making the two level choices on the workers too (160x90 wall +3 to +10%,
 320x180 within noise); np.repeat replaced by a cumulative-sum owner index (+3% instructions);
 np.add.at instead of bincount (3 x slower). Left: the bincounts of the level-0 sums (~9% of the
@@ -642,11 +642,12 @@ INTERP_MIN = 0.5        # the block levels' odd pixels interpolate the even-even
 
 
 def _interpolated(blk, w, h, guide, pairs=None):
-    """Which of the pixels ``blk`` (P,) bool (wide filters, gathered over blocks) take their level
-    from the gathered pixels around them instead of a gather of their own: every pixel with even
-    x and y is gathered; the others interpolate bilinearly the gathered ``blk`` pixels of their
-    2 x 2 cell's corners, each weight times the guide's exp(-sum_k t_pk (g_pk - g_qk)^2 / 2)
-    (``guide``: rows g (G, P) and t as in ``_gather_levels``, or None), unless less than INTERP_MIN of the weight is left (then gathered).
+    """Which of the pixels ``blk`` (P,) bool (wide filters: ``_subsampled``) take their level from
+    the gathered pixels around them instead of a gather of their own: every pixel with even x and
+    y is gathered; the others interpolate bilinearly the gathered ``blk`` pixels of their 2 x 2
+    cell's corners, each weight times the guide's exp(-sum_k t_pk (g_pk - g_qk)^2 / 2)
+    (``guide``: rows g (G, P) and t as in ``_gather_levels``, or None), unless less than
+    INTERP_MIN of the weight is left (then gathered).
     ``pairs``: ``_interp_pairs`` of a superset of ``blk`` with the same guide (its weights
     between ``blk`` pixels are this one's), or None (computed here). Returns None (no such pixel)
     or (skip (P,) bool, the skipped pixels (T,) in order, their corners' sources (4, T) and

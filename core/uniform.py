@@ -349,8 +349,7 @@ class PassSums:
         runs = _ascending_runs(c.pixel)
         if runs is not None:   # (so are its hits' and vector samples' pixels, subsequences of it)
             self.count[runs[0]] += np.diff(np.append(runs[1], c.pixel.size))
-            hits = _ascending_runs(c.hit_pixel)
-            self._add_runs(c, *((None, None) if hits is None else hits), _ascending_runs(c.vec_pixel))
+            self._add_runs(c, _ascending_runs(c.hit_pixel), _ascending_runs(c.vec_pixel))
             return
         lo = int(c.pixel.min())
         size = int(c.pixel.max()) + 1 - lo
@@ -364,23 +363,24 @@ class PassSums:
         if c.vec_pixel is not None:
             self.vector[span] += _bin_rows(c.vec_pixel - lo, c.vector, size, {})
 
-    def _add_runs(self, c: SampleChunk, hit_px, hit_starts, vec_runs) -> None:
-        """Add the hit samples of ``c`` in runs (distinct ascending pixels ``hit_px``, the runs'
-        first rows ``hit_starts``; None: no hits) and its vector samples in ``vec_runs`` (pixels,
-        starts) or None (no vector samples)."""
-        if hit_px is not None:
-            self.depth[hit_px] = np.minimum(self.depth[hit_px], np.minimum.reduceat(c.depth, hit_starts))
-            geometry.add_rows(self.albedo, hit_px, np.add.reduceat(c.albedo, hit_starts, axis=0))
-            geometry.add_rows(self.normal, hit_px, np.add.reduceat(c.normal, hit_starts, axis=0))
-        if vec_runs is not None:
-            geometry.add_rows(self.vector, vec_runs[0], np.add.reduceat(c.vector, vec_runs[1], axis=0))
+    def _add_runs(self, c: SampleChunk, hits, vec) -> None:
+        """Add the hit samples of ``c`` in runs, ``hits`` = (their distinct pixels, the runs' first
+        rows) or None (no hits), and its vector samples in runs ``vec`` likewise."""
+        if hits is not None:
+            px, starts = hits
+            self.depth[px] = np.minimum(self.depth[px], np.minimum.reduceat(c.depth, starts))
+            geometry.add_rows(self.albedo, px, np.add.reduceat(c.albedo, starts, axis=0))
+            geometry.add_rows(self.normal, px, np.add.reduceat(c.normal, starts, axis=0))
+        if vec is not None:
+            geometry.add_rows(self.vector, vec[0], np.add.reduceat(c.vector, vec[1], axis=0))
 
     def _add_regular(self, c: SampleChunk, pixels, spp: int) -> None:
         self.count[pixels] += spp
-        hits = None if c.hit_pixel is None else _ascending_runs(c.hit_rows // spp)  # chunk-local pixels
-        vec = None if c.vec_pixel is None or c.vec_rows.size == 0 else _ascending_runs(c.vec_rows // spp)
-        self._add_runs(c, *((None, None) if hits is None else (pixels[hits[0]], hits[1])),
-                       None if vec is None else (pixels[vec[0]], vec[1]))
+
+        def runs(rows):  # the runs of the samples ``rows`` by pixel (rows // spp: chunk-local pixels)
+            got = None if rows is None else _ascending_runs(rows // spp)
+            return None if got is None else (pixels[got[0]], got[1])
+        self._add_runs(c, runs(c.hit_rows), runs(c.vec_rows))
 
     def result(self, w, h, done) -> dict:
         """The passes (H, W, C) float32; Depth 0 outside the ``done`` (NPX,) pixels."""
