@@ -51,10 +51,11 @@ before run was on a busier machine): reconstruction stage snooker 0.34 s (4.0% o
 0.23 s (4.1% of 5.66 s), helicopter 0.30 s (4.9%) -> 0.23 s (3.8%). Tried and dropped: chunks of
 1024-4096 pixels (more Python per pair; at 2048 the two-worker wall +6 to +25%); the 9 columns
 of a pair taken as one row-major gather (its strided multiplies: 1.5 x slower); take(out=) into
-reused buffers (no gain); clamping the narrower filters and making the two level choices on the workers too (160x90 wall +3 to +10%,
-320x180 within noise); np.repeat replaced by a cumulative-sum owner index (+3% instructions);
-np.add.at instead of bincount (3 x slower). Left: the bincounts of the level-0 sums (~9% of the
-instructions, holding the GIL), the gathers (~24%), the block pairs.
+reused buffers (no gain); clamping the narrower filters and making the two level choices on the
+workers too (160x90 wall +3 to +10%, 320x180 within noise); np.repeat replaced by a
+cumulative-sum owner index (+3% instructions); np.add.at instead of bincount (3 x slower). Left:
+the bincounts of the level-0 sums (~9% of the instructions, holding the GIL), the gathers
+(~24%), the block pairs.
 """
 from __future__ import annotations
 
