@@ -1059,8 +1059,13 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
                             workers, fine_subsampled=1)
     pooled = np.stack([_pooled(vd, counts, w, h), _pooled(va, counts, w, h)], 1)
     levels.append(_box_level(data[:, :-1], counts, pooled))
-    E = _least_error(np.stack([a[:, :nc] for a, _ in levels]), np.stack([b[:, 0] for _, b in levels]), w, h)
-    A = _least_error(np.stack([a[:, nc:] for a, _ in levels]), np.stack([b[:, 1] for _, b in levels]), w, h)
+    choices = [(np.stack([a[:, cols] for a, _ in levels]), np.stack([b[:, j] for _, b in levels]), w, h)
+               for j, cols in enumerate((slice(0, nc), slice(nc, None)))]
+    if workers > 1:   # the two level choices at once (box means and ufuncs: helicopter 28 -> 18 ms)
+        with ThreadPoolExecutor(2, thread_name_prefix="covblur-levels") as pool:
+            E, A = [f.result() for f in [pool.submit(_least_error, *c) for c in choices]]
+    else:
+        E, A = (_least_error(*c) for c in choices)
     return (E * A).reshape(h, w, -1)
 
 
