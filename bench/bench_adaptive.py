@@ -10,11 +10,14 @@ converged uniform reference (``--ref-spp``, its own seed; cached in <out>), one 
 samples per pixel and ``--paths`` covariance paths per pixel (per ``--tile`` tile) (stage times from Result.stats), then
 uniform renders at budgets found by secant steps on their time until one takes within 3% of the
 adaptive render's wall time; the uniform relMSE at equal time is interpolated log-log between the
-two renders bracketing that time (``equal_time_uniform``). Also renders the same scene as a
-pinhole still (aperture 0, first motion key only) to show the cost falling with the active dims.
-relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels. ``--repeat N`` renders every
-timed configuration N times and keeps the fastest run (renders are deterministic for a seed, so only
-the times differ: use it on a shared machine). Prints a table and writes <out>/results.md.
+two renders bracketing that time (``equal_time_uniform``, ``at_equal_time``). Also renders the
+same scene as a pinhole still (aperture 0, first motion key only) to show the cost falling with
+the active dims. relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels.
+``--repeat N`` renders every timed configuration N times and keeps the fastest run (renders are
+deterministic for a seed, so only the times differ: use it on a shared machine); then the
+adaptive render and the uniform ones the result reads are timed again, N rounds in turn
+(``interleaved``), and those times are the ones reported. Prints a table and writes
+<out>/results.md.
 """
 from __future__ import annotations
 
@@ -85,13 +88,12 @@ def timed(scene, repeat=1, **kw):
 
 
 def equal_time_uniform(scene, ref, t_ada, spp, repeat, seeds=(1,), tol=0.03, tries=5):
-    """Uniform relMSE at the adaptive render's wall time ``t_ada``: (relMSE, spp, seconds) of the
-    uniform render closest in time, its relMSE interpolated log-log in time between the two
-    renders that bracket ``t_ada`` (or scaled as 1 / time from the closest one when none
-    brackets it). Budgets: spp / 8 and spp / 2 first, then secant steps on time until a render
-    is within ``tol`` of ``t_ada``: a linear fit of two low budgets alone misjudged the time of
-    the equal-time render by up to 40%. The search renders seeds[0]; the budgets the result uses
-    then take the mean relMSE over ``seeds`` (the others rendered once, untimed)."""
+    """The uniform renders around the adaptive render's wall time ``t_ada``: a list of (spp,
+    seconds, relMSE). Budgets: spp / 8 and spp / 2 first, then secant steps on time until a
+    render is within ``tol`` of ``t_ada``: a linear fit of two low budgets alone misjudged the
+    time of the equal-time render by up to 40%. The search renders seeds[0]; the budgets
+    ``at_equal_time`` uses then take the mean relMSE over ``seeds`` (the others rendered once,
+    untimed)."""
     runs = []                                         # (spp, seconds, relMSE)
     results = {}
 
@@ -114,12 +116,24 @@ def equal_time_uniform(scene, ref, t_ada, spp, repeat, seeds=(1,), tol=0.03, tri
         if n in {x[0] for x in runs}:
             break
         run(n)
-    best, below, above = _around(runs, t_ada)
     if len(seeds) > 1:
-        used = {best[0]} | ({below[-1][0], above[0][0]} if below and above else set())
+        used = set(_used(runs, t_ada))
         runs = [(n, t, mean_relmse(scene, ref, seeds, results[n], mode="uniform", spp=n) if n in used else e)
                 for n, t, e in runs]
-        best, below, above = _around(runs, t_ada)
+    return runs
+
+
+def _used(runs, t):
+    """The budgets ``at_equal_time`` reads at time ``t``: the two bracketing it, or the closest."""
+    best, below, above = _around(runs, t)
+    return [below[-1][0], above[0][0]] if below and above else [best[0]]
+
+
+def at_equal_time(runs, t_ada):
+    """(relMSE, spp, seconds) of uniform at time ``t_ada`` from ``runs`` (spp, seconds, relMSE):
+    the run closest in time, its relMSE interpolated log-log in time between the two runs that
+    bracket ``t_ada`` (or scaled as 1 / time from the closest one when none brackets it)."""
+    best, below, above = _around(runs, t_ada)
     if below and above:
         (_, ta, ea), (_, tb, eb) = below[-1], above[0]
         f = np.log(t_ada / ta) / np.log(tb / ta)
@@ -127,6 +141,21 @@ def equal_time_uniform(scene, ref, t_ada, spp, repeat, seeds=(1,), tol=0.03, tri
     else:
         e = best[2] * best[1] / t_ada
     return e, best[0], best[1]
+
+
+def interleaved(jobs, rounds):
+    """(Result, seconds) of the fastest of ``rounds`` renders of each (scene, RenderSettings
+    kwargs) of ``jobs``, rendered in turn round by round: a slow spell of the machine then
+    slows every job alike instead of the ones it happens to fall on (with each configuration's
+    renders back to back, the equal-time ratio of the same code moved by up to 20% between
+    runs)."""
+    best = [None] * len(jobs)
+    for _ in range(max(1, int(rounds))):
+        for i, (scene, kw) in enumerate(jobs):
+            got = timed(scene, **kw)
+            if best[i] is None or got[1] < best[i][1]:
+                best[i] = got
+    return best
 
 
 def _around(runs, t):
@@ -159,9 +188,18 @@ def bench(name, args, out):
     tile = {} if args.tile is None else dict(covariance_tile=args.tile)
     rep = dict(repeat=args.repeat)
     seeds = tuple(range(1, max(1, args.seeds) + 1))
-    ada, t_ada = timed(scene, spp=args.spp, covariance_paths=args.paths, seed=1, **rep, **tile)
+    ada_kw = dict(spp=args.spp, covariance_paths=args.paths, seed=1, **tile)
+    ada, t_ada = timed(scene, **ada_kw, **rep)
     e_ada = mean_relmse(scene, ref, seeds, ada, spp=args.spp, covariance_paths=args.paths, **tile)
-    e_uni, spp_eq, t_uni = equal_time_uniform(scene, ref, t_ada, args.spp, args.repeat, seeds)
+    runs = equal_time_uniform(scene, ref, t_ada, args.spp, args.repeat, seeds)
+    if args.repeat > 1:   # the adaptive render and the uniform ones read, timed again in turn
+        used = _used(runs, t_ada)
+        timed_again = interleaved([(scene, ada_kw)] + [(scene, dict(mode="uniform", spp=n, seed=1)) for n in used],
+                                  args.repeat)
+        ada, t_ada = timed_again[0]
+        again = dict(zip(used, (t for _, t in timed_again[1:])))
+        runs = [(n, again.get(n, t), e) for n, t, e in runs]
+    e_uni, spp_eq, t_uni = at_equal_time(runs, t_ada)
     uni_same, _ = timed(scene, mode="uniform", spp=args.spp, seed=1)
     e_same = mean_relmse(scene, ref, seeds, uni_same, mode="uniform", spp=args.spp)
     still = pinhole_still(scene)
