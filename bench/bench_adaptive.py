@@ -15,9 +15,11 @@ same scene as a pinhole still (aperture 0, first motion key only) to show the co
 the active dims. relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels.
 ``--repeat N`` renders every timed configuration N times and keeps the fastest run (renders are
 deterministic for a seed, so only the times differ: use it on a shared machine); then the
-adaptive render and the uniform ones the result reads are timed again, N rounds in turn
-(``interleaved``), and those times are the ones reported. Prints a table and writes
-<out>/results.md.
+adaptive render and the uniform ones the result reads (and the equal-spp one) are timed again, N
+rounds in turn (``interleaved``), and those times are the ones reported. Besides the ratio at
+equal time, the table gives the ratio to the best uniform render within the adaptive time: the
+equal-spp one counts when it is faster, since uniform's error per sample is not monotone in its
+count. Prints a table and writes <out>/results.md.
 """
 from __future__ import annotations
 
@@ -192,16 +194,21 @@ def bench(name, args, out):
     ada, t_ada = timed(scene, **ada_kw, **rep)
     e_ada = mean_relmse(scene, ref, seeds, ada, spp=args.spp, covariance_paths=args.paths, **tile)
     runs = equal_time_uniform(scene, ref, t_ada, args.spp, args.repeat, seeds)
+    uni_same, t_same = timed(scene, mode="uniform", spp=args.spp, seed=1, **rep)
     if args.repeat > 1:   # the adaptive render and the uniform ones read, timed again in turn
-        used = _used(runs, t_ada)
+        used = [n for n in _used(runs, t_ada) if n != args.spp] + [args.spp]
         timed_again = interleaved([(scene, ada_kw)] + [(scene, dict(mode="uniform", spp=n, seed=1)) for n in used],
                                   args.repeat)
         ada, t_ada = timed_again[0]
         again = dict(zip(used, (t for _, t in timed_again[1:])))
         runs = [(n, again.get(n, t), e) for n, t, e in runs]
+        t_same = again[args.spp]
     e_uni, spp_eq, t_uni = at_equal_time(runs, t_ada)
-    uni_same, _ = timed(scene, mode="uniform", spp=args.spp, seed=1)
     e_same = mean_relmse(scene, ref, seeds, uni_same, mode="uniform", spp=args.spp)
+    # uniform's error per sample is not monotone in its count (helicopter 320x180: relMSE x spp
+    # 1.54e-2 at 64, 1.57e-2 to 1.78e-2 at 68-73): the best uniform render within the adaptive
+    # time is the fairer bar
+    e_best = min(e_uni, e_same) if t_same <= t_ada else e_uni
     still = pinhole_still(scene)
     ada_still, t_still = timed(still, spp=args.spp, covariance_paths=args.paths, seed=1, **rep, **tile)
     st = ada.stats
@@ -209,7 +216,8 @@ def bench(name, args, out):
     row = dict(scene=name, res=f"{w}x{h}", spp=args.spp, paths=f"{args.paths}/{ada.stats['covariance_tile']}", total=total,
                **{k: st[k] for k in STAGES}, cov_share=st["covariance"] / total,
                rec_share=st["reconstruction"] / total, e_ada=e_ada, spp_eq=spp_eq, t_uni=t_uni,
-               e_uni=e_uni, ratio=e_ada / e_uni, e_same=e_same, ratio_same=e_ada / e_same,
+               e_uni=e_uni, ratio=e_ada / e_uni, ratio_best=e_ada / e_best, e_same=e_same,
+               ratio_same=e_ada / e_same,
                still_cov=ada_still.stats["covariance"], still_samp=ada_still.stats["sampling"],
                still_total=ada_still.stats["total"], confluence=st["confluence_pixels"])
     for k, v in row.items():
@@ -234,14 +242,16 @@ def main(argv=None):
     rows = [bench(n, args, out) for n in args.scenes]
     head = ("scene | res | spp | K / tile | total s | setup | covariance | density | sampling | reconstruction "
             "| cov % | rec % | relMSE adaptive | uniform spp nearest equal time (s) | relMSE uniform at equal time | ratio "
-            f"| ratio at equal spp | pinhole-still cov s / sampling s / total s (errors: mean of {args.seeds} seed(s))")
+            "| ratio to the best uniform within that time | ratio at equal spp "
+            f"| pinhole-still cov s / sampling s / total s (errors: mean of {args.seeds} seed(s))")
     lines = ["| " + head + " |", "|" + "---|" * (head.count("|") + 1)]
     for r in rows:
         lines.append(
             f"| {r['scene']} | {r['res']} | {r['spp']} | {r['paths']} | {r['total']:.2f} | {r['setup']:.2f} "
             f"| {r['covariance']:.2f} | {r['density']:.2f} | {r['sampling']:.2f} | {r['reconstruction']:.2f} "
             f"| {100 * r['cov_share']:.1f} | {100 * r['rec_share']:.1f} | {r['e_ada']:.4g} "
-            f"| {r['spp_eq']} ({r['t_uni']:.2f}) | {r['e_uni']:.4g} | {r['ratio']:.3f} | {r['ratio_same']:.3f} "
+            f"| {r['spp_eq']} ({r['t_uni']:.2f}) | {r['e_uni']:.4g} | {r['ratio']:.3f} | {r['ratio_best']:.3f} "
+            f"| {r['ratio_same']:.3f} "
             f"| {r['still_cov']:.2f} / {r['still_samp']:.2f} / {r['still_total']:.2f} |")
     text = "\n".join(lines)
     print(text)
