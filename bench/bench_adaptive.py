@@ -194,7 +194,7 @@ def bench(name, args, out):
     ada, t_ada = timed(scene, **ada_kw, **rep)
     e_ada = mean_relmse(scene, ref, seeds, ada, spp=args.spp, covariance_paths=args.paths, **tile)
     runs = equal_time_uniform(scene, ref, t_ada, args.spp, args.repeat, seeds)
-    uni_same, t_same = timed(scene, mode="uniform", spp=args.spp, seed=1, **rep)
+    uni_same, t_same = timed(scene, mode="uniform", spp=args.spp, seed=1)   # (timed again below if repeated)
     if args.repeat > 1:   # the adaptive render and the uniform ones read, timed again in turn
         used = [n for n in _used(runs, t_ada) if n != args.spp] + [args.spp]
         timed_again = interleaved([(scene, ada_kw)] + [(scene, dict(mode="uniform", spp=n, seed=1)) for n in used],

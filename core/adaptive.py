@@ -50,7 +50,7 @@ from .occlusion_grid import OcclusionGrid
 from .prediction import plan
 from .reconstruct import SampleGrid, clamp_filter, filter_params, reconstruct
 from .result import Result
-from .uniform import PassSums, TraceContext, finite32, trace_chunk
+from .uniform import PassSums, TraceContext, ascending_runs, finite32, trace_chunk
 from .workers import in_order, switch_interval
 
 SAMPLES_PER_CHUNK = 65536      # radiance samples per chunk at 1 light sample, scaled by 2 / (1 + k)
@@ -332,12 +332,9 @@ class _SampleStore:
         n = pixel.size
         if n == 0:
             return
-        new = np.empty(n, bool)
-        new[0] = True
-        np.not_equal(pixel[1:], pixel[:-1], out=new[1:])
-        starts = np.flatnonzero(new)
-        px = pixel[starts]
-        if np.all(px[1:] > px[:-1]):
+        runs = ascending_runs(pixel)
+        if runs is not None:
+            px, starts = runs
             self.sum[px] += np.add.reduceat(rgb, starts, axis=0)
             self.sq[px] += np.add.reduceat(rgb * rgb, starts, axis=0)
             self.n[px] += np.diff(np.append(starts, n))

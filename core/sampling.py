@@ -79,7 +79,8 @@ def _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
     (N, 3) outputs stored column by column (``geometry.rows_like``'s layout: contiguous columns)."""
     seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)  # per pixel
     n = np.uint32(counts[0])
-    m, cells = (np.uint32(v[0]) for v in _shape_and_cells(counts[:1]))
+    m, k_rows = (np.uint32(v[0]) for v in grid_shape(counts[:1]))
+    cells = m * k_rows
     spread = _Spread(int(n))
     s = np.arange(int(n), dtype=np.uint32)  # sample index in its pixel, the same for every pixel
     n_total = s.size * counts.size
@@ -132,7 +133,8 @@ def _shading_dims(s, counts, n, m, c, k, rng, spread):
     else:  # light sample j of camera sample s is sample j * n + s of the pixel's n * k
         sk = (s[:, None] + np.arange(k, dtype=np.uint32) * n).reshape(-1)
         nk = n * np.uint32(k)
-        mk, ck = (np.uint32(v[0]) for v in _shape_and_cells(counts[:1] * k))
+        mk, kk = (np.uint32(v[0]) for v in grid_shape(counts[:1] * k))
+        ck = mk * kk
         spread_k = _Spread(int(nk))
     light = np.empty((n_total * k, 3), order="F" if k == 1 else "C")  # (k = 1: (N, 1, 3) is a view)
     sd = seeds
@@ -551,7 +553,6 @@ def grid_shape(counts: np.ndarray) -> tuple:
             better = (cand >= lo) & (e < empty)
             best = np.where(better, cand, best)
             empty = np.where(better, e, empty)
-        m = m.copy()
         m[strips] = best[at]
     return m, -(-counts // m)
 
@@ -565,12 +566,6 @@ def _isqrt(n: np.ndarray) -> np.ndarray:
 
 
 STRIP_MIN = 11  # grid_shape: primes from this on are sampled on a squarer grid with empty cells
-
-
-def _shape_and_cells(counts) -> tuple:
-    """(columns m (P,), cells m k (P,)) int64 of ``grid_shape``."""
-    m, k = grid_shape(counts)
-    return m, m * k
 
 
 _CELLS_KEY = 0x5BD1E995  # times the pixel set's key: its permutation choosing n of c cells

@@ -340,16 +340,16 @@ class PassSums:
         (c.pixel their repeat, a uniform chunk), per pixel of the chunk; else (an adaptive chunk)
         its samples grouped by pixel in ascending order run by run, others binned over the
         chunk's span of pixels. (Runs: helicopter 320x180, 64 spp, one thread, 57 adaptive chunks
-        0.136 -> 0.03 s; the bins' scattered adds cost 8 x a run's reduceat.)"""
+        0.136 -> 0.058 s; a bincount over 3 columns costs 8 x a run's reduceat.)"""
         if c.pixel.size == 0:
             return
         if pixels is not None and spp > 0:
             self._add_regular(c, pixels, spp)
             return
-        runs = _ascending_runs(c.pixel)
+        runs = ascending_runs(c.pixel)
         if runs is not None:   # (so are its hits' and vector samples' pixels, subsequences of it)
             self.count[runs[0]] += np.diff(np.append(runs[1], c.pixel.size))
-            self._add_runs(c, _ascending_runs(c.hit_pixel), _ascending_runs(c.vec_pixel))
+            self._add_runs(c, ascending_runs(c.hit_pixel), ascending_runs(c.vec_pixel))
             return
         lo = int(c.pixel.min())
         size = int(c.pixel.max()) + 1 - lo
@@ -378,7 +378,7 @@ class PassSums:
         self.count[pixels] += spp
 
         def runs(rows):  # the runs of the samples ``rows`` by pixel (rows // spp: chunk-local pixels)
-            got = None if rows is None else _ascending_runs(rows // spp)
+            got = None if rows is None else ascending_runs(rows // spp)
             return None if got is None else (pixels[got[0]], got[1])
         self._add_runs(c, runs(c.hit_rows), runs(c.vec_rows))
 
@@ -393,7 +393,7 @@ class PassSums:
         }
 
 
-def _ascending_runs(key):
+def ascending_runs(key):
     """(distinct keys (R,), first index of each run (R,)) of ``key`` (n,) ints whose equal values
     come in runs of ascending keys; None if they do not (or ``key`` is None or empty)."""
     if key is None or key.size == 0:
