@@ -173,22 +173,30 @@ def _filter(P, ok, filter_window):
 
 def clamp_2x2(cov, lo, hi) -> np.ndarray:
     """Symmetric 2 x 2 matrices (..., 2, 2) with their eigenvalues clamped to [lo, hi] (scalars
-    or (...,)), by the closed-form eigen-decomposition: eigenvalues mid -+ rad, the larger one's
-    unit eigenvector (cos t, sin t) with cos^2 t = (1 + (a - d) / (2 rad)) / 2 and
-    cos t sin t = b / (2 rad) (any split of an isotropic matrix, rad = 0, is exact).
-    Returns float64 (..., 2, 2)."""
+    or (...,)), by ``clamp_rows``. Returns float64 (..., 2, 2)."""
     c = np.asarray(cov, np.float64)
-    a, b, d = c[..., 0, 0], c[..., 0, 1], c[..., 1, 1]
+    a, b, d = clamp_rows(c[..., 0, 0], c[..., 0, 1], c[..., 1, 1], lo, hi)
+    out = np.empty(c.shape)
+    out[..., 0, 0] = a
+    out[..., 1, 1] = d
+    out[..., 0, 1] = out[..., 1, 0] = b
+    return out
+
+
+def clamp_rows(a, b, d, lo, hi):
+    """The entries (a, b, d) of symmetric matrices [[a, b], [b, d]] (arrays of one shape) with
+    their eigenvalues clamped to [lo, hi], by the closed-form eigen-decomposition: eigenvalues
+    mid -+ rad, the larger one's unit eigenvector (cos t, sin t) with cos^2 t = (1 + (a - d) /
+    (2 rad)) / 2 and cos t sin t = b / (2 rad) (any split of an isotropic matrix, rad = 0, is
+    exact). Returns the clamped (a, b, d), float64."""
+    a, b, d = (np.asarray(x, np.float64) for x in (a, b, d))
     mid, rad = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
     big = np.clip(mid + rad, lo, hi)
     small = np.clip(mid - rad, lo, hi)
     r2 = np.maximum(2.0 * rad, 1e-300)
     cc = 0.5 + 0.5 * (a - d) / r2
-    out = np.empty(c.shape)
-    out[..., 0, 0] = small + (big - small) * cc
-    out[..., 1, 1] = big - (big - small) * cc
-    out[..., 0, 1] = out[..., 1, 0] = (big - small) * (b / r2)
-    return out
+    span = big - small
+    return small + span * cc, span * (b / r2), big - span * cc
 
 
 def density(S, mask, min_samples=1.0, max_samples=256.0, filter_window=DEFAULT_FILTER_WINDOW,

@@ -64,7 +64,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .density import clamp_2x2
+from .density import clamp_2x2, clamp_rows
 
 MIN_FILTER_STD = 0.4      # px: the narrowest filter (about a box pixel filter's std of 0.29)
 FOOTPRINT_SIGMAS = 2.0    # footprint ellipse and gather cut-off, in filter standard deviations
@@ -96,6 +96,24 @@ def clamp_filter(cov: np.ndarray, window) -> np.ndarray:
     return clamp_2x2(c, lo, hi)
 
 
+def _filter_rows(cov: np.ndarray) -> np.ndarray:
+    """(3, P) float64: the rows (a, b, d) of filters [[a, b], [b, d]] (..., 2, 2) px^2 flattened
+    to P, b the mean of the two off-diagonal entries: the form the gather and the max filter read
+    (contiguous rows instead of strided entries)."""
+    c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
+    return np.stack([c[:, 0, 0], 0.5 * (c[:, 0, 1] + c[:, 1, 0]), c[:, 1, 1]])
+
+
+def _narrower_rows(f: np.ndarray, scale: float, window) -> np.ndarray:
+    """Rows (3, P) of clamp_filter(F * scale^2, window) for the filter rows ``f`` (3, P) of
+    clamped filters F (``window`` a scalar std cap, px): the same numbers from the rows."""
+    g = f * scale ** 2
+    if not np.isfinite(g).all():
+        g = np.where(np.isfinite(g).all(axis=0), g, 0.0)
+    hi = max(float(window), MIN_FILTER_STD) ** 2
+    return np.stack(clamp_rows(*g, MIN_FILTER_STD ** 2, hi))
+
+
 def filter_params(cov: np.ndarray) -> np.ndarray:
     """(..., 3) float32: major std (px), minor std (px), angle of the major axis (rad, from +x
     towards +y = down, in (-pi/2, pi/2]) of filter covariances (..., 2, 2)."""
@@ -108,17 +126,22 @@ def filter_params(cov: np.ndarray) -> np.ndarray:
 
 
 def footprint_radius(cov: np.ndarray) -> np.ndarray:
-    """(...,) px: radius of the circle enclosing each footprint ellipse."""
-    c = np.asarray(cov, np.float64)
-    a, b, d = c[..., 0, 0], 0.5 * (c[..., 0, 1] + c[..., 1, 0]), c[..., 1, 1]
+    """(...,) px: radius of the circle enclosing each footprint ellipse of filters (..., 2, 2)."""
+    return _radius(_filter_rows(cov)).reshape(np.shape(cov)[:-2])
+
+
+def _radius(f: np.ndarray) -> np.ndarray:
+    """(P,) px: ``footprint_radius`` of the filter rows f (3, P)."""
+    a, b, d = f
     top = 0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b)    # larger eigenvalue, closed form
     return FOOTPRINT_SIGMAS * np.sqrt(np.maximum(top, 0.0))
 
 
-def _inverse2(c: np.ndarray) -> np.ndarray:
-    """Inverse of (P, 2, 2) positive definite matrices as rows (3, P): (a, b, d) of [[a, b], [b, d]]."""
-    det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
-    return np.stack([c[:, 1, 1], -c[:, 0, 1], c[:, 0, 0]]) / det
+def _inverse2(f: np.ndarray) -> np.ndarray:
+    """Inverse of positive definite filters given as rows f (3, P) (``_filter_rows``), as rows
+    (3, P) too."""
+    a, b, d = f
+    return np.stack([d, -b, a]) / (a * d - b * b)
 
 
 def _disk_offsets(rmax: int):
@@ -142,12 +165,12 @@ def max_filter(key: np.ndarray, cov: np.ndarray) -> np.ndarray:
     from spreading over every wide filter around it (the paper's Fig. 20 caveat)."""
     h, w = key.shape
     k = np.where(np.isfinite(key), key, np.inf).ravel()
-    c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
-    radius = footprint_radius(c)
-    level = _levels(c)
+    f = _filter_rows(cov)
+    radius = _radius(f)
+    level = _levels(f)
     best = k.copy()
     src = np.arange(h * w)
-    inv = _inverse2(c)
+    inv = _inverse2(f)
     _max_pixels(k, radius, inv, np.flatnonzero(level == 0), w, h, best, src)
     for lv in range(1, int(level.max(initial=0)) + 1):
         p = np.flatnonzero(level == lv)
@@ -196,25 +219,24 @@ def _max_pixels(k, radius, inv, p, w, h, best, src):
     src[p] = arg
 
 
-def _levels(cov):
-    """Pyramid level (P,) int of each footprint of filters ``cov`` (P, 2, 2): 0 (pixel by pixel)
+def _levels(f):
+    """Pyramid level (P,) int of each footprint of the filter rows ``f`` (3, P): 0 (pixel by pixel)
     up to an effective radius of LEVEL0_RADIUS px, then blocks of 2^k. The effective radius is
     the geometric mean of the footprint's semi-axes (the short one counted at least 1 /
     BLOCK_ANISOTROPY of the long one), so an elongated footprint keeps blocks small enough to
     resolve its short axis: blocks sized by the long axis alone flattened a motion-blurred floor's
     vertical gradient (test scene equal-spp ratio 0.692 -> 0.592, snooker 0.444 -> 0.425,
     helicopter 0.663 -> 0.657; 1.5 x the block cost on snooker)."""
-    r = _effective_radius(cov)
-    return np.where(r <= LEVEL0_RADIUS, 0, np.ceil(np.log2(np.maximum(r, 1e-9) / LEVEL0_RADIUS))).astype(np.int64)
+    r = _effective_radius(f)
+    return np.searchsorted(LEVEL0_RADIUS * 2.0 ** np.arange(63), r)   # level k: r in (R 2^(k-1), R 2^k]
 
 
-def _effective_radius(cov):
-    """(P,) px: ``_levels``' effective footprint radius of filters ``cov`` (P, 2, 2)."""
-    c = np.asarray(cov, np.float64)
-    a, b, d = c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]
+def _effective_radius(f):
+    """(P,) px: ``_levels``' effective footprint radius of the filter rows ``f`` (3, P)."""
+    a, b, d = f
     mid, rad = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
     big, small = mid + rad, np.maximum(mid - rad, (mid + rad) / BLOCK_ANISOTROPY ** 2)
-    return FOOTPRINT_SIGMAS * (np.maximum(big, 0.0) * np.maximum(small, 0.0)) ** 0.25
+    return FOOTPRINT_SIGMAS * np.sqrt(np.sqrt(np.maximum(big, 0.0) * np.maximum(small, 0.0)))
 
 
 def _blocks(radius, counts, b, w, h):
@@ -500,55 +522,48 @@ def gather_moments(grid: SampleGrid, cov: np.ndarray, sample_var: np.ndarray | N
     counts = grid.counts
     vs = counts * (np.zeros(counts.size) if sample_var is None else np.asarray(sample_var, np.float64).ravel())
     data = np.concatenate([grid.sums(), counts[:, None].astype(np.float64)], axis=1)
-    mean, var = _gather_levels(data, vs[:, None], grid.width, grid.height, [cov])[0]
+    mean, var = _gather_levels(data, vs[:, None], grid.width, grid.height, [_filter_rows(cov)])[0]
     return mean.reshape(grid.height, grid.width, -1), var.reshape(grid.height, grid.width)
 
 
-def _gather_levels(data, vs, w, h, covs, guide=None, workers: int = 1, fine_subsampled: int = 0):
-    """The gather of ``gather_moments`` for each filter image of ``covs`` (list of (H, W, 2, 2)) on
-    per-pixel columns ``data`` (P, K) (sums of K - 1 quantities over each pixel's samples, then
-    the sample count) and variance sums ``vs`` (P, J) (n_q v_q of J quantities): a list of
-    (means (P, K - 1), variances (P, J)); a pixel whose weights vanish keeps its own mean.
+def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_subsampled: int = 0):
+    """The gather of ``gather_moments`` for each filter image of ``filters`` (list of filter rows
+    (3, P), ``_filter_rows``) on per-pixel columns ``data`` (P, K) (sums of K - 1 quantities over
+    each pixel's samples, then the sample count) and variance sums ``vs`` (P, J) (n_q v_q of J
+    quantities): a list of (means (P, K - 1), variances (P, J)); a pixel whose weights vanish
+    keeps its own mean.
     ``guide`` (values g (P, G), inverse tolerances t: G entries, each a float or (P,)): every
     weight of a pair (p, q) is multiplied by exp(-sum_k t_pk (g_pk - g_qk)^2 / 2), g_q a block's
     count-weighted mean guide at the block levels (cross-bilateral). Each level is gathered in
     parts: its setup (``_level_setup``), its level-0 pairs by chunks of LEVEL0_CHUNK own pixels
     (``_level0_sums``), its block levels (``_block_sums``), then its moments from the parts'
     sums added in that order (``_level_moments``). ``workers`` > 1: the parts run on that many
-    threads (queued setups first, so a part waits only for what is already running; about
-    10 parts of similar cost instead of 3 levels of unequal cost); the sums are added in the
-    same order, so the results do not depend on the thread count. The first ``fine_subsampled``
-    filter images also subsample their level-0 footprints wider than SUBSAMPLE_RADIUS
-    (``_subsampled``)."""
+    threads (the setups first, each image's parts queued once its setup is done, the moments
+    last, so a part waits only for what is already running; about 10 parts of similar cost
+    instead of 3 levels of unequal cost); the sums are added in the same order, so the results
+    do not depend on the thread count. The first ``fine_subsampled`` filter images also
+    subsample their level-0 footprints wider than SUBSAMPLE_RADIUS (``_subsampled``)."""
     if guide is not None:                   # guide rows (G, P) from here on
         guide = (np.ascontiguousarray(np.asarray(guide[0], np.float64).T), guide[1])
-    cols = [data.T, vs.T] if guide is None else [data.T, vs.T, guide[0] * data[:, -1]]
-    cols = np.concatenate(cols, 0)          # (K + J (+ G), P): what the blocks sum
-    covs = [np.asarray(cov, np.float64).reshape(-1, 2, 2) for cov in covs]
-    levels = []
-    for c in covs:
-        level = _levels(c)
-        if np.count_nonzero(level) < BLOCK_MIN_SHARE * level.size:
-            level[:] = 0        # a few wide footprints: cheaper pixel by pixel than in blocks
-        levels.append(level)
-    subs = [_subsampled(c, level, i < fine_subsampled) for i, (c, level) in enumerate(zip(covs, levels))]
-    blk = np.logical_or.reduce(subs)
-    ipairs = _interp_pairs(blk, w, h, guide) if blk.any() else None     # shared by the levels
     pool = ThreadPoolExecutor(int(workers), thread_name_prefix="covblur-gather") if workers > 1 else None
     submit = (lambda fn, *a: fn(*a)) if pool is None else pool.submit
     get = (lambda x: x) if pool is None else (lambda x: x.result())
     k, j = data.shape[1], vs.shape[1]
     try:
-        setups = [submit(_level_setup, w, h, c, level, sub, guide, ipairs) for c, level, sub in zip(covs, levels, subs)]
-        # the level-0 chunks and the block levels of each level, queued after the setups they wait for
-        # (the chunks of all level-0 pixels: those that interpolate are not own, the last chunks may be empty)
-        chunk = lambda i, a: _level0_sums(get(setups[i]), w, h, a, cols, k, j, guide)
-        block = lambda i, kk: _block_sums(get(setups[i]), w, h, kk, cols, k, j, guide)
-        parts = [[submit(chunk, i, a) for a in range(0, int(np.count_nonzero(level == 0)), LEVEL0_CHUNK)] +
-                 [submit(block, i, kk) for kk in range(1, int(level.max(initial=0)) + 1)]
-                 for i, level in enumerate(levels)]
+        setups = [submit(_level_setup, w, h, f, guide, i < fine_subsampled) for i, f in enumerate(filters)]
+        cols = [data.T, vs.T] if guide is None else [data.T, vs.T, guide[0] * data[:, -1]]
+        cols = np.concatenate(cols, 0)          # (K + J (+ G), P): what the blocks sum
+        # each image's level-0 chunks and block levels, queued once its setup is done (the chunks
+        # of all level-0 pixels: those that interpolate are not own, the last chunks may be empty)
+        chunk = lambda st, a: _level0_sums(st, w, h, a, cols, k, j, guide)
+        block = lambda st, kk: _block_sums(st, w, h, kk, cols, k, j, guide)
+        parts = []
+        for setup in setups:
+            st = get(setup)
+            parts.append([submit(chunk, st, a) for a in range(0, int(np.count_nonzero(st.level == 0)), LEVEL0_CHUNK)] +
+                         [submit(block, st, kk) for kk in range(1, int(st.level.max(initial=0)) + 1)])
         done = [submit(lambda i: _level_moments(data, vs, get(setups[i]), [get(t) for t in parts[i]]), i)
-                for i in range(len(covs))]
+                for i in range(len(filters))]
         return [get(d) for d in done]
     finally:
         if pool is not None:
@@ -568,13 +583,17 @@ class _LevelSetup:
     gathered: np.ndarray     # (P,) bool: not interpolated
 
 
-def _level_setup(w, h, c, level, sub, guide, ipairs) -> _LevelSetup:
-    """The ``_LevelSetup`` of filters c (P, 2, 2) at pyramid ``level`` (P,), ``sub`` (P,) bool its
-    ``_subsampled`` pixels, ``guide`` (rows (G, P), t) or None, ``ipairs``: ``_interp_pairs`` of all
-    the levels' subsampled pixels. The level-0 pixels that interpolate are not own: no pair
+def _level_setup(w, h, f, guide, fine: bool) -> _LevelSetup:
+    """The ``_LevelSetup`` of the filter rows f (3, P) with the gather's ``guide`` (rows (G, P), t)
+    or None: its pyramid levels (all 0 if fewer than BLOCK_MIN_SHARE of the footprints are wide:
+    cheaper pixel by pixel than in blocks), its ``_subsampled`` pixels (``fine``: the wide level-0
+    ones too) and their interpolation. The level-0 pixels that interpolate are not own: no pair
     targets them."""
-    inv, radius = _inverse2(c), footprint_radius(c)
-    interp = _interpolated(sub, w, h, guide, ipairs)
+    level = _levels(f)
+    if np.count_nonzero(level) < BLOCK_MIN_SHARE * level.size:
+        level[:] = 0
+    inv, radius = _inverse2(f), _radius(f)
+    interp = _interpolated(_subsampled(f, level, fine), w, h, guide)
     gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
     own = (level == 0) & gathered
     mine = np.flatnonzero(own)
@@ -582,12 +601,12 @@ def _level_setup(w, h, c, level, sub, guide, ipairs) -> _LevelSetup:
     return _LevelSetup(inv, radius, level, own, mine, dist, interp, gathered)
 
 
-def _subsampled(c, level, fine: bool) -> np.ndarray:
-    """(P,) bool: the pixels of filters c (P, 2, 2) at pyramid ``level`` (P,) gathered at even x and
+def _subsampled(f, level, fine: bool) -> np.ndarray:
+    """(P,) bool: the pixels of the filter rows f (3, P) at pyramid ``level`` (P,) gathered at even x and
     y only (``_interpolated``): the block levels from SUBSAMPLE_LEVEL on and, if ``fine``, the
     level-0 footprints of effective radius above SUBSAMPLE_RADIUS."""
     blk = level >= SUBSAMPLE_LEVEL
-    return blk | ((level == 0) & (_effective_radius(c) > SUBSAMPLE_RADIUS)) if fine else blk
+    return blk | ((level == 0) & (_effective_radius(f) > SUBSAMPLE_RADIUS)) if fine else blk
 
 
 def _level0_sums(st: _LevelSetup, w, h, start, cols, k, j, guide):
@@ -611,23 +630,24 @@ def _level_moments(data, vs, st: _LevelSetup, parts):
         for sums in part:
             _add_sums(acc, vacc, sums)
     wsum = acc[:, -1]
-    ws = np.maximum(wsum, 1e-300)
-    mean = acc[:, :-1] / ws[:, None]
-    var = vacc / ws[:, None] / ws[:, None]
+    ws = np.maximum(wsum, 1e-300)[:, None]
+    k = data.shape[1] - 1
+    out = np.empty((counts.size, k + vs.shape[1]))      # means, then variances: one interpolation
+    np.divide(acc[:, :-1], ws, out=out[:, :k])
+    np.divide(vacc / ws, ws, out=out[:, k:])
     weak = (wsum < 1e-12) & st.gathered    # the interpolated pixels are set below
     if np.any(weak):
-        n = np.maximum(counts[weak], 1)
-        mean[weak] = data[weak, :-1] / n[:, None]
-        var[weak] = vs[weak] / (n * n)[:, None]
+        n = np.maximum(counts[weak], 1)[:, None]
+        out[weak, :k] = data[weak, :-1] / n
+        out[weak, k:] = vs[weak] / (n * n)
     if st.interp is not None:
         _, tgt, src, u = st.interp
         um = np.maximum(u[0] + u[1] + u[2] + u[3], 1e-300)
-        for a_ in (mean, var):
-            x = np.take(a_, src[0], axis=0, mode="clip") * u[0][:, None]
-            for c in range(1, 4):
-                x += np.take(a_, src[c], axis=0, mode="clip") * u[c][:, None]
-            a_[tgt] = x / um[:, None]
-    return mean, var
+        x = np.take(out, src[0], axis=0, mode="clip") * u[0][:, None]
+        for c in range(1, 4):
+            x += np.take(out, src[c], axis=0, mode="clip") * u[c][:, None]
+        out[tgt] = x / um[:, None]
+    return out[:, :k], out[:, k:]
 
 
 BLOCK_MIN_SHARE = 0.01  # the block levels serve only images with at least this share of wide footprints
@@ -642,26 +662,18 @@ INTERP_MIN = 0.5        # the block levels' odd pixels interpolate the even-even
                         # leaves less than this of the weight (``_interpolated``)
 
 
-def _interpolated(blk, w, h, guide, pairs=None):
+def _interpolated(blk, w, h, guide):
     """Which of the pixels ``blk`` (P,) bool (wide filters: ``_subsampled``) take their level from
     the gathered pixels around them instead of a gather of their own: every pixel with even x and
     y is gathered; the others interpolate bilinearly the gathered ``blk`` pixels of their 2 x 2
     cell's corners, each weight times the guide's exp(-sum_k t_pk (g_pk - g_qk)^2 / 2)
     (``guide``: rows g (G, P) and t as in ``_gather_levels``, or None), unless less than
-    INTERP_MIN of the weight is left (then gathered).
-    ``pairs``: ``_interp_pairs`` of a superset of ``blk`` with the same guide (its weights
-    between ``blk`` pixels are this one's), or None (computed here). Returns None (no such pixel)
-    or (skip (P,) bool, the skipped pixels (T,) in order, their corners' sources (4, T) and
-    weights (4, T) as ``_interp_pairs``)."""
+    INTERP_MIN of the weight is left (then gathered). Returns None (no such pixel) or (skip (P,)
+    bool, the skipped pixels (T,) in order, their corners' sources (4, T) and weights (4, T) as
+    ``_interp_pairs``)."""
     if not blk.any():
         return None
-    if pairs is None:
-        tgt, src, u = _interp_pairs(blk, w, h, guide)
-    else:
-        tgt, src, u = pairs
-        sel = np.flatnonzero(blk[tgt])
-        tgt, src = tgt[sel], src[:, sel]
-        u = np.where(blk[src], u[:, sel], 0.0)
+    tgt, src, u = _interp_pairs(blk, w, h, guide)
     if tgt.size == 0:
         return None
     ok = np.flatnonzero(u[0] + u[1] + u[2] + u[3] >= INTERP_MIN)
@@ -1026,7 +1038,8 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
     counts = grid.counts
     n1 = counts[:, None].astype(np.float64)
     sums = grid.sums()
-    covs = [cov] + [clamp_filter(cov * s ** 2, window) for s in NARROW_SCALES]
+    f = _filter_rows(cov)
+    filters = [f] + [_narrower_rows(f, s, window) for s in NARROW_SCALES]
     nguide = None
     if normal is not None:
         nguide = np.asarray(normal, np.float64).reshape(npx, -1)
@@ -1036,11 +1049,10 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
     if albedo is None:
         var = grid.sample_variance()
         guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
-        levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, covs, guide,
+        levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, filters, guide,
                                 workers, fine_subsampled=1)
         levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))
-        L = np.stack([a for a, _ in levels])
-        return _least_error(L, np.stack([b[:, 0] for _, b in levels]), w, h).reshape(h, w, -1)
+        return _least_error([a for a, _ in levels], [b[:, 0] for _, b in levels], w, h).reshape(h, w, -1)
     m = np.maximum(np.asarray(albedo, np.float64).reshape(npx, -1), ALBEDO_FLOOR)
     if m.shape[1] != sums.shape[1]:
         raise ValueError(f"albedo has {m.shape[1]} channels, the samples {sums.shape[1]}")
@@ -1055,11 +1067,11 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
         va = np.where(np.isfinite(va), np.maximum(va, 0.0), 0.0)
     data = np.concatenate([sums / m, m * n1, n1], 1)
     guide = _guides(nguide, data[:, :nc], counts, counts * vd, w, h, radiance_guide)
-    levels = _gather_levels(data, np.stack([counts * vd, counts * va], 1), w, h, covs, guide,
+    levels = _gather_levels(data, np.stack([counts * vd, counts * va], 1), w, h, filters, guide,
                             workers, fine_subsampled=1)
     pooled = np.stack([_pooled(vd, counts, w, h), _pooled(va, counts, w, h)], 1)
     levels.append(_box_level(data[:, :-1], counts, pooled))
-    choices = [(np.stack([a[:, cols] for a, _ in levels]), np.stack([b[:, j] for _, b in levels]), w, h)
+    choices = [([np.ascontiguousarray(a[:, cols]) for a, _ in levels], [b[:, j] for _, b in levels], w, h)
                for j, cols in enumerate((slice(0, nc), slice(nc, None)))]
     if workers > 1:   # the two level choices at once (box means and ufuncs: helicopter 28 -> 18 ms)
         with ThreadPoolExecutor(2, thread_name_prefix="covblur-levels") as pool:
@@ -1112,26 +1124,25 @@ def _box_level(sums, counts, var):
     return sums / n, var / n
 
 
-def _least_error(L: np.ndarray, V: np.ndarray, w: int, h: int) -> np.ndarray:
-    """The levels L (n, P, C) (widest first) with variances V (n, P) combined per pixel by their
-    estimated squared errors e_i (``reconstruct``, step 3): the widest level alone where it has
-    the least, else the mix weighted by (min e / e_i)^LEVEL_WEIGHT_POWER, weights under
-    LEVEL_WEIGHT_CUT left out. Returns (P, C)."""
-    n = L.shape[0] - 1
-    L4 = L.reshape(n + 1, h, w, -1)
-    V3 = V.reshape(n + 1, h, w)
-    noise = np.maximum(V3[1:] - V3[:n], 0.0)            # E (L_i - L_i+1)^2 without bias
-    diff = L4[:n] - L4[1:]
-    inc = np.einsum("...c,...c->...", diff, diff) / L4.shape[-1] - noise
+def _least_error(L, V, w: int, h: int) -> np.ndarray:
+    """The levels L (n + 1 arrays (P, C), widest first) with variances V (n + 1 arrays (P,))
+    combined per pixel by their estimated squared errors e_i (``reconstruct``, step 3): the widest
+    level alone where it has the least, else the mix weighted by (min e / e_i)^LEVEL_WEIGHT_POWER,
+    weights under LEVEL_WEIGHT_CUT left out. Returns (P, C)."""
+    n = len(L) - 1
     sd = np.sqrt(2.0) / (2 * BIAS_SMOOTH + 1)            # std of a box mean of noise^2 / noise
-    lum = _box_mean(_channel_mean(L4[n]), 1)             # local level of the narrowest level
+    lum = _box_mean(_channel_mean(L[n]).reshape(h, w), 1)     # local level of the narrowest level
     rel = 1.0 / (lum * lum + BIAS_RELATIVE_EPS)          # the box means in relative terms
-    inc = _box_mean(inc * rel, BIAS_SMOOTH) - BIAS_SIGNIFICANCE * sd * _box_mean(noise * rel, BIAS_SMOOTH)
-    inc = np.maximum(inc, 0.0) / rel
-    bias2 = np.cumsum(inc[::-1], axis=0)[::-1]           # level i: increments i .. n-1
     err = np.empty((n + 1, h * w))
-    np.add(V3[:n].reshape(n, -1), bias2.reshape(n, -1), out=err[:n])
-    err[n] = V3[n].ravel()
+    err[n] = V[n]
+    bias2 = np.zeros((h, w))                             # level i: increments i .. n-1
+    for i in range(n - 1, -1, -1):
+        noise = np.maximum(V[i + 1] - V[i], 0.0).reshape(h, w)   # E (L_i - L_i+1)^2 without bias
+        diff = L[i] - L[i + 1]
+        inc = (np.einsum("...c,...c->...", diff, diff) / diff.shape[-1]).reshape(h, w) - noise
+        inc = _box_mean(inc * rel, BIAS_SMOOTH) - BIAS_SIGNIFICANCE * sd * _box_mean(noise * rel, BIAS_SMOOTH)
+        bias2 += np.maximum(inc, 0.0) / rel
+        np.add(V[i], bias2.ravel(), out=err[i])
     np.maximum(err, 1e-300, out=err)
     least = err.min(axis=0)
     ratio = least / err                                  # 1 for the least, (0, 1) for the others

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from core.reconstruct import (FOOTPRINT_SIGMAS, LEVEL_WEIGHT_CUT, LEVEL_WEIGHT_POWER, MIN_FILTER_STD, NORMAL_STD, SampleGrid, _block_pairs, _blocks,
-                              _gather_levels, _interpolated, _inverse2, _least_error, _level0_pairs, _levels,
+                              _filter_rows, _gather_levels, _interpolated, _inverse2, _least_error, _level0_pairs, _levels,
                               _stable_order, clamp_filter, filter_params, footprint_radius, gather, gather_moments,
                               max_filter, reconstruct)
 
@@ -70,9 +70,9 @@ def test_level0_pairs_match_brute_force_with_block_level_neighbours():
         cov = _random_filters(rng, h, w, smax=2.4).reshape(-1, 2, 2)
         wide = rng.random(h * w) < share
         cov[wide] *= 9.0
-        own = _levels(cov) == 0
+        own = _levels(_filter_rows(cov)) == 0
         assert 10 < own.sum() < h * w
-        inv, radius = _inverse2(cov), footprint_radius(cov)
+        inv, radius = _inverse2(_filter_rows(cov)), footprint_radius(cov)
         p, q, e, (n, r) = _level0_pairs(inv, radius, own, w, h)
         got = {(a, b): x for a, b, x in zip(p.tolist(), q.tolist(), e.tolist())}
         assert len(got) == p.size
@@ -97,8 +97,8 @@ def test_level0_pairs_of_pixel_chunks_are_the_whole_image_pairs(monkeypatch):
     h, w = 14, 17
     cov = _random_filters(rng, h, w, smax=2.4).reshape(-1, 2, 2)
     cov[rng.random(h * w) < 0.3] *= 9.0
-    own = _levels(cov) == 0
-    inv, radius = _inverse2(cov), footprint_radius(cov)
+    own = _levels(_filter_rows(cov)) == 0
+    inv, radius = _inverse2(_filter_rows(cov)), footprint_radius(cov)
     p, q, e, _ = _level0_pairs(inv, radius, own, w, h)
     mine = np.flatnonzero(own)
     parts = [_level0_pairs(inv, radius, own, w, h, mine[i:i + 7]) for i in range(0, mine.size, 7)]
@@ -109,7 +109,7 @@ def test_level0_pairs_of_pixel_chunks_are_the_whole_image_pairs(monkeypatch):
     data = np.concatenate([grid.sums(), grid.counts[:, None].astype(np.float64)], 1)
     vs = rng.random((h * w, 2)) * grid.counts[:, None]
     guide = (rng.normal(size=(h * w, 2)), [2.0, rng.uniform(0.5, 4.0, h * w)])
-    covs = [cov.reshape(h, w, 2, 2), 0.3 * cov.reshape(h, w, 2, 2)]
+    covs = [_filter_rows(cov), 0.3 * _filter_rows(cov)]
     whole = _gather_levels(data, vs, w, h, covs, guide)
     monkeypatch.setattr(rec, "LEVEL0_CHUNK", 5)
     monkeypatch.setattr(rec, "BLOCK_CHUNK", 3)
@@ -163,7 +163,7 @@ def test_guided_gather_matches_brute_force_weights():
     vs = rng.random((n, 2)) * counts[:, None]
     g = rng.normal(size=(n, 4))
     t = [3.0, 3.0, 3.0, rng.uniform(0.5, 4.0, n)]
-    (mean, var), = _gather_levels(data, vs, w, h, [cov.reshape(h, w, 2, 2)], (g, t))
+    (mean, var), = _gather_levels(data, vs, w, h, [_filter_rows(cov)], (g, t))
     for a in range(n):
         num, vnum, den = data[a, :-1].copy(), vs[a].copy(), data[a, -1]
         for b in range(n):
@@ -285,7 +285,7 @@ def test_block_pairs_find_the_blocks_of_the_per_offset_search():
     h, w = 30, 37
     cov = _random_filters(rng, h, w, smax=9.0).reshape(-1, 2, 2)
     counts = rng.integers(0, 4, h * w).astype(np.float64)
-    inv, radius, level = _inverse2(cov), footprint_radius(cov), _levels(cov)
+    inv, radius, level = _inverse2(_filter_rows(cov)), footprint_radius(cov), _levels(_filter_rows(cov))
     for lv in (1, 2):
         b, p = 2 ** lv, np.flatnonzero(level == lv)
         assert p.size > 20
@@ -310,7 +310,7 @@ def test_max_filter_of_block_levels_matches_the_offset_by_offset_search():
     src = max_filter(key, cov)
     c = cov.reshape(-1, 2, 2)
     k = np.where(np.isfinite(key), key, np.inf).ravel()
-    inv, radius, level = _inverse2(c), footprint_radius(c), _levels(c)
+    inv, radius, level = _inverse2(_filter_rows(c)), footprint_radius(c), _levels(_filter_rows(c))
     checked = 0
     for lv in range(1, level.max() + 1):
         b, p = 2 ** lv, np.flatnonzero(level == lv)
@@ -587,7 +587,7 @@ def test_wide_filters_interpolated_between_gathered_pixels_stop_at_a_guide_edge(
     truth = np.where(x >= 16, 1.0, 0.2)
     data = np.stack([truth * counts, counts], -1).astype(np.float64)
     c = np.broadcast_to(np.eye(2) * 64.0, (h * w, 2, 2))
-    assert (_levels(c) == 2).all()
+    assert (_levels(_filter_rows(c)) == 2).all()
     normal = np.zeros((h * w, 3))
     normal[:, 2] = x < 16
     normal[:, 0] = x >= 16
@@ -595,9 +595,9 @@ def test_wide_filters_interpolated_between_gathered_pixels_stop_at_a_guide_edge(
     skip = _interpolated(np.ones(h * w, bool), w, h, (normal.T, guide[1]))[0]   # guide rows (G, P)
     odd = (x % 2 == 1) | ((np.arange(h * w) // w) % 2 == 1)
     assert not skip[~odd].any() and skip[odd].mean() > 0.9
-    (mean, _), = _gather_levels(data, np.zeros((h * w, 1)), w, h, [c.reshape(h, w, 2, 2)], guide)
+    (mean, _), = _gather_levels(data, np.zeros((h * w, 1)), w, h, [_filter_rows(c)], guide)
     np.testing.assert_allclose(mean[:, 0], truth, atol=1e-6)
-    (blurred, _), = _gather_levels(data, np.zeros((h * w, 1)), w, h, [c.reshape(h, w, 2, 2)])
+    (blurred, _), = _gather_levels(data, np.zeros((h * w, 1)), w, h, [_filter_rows(c)])
     assert np.abs(blurred[:, 0] - truth).max() > 0.1                  # without the guide: blurred
 
 
@@ -612,11 +612,11 @@ def test_wide_level0_footprints_of_the_widest_filters_interpolate_between_even_p
     y, x = np.divmod(np.arange(h * w), w)
     data = np.stack([np.sin(x / 5.0) * counts + 0.05 * rng.standard_normal(h * w), counts], -1)
     c = np.where((x < 12)[:, None, None], np.eye(2) * 1.7 ** 2, np.eye(2) * 0.9 ** 2)  # r_eff 3.4 and 1.8
-    wide = _effective_radius(c) > SUBSAMPLE_RADIUS
-    assert (_levels(c) == 0).all() and wide.any() and not wide.all()
+    wide = _effective_radius(_filter_rows(c)) > SUBSAMPLE_RADIUS
+    assert (_levels(_filter_rows(c)) == 0).all() and wide.any() and not wide.all()
     vs = np.zeros((h * w, 1))
-    (exact, _), = _gather_levels(data, vs, w, h, [c.reshape(h, w, 2, 2)])
-    (fine, _), = _gather_levels(data, vs, w, h, [c.reshape(h, w, 2, 2)], fine_subsampled=1)
+    (exact, _), = _gather_levels(data, vs, w, h, [_filter_rows(c)])
+    (fine, _), = _gather_levels(data, vs, w, h, [_filter_rows(c)], fine_subsampled=1)
     kept = ~wide | ((x % 2 == 0) & (y % 2 == 0))
     np.testing.assert_allclose(fine[kept], exact[kept], rtol=1e-12)
     inner = wide & ~kept & (x < 10) & (y < h - 2)        # all four corners gathered, wide
