@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import Callable, Optional
 
+from . import heap
 from .result import Result
 from .scene import Scene, validate
 from .settings import RenderSettings
@@ -23,6 +24,7 @@ def render(scene: Scene, settings: RenderSettings | None = None, progress: Progr
     validate(scene)
     progress = progress or (lambda stage, fraction: None)
     cancel = cancel or (lambda: False)
+    heap.settle_thresholds()
     if settings.mode == "uniform":
         from .uniform import render_uniform
         return render_uniform(scene, settings, progress, cancel)

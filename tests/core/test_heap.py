@@ -1,0 +1,42 @@
+import pathlib
+import platform
+import subprocess
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+# In a fresh interpreter: free one mmapped 3 MiB block (glibc's thresholds: mmap 3 MiB, trim 6 MiB),
+# optionally settle the thresholds, then allocate, touch and free ten 2 MiB arrays twice; the
+# minor page faults of the second round are those of memory the heap gave back to the kernel.
+PROBE = r"""
+import resource, sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from core import heap
+np.ones(3 << 20, np.uint8)
+if sys.argv[2] == "settle":
+    heap.settle_thresholds()
+def round_():
+    arrays = [np.ones(2 << 20, np.uint8) for _ in range(10)]
+    del arrays
+round_()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+round_()
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def _faults(mode):
+    out = subprocess.run([sys.executable, "-c", PROBE, str(ROOT), mode], capture_output=True, text=True, check=True)
+    return int(out.stdout.split()[-1])
+
+
+@pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc",
+                    reason="the thresholds are glibc's")
+def test_settled_thresholds_keep_freed_temporaries_for_reuse():
+    # without: the heap trims the 20 MiB it got back and faults ~5000 pages in again
+    plain, settled = _faults("plain"), _faults("settle")
+    assert plain > 2000
+    assert settled < 0.05 * plain
