@@ -560,7 +560,8 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
         parts = []
         for setup in setups:
             st = get(setup)
-            parts.append([submit(chunk, st, a) for a in range(0, int(np.count_nonzero(st.level == 0)), LEVEL0_CHUNK)] +
+            zero = int(np.count_nonzero(st.level == 0))
+            parts.append([submit(chunk, st, a) for a in range(0, zero, LEVEL0_CHUNK)] +
                          [submit(block, st, kk) for kk in range(1, int(st.level.max(initial=0)) + 1)])
         done = [submit(lambda i: _level_moments(data, vs, get(setups[i]), [get(t) for t in parts[i]]), i)
                 for i in range(len(filters))]
@@ -602,9 +603,9 @@ def _level_setup(w, h, f, guide, fine: bool) -> _LevelSetup:
 
 
 def _subsampled(f, level, fine: bool) -> np.ndarray:
-    """(P,) bool: the pixels of the filter rows f (3, P) at pyramid ``level`` (P,) gathered at even x and
-    y only (``_interpolated``): the block levels from SUBSAMPLE_LEVEL on and, if ``fine``, the
-    level-0 footprints of effective radius above SUBSAMPLE_RADIUS."""
+    """(P,) bool: the pixels of the filter rows f (3, P) at pyramid ``level`` (P,) gathered at even
+    x and y only (``_interpolated``): the block levels from SUBSAMPLE_LEVEL on and, if ``fine``,
+    the level-0 footprints of effective radius above SUBSAMPLE_RADIUS."""
     blk = level >= SUBSAMPLE_LEVEL
     return blk | ((level == 0) & (_effective_radius(f) > SUBSAMPLE_RADIUS)) if fine else blk
 
