@@ -64,7 +64,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .density import clamp_2x2, clamp_rows
+from .density import clamp_rows
 
 MIN_FILTER_STD = 0.4      # px: the narrowest filter (about a box pixel filter's std of 0.29)
 FOOTPRINT_SIGMAS = 2.0    # footprint ellipse and gather cut-off, in filter standard deviations
@@ -87,13 +87,9 @@ def clamp_filter(cov: np.ndarray, window) -> np.ndarray:
     (``window``: a std cap in px, scalar (the filter_window setting) or per filter (...,));
     non-finite input -> the narrowest filter. Returns float64 (..., 2, 2)."""
     c = np.asarray(cov, np.float64)
-    c = 0.5 * (c + np.swapaxes(c, -1, -2))
-    finite = np.isfinite(c)
-    if not finite.all():
-        c = np.where(np.all(finite, axis=(-1, -2))[..., None, None], c, 0.0)
-    lo = MIN_FILTER_STD ** 2
-    hi = np.maximum(np.asarray(window, np.float64), MIN_FILTER_STD) ** 2
-    return clamp_2x2(c, lo, hi)
+    cap = np.broadcast_to(np.asarray(window, np.float64), c.shape[:-2]).ravel()
+    a, b, d = _clamped_rows(_filter_rows(c), cap)
+    return np.stack([a, b, b, d], -1).reshape(c.shape)
 
 
 def _filter_rows(cov: np.ndarray) -> np.ndarray:
@@ -104,14 +100,12 @@ def _filter_rows(cov: np.ndarray) -> np.ndarray:
     return np.stack([c[:, 0, 0], 0.5 * (c[:, 0, 1] + c[:, 1, 0]), c[:, 1, 1]])
 
 
-def _narrower_rows(f: np.ndarray, scale: float, window) -> np.ndarray:
-    """Rows (3, P) of clamp_filter(F * scale^2, window) for the filter rows ``f`` (3, P) of
-    clamped filters F (``window`` a scalar std cap, px): the same numbers from the rows."""
-    g = f * scale ** 2
-    if not np.isfinite(g).all():
-        g = np.where(np.isfinite(g).all(axis=0), g, 0.0)
-    hi = max(float(window), MIN_FILTER_STD) ** 2
-    return np.stack(clamp_rows(*g, MIN_FILTER_STD ** 2, hi))
+def _clamped_rows(f: np.ndarray, window) -> np.ndarray:
+    """``clamp_filter`` of the filter rows ``f`` (3, P) (``window`` a scalar or (P,)), as rows."""
+    if not np.isfinite(f).all():
+        f = np.where(np.isfinite(f).all(axis=0), f, 0.0)
+    hi = np.maximum(np.asarray(window, np.float64), MIN_FILTER_STD) ** 2
+    return np.stack(clamp_rows(*f, MIN_FILTER_STD ** 2, hi))
 
 
 def filter_params(cov: np.ndarray) -> np.ndarray:
@@ -1040,7 +1034,7 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
     n1 = counts[:, None].astype(np.float64)
     sums = grid.sums()
     f = _filter_rows(cov)
-    filters = [f] + [_narrower_rows(f, s, window) for s in NARROW_SCALES]
+    filters = [f] + [_clamped_rows(f * s ** 2, window) for s in NARROW_SCALES]
     nguide = None
     if normal is not None:
         nguide = np.asarray(normal, np.float64).reshape(npx, -1)
