@@ -54,9 +54,9 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
     None for a box shutter; light_samples: k >= 1 light samples per camera sample (the light
     dims are stratified over the pixel's n * k); shading False: no light and BSDF dims (None;
     for callers that draw their own). Samples are grouped by pixel in the order listed; the same
-    generator state gives the same samples. One count for every pixel and differing counts take
-    two paths (the same patterns and permutations, drawn in a different order): each pixel's
-    samples depend on the whole call, not only on its own count."""
+    generator state gives the same samples. One count for every pixel (up to EQUAL_PATH_MAX or a
+    power of two) and other counts take two paths (the same patterns and permutations, drawn in a
+    different order): each pixel's samples depend on the whole call, not only on its own count."""
     counts = np.asarray(counts, np.int64).reshape(-1)
     pixel_index = np.asarray(pixel_index, np.int64).reshape(-1)
     if counts.shape != pixel_index.shape:
@@ -67,13 +67,25 @@ def stratified_samples(counts, pixel_index, width: int, rng: np.random.Generator
         raise ValueError("at most 2^31 - 1 samples per pixel")
     dims = np.ones(5, bool) if dims is None else np.asarray(dims, bool)
     k = max(1, int(light_samples))
-    if counts.size and counts.min() == counts.max():
+    n = int(counts[0]) if counts.size and counts.min() == counts.max() else 0
+    if n and (n <= EQUAL_PATH_MAX or n & (n - 1) == 0):
         return _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading)
     return _mixed_samples(counts, pixel_index, width, rng, dims, curve, k, shading)
 
 
+EQUAL_PATH_MAX = 4  # one count n for every pixel takes _equal_samples up to this or at a power of two;
+#                     other counts the batched permutations of _mixed_samples (the same construction,
+#                     other random streams), whose cycle walking is joint for the whole call where
+#                     _equal_samples' walks each permutation in its own loop of small NumPy calls.
+#                     One thread, 65536-sample chunks, ns a sample equal / mixed: 68 spp 296 / 236,
+#                     96 274 / 163, 100 302 / 148, 200 328 / 140, 9 345 / 189, 48 257 / 128; powers of
+#                     two 64 131 / 105, 128 159 / 132 (kept: the covariance pass's 16 paths and
+#                     uniform renders at powers of two keep their samples), 2 186 / 860
+
+
 def _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> Samples:
-    """``stratified_samples`` for one count n for every pixel: scalar lengths and masks (table
+    """``stratified_samples`` for one count n for every pixel (at most EQUAL_PATH_MAX or a power of
+    two: a full grid of n cells): scalar lengths and masks (table
     lookups for short permutations, masks for power-of-two ones, the ``_Spread`` multiply), the
     permutations of the sample indices built per pixel (``_permute_tiled``), the (N, 2) and
     (N, 3) outputs stored column by column (``geometry.rows_like``'s layout: contiguous columns)."""
@@ -87,12 +99,8 @@ def _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
     pixel = spread(pixel_index)
 
     px = np.empty((n_total, 2), order="F")
-    if (dims[0] or dims[1]) and cells == n:
+    if dims[0] or dims[1]:  # (n <= EQUAL_PATH_MAX or a power of two: a full grid, cells == n)
         _multi_jitter(s, n, m, seeds[:, 0], rng, spread, out=px, tiled=True)
-        px[:, ~dims[:2]] = 0.5
-    elif dims[0] or dims[1]:  # n of the cells, chosen per pixel
-        chosen = _permute_tiled(s, cells, seeds[:, 0] * np.uint32(_CELLS_KEY), spread)
-        _multi_jitter(chosen, cells, m, seeds[:, 0], rng, spread, out=px)
         px[:, ~dims[:2]] = 0.5
     else:
         px[...] = 0.5
