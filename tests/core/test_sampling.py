@@ -288,3 +288,20 @@ def test_a_prime_count_is_stratified_in_2d():
     latin = f(x, y).mean(1)
     assert abs(est.mean()) < 4 * est.std() / np.sqrt(pixels)
     assert est.var() < 0.25 * latin.var()
+
+
+def test_one_count_takes_the_batched_permutations_unless_small_or_a_power_of_two():
+    """One count n for every pixel: _equal_samples' samples up to EQUAL_PATH_MAX and at powers of
+    two (the covariance pass's 16 paths, uniform renders at 64 spp), _mixed_samples' otherwise."""
+    from core.sampling import EQUAL_PATH_MAX, _equal_samples, _mixed_samples
+    dims = np.ones(5, bool)
+    for n in (1, 3, EQUAL_PATH_MAX, 8, 16, 64, 5, 12, 68):
+        counts, pix = np.full(9, n), np.arange(9)
+        got = stratified_samples(counts, pix, 4, np.random.default_rng(n), dims, light_samples=2)
+        path = _equal_samples if n <= EQUAL_PATH_MAX or n & (n - 1) == 0 else _mixed_samples
+        want = path(counts, pix, 4, np.random.default_rng(n), dims, None, 2, True)
+        other = (_mixed_samples if path is _equal_samples else _equal_samples)(
+            counts, pix, 4, np.random.default_rng(n), dims, None, 2, True)
+        for name in ("px", "lens", "time", "light", "bsdf"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+        assert not np.array_equal(got.px, other.px)          # the two paths draw differently
