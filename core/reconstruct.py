@@ -221,7 +221,11 @@ def _levels(f):
     resolve its short axis: blocks sized by the long axis alone flattened a motion-blurred floor's
     vertical gradient (test scene equal-spp ratio 0.692 -> 0.592, snooker 0.444 -> 0.425,
     helicopter 0.663 -> 0.657; 1.5 x the block cost on snooker)."""
-    r = _effective_radius(f)
+    return _level_of(_effective_radius(f))
+
+
+def _level_of(r):
+    """``_levels`` (P,) of the effective footprint radii r (P,) px."""
     return np.searchsorted(LEVEL0_RADIUS * 2.0 ** np.arange(63), r)   # level k: r in (R 2^(k-1), R 2^k]
 
 
@@ -584,11 +588,12 @@ def _level_setup(w, h, f, guide, fine: bool) -> _LevelSetup:
     cheaper pixel by pixel than in blocks), its ``_subsampled`` pixels (``fine``: the wide level-0
     ones too) and their interpolation. The level-0 pixels that interpolate are not own: no pair
     targets them."""
-    level = _levels(f)
+    reach = _effective_radius(f)
+    level = _level_of(reach)
     if np.count_nonzero(level) < BLOCK_MIN_SHARE * level.size:
         level[:] = 0
     inv, radius = _inverse2(f), _radius(f)
-    interp = _interpolated(_subsampled(f, level, fine), w, h, guide)
+    interp = _interpolated(_subsampled(reach, level, fine), w, h, guide)
     gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
     own = (level == 0) & gathered
     mine = np.flatnonzero(own)
@@ -596,12 +601,12 @@ def _level_setup(w, h, f, guide, fine: bool) -> _LevelSetup:
     return _LevelSetup(inv, radius, level, own, mine, dist, interp, gathered)
 
 
-def _subsampled(f, level, fine: bool) -> np.ndarray:
-    """(P,) bool: the pixels of the filter rows f (3, P) at pyramid ``level`` (P,) gathered at even
-    x and y only (``_interpolated``): the block levels from SUBSAMPLE_LEVEL on and, if ``fine``,
-    the level-0 footprints of effective radius above SUBSAMPLE_RADIUS."""
+def _subsampled(reach, level, fine: bool) -> np.ndarray:
+    """(P,) bool: the pixels of effective footprint radii ``reach`` (P,) px (``_effective_radius``)
+    at pyramid ``level`` (P,) gathered at even x and y only (``_interpolated``): the block levels
+    from SUBSAMPLE_LEVEL on and, if ``fine``, the level-0 footprints wider than SUBSAMPLE_RADIUS."""
     blk = level >= SUBSAMPLE_LEVEL
-    return blk | ((level == 0) & (_effective_radius(f) > SUBSAMPLE_RADIUS)) if fine else blk
+    return blk | ((level == 0) & (reach > SUBSAMPLE_RADIUS)) if fine else blk
 
 
 def _level0_sums(st: _LevelSetup, w, h, start, cols, k, j, guide):

@@ -91,15 +91,14 @@ def _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
     (N, 3) outputs stored column by column (``geometry.rows_like``'s layout: contiguous columns)."""
     seeds = rng.integers(0, 2 ** 32, (counts.size, 3), dtype=np.uint32)  # per pixel
     n = np.uint32(counts[0])
-    m, k_rows = (np.uint32(v[0]) for v in grid_shape(counts[:1]))
-    cells = m * k_rows
+    m = np.uint32(grid_shape(counts[:1])[0][0])   # (a full m x n / m grid at these counts)
     spread = _Spread(int(n))
     s = np.arange(int(n), dtype=np.uint32)  # sample index in its pixel, the same for every pixel
     n_total = s.size * counts.size
     pixel = spread(pixel_index)
 
     px = np.empty((n_total, 2), order="F")
-    if dims[0] or dims[1]:  # (n <= EQUAL_PATH_MAX or a power of two: a full grid, cells == n)
+    if dims[0] or dims[1]:
         _multi_jitter(s, n, m, seeds[:, 0], rng, spread, out=px, tiled=True)
         px[:, ~dims[:2]] = 0.5
     else:
@@ -110,8 +109,8 @@ def _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
 
     lens = np.full((n_total, 2), 0.5, order="F")
     if dims[2] or dims[3]:
-        s_lens = _permute_tiled(s, cells, seeds[:, 1], spread)
-        _multi_jitter(s_lens, cells, m, seeds[:, 1] * np.uint32(0x68E31DA4), rng, spread, out=lens)
+        s_lens = _permute_tiled(s, n, seeds[:, 1], spread)
+        _multi_jitter(s_lens, n, m, seeds[:, 1] * np.uint32(0x68E31DA4), rng, spread, out=lens)
         lens[:, ~dims[2:4]] = 0.5
 
     time = np.full(n_total, 0.5)
@@ -122,22 +121,22 @@ def _equal_samples(counts, pixel_index, width, rng, dims, curve, k, shading) -> 
         time = u if curve is None else shutter_time(u, curve)
     light = bsdf = None
     if shading:
-        light, bsdf = _shading_dims(s, counts, n, m, cells, k, rng, spread)
+        light, bsdf = _shading_dims(s, counts, n, m, k, rng, spread)
     return Samples(px=px, lens=lens, time=time, pixel=pixel, light=light, bsdf=bsdf)
 
 
-def _shading_dims(s, counts, n, m, c, k, rng, spread):
+def _shading_dims(s, counts, n, m, k, rng, spread):
     """Per-pixel stratified light (N, k, 3) and BSDF (N, 3) random numbers for the samples ``s``
-    (n,) of each pixel (grid columns ``m``, ``c`` cells) of the pixels with ``counts`` samples
+    (n,) of each pixel (a full grid of ``m`` columns) of the pixels with ``counts`` samples
     (``spread``: their _Spread), one count n for every pixel; see the module docstring."""
     n_total = s.size * counts.size
     seeds = rng.integers(0, 2 ** 32, (counts.size, 4), dtype=np.uint32)  # per pixel
     bsdf = np.empty((n_total, 3), order="F")
-    _multi_jitter(_permute_tiled(s, c, seeds[:, 0], spread), c, m, seeds[:, 0] * np.uint32(0x2C1B3C6D), rng,
+    _multi_jitter(_permute_tiled(s, n, seeds[:, 0], spread), n, m, seeds[:, 0] * np.uint32(0x2C1B3C6D), rng,
                   spread, out=bsdf)
     bsdf[:, 2] = _latin(_permute_tiled(s, n, seeds[:, 1], spread, np.float64), n, rng)
     if k == 1:
-        sk, nk, mk, ck, spread_k = s, n, m, c, spread
+        sk, nk, mk, ck, spread_k = s, n, m, n, spread
     else:  # light sample j of camera sample s is sample j * n + s of the pixel's n * k
         sk = (s[:, None] + np.arange(k, dtype=np.uint32) * n).reshape(-1)
         nk = n * np.uint32(k)
