@@ -1033,26 +1033,27 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
        left out (equal-spp ratio, seeds 1-6: helicopter 0.484 -> 0.476, snooker 0.313 -> 0.308,
        test scene 0.527 -> 0.517; narrower levels at (0.6, 0.4) instead of (0.55, 0.3) then:
        0.459 / 0.306 / 0.516). See docs/math.md for the measurements behind each step."""
-    w, h = grid.width, grid.height
+    if albedo is not None:
+        E, A = reconstruct_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers)
+        return E * A
+    w, h, counts, n1, sums, filters, nguide = _inputs(grid, cov, window, normal)
+    var = grid.sample_variance()
+    guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
+    levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, filters, guide,
+                            workers, fine_subsampled=1)
+    levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))
+    return _least_error([a for a, _ in levels], [b[:, 0] for _, b in levels], w, h).reshape(h, w, -1)
+
+
+def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndarray,
+                      normal: np.ndarray | None = None, albedo_var: np.ndarray | None = None,
+                      radiance_guide: bool = True, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """The two factors of ``reconstruct``'s image with ``albedo`` (same arguments): the
+    reconstructed demodulated radiance E and albedo A, each (H, W, C) float64, each from its own
+    level choice; the image is E * A. (bench/bench_error_parts.py swaps either for an exact one
+    to tell their errors apart.)"""
+    w, h, counts, n1, sums, filters, nguide = _inputs(grid, cov, window, normal)
     npx = w * h
-    counts = grid.counts
-    n1 = counts[:, None].astype(np.float64)
-    sums = grid.sums()
-    f = _filter_rows(cov)
-    filters = [f] + [_clamped_rows(f * s ** 2, window) for s in NARROW_SCALES]
-    nguide = None
-    if normal is not None:
-        nguide = np.asarray(normal, np.float64).reshape(npx, -1)
-        if nguide.shape[1] != 3:
-            raise ValueError(f"normal must be (H, W, 3), got {np.shape(normal)}")
-        nguide = np.where(np.isfinite(nguide), nguide, 0.0)
-    if albedo is None:
-        var = grid.sample_variance()
-        guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
-        levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, filters, guide,
-                                workers, fine_subsampled=1)
-        levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))
-        return _least_error([a for a, _ in levels], [b[:, 0] for _, b in levels], w, h).reshape(h, w, -1)
     m = np.maximum(np.asarray(albedo, np.float64).reshape(npx, -1), ALBEDO_FLOOR)
     if m.shape[1] != sums.shape[1]:
         raise ValueError(f"albedo has {m.shape[1]} channels, the samples {sums.shape[1]}")
@@ -1078,7 +1079,24 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
             E, A = [f.result() for f in [pool.submit(_least_error, *c) for c in choices]]
     else:
         E, A = (_least_error(*c) for c in choices)
-    return (E * A).reshape(h, w, -1)
+    return E.reshape(h, w, -1), A.reshape(h, w, -1)
+
+
+def _inputs(grid, cov, window, normal):
+    """What both reconstructions start from: (w, h, counts (P,), counts (P, 1) float64, the
+    pixels' sums (P, C), the filters of the levels as rows (``NARROW_SCALES``), the Normal pass
+    as a (P, 3) guide or None)."""
+    w, h = grid.width, grid.height
+    counts = grid.counts
+    f = _filter_rows(cov)
+    filters = [f] + [_clamped_rows(f * s ** 2, window) for s in NARROW_SCALES]
+    nguide = None
+    if normal is not None:
+        nguide = np.asarray(normal, np.float64).reshape(w * h, -1)
+        if nguide.shape[1] != 3:
+            raise ValueError(f"normal must be (H, W, 3), got {np.shape(normal)}")
+        nguide = np.where(np.isfinite(nguide), nguide, 0.0)
+    return w, h, counts, counts[:, None].astype(np.float64), grid.sums(), filters, nguide
 
 
 def _guides(normal, sums, counts, vsum, w, h, radiance=True):

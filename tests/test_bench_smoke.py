@@ -119,3 +119,23 @@ def test_speedup_kinds_when_only_one_renderer_reaches_the_error():
     assert q["speedup_vs_covblur-uniform"] == pytest.approx(q["t_covblur-uniform"] / 2.0)
     assert "covblur LOSES" in bench._speed(q, "covblur-uniform")
     assert q["speedup_kind_vs_cycles"] == "" and bench._speed(q, "cycles") == "n/a"
+
+
+def test_error_parts_partition_the_image_and_exact_factors_lower_the_error(tmp_path):
+    """bench_error_parts on the defocus-and-motion test scene (48x32, 16 spp, two seeds): the
+    kinds of pixels partition the image and its adaptive error, adaptive beats uniform at equal
+    spp, and swapping either reconstructed factor for an exact one lowers the error."""
+    spec = importlib.util.spec_from_file_location("bench_error_parts", ROOT / "bench" / "bench_error_parts.py")
+    parts = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(parts)
+    got = parts.main(["--scenes", "test", "--seeds", "1", "2", "--albedo-spp", "64", "--out", str(tmp_path)])
+    rows = {label: rest for label, *rest in got["test"]["rows"]}
+    assert list(rows) == ["all", "confluence", "narrow", "rest"]
+    assert rows["all"][:2] == [1.0, 1.0]
+    for i in (0, 1):
+        assert sum(rows[k][i] for k in ("confluence", "narrow", "rest")) == pytest.approx(1.0)
+    image, exact_a, exact_e = rows["all"][2:]
+    assert 0 < image < 1.0
+    assert 0 < exact_a < image and 0 < exact_e < image
+    px, e_ada, e_uni = got["test"]["worse"]
+    assert 0 < px < 1 and 0 < e_uni < e_ada < 1

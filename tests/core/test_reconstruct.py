@@ -4,7 +4,7 @@ import pytest
 from core.reconstruct import (FOOTPRINT_SIGMAS, LEVEL_WEIGHT_CUT, LEVEL_WEIGHT_POWER, MIN_FILTER_STD, NORMAL_STD, SampleGrid, _block_pairs, _blocks,
                               _filter_rows, _gather_levels, _interpolated, _inverse2, _least_error, _level0_pairs, _levels,
                               _stable_order, clamp_filter, filter_params, footprint_radius, gather, gather_moments,
-                              max_filter, reconstruct)
+                              max_filter, reconstruct, reconstruct_parts)
 
 
 def _random_filters(rng, h, w, smax=3.0):
@@ -437,6 +437,12 @@ def test_albedo_demodulation_removes_texture_from_the_filter():
     err = lambda a: np.mean((a - truth) ** 2)
     assert err(demod) < 0.3 * err(plain)
     assert err(demod) < 0.3 * err(grid.box())
+    # its two factors: the demodulated radiance (smooth: the irradiance) and the albedo (the checker)
+    E, A = reconstruct_parts(grid, F, 8.0, albedo.reshape(h, w, 3))
+    assert np.array_equal(E * A, demod)
+    irr_px = SampleGrid.from_samples(px, irr[:, None] * np.ones(3), pix, w, h).box()
+    assert np.mean((E - irr_px) ** 2) < 0.3 * np.mean((grid.box() / albedo.reshape(h, w, 3) - irr_px) ** 2)
+    assert np.abs(A - albedo.reshape(h, w, 3)).max() < 0.1
     with pytest.raises(ValueError, match="channels"):
         reconstruct(grid, F, 8.0, albedo=np.ones((h, w, 2)))
 
