@@ -33,7 +33,9 @@ mean budget: snooker 0.265 -> 0.232, every seed better (the other two scenes hav
 The covariance pass and the sampling stage trace two chunks at once on threads (settings.threads
 > 1; each ray query with half the ray-tracing threads), as core.uniform does: chunks are seeded
 by their index and summed in chunk order, so the image does not depend on the thread count; both
-run under workers.switch_interval (the workers hand the GIL back and forth quickly). A cancel
+run under workers.switch_interval (the workers hand the GIL back and forth quickly). The
+covariance, density and reconstruction stages run without transparent huge pages (heap.small_pages:
+their short-lived arrays stalled on the kernel's compaction at 640x360). A cancel
 request is honoured before each chunk is started (well under a second each); the partial image
 then uses box-filtered samples.
 """
@@ -46,6 +48,7 @@ import numpy as np
 
 from .allocate import allocate, budget_for_error, budget_for_time, estimated_relmse, top_up, variance_weights
 from .covariance_pass import CovarianceTracer
+from .heap import small_pages
 from .occlusion_grid import OcclusionGrid
 from .prediction import plan
 from .reconstruct import SampleGrid, clamp_filter, filter_params, reconstruct
@@ -98,9 +101,10 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     # ---- 1. covariance pass -------------------------------------------------------------------
     t = _time.perf_counter()
     tile = settings.tile_for(scene.resolution)
-    field = tracer.trace(pixels, int(settings.covariance_paths), rng,
-                         progress=lambda f: report("covariance", f), cancel=cancel,
-                         tile=tile, workers=workers)
+    with small_pages():
+        field = tracer.trace(pixels, int(settings.covariance_paths), rng,
+                             progress=lambda f: report("covariance", f), cancel=cancel,
+                             tile=tile, workers=workers)
     stats["covariance"] = _time.perf_counter() - t
     stats["covariance_paths"] = field.paths
     stats["covariance_tile"] = tile
@@ -112,7 +116,8 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     t = _time.perf_counter()
     report("density", 0.0)
     window = float(settings.filter_window)
-    pl = plan(field, pixels, scene.active_dims(), scene.resolution, window)
+    with small_pages():
+        pl = plan(field, pixels, scene.active_dims(), scene.resolution, window)
     stats["density"] = _time.perf_counter() - t
 
     # ---- 3. adaptive sampling -----------------------------------------------------------------
@@ -133,7 +138,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     else:
         albedo = (passes.albedo / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
         normal = (passes.normal / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
-        with switch_interval():
+        with switch_interval(), small_pages():
             rgb = reconstruct(sgrid, F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal,
                               workers=workers)
     stats["reconstruction"] = _time.perf_counter() - t

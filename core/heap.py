@@ -1,4 +1,4 @@
-"""The C heap's thresholds, raised once for a render's temporaries.
+"""The C heap's thresholds, raised once for a render's temporaries; small pages for its array stages.
 
 glibc's malloc serves blocks above its mmap threshold (initially 128 KiB) by mmap, and gives
 the free memory at the top of its heaps beyond a trim threshold back to the kernel. It raises
@@ -14,8 +14,21 @@ Measured (320x180 adaptive renders at 64 spp, the second render of a fresh proce
 each way): the reconstruction's minor faults 5-7 thousand -> under a thousand, its share of the
 render 4.2-5.7% -> 3.6-4.7% on the snooker (helicopter 3.1-4.8% -> 3.4-4.6%, within the noise);
 a whole render's faults (median) 32 -> 20 thousand and 16 -> 8 thousand.
+
+``small_pages``: Linux backs large anonymous mappings with transparent huge pages (2 MiB), and
+NumPy asks for them (madvise) on every array of 4 MiB or more; where the kernel then has to
+compact memory to find a free huge page, the page fault stalls. The adaptive renderer's
+covariance, density and reconstruction stages allocate hundreds of MiB of short-lived arrays at
+640x360, and spent more kernel time than user time on them: helicopter at 640x360, 64 spp, one
+render each way, twice: reconstruction 2.10 / 2.17 s wall (1.51 / 1.63 s of it in the kernel)
+with huge pages, 1.12 / 1.23 s (0.23 / 0.21 s) with them disabled for the process (prctl
+PR_SET_THP_DISABLE), the density stage 1.14 / 1.30 -> 0.43 / 0.53 s.
 """
 from __future__ import annotations
+
+import contextlib
+import ctypes
+import sys
 
 import numpy as np
 
@@ -25,3 +38,34 @@ SETTLE_BYTES = 31 << 20   # just under glibc's DEFAULT_MMAP_THRESHOLD_MAX (32 Mi
 def settle_thresholds() -> None:
     """Allocate and free one SETTLE_BYTES block (its pages are never touched)."""
     np.empty(SETTLE_BYTES, np.uint8)
+
+
+_PR_SET_THP_DISABLE, _PR_GET_THP_DISABLE = 41, 42   # <linux/prctl.h>
+
+
+@contextlib.contextmanager
+def small_pages():
+    """Run the body with transparent huge pages disabled for the process (Linux; elsewhere, or
+    where prctl refuses, nothing changes), the previous setting restored afterwards."""
+    prctl = _prctl()
+    before = -1 if prctl is None else prctl(_PR_GET_THP_DISABLE, 0, 0, 0, 0)
+    if before not in (0, 1) or prctl(_PR_SET_THP_DISABLE, 1, 0, 0, 0) != 0:
+        yield
+        return
+    try:
+        yield
+    finally:
+        prctl(_PR_SET_THP_DISABLE, before, 0, 0, 0)
+
+
+def _prctl():
+    """libc's prctl on Linux, else None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    fn.restype = ctypes.c_int
+    fn.argtypes = [ctypes.c_int] + [ctypes.c_ulong] * 4
+    return fn

@@ -41,3 +41,28 @@ def test_settled_thresholds_keep_freed_temporaries_for_reuse():
     plain, settled = _faults("plain"), _faults("settle")
     assert plain > 2000
     assert settled < 0.05 * plain
+
+
+@pytest.mark.skipif(platform.system() != "Linux", reason="transparent huge pages are Linux's")
+def test_small_pages_disable_huge_pages_inside_and_restore_the_setting():
+    from core import heap
+    prctl = heap._prctl()
+    state = lambda: prctl(heap._PR_GET_THP_DISABLE, 0, 0, 0, 0)  # noqa: E731
+    assert state() == 0
+    with heap.small_pages():
+        assert state() == 1
+        with heap.small_pages():     # nested: still disabled, and so after the inner one
+            assert state() == 1
+        assert state() == 1
+    assert state() == 0
+    prctl(heap._PR_SET_THP_DISABLE, 1, 0, 0, 0)    # a host that disabled them keeps them disabled
+    try:
+        with heap.small_pages():
+            assert state() == 1
+        assert state() == 1
+    finally:
+        prctl(heap._PR_SET_THP_DISABLE, 0, 0, 0, 0)
+    with pytest.raises(RuntimeError):  # restored when the body raises
+        with heap.small_pages():
+            raise RuntimeError
+    assert state() == 0
