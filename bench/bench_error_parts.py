@@ -7,7 +7,7 @@ Usage:
 
 The adaptive image is E x A, the reconstructed demodulated radiance times the reconstructed albedo
 (``core.reconstruct.reconstruct_parts``). Per scene and seed: one adaptive render, whose
-reconstruction inputs are kept and reconstructed again into E and A, and one uniform render at the
+reconstruction is done by ``reconstruct_parts`` to keep E and A, and one uniform render at the
 same spp and seed (scenes and references as bench_quality.py's ``scene_setup``). Exact factors:
 A* is the Albedo pass of a uniform render at ``--albedo-spp`` (seed 4321, cached in ``--out``),
 floored as the reconstruction floors it, and E* = reference / A*. Printed per scene: relMSE ratios
@@ -48,23 +48,21 @@ def error_map(x, ref) -> np.ndarray:
 
 
 def adaptive_parts(scene, settings):
-    """(Result, E, A) of an adaptive render: its reconstruction's inputs kept and reconstructed
-    again into the demodulated radiance E and the albedo A (each (H, W, 3); the image is E x A)."""
+    """(Result, E, A) of an adaptive render whose reconstruction is done by ``reconstruct_parts``
+    (the same image, E x A), keeping the demodulated radiance E and the albedo A (H, W, 3)."""
     kept = {}
     original = adaptive.reconstruct
 
-    def keep(*args, **kw):
-        kept["call"] = (args, kw)
-        return original(*args, **kw)
+    def parts(*args, **kw):
+        kept["E"], kept["A"] = reconstruct_parts(*args, **kw)
+        return kept["E"] * kept["A"]
 
-    adaptive.reconstruct = keep
+    adaptive.reconstruct = parts
     try:
         result = core.render(scene, settings)
     finally:
         adaptive.reconstruct = original
-    args, kw = kept["call"]
-    E, A = reconstruct_parts(*args, **kw)
-    return result, E, A
+    return result, kept["E"], kept["A"]
 
 
 def exact_albedo(scene, name, args, out) -> np.ndarray:
