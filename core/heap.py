@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import sys
 
 import numpy as np
@@ -58,8 +59,9 @@ def small_pages():
         prctl(_PR_SET_THP_DISABLE, before, 0, 0, 0)
 
 
+@functools.cache
 def _prctl():
-    """libc's prctl on Linux, else None."""
+    """libc's prctl on Linux, else None (looked up once)."""
     if not sys.platform.startswith("linux"):
         return None
     try:
