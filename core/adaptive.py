@@ -34,8 +34,9 @@ The covariance pass and the sampling stage trace two chunks at once on threads (
 > 1; each ray query with half the ray-tracing threads), as core.uniform does: chunks are seeded
 by their index and summed in chunk order, so the image does not depend on the thread count; both
 run under workers.switch_interval (the workers hand the GIL back and forth quickly). The
-covariance, density and reconstruction stages run without transparent huge pages (heap.small_pages:
-their short-lived arrays stalled on the kernel's compaction at 640x360). A cancel
+covariance, density and reconstruction stages and the image's and passes' assembly run without
+transparent huge pages (heap.small_pages: their short-lived arrays stalled on the kernel's
+compaction at 640x360; the passes' 0.4 s there). A cancel
 request is honoured before each chunk is started (well under a second each); the partial image
 then uses box-filtered samples.
 """
@@ -53,7 +54,7 @@ from .occlusion_grid import OcclusionGrid
 from .prediction import plan
 from .reconstruct import SampleGrid, clamp_filter, filter_params, reconstruct
 from .result import Result
-from .uniform import PassSums, TraceContext, ascending_runs, finite32, trace_chunk
+from .uniform import FINITE32_CHUNK, PassSums, TraceContext, ascending_runs, finite32, trace_chunk
 from .workers import in_order, switch_interval
 
 SAMPLES_PER_CHUNK = 65536      # radiance samples per chunk at 1 light sample, scaled by 2 / (1 + k)
@@ -127,38 +128,38 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     stats["sampling"] = _time.perf_counter() - t
     stats["samples"] = int(spent.sum())
 
-    # ---- 4. reconstruction -----------------------------------------------------------------------
-    t = _time.perf_counter()
-    report("reconstruction", 0.0)
-    sgrid = acc.grid(w, h)
-    F = budget_filters(pl.F, spent.sum() / max(pixels.size, 1), window)
-    if cancelled or cancel():
-        cancelled = True
-        rgb = sgrid.box()
-    else:
-        albedo = (passes.albedo / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
-        normal = (passes.normal / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
-        with switch_interval(), small_pages():
-            rgb = reconstruct(sgrid, F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal,
-                              workers=workers)
-    stats["reconstruction"] = _time.perf_counter() - t
-    report("reconstruction", 1.0)
-    ctx.accel.close()
+    # ---- 4. reconstruction, then the image and the passes ---------------------------------------
+    with small_pages():
+        t = _time.perf_counter()
+        report("reconstruction", 0.0)
+        sgrid = acc.grid(w, h)
+        F = budget_filters(pl.F, spent.sum() / max(pixels.size, 1), window)
+        if cancelled or cancel():
+            cancelled = True
+            rgb = sgrid.box()
+        else:
+            albedo = (passes.albedo / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
+            normal = (passes.normal / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
+            with switch_interval():
+                rgb = reconstruct(sgrid, F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal,
+                                  workers=workers)
+        stats["reconstruction"] = _time.perf_counter() - t
+        report("reconstruction", 1.0)
+        ctx.accel.close()
 
-    done = np.zeros(npx, bool)
-    done[pixels] = spent > 0
-    image = np.zeros((h, w, 4), np.float32)
-    image[..., :3] = np.where(done.reshape(h, w, 1), finite32(rgb), 0.0)
-    image[..., 3] = done.reshape(h, w)
-    out = passes.result(w, h, done)
-    out["SampleDensity"] = _predicted_counts(pl, pixels, int(spent.sum()), settings, npx).reshape(h, w, 1)
-    out["Filter"] = filter_params(F).reshape(h, w, 3)
-    iu = np.triu_indices(5)
-    out["Covariance"] = finite32(pl.S[:, iu[0], iu[1]]).reshape(h, w, 15)
-    out["Confluence"] = pl.confluence.reshape(h, w, 1).astype(np.float32)
-    stats["total"] = _time.perf_counter() - t0
-    stats["confluence_pixels"] = int(pl.confluence.sum())
-    stats["mirror_pixels"] = int(pl.sharp.sum())
+        done = np.zeros(npx, bool)
+        done[pixels] = spent > 0
+        image = np.zeros((h, w, 4), np.float32)
+        image[..., :3] = np.where(done.reshape(h, w, 1), finite32(rgb), 0.0)
+        image[..., 3] = done.reshape(h, w)
+        out = passes.result(w, h, done)
+        out["SampleDensity"] = _predicted_counts(pl, pixels, int(spent.sum()), settings, npx).reshape(h, w, 1)
+        out["Filter"] = filter_params(F).reshape(h, w, 3)
+        out["Covariance"] = _upper_triangles(pl.S).reshape(h, w, 15)
+        out["Confluence"] = pl.confluence.reshape(h, w, 1).astype(np.float32)
+        stats["total"] = _time.perf_counter() - t0
+        stats["confluence_pixels"] = int(pl.confluence.sum())
+        stats["mirror_pixels"] = int(pl.sharp.sum())
     return Result(image=image, passes=out, stats=stats, cancelled=cancelled, warnings=warnings)
 
 
@@ -256,6 +257,17 @@ def _sample(ctx, settings, pixels, pl, size, cancel, deadline, tick, workers, st
         total = min(nxt, float(hi * p))
     stats["rounds"] = rounds
     return acc, passes, spent, cancelled
+
+
+def _upper_triangles(S) -> np.ndarray:
+    """(P, 15) float32 (``finite32``): the upper triangles of the 5 x 5 covariances S (P, 5, 5),
+    row by row, gathered FINITE32_CHUNK // 15 matrices at a time (no whole-image float64 copy)."""
+    iu = np.triu_indices(5)
+    out = np.empty((S.shape[0], 15), np.float32)
+    step = max(1, FINITE32_CHUNK // 15)
+    for a in range(0, S.shape[0], step):
+        out[a:a + step] = finite32(S[a:a + step, iu[0], iu[1]])
+    return out
 
 
 def _predicted_counts(pl, pixels, total, settings, npx) -> np.ndarray:

@@ -59,6 +59,7 @@ the bincounts of the level-0 sums (~9% of the instructions, holding the GIL), th
 """
 from __future__ import annotations
 
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -535,7 +536,8 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
     count-weighted mean guide at the block levels (cross-bilateral). Each level is gathered in
     parts: its setup (``_level_setup``), its level-0 pairs by chunks of LEVEL0_CHUNK own pixels
     (``_level0_sums``), its block levels (``_block_sums``), then its moments from the parts'
-    sums added in that order (``_level_moments``). ``workers`` > 1: the parts run on that many
+    sums added in that order as they arrive (``_OrderedSums``), then its moments
+    (``_level_moments``). ``workers`` > 1: the parts run on that many
     threads (the setups first, each image's parts queued once its setup is done, the moments
     last, so a part waits only for what is already running; about 10 parts of similar cost
     instead of 3 levels of unequal cost); the sums are added in the same order, so the results
@@ -547,26 +549,70 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
     submit = (lambda fn, *a: fn(*a)) if pool is None else pool.submit
     get = (lambda x: x) if pool is None else (lambda x: x.result())
     k, j = data.shape[1], vs.shape[1]
+
+    def setup(f, fine):
+        st = _level_setup(w, h, f, guide, fine)
+        return st, _OrderedSums(data, vs, st.own)
+
     try:
-        setups = [submit(_level_setup, w, h, f, guide, i < fine_subsampled) for i, f in enumerate(filters)]
+        nxt = submit(setup, filters[0], fine_subsampled > 0) if filters else None
         cols = [data.T, vs.T] if guide is None else [data.T, vs.T, guide[0] * data[:, -1]]
         cols = np.concatenate(cols, 0)          # (K + J (+ G), P): what the blocks sum
         # each image's level-0 chunks and block levels, queued once its setup is done (the chunks
-        # of all level-0 pixels: those that interpolate are not own, the last chunks may be empty)
+        # of all level-0 pixels: those that interpolate are not own, the last chunks may be empty),
+        # then the next image's setup, then this image's moments
         chunk = lambda st, a: _level0_sums(st, w, h, a, cols, k, j, guide)
         block = lambda st, kk: _block_sums(st, w, h, kk, cols, k, j, guide)
-        parts = []
-        for setup in setups:
-            st = get(setup)
+
+        def moments(parts, task):
+            for t in parts:
+                get(t)
+            return _level_moments(data, vs, *get(task))
+        done = []
+        for n in range(len(filters)):   # (a setup is dropped once its moments are taken)
+            task, nxt = nxt, None
+            st, acc = get(task)
             zero = int(np.count_nonzero(st.level == 0))
-            parts.append([submit(chunk, st, a) for a in range(0, zero, LEVEL0_CHUNK)] +
-                         [submit(block, st, kk) for kk in range(1, int(st.level.max(initial=0)) + 1)])
-        done = [submit(lambda i: _level_moments(data, vs, get(setups[i]), [get(t) for t in parts[i]]), i)
-                for i in range(len(filters))]
+            jobs = [(chunk, a) for a in range(0, zero, LEVEL0_CHUNK)] + \
+                   [(block, kk) for kk in range(1, int(st.level.max(initial=0)) + 1)]
+            parts = [submit(lambda i, fn, x, st=st, acc=acc: acc.add(i, fn(st, x)), i, fn, x)
+                     for i, (fn, x) in enumerate(jobs)]
+            if n + 1 < len(filters):
+                nxt = submit(setup, filters[n + 1], n + 1 < fine_subsampled)
+            done.append(submit(moments, parts, task))
+            del st, acc, task, parts
         return [get(d) for d in done]
     finally:
         if pool is not None:
             pool.shutdown()
+
+
+class _OrderedSums:
+    """One filter image's gather sums: the own pixels' own samples with weight 1 (their
+    neighbours are weighted at their centres), then each part's ``_pair_sums`` added in the
+    parts' order as they arrive from the workers (kept until their turn), so that the sums do
+    not depend on the scheduling and each part's memory is reused by the next. buf (P, K + J):
+    the data columns (P, K) (the weights' sum last), then the variance sums (P, J)."""
+
+    def __init__(self, data, vs, own):
+        k = data.shape[1]
+        self.buf = np.empty((data.shape[0], k + vs.shape[1]))
+        ownf = own.astype(np.float64)[:, None]
+        np.multiply(data, ownf, out=self.buf[:, :k])
+        np.multiply(vs, ownf, out=self.buf[:, k:])
+        self._k = k
+        self._next = 0
+        self._waiting = {}
+        self._lock = threading.Lock()
+
+    def add(self, index, sums):
+        """Add part ``index``'s list of ``_pair_sums`` once parts 0 .. index - 1 are in."""
+        with self._lock:
+            self._waiting[index] = sums
+            while self._next in self._waiting:
+                for part in self._waiting.pop(self._next):
+                    _add_sums(self.buf[:, :self._k], self.buf[:, self._k:], part)
+                self._next += 1
 
 
 @dataclass
@@ -588,17 +634,26 @@ def _level_setup(w, h, f, guide, fine: bool) -> _LevelSetup:
     cheaper pixel by pixel than in blocks), its ``_subsampled`` pixels (``fine``: the wide level-0
     ones too) and their interpolation. The level-0 pixels that interpolate are not own: no pair
     targets them."""
-    reach = _effective_radius(f)
+    reach, inv, radius = _footprints(f)
     level = _level_of(reach)
     if np.count_nonzero(level) < BLOCK_MIN_SHARE * level.size:
         level[:] = 0
-    inv, radius = _inverse2(f), _radius(f)
     interp = _interpolated(_subsampled(reach, level, fine), w, h, guide)
     gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
     own = (level == 0) & gathered
     mine = np.flatnonzero(own)
     dist = None if own.all() or mine.size == 0 else _distance_to(~own, w, h, int(np.ceil(radius[mine].max())))
     return _LevelSetup(inv, radius, level, own, mine, dist, interp, gathered)
+
+
+def _footprints(f):
+    """(``_effective_radius`` (P,), ``_inverse2`` (3, P), ``_radius`` (P,)) of the filter rows f
+    (3, P), SETUP_CHUNK pixels at a time (the same numbers; temporaries of under 1 MB)."""
+    reach, inv, radius = np.empty(f.shape[1]), np.empty(f.shape), np.empty(f.shape[1])
+    for a in range(0, f.shape[1], SETUP_CHUNK):
+        c = slice(a, a + SETUP_CHUNK)
+        reach[c], inv[:, c], radius[c] = _effective_radius(f[:, c]), _inverse2(f[:, c]), _radius(f[:, c])
+    return reach, inv, radius
 
 
 def _subsampled(reach, level, fine: bool) -> np.ndarray:
@@ -617,37 +672,38 @@ def _level0_sums(st: _LevelSetup, w, h, start, cols, k, j, guide):
     return [_pair_sums(p, q, e, cols, k, j, None, None, _mirrored_weights(p, q, e, mirror, guide))] if p.size else []
 
 
-def _level_moments(data, vs, st: _LevelSetup, parts):
+def _level_moments(data, vs, st: _LevelSetup, sums: _OrderedSums):
     """One filter image's (means (P, K - 1), variances (P, J)) of ``_gather_levels`` from its
-    setup ``st`` and the ``_pair_sums`` of its parts (lists, added in order): the own pixels
-    start from their own samples with weight 1 (their neighbours' weighted at their centres);
-    a pixel whose weights vanish keeps its own mean, the interpolated pixels take their
-    corners'."""
+    setup ``st`` and its ``sums`` (every part added): a pixel whose weights vanish keeps its own
+    mean, the interpolated pixels take their corners'. The means and variances are views of the
+    sums' buffer, divided in place, and the interpolation runs INTERP_CHUNK pixels at a time:
+    at 1280x720 whole-image temporaries, fresh pages from the kernel each time, were most of
+    the reconstruction's time (docs/math.md, tenth session)."""
     counts = data[:, -1]
-    ownf = st.own.astype(np.float64)[:, None]
-    acc, vacc = data * ownf, vs * ownf
-    for part in parts:
-        for sums in part:
-            _add_sums(acc, vacc, sums)
-    wsum = acc[:, -1]
-    ws = np.maximum(wsum, 1e-300)[:, None]
     k = data.shape[1] - 1
-    out = np.empty((counts.size, k + vs.shape[1]))      # means, then variances: one interpolation
-    np.divide(acc[:, :-1], ws, out=out[:, :k])
-    np.divide(vacc / ws, ws, out=out[:, k:])
+    buf = sums.buf
+    vacc = buf[:, k + 1:]
+    wsum = buf[:, k].copy()
+    ws = np.maximum(wsum, 1e-300)[:, None]
+    buf[:, :k] /= ws
+    vacc /= ws
+    vacc /= ws
     weak = (wsum < 1e-12) & st.gathered    # the interpolated pixels are set below
     if np.any(weak):
         n = np.maximum(counts[weak], 1)[:, None]
-        out[weak, :k] = data[weak, :-1] / n
-        out[weak, k:] = vs[weak] / (n * n)
-    if st.interp is not None:
+        buf[weak, :k] = data[weak, :-1] / n
+        vacc[weak] = vs[weak] / (n * n)
+    if st.interp is not None:   # sources are gathered pixels, targets not: no overlap
         _, tgt, src, u = st.interp
-        um = np.maximum(u[0] + u[1] + u[2] + u[3], 1e-300)
-        x = np.take(out, src[0], axis=0, mode="clip") * u[0][:, None]
-        for c in range(1, 4):
-            x += np.take(out, src[c], axis=0, mode="clip") * u[c][:, None]
-        out[tgt] = x / um[:, None]
-    return out[:, :k], out[:, k:]
+        for a in range(0, tgt.size, INTERP_CHUNK):
+            c = slice(a, a + INTERP_CHUNK)
+            uc = u[:, c]
+            x = np.take(buf, src[0, c], axis=0, mode="clip") * uc[0][:, None]
+            for corner in range(1, 4):
+                x += np.take(buf, src[corner, c], axis=0, mode="clip") * uc[corner][:, None]
+            x /= np.maximum(uc[0] + uc[1] + uc[2] + uc[3], 1e-300)[:, None]
+            buf[tgt[c]] = x
+    return buf[:, :k], vacc
 
 
 BLOCK_MIN_SHARE = 0.01  # the block levels serve only images with at least this share of wide footprints
@@ -660,6 +716,8 @@ SUBSAMPLE_RADIUS = 2.5  # px: ... and, in reconstruct's widest filters, the leve
                         # edge no longer kept the widest level alone)
 INTERP_MIN = 0.5        # the block levels' odd pixels interpolate the even-even ones unless the guide
                         # leaves less than this of the weight (``_interpolated``)
+INTERP_CHUNK = 8192     # _level_moments: interpolated pixels per step (temporaries of under 1 MB)
+SETUP_CHUNK = 1 << 15   # _footprints, _interp_pairs: pixels per step (temporaries of under 1 MB)
 
 
 def _interpolated(blk, w, h, guide):
@@ -687,14 +745,25 @@ def _interp_pairs(blk, w, h, guide):
     pixels other than the even-even ones, in order; source (4, T), weight (4, T)): the corners
     (ax, ay) = (0, 0), (0, 1), (1, 0), (1, 1) of each target's 2 x 2 cell, a missing corner
     (outside the image, not a ``blk`` pixel, or of bilinear weight 0) with weight 0 and the
-    target as its source. Corner-major rows summed in order are the sums of a bincount over the
-    corners' pairs, bit for bit."""
-    x, y = np.arange(w * h) % w, np.arange(w * h) // w
-    anchor = blk & (x % 2 == 0) & (y % 2 == 0)
+    target as its source, SETUP_CHUNK targets at a time (``_interp_corners``). Corner-major rows
+    summed in order are the sums of a bincount over the corners' pairs, bit for bit."""
+    anchor = np.zeros((h, w), bool)
+    anchor[::2, ::2] = blk.reshape(h, w)[::2, ::2]
+    anchor = anchor.ravel()
     p = np.flatnonzero(blk & ~anchor)
-    px, py = x[p], y[p]
     src = np.repeat(p[None], 4, axis=0)
     uu = np.zeros((4, p.size))
+    for a in range(0, p.size, SETUP_CHUNK):
+        c = slice(a, a + SETUP_CHUNK)
+        _interp_corners(p[c], anchor, w, h, guide, src[:, c], uu[:, c])
+    return p, src, uu
+
+
+def _interp_corners(p, anchor, w, h, guide, src, uu):
+    """The corners' sources and weights of ``_interp_pairs``' targets ``p`` (T,) into ``src`` and
+    ``uu`` (4, T) (the target and 0 already there for a missing corner); ``anchor`` (P,) bool:
+    the even-even ``blk`` pixels."""
+    px, py = p % w, p // w
     for corner, (ax, ay) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
         bx = np.where(px % 2 == 0, 1.0 - ax, 0.5)
         by = np.where(py % 2 == 0, 1.0 - ay, 0.5)
@@ -715,7 +784,6 @@ def _interp_pairs(blk, w, h, guide):
             u = u * np.exp(-0.5 * e)
         src[corner, i] = q
         uu[corner, i] = u
-    return p, src, uu
 
 
 def _level0_pairs(inv, radius, own, w, h, mine=None, dist=None):
@@ -1072,7 +1140,7 @@ def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndar
                             workers, fine_subsampled=1)
     pooled = np.stack([_pooled(vd, counts, w, h), _pooled(va, counts, w, h)], 1)
     levels.append(_box_level(data[:, :-1], counts, pooled))
-    choices = [([np.ascontiguousarray(a[:, cols]) for a, _ in levels], [b[:, j] for _, b in levels], w, h)
+    choices = [([a[:, cols] for a, _ in levels], [b[:, j] for _, b in levels], w, h)
                for j, cols in enumerate((slice(0, nc), slice(nc, None)))]
     if workers > 1:   # the two level choices at once (box means and ufuncs: helicopter 28 -> 18 ms)
         with ThreadPoolExecutor(2, thread_name_prefix="covblur-levels") as pool:
@@ -1121,7 +1189,9 @@ def _guides(normal, sums, counts, vsum, w, h, radiance=True):
     t = 1.0 / (RADIANCE_GUIDE_STD ** 2 + RADIANCE_GUIDE_NOISE * var / (low + RADIANCE_GUIDE_EPS) ** 2)
     if normal is None:
         return g[:, None], [t]
-    return np.concatenate([normal, g[:, None]], 1), [1.0 / NORMAL_STD ** 2] * 3 + [t]
+    values = np.empty((g.size, normal.shape[1] + 1), order="F")   # (the gather reads its rows)
+    values[:, :-1], values[:, -1] = normal, g
+    return values, [1.0 / NORMAL_STD ** 2] * 3 + [t]
 
 
 def _pooled(var, counts, w, h):
@@ -1143,10 +1213,30 @@ def _box_level(sums, counts, var):
 
 
 def _least_error(L, V, w: int, h: int) -> np.ndarray:
-    """The levels L (n + 1 arrays (P, C), widest first) with variances V (n + 1 arrays (P,))
-    combined per pixel by their estimated squared errors e_i (``reconstruct``, step 3): the widest
-    level alone where it has the least, else the mix weighted by (min e / e_i)^LEVEL_WEIGHT_POWER,
-    weights under LEVEL_WEIGHT_CUT left out. Returns (P, C)."""
+    """The levels L (n + 1 arrays (P, C), widest first, views allowed) with variances V (n + 1
+    arrays (P,)) combined per pixel by their estimated squared errors e_i (``reconstruct``, step
+    3): the widest level alone where it has the least, else the mix weighted by
+    (min e / e_i)^LEVEL_WEIGHT_POWER, weights under LEVEL_WEIGHT_CUT left out. Returns (P, C).
+    Computed in bands of about LEVEL_BAND_PIXELS pixels with the rows around each that its box
+    means read (the same numbers as on the whole image): whole-image temporaries were fresh
+    pages from the kernel each time (docs/math.md, tenth session)."""
+    rows = max(1, LEVEL_BAND_PIXELS // max(w, 1))
+    halo = 1 + BIAS_SMOOTH        # rows read around a band: the 3 x 3 low-pass of L[n], then the bias box
+    out = np.empty((h * w, L[0].shape[1]))
+    for y0 in range(0, h, rows):
+        y1 = min(h, y0 + rows)
+        a, b = max(0, y0 - halo), min(h, y1 + halo)
+        band = _least_error_rows([np.ascontiguousarray(x[a * w:b * w]) for x in L], [v[a * w:b * w] for v in V],
+                                 w, b - a)
+        out[y0 * w:y1 * w] = band[(y0 - a) * w:(y1 - a) * w]
+    return out
+
+
+LEVEL_BAND_PIXELS = 1 << 16   # _least_error: pixels per band
+
+
+def _least_error_rows(L, V, w: int, h: int) -> np.ndarray:
+    """``_least_error`` of an image of h rows (the box means padded by its edge rows)."""
     n = len(L) - 1
     sd = np.sqrt(2.0) / (2 * BIAS_SMOOTH + 1)            # std of a box mean of noise^2 / noise
     lum = _box_mean(_channel_mean(L[n]).reshape(h, w), 1)     # local level of the narrowest level

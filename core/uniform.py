@@ -424,11 +424,21 @@ def _bin_rows(pixel, x, size, bins) -> np.ndarray:
 
 
 def finite32(x) -> np.ndarray:
-    """float32 copy of ``x`` with NaN -> 0 and magnitudes clipped to the float32 range."""
-    x = np.minimum(np.asarray(x, np.float64), FLOAT32_MAX)  # (NaN stays NaN: replaced last)
-    np.maximum(x, -FLOAT32_MAX, out=x)
-    np.copyto(x, 0.0, where=np.isnan(x))
-    return x.astype(np.float32)
+    """float32 copy of ``x`` with NaN -> 0 and magnitudes clipped to the float32 range, in pieces
+    of FINITE32_CHUNK values (whole-image float64 temporaries were fresh pages from the kernel:
+    docs/math.md, tenth session)."""
+    x = np.asarray(x)
+    out = np.empty(x.shape, np.float32)
+    flat, dst = x.reshape(-1), out.reshape(-1)
+    for a in range(0, flat.size, FINITE32_CHUNK):
+        c = np.minimum(flat[a:a + FINITE32_CHUNK], FLOAT32_MAX, dtype=np.float64)  # (NaN stays NaN)
+        np.maximum(c, -FLOAT32_MAX, out=c)
+        np.copyto(c, 0.0, where=np.isnan(c))
+        dst[a:a + FINITE32_CHUNK] = c
+    return out
+
+
+FINITE32_CHUNK = 1 << 16
 
 
 def render_uniform(scene, settings, progress, cancel) -> Result:

@@ -662,6 +662,48 @@ def test_levels_gathered_on_threads_give_the_same_image():
     np.testing.assert_array_equal(one, two)
 
 
+def test_pieces_and_bands_give_the_same_image_bit_for_bit(monkeypatch):
+    """The reconstruction's pieces (setup and interpolation chunks, level-choice bands) only bound
+    its temporaries: tiny ones give the image of the default ones, on one worker and on two with
+    many parts arriving out of order (small level-0 chunks, which change the order of additions)."""
+    import core.reconstruct as R
+    monkeypatch.setattr(R, "LEVEL0_CHUNK", 16)
+    rng = np.random.default_rng(21)
+    h, w = 30, 26
+    grid, *_ = _random_grid(rng, h, w, max_count=6)
+    F = _random_filters(rng, h, w, smax=6.0)            # level 0 to block level 2, interpolated pixels
+    assert _levels(_filter_rows(F)).max() >= 2
+    albedo = rng.uniform(0.2, 0.9, (h, w, 3))
+    normal = rng.normal(size=(h, w, 3))
+    whole = reconstruct(grid, F, 8.0, albedo=albedo, normal=normal)
+    for name, value in (("SETUP_CHUNK", 7), ("INTERP_CHUNK", 5), ("LEVEL_BAND_PIXELS", 40)):
+        monkeypatch.setattr(R, name, value)
+    for workers in (1, 2):
+        np.testing.assert_array_equal(reconstruct(grid, F, 8.0, albedo=albedo, normal=normal, workers=workers), whole)
+
+
+def test_ordered_sums_add_parts_in_their_order_whatever_their_arrival():
+    from core.reconstruct import _OrderedSums
+    rng = np.random.default_rng(22)
+    p = 50
+    data, vs = rng.random((p, 3)), rng.random((p, 1))
+    own = rng.random(p) < 0.7
+    parts = [[("span", int(lo), [rng.normal(size=20) * 10.0 ** rng.integers(-8, 8) for _ in range(4)])]
+             for lo in rng.integers(0, 30, 12)]
+    in_order, shuffled = _OrderedSums(data, vs, own), _OrderedSums(data, vs, own)
+    for i, part in enumerate(parts):
+        in_order.add(i, part)
+    for i in rng.permutation(len(parts)):
+        shuffled.add(int(i), parts[i])
+    np.testing.assert_array_equal(shuffled.buf, in_order.buf)
+    expected = np.concatenate([data, vs], 1) * own[:, None]
+    for part in parts:
+        (_, lo, cols), = part
+        for c, col in enumerate(cols):
+            expected[lo:lo + col.size, c] += col
+    np.testing.assert_array_equal(in_order.buf, expected)
+
+
 def test_channel_mean_is_numpys_mean_bit_for_bit():
     from core.reconstruct import _channel_mean
     rng = np.random.default_rng(31)
