@@ -155,7 +155,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         out = passes.result(w, h, done)
         out["SampleDensity"] = _predicted_counts(pl, pixels, int(spent.sum()), settings, npx).reshape(h, w, 1)
         out["Filter"] = filter_params(F).reshape(h, w, 3)
-        out["Covariance"] = _upper_triangles(pl.S).reshape(h, w, 15)
+        out["Covariance"] = _upper_triangles(pl.S, pl.source).reshape(h, w, 15)
         out["Confluence"] = pl.confluence.reshape(h, w, 1).astype(np.float32)
         stats["total"] = _time.perf_counter() - t0
         stats["confluence_pixels"] = int(pl.confluence.sum())
@@ -259,14 +259,16 @@ def _sample(ctx, settings, pixels, pl, size, cancel, deadline, tick, workers, st
     return acc, passes, spent, cancelled
 
 
-def _upper_triangles(S) -> np.ndarray:
-    """(P, 15) float32 (``finite32``): the upper triangles of the 5 x 5 covariances S (P, 5, 5),
-    row by row, gathered FINITE32_CHUNK // 15 matrices at a time (no whole-image float64 copy)."""
-    iu = np.triu_indices(5)
-    out = np.empty((S.shape[0], 15), np.float32)
+def _upper_triangles(S, source) -> np.ndarray:
+    """(P, 15) float32 (``finite32``): the upper triangles, row by row, of the 5 x 5 covariances
+    S[source] (S (Q, 5, 5), source (P,) int), gathered FINITE32_CHUNK // 15 matrices at a time
+    (no whole-image float64 copy)."""
+    iu = np.ravel_multi_index(np.triu_indices(5), (5, 5))
+    rows = S.reshape(-1, 25)
+    out = np.empty((source.size, 15), np.float32)
     step = max(1, FINITE32_CHUNK // 15)
-    for a in range(0, S.shape[0], step):
-        out[a:a + step] = finite32(S[a:a + step, iu[0], iu[1]])
+    for a in range(0, source.size, step):
+        out[a:a + step] = finite32(np.take(rows, source[a:a + step], axis=0)[:, iu])
     return out
 
 

@@ -71,11 +71,14 @@ DENSITY_CEIL = 1e12
 @dataclass
 class Plan:
     """Per-pixel plan over the whole image (row-major pixel index y * W + x; outside the region:
-    zero covariance). S (NPX, 5, 5) the max filter's covariance; density (NPX,) eq. 23 samples per
-    pixel (unclamped); weight (NPX,) budget shares for allocate; F (NPX, 2, 2) px^2 filters;
+    zero covariance). S (NPX, 5, 5) the covariance field's; source (NPX,) int64 the pixel whose
+    covariance the max filter gives each pixel (S[source]: not gathered here, a 184 MB copy at
+    1280x720 that only the Covariance pass reads); density (NPX,) eq. 23 samples per pixel
+    (unclamped); weight (NPX,) budget shares for allocate; F (NPX, 2, 2) px^2 filters;
     confluence (NPX,) bool: filtered with SHARP_FILTER_STD; sharp (NPX,) bool: mirror pixels,
     sampled at the mean budget."""
     S: np.ndarray
+    source: np.ndarray
     density: np.ndarray
     weight: np.ndarray
     F: np.ndarray
@@ -123,7 +126,7 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float)
     # each pixel takes the covariance of the max filter's pick; density and filter are per-row
     # functions of it, so they are gathered rather than analysed again
     src = max_filter(key.reshape(h, w), F.reshape(h, w, 2, 2))
-    S, dens, F = np.take(S, src, axis=0), key[src], np.take(F, src, axis=0)
+    dens, F = key[src], np.take(F, src, axis=0)
     conf = np.zeros(npx, bool)
     if mask[2] and mask[4]:
         conf[pixels] = ((field.occluded >= CONFLUENCE_OCCLUDED) & (field.defocus >= CONFLUENCE_PIXELS)
@@ -138,4 +141,4 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float)
     sharp[pixels] = field.mirror >= MIRROR_SHARE
     weight = dens ** DENSITY_EXPONENT * np.where(edge, SILHOUETTE_WEIGHT, 1.0)
     weight = np.maximum(weight, WEIGHT_FLOOR * np.mean(weight[pixels]))
-    return Plan(S=S, density=dens, weight=weight, F=F, confluence=conf, sharp=sharp)
+    return Plan(S=S, source=src, density=dens, weight=weight, F=F, confluence=conf, sharp=sharp)

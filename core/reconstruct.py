@@ -537,11 +537,11 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
     parts: its setup (``_level_setup``), its level-0 pairs by chunks of LEVEL0_CHUNK own pixels
     (``_level0_sums``), its block levels (``_block_sums``), then its moments from the parts'
     sums added in that order as they arrive (``_OrderedSums``), then its moments
-    (``_level_moments``). ``workers`` > 1: the parts run on that many
-    threads (the setups first, each image's parts queued once its setup is done, the moments
-    last, so a part waits only for what is already running; about 10 parts of similar cost
-    instead of 3 levels of unequal cost); the sums are added in the same order, so the results
-    do not depend on the thread count. The first ``fine_subsampled`` filter images also
+    (``_level_moments``). ``workers`` > 1: the parts run on that many threads (each image's
+    parts queued once its setup is done, then the next image's setup, then its moments, so a
+    part waits only for what is already running and one setup at a time is ahead; about 10 parts
+    of similar cost instead of 3 levels of unequal cost); the sums are added in the same order,
+    so the results do not depend on the thread count. The first ``fine_subsampled`` filter images also
     subsample their level-0 footprints wider than SUBSAMPLE_RADIUS (``_subsampled``)."""
     if guide is not None:                   # guide rows (G, P) from here on
         guide = (np.ascontiguousarray(np.asarray(guide[0], np.float64).T), guide[1])

@@ -184,6 +184,20 @@ def test_pinhole_still_scene_models_only_the_image_dims():
     assert np.abs(cov[..., inactive]).max() <= 1e-6 * np.abs(cov[..., ~inactive]).max()
 
 
+def test_covariance_pass_is_the_max_filters_pick_in_float32_pieces(monkeypatch):
+    # the pass holds the upper triangles of S[source] row by row, NaN -> 0 and clipped to the
+    # float32 range, however many matrices a piece gathers
+    rng = np.random.default_rng(3)
+    S = rng.normal(size=(40, 5, 5))
+    S[3, 1, 2], S[7, 0, 0], S[9, 4, 4] = np.nan, 1e300, -np.inf
+    source = rng.integers(0, 40, 57)
+    iu = np.triu_indices(5)
+    expected = np.nan_to_num(np.clip(S[source][:, iu[0], iu[1]], -3.0e38, 3.0e38), nan=0.0).astype(np.float32)
+    for chunk in (1 << 16, 45, 15):          # pieces of 4369, 3 and 1 matrices
+        monkeypatch.setattr(adaptive, "FINITE32_CHUNK", chunk)
+        np.testing.assert_array_equal(adaptive._upper_triangles(S, source), expected)
+
+
 def test_bias_check_keeps_edges_sharp_and_flat_regions_smooth():
     from core.adaptive import _SampleStore
     from core.reconstruct import reconstruct
