@@ -537,11 +537,13 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
     parts: its setup (``_level_setup``), its level-0 pairs by chunks of LEVEL0_CHUNK own pixels
     (``_level0_sums``), its block levels (``_block_sums``), then its moments from the parts'
     sums added in that order as they arrive (``_OrderedSums``), then its moments
-    (``_level_moments``). ``workers`` > 1: the parts run on that many threads (each image's
-    parts queued once its setup is done, then the next image's setup, then its moments, so a
-    part waits only for what is already running and one setup at a time is ahead; about 10 parts
-    of similar cost instead of 3 levels of unequal cost); the sums are added in the same order,
-    so the results do not depend on the thread count. The first ``fine_subsampled`` filter images also
+    (``_level_moments``). ``workers`` > 1: the parts run on that many threads (the first two
+    images' setups at once, each image's parts queued once its setup is done, then the setup two
+    images on, then its moments, so a part waits only for what is already running; about 10 parts
+    of similar cost instead of 3 levels of unequal cost; at most two setups ahead, each dropped
+    once its moments are taken: 1280x720, traced peak 1.31 -> 0.82 GB with the buffers below, one
+    setup ahead 0.75 GB but 6% slower at 640x360); the sums are added in the same order, so the
+    results do not depend on the thread count. The first ``fine_subsampled`` filter images also
     subsample their level-0 footprints wider than SUBSAMPLE_RADIUS (``_subsampled``)."""
     if guide is not None:                   # guide rows (G, P) from here on
         guide = (np.ascontiguousarray(np.asarray(guide[0], np.float64).T), guide[1])
@@ -555,12 +557,11 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
         return st, _OrderedSums(data, vs, st.own)
 
     try:
-        nxt = submit(setup, filters[0], fine_subsampled > 0) if filters else None
+        ahead = [submit(setup, f, i < fine_subsampled) for i, f in enumerate(filters[:2])]
         cols = [data.T, vs.T] if guide is None else [data.T, vs.T, guide[0] * data[:, -1]]
         cols = np.concatenate(cols, 0)          # (K + J (+ G), P): what the blocks sum
         # each image's level-0 chunks and block levels, queued once its setup is done (the chunks
-        # of all level-0 pixels: those that interpolate are not own, the last chunks may be empty),
-        # then the next image's setup, then this image's moments
+        # of all level-0 pixels: those that interpolate are not own, the last chunks may be empty)
         chunk = lambda st, a: _level0_sums(st, w, h, a, cols, k, j, guide)
         block = lambda st, kk: _block_sums(st, w, h, kk, cols, k, j, guide)
 
@@ -569,16 +570,16 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
                 get(t)
             return _level_moments(data, vs, *get(task))
         done = []
-        for n in range(len(filters)):   # (a setup is dropped once its moments are taken)
-            task, nxt = nxt, None
+        for n in range(len(filters)):
+            task = ahead.pop(0)
             st, acc = get(task)
             zero = int(np.count_nonzero(st.level == 0))
             jobs = [(chunk, a) for a in range(0, zero, LEVEL0_CHUNK)] + \
                    [(block, kk) for kk in range(1, int(st.level.max(initial=0)) + 1)]
             parts = [submit(lambda i, fn, x, st=st, acc=acc: acc.add(i, fn(st, x)), i, fn, x)
                      for i, (fn, x) in enumerate(jobs)]
-            if n + 1 < len(filters):
-                nxt = submit(setup, filters[n + 1], n + 1 < fine_subsampled)
+            if n + 2 < len(filters):
+                ahead.append(submit(setup, filters[n + 2], n + 2 < fine_subsampled))
             done.append(submit(moments, parts, task))
             del st, acc, task, parts
         return [get(d) for d in done]
