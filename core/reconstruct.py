@@ -581,7 +581,7 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
             if n + 2 < len(filters):
                 ahead.append(submit(setup, filters[n + 2], n + 2 < fine_subsampled))
             done.append(submit(moments, parts, task))
-            del st, acc, task, parts
+            del st, acc, task, parts   # (the moments task holds the last references: dropped once run)
         return [get(d) for d in done]
     finally:
         if pool is not None:
@@ -684,7 +684,7 @@ def _level_moments(data, vs, st: _LevelSetup, sums: _OrderedSums):
     k = data.shape[1] - 1
     buf = sums.buf
     vacc = buf[:, k + 1:]
-    wsum = buf[:, k].copy()
+    wsum = buf[:, k]                       # (read before the interpolation writes whole rows)
     ws = np.maximum(wsum, 1e-300)[:, None]
     buf[:, :k] /= ws
     vacc /= ws
