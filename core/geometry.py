@@ -165,7 +165,7 @@ class MotionKeys:
     def _turn_block(self, index, seg, f, rows, out):
         """One block of ``_turned_back``: writes each of ``rows`` (n, 3) mapped into ``out``
         (3, n) views."""
-        basis, back = self._turn
+        basis, back, _ = self._turn
         phi = 2.0 * np.take(self.seg_theta[index], seg) * f
         c, s = np.cos(phi), np.sin(phi)
         one = seg.min() == seg.max()
@@ -181,6 +181,35 @@ class MotionKeys:
                     o[...] = back[index, j] @ y
                 else:
                     o[:, at] = back[index, j] @ y
+
+    def turned(self, index, seg, f, rows):
+        """R(t) x of each of ``rows`` (n, 3): the rotation of transforms ``index`` (n,), each one
+        S at every key and slerp in every key segment (a ``TriangleTable`` _TURNING object's), in
+        key segments ``seg`` (n,) at fractions ``f`` (n,). The inverse of ``_turned_back``'s
+        rotation: R(f) = Q^T R_z(phi) (Q R0), per (transform, segment) two 3 x 3 products and one
+        planar rotation, the quaternion's map to round-off. Returns (n, 3) arrays (column-major)."""
+        basis, _, fwd = self._turn
+        code = np.asarray(index, np.int64) * (self.m - 1) + seg
+        phi = 2.0 * np.take(self.seg_theta.reshape(-1), code) * f
+        c, s = np.cos(phi), np.sin(phi)
+        basis, fwd = basis.reshape(-1, 3, 3), fwd.reshape(-1, 3, 3)
+        out = [np.empty((3, seg.size)) for _ in rows]
+        if code.size and code.min() == code.max():
+            groups = [(int(code[0]), None)]
+        else:
+            groups = [(g, np.flatnonzero(code == g)) for g in np.unique(code).tolist()]
+        for g, at in groups:      # (transform, key segment) pairs: a few per scene
+            whole = at is None
+            for a in range(0, seg.size if whole else at.size, TURN_BLOCK):   # blocks, as _turned_back's
+                sl = slice(a, a + TURN_BLOCK) if whole else at[a:a + TURN_BLOCK]
+                cg, sg = c[sl], s[sl]
+                for x, o in zip(rows, out):
+                    y = fwd[g] @ (x[sl] if whole else np.take(x, sl, axis=0)).T    # (3, n) on Q
+                    y0 = cg * y[0] - sg * y[1]
+                    y[1] = sg * y[0] + cg * y[1]
+                    y[0] = y0
+                    o[:, sl] = basis[g].T @ y
+        return tuple(o.T for o in out)
 
     def _rest(self, index, seg, f):
         """(n, 3, 3) S interpolated linearly inside key segments ``seg`` (n,) at fractions ``f``
@@ -268,9 +297,9 @@ class MotionKeys:
 
 def _turn_maps(axis, rot0, sinv):
     """Per transform and key segment (K, M - 1, 3, 3) the bases Q (rows e1, e2, a: the segment's
-    unit turning axis a last) and the maps S^-1 R0^T Q^T of ``MotionKeys._turned_back``, from the
-    axes (K, M - 1, 3) (zero where a segment does not turn: then any basis), the rotations at the
-    segments' first keys rot0 (K, M - 1, 3, 3) and S^-1 (K, 3, 3)."""
+    unit turning axis a last), the maps S^-1 R0^T Q^T of ``MotionKeys._turned_back`` and Q R0 of
+    ``MotionKeys.turned``, from the axes (K, M - 1, 3) (zero where a segment does not turn: then
+    any basis), the rotations at the segments' first keys rot0 (K, M - 1, 3, 3) and S^-1 (K, 3, 3)."""
     n = np.linalg.norm(axis, axis=-1, keepdims=True)
     a = np.where(n > 0, axis / np.where(n > 0, n, 1.0), [0.0, 0.0, 1.0])
     helper = np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
@@ -278,7 +307,7 @@ def _turn_maps(axis, rot0, sinv):
     e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
     basis = np.stack([e1, np.cross(a, e1), a], axis=-2)
     back = sinv[:, None] @ np.swapaxes(rot0, -1, -2) @ np.swapaxes(basis, -1, -2)
-    return basis, back
+    return basis, back, basis @ rot0
 
 
 def _at_keys(table, index, seg) -> np.ndarray:
@@ -470,27 +499,32 @@ class Surface:
         return Surface(**{f.name: take_rows(getattr(self, f.name), idx) for f in fields(self)})
 
 
-_STILL, _RIGID, _DEFORMING, _SHIFTED = 0, 1, 2, 3  # kinds of hits in ``surface``
+_STILL, _RIGID, _DEFORMING, _SHIFTED, _TURNING = 0, 1, 2, 3, 4  # kinds of hits in ``surface``
 
 
 class TriangleTable:
     """Surface data of the scene's still triangles (object transform and vertices the same at
-    every key) and of the triangles that only translate (still vertices, a transform whose
-    linear part is the same at every key), built once per scene (``Accel.triangles``;
-    ``Accel.intersect`` hands it to ``surface`` in ``Hits.triangles``), so a hit on them is a
-    gather and a barycentric blend (plus, for a translating one, the translation since key 0).
+    every key), of the triangles that only translate (still vertices, a transform whose linear
+    part is the same at every key) and of those that turn rigidly (still vertices, a transform
+    with the same S at every key and slerp in every key segment: ``MotionKeys.turned``), built
+    once per scene (``Accel.triangles``; ``Accel.intersect`` hands it to ``surface`` in
+    ``Hits.triangles``), so a hit on them is a gather and a barycentric blend (plus, for a
+    translating one, the translation since key 0; for a turning one, the rotation and the
+    translation at the ray's time).
 
-    still (T,) bool; for still and translating triangles (zero elsewhere), world space at key 0:
-    p0 (T, 3) float64 first corner, e1, e2 (T, 3) float64 edges to the other corners, ng (T, 3)
-    float64 unit geometric normal (the object-space winding's side, kept under mirroring
-    transforms), normals (T, 3, 3) float32 corner shading normals with the inverse transpose of
-    the transform applied (not normalised), all stored column-major (Fortran order); extent (T,)
-    float64 bound of the world vertex coordinates (as ``surface`` computes it for
-    ``ray_offset``), reach (T,) its part beyond the translation (|A|_inf * max |local|);
+    still (T,) bool; for still and translating triangles world space at key 0, for turning ones
+    the space S x (S of the transform's polar decomposition, before its rotation and
+    translation), zero elsewhere: p0 (T, 3) float64 first corner, e1, e2 (T, 3) float64 edges to
+    the other corners, ng (T, 3) float64 unit geometric normal (the object-space winding's side,
+    kept under mirroring transforms), normals (T, 3, 3) float32 corner shading normals with the
+    inverse transpose of the transform applied (not normalised), all stored column-major
+    (Fortran order); extent (T,) float64 bound of the world vertex coordinates (as ``surface``
+    computes it for ``ray_offset``), reach (T,) its part beyond the translation (|A|_inf * max
+    |local|; turning: max |S x| over the corners, a bound at any rotation);
     uvs (T, 3, 2) float32 every triangle's corner UVs (``Scene.corner_uvs``, column-major).
     deforming (T,) bool: some vertex of the triangle moves between keys (else hits on a moving
     triangle skip the vertex interpolation). kind (T,) int8: _STILL, _SHIFTED (translating),
-    _DEFORMING or _RIGID (other moving transforms, still vertices).
+    _TURNING, _DEFORMING or _RIGID (other moving transforms, still vertices).
     motion: MotionKeys(scene.object_xform) if already built."""
 
     _BLOCK = 1 << 18  # triangles per construction block (bounded temporaries)
@@ -515,21 +549,28 @@ class TriangleTable:
         rigid = ~self.deforming & finite[tv].all(axis=1)
         self.still = motion.static[obj] & rigid
         self.kind[self.still] = _STILL
-        self.kind[~self.still & rigid & motion.lin_static[obj]] = _SHIFTED
-        ids_all = np.flatnonzero(self.still | (self.kind == _SHIFTED))
+        moving = ~self.still & rigid
+        self.kind[moving & motion.lin_static[obj]] = _SHIFTED
+        if motion.m > 1:
+            slerp = motion.rest_static & ~motion.seg_lerp.any(axis=1)
+            self.kind[moving & ~motion.lin_static[obj] & slerp[obj]] = _TURNING
+        ids_all = np.flatnonzero(self.still | (self.kind == _SHIFTED) | (self.kind == _TURNING))
         for i in range(0, ids_all.size, self._BLOCK):  # loop over blocks of triangles, not rays
             ids = ids_all[i:i + self._BLOCK]
             o = obj[ids]
-            a, b = motion.lin0[o], motion.trans[o, 0]
+            turning = self.kind[ids] == _TURNING
+            a = np.where(turning[:, None, None], motion.rest[o, 0], motion.lin0[o])
+            ainv = np.where(turning[:, None, None], motion.rest_inv[o, 0], motion.inv0[o])
+            b = np.where(turning[:, None], 0.0, motion.trans[o, 0])
             local = pos[0][tv[ids]].astype(np.float64)                 # (k, 3, 3)
             self.p0[ids] = apply(a, b, local[:, 0])
             self.e1[ids] = e1 = np.einsum("nij,nj->ni", a, local[:, 1] - local[:, 0])
             self.e2[ids] = e2 = np.einsum("nij,nj->ni", a, local[:, 2] - local[:, 0])
             self.ng[ids] = _normalize(_cross(e1, e2) * _mirror_sign(a)[:, None])
-            self.normals[ids] = np.einsum("nji,ncj->nci", motion.inv0[o],
-                                          scene.corner_normals[ids].astype(np.float64))
+            self.normals[ids] = np.einsum("nji,ncj->nci", ainv, scene.corner_normals[ids].astype(np.float64))
             self.extent[ids] = _extent(a, b, local)
-            self.reach[ids] = _extent(a, np.zeros_like(b), local)
+            rest = np.sqrt(np.einsum("ncj,ncj->nc", *(np.einsum("nij,ncj->nci", a, local),) * 2)).max(axis=1)
+            self.reach[ids] = np.where(turning, rest, _extent(a, np.zeros_like(b), local))
 
 
 def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surface:
@@ -582,17 +623,18 @@ def _hit_rows(scene, hits, idx, time, dir, motion):
         kind = np.full(n, _DEFORMING, np.int8)
     else:
         kind = np.take(table.kind, tri)
-    present = np.flatnonzero(np.bincount(kind, minlength=4))
+    present = np.flatnonzero(np.bincount(kind, minlength=5)).tolist()
     vel = np.zeros((n, 3), order="F")
-    if present.size and (present[0] == _STILL or present[-1] == _SHIFTED):
+    if any(k in present for k in (_STILL, _SHIFTED, _TURNING)):
         # rows in the table (it holds zeros for the others): every row at once
         p, ng, nrm, extent = _still_rows(table, tri, u, v)
-        if present[-1] == _SHIFTED:
-            motion = motion if motion is not None else MotionKeys(scene.object_xform)
-            rows = np.flatnonzero(kind == _SHIFTED)
-            t_rows = time[idx][rows] if isinstance(idx, np.ndarray) else time[rows]
-            _shift_rows(motion, np.take(scene.tri_object, tri[rows]).astype(np.int64), t_rows, rows,
-                        p, vel, extent, np.take(table.reach, tri[rows]))
+        for moved, fn in ((_SHIFTED, _shift_rows), (_TURNING, _turn_rows)):
+            if moved in present:
+                motion = motion if motion is not None else MotionKeys(scene.object_xform)
+                rows = np.flatnonzero(kind == moved)
+                t_rows = time[idx][rows] if isinstance(idx, np.ndarray) else time[rows]
+                fn(motion, np.take(scene.tri_object, tri[rows]).astype(np.int64), t_rows, rows,
+                   (p, ng, nrm), vel, extent, np.take(table.reach, tri[rows]))
     else:
         p, ng, nrm, extent = rows_like(n), rows_like(n), rows_like(n), np.empty(n)
     keyed = [k for k in present if k in (_RIGID, _DEFORMING)]
@@ -658,20 +700,52 @@ def _still_rows(table, tri, u, v):
     return p, take_rows(table.ng, tri), nrm, np.take(table.extent, tri)
 
 
-def _shift_rows(motion, obj, t, rows, p, vel, extent, reach) -> None:
-    """Move the key-0 table rows ``rows`` (n,) of ``p`` (N, 3) by the translation of their
+def _shift_rows(motion, obj, t, rows, fields, vel, extent, reach) -> None:
+    """Move the key-0 table rows ``rows`` (n,) of the position ``fields[0]`` (N, 3) (fields: the
+    position, geometric and shading normals of ``_still_rows``) by the translation of their
     objects ``obj`` (n,) from key 0 to times ``t`` (n,) (a transform whose linear part never
     changes); their velocity (rows of ``vel``) is the translation's rate in the key segment, their
     ``extent`` |b(t)|_inf + ``reach`` (n,)."""
+    b, step = _translation_rows(motion, obj, t)
+    add_rows(fields[0], rows, b - np.take(motion.trans[:, 0], obj, axis=0))
+    put_rows(vel, rows, step)
+    extent[rows] = _inf_norm(b) + reach
+
+
+def _turn_rows(motion, obj, t, rows, fields, vel, extent, reach) -> None:
+    """Turn the table rows ``rows`` (n,) of ``fields`` (the position, geometric and shading
+    normals (N, 3) of ``_still_rows``, in the space S x of their objects ``obj`` (n,), each one S
+    at every key and slerp in every key segment) by their rotations at times ``t`` (n,)
+    (``MotionKeys.turned``) and move the positions by the translation; their velocity (rows of
+    ``vel``) is w x R(t) S x + db/dt, w the segment's angular velocity (``MotionKeys.rates``), their
+    ``extent`` |b(t)|_inf + ``reach`` (n,)."""
+    seg, f = _segment(t, motion.m)
+    b, step = _translation_rows(motion, obj, t)
+    p, ng, nrm = motion.turned(obj, seg, f, [take_rows(a, rows) for a in fields])
+    v = _cross(_at_keys(motion.seg_omega, obj, seg), p)
+    v += step
+    put_rows(vel, rows, v)
+    p += b
+    for a, x in zip(fields, (p, ng, nrm)):  # loop over the three fields
+        put_rows(a, rows, x)
+    extent[rows] = _inf_norm(b) + reach
+
+
+def _translation_rows(motion, obj, t):
+    """(translation b(t) (n, 3), its rate db/dt (n, 3) per shutter unit) of transforms ``obj``
+    (n,) at times ``t`` (n,), linear inside each key segment."""
     seg, f = _segment(t, motion.m)
     b0 = _at_keys(motion.trans, obj, seg)
     step = _at_keys(motion.trans, obj, seg + 1) - b0
     b = b0 + f[:, None] * step
-    shift = b - np.take(motion.trans[:, 0], obj, axis=0)
-    add_rows(p, rows, shift)
-    put_rows(vel, rows, step * (motion.m - 1))
-    ab = np.abs(b)
-    extent[rows] = np.maximum(np.maximum(ab[:, 0], ab[:, 1]), ab[:, 2]) + reach
+    step *= motion.m - 1
+    return b, step
+
+
+def _inf_norm(a) -> np.ndarray:
+    """(n,) max |a_i| of the rows of (n, 3) ``a``."""
+    ab = np.abs(a)
+    return np.maximum(np.maximum(ab[:, 0], ab[:, 1]), ab[:, 2])
 
 
 def _moving_rows(scene, motion, tri, t, w, rigid=False):

@@ -344,3 +344,34 @@ def test_translating_objects_from_the_triangle_table_match_their_keys():
         np.testing.assert_allclose(getattr(s, name), getattr(ref, name), rtol=0, atol=tol, err_msg=name)
     np.testing.assert_array_equal(s.front, ref.front)
     assert np.abs(s.velocity[s.valid]).max() > 0.5
+
+
+def test_turning_objects_from_the_triangle_table_match_their_keys():
+    # objects turning rigidly (one S at every key, slerp segments: a scaled and mirrored one
+    # spinning past 180 degrees while it moves, and a turning one next to a translating one) are
+    # read from the TriangleTable in their S x space and turned at the ray's time; the keys' own
+    # evaluation is the reference (the offset is a bound, of the same size)
+    import dataclasses
+
+    from core.geometry import _SHIFTED, _TURNING
+    v, f, uv = sphere_mesh(0.6, 24, 12)
+    b = SceneBuilder(4, 4, 3)
+    m0 = b.material()
+    lin = scale(1.4, -0.7, 1.1)
+    b.mesh(v, f, m0, uvs=uv, normals=v,
+           xform=[translate(-0.6 + 0.3 * k, 0.1 * k, 1) @ rotate((0.3, 0.2, 1), 1.9 * k) @ lin for k in range(3)])
+    b.mesh(v, f, m0, uvs=uv, normals=v, xform=[translate(1.2, 0.2 * k, 1) @ rotate((1, 0, 0), 0.4 * k) for k in range(3)])
+    b.mesh(v, f, m0, uvs=uv, normals=v, xform=[translate(0.3 * k, -1.3, 1) for k in range(3)])
+    scene = b.build()
+    n = 1500
+    org, d, t = _downward_rays(np.random.default_rng(9), n, (-1.6, 2.0), (-2.0, 1.3))
+    acc, h, s = _trace(scene, org, d, t)
+    kinds = acc.triangles.kind[h.tri[s.valid]]
+    assert set(np.unique(kinds).tolist()) == {_TURNING, _SHIFTED} and np.count_nonzero(kinds == _TURNING) > n // 8
+    ref = surface(scene, dataclasses.replace(h, triangles=None), t, d, acc.motion)
+    for name, tol in (("p", 1e-12), ("ng", 1e-12), ("ns", 1e-6), ("velocity", 1e-11), ("uv", 0.0)):
+        np.testing.assert_allclose(getattr(s, name), getattr(ref, name), rtol=0, atol=tol, err_msg=name)
+    np.testing.assert_array_equal(s.front, ref.front)
+    hit = s.valid   # |R S x|_inf <= |S x|_2 <= sqrt(3) |A|_inf |x|_inf: at most sqrt(3) times the keys' bound
+    assert np.all(s.offset[hit] >= ray_offset(s.p[hit])) and np.all(s.offset[hit] <= 1.75 * ref.offset[hit])
+    assert np.abs(s.velocity[hit]).max() > 1.0
