@@ -77,12 +77,13 @@ def test_ctrl_c_cancels_and_still_writes(tmp_path, capsys, monkeypatch):
         return Result(image=np.full((h, w, 4), 0.5, np.float32), cancelled=True)
 
     monkeypatch.setattr(cli, "render", fake_render)
+    before = signal.getsignal(signal.SIGINT)   # (SIG_IGN where the test run was started in the background)
     code, err = _run(["render", str(tmp_path / "s.npz"), "-o", str(tmp_path / "o.exr")], capsys)
     assert seen["cancelled"] and code == 130
     assert "cancel" in err and "25.0%" in err
     img, _ = exr.read(tmp_path / "o.exr")
     assert img.shape == (8, 12, 4) and np.all(img == 0.5)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before
 
 
 def test_renders_a_tiny_scene_uniform(tmp_path, capsys):
