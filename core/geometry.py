@@ -519,8 +519,9 @@ class TriangleTable:
     kept under mirroring transforms), normals (T, 3, 3) float32 corner shading normals with the
     inverse transpose of the transform applied (not normalised), all stored column-major
     (Fortran order); extent (T,) float64 bound of the world vertex coordinates (as ``surface``
-    computes it for ``ray_offset``), reach (T,) its part beyond the translation (|A|_inf * max
-    |local|; turning: max |S x| over the corners, a bound at any rotation);
+    computes it for ``ray_offset``; turning triangles: ``surface`` adds |b(t)| to reach), reach
+    (T,) its part beyond the translation (|A|_inf * max |local|; turning: max |S x| over the
+    corners, a bound at any rotation);
     uvs (T, 3, 2) float32 every triangle's corner UVs (``Scene.corner_uvs``, column-major).
     deforming (T,) bool: some vertex of the triangle moves between keys (else hits on a moving
     triangle skip the vertex interpolation). kind (T,) int8: _STILL, _SHIFTED (translating),
@@ -569,8 +570,10 @@ class TriangleTable:
             self.ng[ids] = _normalize(_cross(e1, e2) * _mirror_sign(a)[:, None])
             self.normals[ids] = np.einsum("nji,ncj->nci", ainv, scene.corner_normals[ids].astype(np.float64))
             self.extent[ids] = _extent(a, b, local)
-            rest = np.sqrt(np.einsum("ncj,ncj->nc", *(np.einsum("nij,ncj->nci", a, local),) * 2)).max(axis=1)
-            self.reach[ids] = np.where(turning, rest, _extent(a, np.zeros_like(b), local))
+            self.reach[ids] = _extent(a, np.zeros_like(b), local)
+            if turning.any():  # |R S x|_inf <= |S x|, whatever the rotation
+                rest = np.einsum("nij,ncj->nci", a[turning], local[turning])
+                self.reach[ids[turning]] = np.sqrt(np.einsum("nci,nci->nc", rest, rest)).max(axis=1)
 
 
 def surface(scene, hits, time, dir, motion: "MotionKeys | None" = None) -> Surface:
@@ -706,7 +709,7 @@ def _shift_rows(motion, obj, t, rows, fields, vel, extent, reach) -> None:
     objects ``obj`` (n,) from key 0 to times ``t`` (n,) (a transform whose linear part never
     changes); their velocity (rows of ``vel``) is the translation's rate in the key segment, their
     ``extent`` |b(t)|_inf + ``reach`` (n,)."""
-    b, step = _translation_rows(motion, obj, t)
+    b, step = _translation_rows(motion, obj, *_segment(t, motion.m))
     add_rows(fields[0], rows, b - np.take(motion.trans[:, 0], obj, axis=0))
     put_rows(vel, rows, step)
     extent[rows] = _inf_norm(b) + reach
@@ -720,7 +723,7 @@ def _turn_rows(motion, obj, t, rows, fields, vel, extent, reach) -> None:
     ``vel``) is w x R(t) S x + db/dt, w the segment's angular velocity (``MotionKeys.rates``), their
     ``extent`` |b(t)|_inf + ``reach`` (n,)."""
     seg, f = _segment(t, motion.m)
-    b, step = _translation_rows(motion, obj, t)
+    b, step = _translation_rows(motion, obj, seg, f)
     p, ng, nrm = motion.turned(obj, seg, f, [take_rows(a, rows) for a in fields])
     v = _cross(_at_keys(motion.seg_omega, obj, seg), p)
     v += step
@@ -731,10 +734,9 @@ def _turn_rows(motion, obj, t, rows, fields, vel, extent, reach) -> None:
     extent[rows] = _inf_norm(b) + reach
 
 
-def _translation_rows(motion, obj, t):
-    """(translation b(t) (n, 3), its rate db/dt (n, 3) per shutter unit) of transforms ``obj``
-    (n,) at times ``t`` (n,), linear inside each key segment."""
-    seg, f = _segment(t, motion.m)
+def _translation_rows(motion, obj, seg, f):
+    """(translation b (n, 3), its rate db/dt (n, 3) per shutter unit) of transforms ``obj`` (n,)
+    in key segments ``seg`` (n,) at fractions ``f`` (n,) (``_segment``), linear in each segment."""
     b0 = _at_keys(motion.trans, obj, seg)
     step = _at_keys(motion.trans, obj, seg + 1) - b0
     b = b0 + f[:, None] * step
