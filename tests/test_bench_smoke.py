@@ -139,3 +139,16 @@ def test_error_parts_partition_the_image_and_exact_factors_lower_the_error(tmp_p
     assert 0 < exact_a < image and 0 < exact_e < image
     px, e_ada, e_uni = got["test"]["worse"]
     assert 0 < px < 1 and 0 < e_uni < e_ada < 1
+
+
+def test_uniform_counts_measures_the_error_per_sample_of_each_count(tmp_path):
+    """bench_uniform_counts on the defocus-and-motion test scene: one positive relMSE x spp per
+    count and seed, their median among them, and more samples giving less error."""
+    spec = importlib.util.spec_from_file_location("bench_uniform_counts", ROOT / "bench" / "bench_uniform_counts.py")
+    counts = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(counts)
+    got = counts.main(["--scenes", "test", "--counts", "2", "9", "--seeds", "1", "2", "--out", str(tmp_path)])["test"]
+    errors = got["errors"]
+    assert sorted(errors) == [2, 9] and all(e.shape == (2,) and np.all(e > 0) for e in errors.values())
+    assert min(e.mean() for e in errors.values()) <= got["median"] <= max(e.mean() for e in errors.values())
+    assert errors[9].mean() / 9 < errors[2].mean() / 2
