@@ -37,8 +37,9 @@ run under workers.switch_interval (the workers hand the GIL back and forth quick
 covariance, density and reconstruction stages and the image's and passes' assembly run without
 transparent huge pages (heap.small_pages: their short-lived arrays stalled on the kernel's
 compaction at 640x360; the passes' 0.4 s there). A cancel
-request is honoured before each chunk is started (well under a second each); the partial image
-then uses box-filtered samples.
+request is honoured before each chunk is started (well under a second each), between the max
+filter's offsets and between the reconstruction's parts (reconstruct's ``cancel``); the partial
+image then uses box-filtered samples (none before the first sample).
 """
 from __future__ import annotations
 
@@ -52,7 +53,7 @@ from .covariance_pass import CovarianceTracer
 from .heap import small_pages
 from .occlusion_grid import OcclusionGrid
 from .prediction import plan
-from .reconstruct import SampleGrid, clamp_filter, filter_params, reconstruct
+from .reconstruct import Cancelled, SampleGrid, clamp_filter, filter_params, reconstruct
 from .result import Result
 from .uniform import FINITE32_CHUNK, PassSums, TraceContext, ascending_runs, finite32, trace_chunk
 from .workers import in_order, switch_interval
@@ -117,8 +118,12 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     t = _time.perf_counter()
     report("density", 0.0)
     window = float(settings.filter_window)
-    with small_pages():
-        pl = plan(field, pixels, scene.active_dims(), scene.resolution, window)
+    try:
+        with small_pages():
+            pl = plan(field, pixels, scene.active_dims(), scene.resolution, window, cancel)
+    except Cancelled:
+        ctx.accel.close()
+        return _cancelled_empty(w, h, stats, warnings)
     stats["density"] = _time.perf_counter() - t
 
     # ---- 3. adaptive sampling -----------------------------------------------------------------
@@ -140,9 +145,13 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         else:
             albedo = (passes.albedo / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
             normal = (passes.normal / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
-            with switch_interval():
-                rgb = reconstruct(sgrid, F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal,
-                                  workers=workers)
+            try:
+                with switch_interval():
+                    rgb = reconstruct(sgrid, F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal,
+                                      workers=workers, cancel=cancel)
+            except Cancelled:          # (during the gathers: the samples box-filtered, as above)
+                cancelled = True
+                rgb = sgrid.box()
         stats["reconstruction"] = _time.perf_counter() - t
         report("reconstruction", 1.0)
         ctx.accel.close()

@@ -111,9 +111,10 @@ def _density_and_filter(field, pixels, npx, whole, mask, window):
     return key[src], np.take(F, src, axis=0)
 
 
-def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float) -> Plan:
+def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float, cancel=None) -> Plan:
     """The Plan for ``field`` (covariance_pass.CovarianceField of ``pixels`` (P,) int), the active
-    dims ``mask`` (5,) bool, resolution (W, H) and the filter_window setting (px std)."""
+    dims ``mask`` (5,) bool, resolution (W, H) and the filter_window setting (px std). ``cancel``
+    (() -> bool): asked during the max filter, which raises reconstruct.Cancelled once it is True."""
     w, h = (int(v) for v in resolution)
     npx = w * h
     whole = pixels.size == npx and np.array_equal(pixels, np.arange(npx))
@@ -125,7 +126,7 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float)
     key, F = _density_and_filter(field, pixels, npx, whole, mask, window)
     # each pixel takes the covariance of the max filter's pick; density and filter are per-row
     # functions of it, so they are gathered rather than analysed again
-    src = max_filter(key.reshape(h, w), F.reshape(h, w, 2, 2))
+    src = max_filter(key.reshape(h, w), F.reshape(h, w, 2, 2), cancel)
     dens, F = key[src], np.take(F, src, axis=0)
     conf = np.zeros(npx, bool)
     if mask[2] and mask[4]:

@@ -60,7 +60,7 @@ the bincounts of the level-0 sums (~9% of the instructions, holding the GIL), th
 from __future__ import annotations
 
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, TimeoutError
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -150,14 +150,15 @@ def _disk_offsets(rmax: int):
     return np.stack([dx[keep][by_norm], dy[keep][by_norm]], -1), norm[keep][by_norm]
 
 
-def max_filter(key: np.ndarray, cov: np.ndarray) -> np.ndarray:
+def max_filter(key: np.ndarray, cov: np.ndarray, cancel=None) -> np.ndarray:
     """Section 6.4's max filter. key: (H, W) float64 ordering of the pixels' covariances (the
     density their determinant gives in the active subspace); cov: (H, W, 2, 2) filters (px^2,
     already clamped). Returns (H*W,) int64: for each pixel p, the flat index of the pixel with the
     largest key among those the gather mixes into p (ties keep p): q inside p's footprint and p
     inside q's, pixel by pixel for footprints up to LEVEL0_RADIUS, over the blocks ``gather`` uses
     for wider ones. Restricting it to what the gather mixes keeps a sharp feature's frequencies
-    from spreading over every wide filter around it (the paper's Fig. 20 caveat)."""
+    from spreading over every wide filter around it (the paper's Fig. 20 caveat). ``cancel`` (() ->
+    bool): asked between offsets; once True, Cancelled is raised."""
     h, w = key.shape
     k = np.where(np.isfinite(key), key, np.inf).ravel()
     f = _filter_rows(cov)
@@ -166,20 +167,21 @@ def max_filter(key: np.ndarray, cov: np.ndarray) -> np.ndarray:
     best = k.copy()
     src = np.arange(h * w)
     inv = _inverse2(f)
-    _max_pixels(k, radius, inv, np.flatnonzero(level == 0), w, h, best, src)
+    stop = _Stop(cancel)
+    _max_pixels(k, radius, inv, np.flatnonzero(level == 0), w, h, best, src, stop)
     for lv in range(1, int(level.max(initial=0)) + 1):
         p = np.flatnonzero(level == lv)
         if p.size:
-            _max_blocks(k, radius, inv, p, 2 ** lv, w, h, best, src)
+            _max_blocks(k, radius, inv, p, 2 ** lv, w, h, best, src, stop)
     return src
 
 
-def _max_pixels(k, radius, inv, p, w, h, best, src):
+def _max_pixels(k, radius, inv, p, w, h, best, src, stop):
     """Max filter for pixels ``p`` with footprints up to LEVEL0_RADIUS, pixel by pixel (see
     ``max_filter``): offsets d by norm (``_disk_offsets``' order: the first of equal keys wins),
     each visiting the pixels whose radius reaches |d|; the footprint tests run only for the pairs
     whose key beats p's best so far. The image is padded by the widest radius with keys of -inf,
-    so a table lookup replaces bounds tests."""
+    so a table lookup replaces bounds tests. ``stop``: a _Stop, checked at each offset."""
     rad = radius[p]
     by_radius = np.argsort(-rad, kind="stable")
     p = p[by_radius]
@@ -196,6 +198,7 @@ def _max_pixels(k, radius, inv, p, w, h, best, src):
     offsets, norms = _disk_offsets(rmax)
     ks = np.searchsorted(neg, -norms, side="right")      # pixels with radius >= |d|
     for (dx, dy), kk in zip(offsets, ks):
+        stop.check()
         if kk == 0:
             continue
         qp = base[:kk] + (dy * pw + dx)
@@ -296,7 +299,7 @@ def _block_pairs(p, b, w, bw, bh, cx, cy, bcount, reach, inv):
     return _at(row, keep), _at(q, keep), _at(quad, keep)
 
 
-def _max_blocks(k, radius, inv, p, b, w, h, best, src):
+def _max_blocks(k, radius, inv, p, b, w, h, best, src, stop):
     """Max filter for pixels ``p`` with wide footprints over b x b blocks (see ``max_filter``): of
     the blocks whose (member-weighted) centre lies in p's footprint and whose narrowest member
     reaches p (the centre within its radius + b / sqrt(2)), the largest block key, the lowest
@@ -307,7 +310,8 @@ def _max_blocks(k, radius, inv, p, b, w, h, best, src):
     ascending), so the offsets may be visited in any order: nearest first, each testing the
     geometry only for the pixels whose block there outranks the best found so far (few, once the
     near blocks have been seen; 2 x faster than testing every pair). The block grid is padded
-    by the offset span with blocks that outrank no one, so no bounds test is needed."""
+    by the offset span with blocks that outrank no one, so no bounds test is needed. ``stop``: a
+    _Stop, checked at each offset."""
     block_of_pixel, (bw, bh), member, bcount, cx, cy, reach = _blocks(radius, np.ones(w * h), b, w, h)
     nb = bw * bh
     km = np.where(member, k, -np.inf)
@@ -341,6 +345,7 @@ def _max_blocks(k, radius, inv, p, b, w, h, best, src):
     near = np.hypot(gap(ox_), gap(oy_))
     ks = np.searchsorted(neg, -near, side="right")       # pixels with radius >= near
     for i in np.argsort(near, kind="stable"):
+        stop.check()
         kk = int(ks[i])
         if kk == 0:
             continue
@@ -525,7 +530,8 @@ def gather_moments(grid: SampleGrid, cov: np.ndarray, sample_var: np.ndarray | N
     return mean.reshape(grid.height, grid.width, -1), var.reshape(grid.height, grid.width)
 
 
-def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_subsampled: int = 0):
+def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_subsampled: int = 0,
+                   cancel=None):
     """The gather of ``gather_moments`` for each filter image of ``filters`` (list of filter rows
     (3, P), ``_filter_rows``) on per-pixel columns ``data`` (P, K) (sums of K - 1 quantities over
     each pixel's samples, then the sample count) and variance sums ``vs`` (P, J) (n_q v_q of J
@@ -544,12 +550,22 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
     once its moments are taken: 1280x720, traced peak 1.31 -> 0.82 GB with the buffers below, one
     setup ahead 0.75 GB but 6% slower at 640x360); the sums are added in the same order, so the
     results do not depend on the thread count. The first ``fine_subsampled`` filter images also
-    subsample their level-0 footprints wider than SUBSAMPLE_RADIUS (``_subsampled``)."""
+    subsample their level-0 footprints wider than SUBSAMPLE_RADIUS (``_subsampled``). ``cancel``
+    (() -> bool, asked on the calling thread only, between parts and every CANCEL_POLL seconds
+    while it waits): once True, Cancelled is raised at once (on one worker: after the running
+    part), the parts not started are dropped and the running ones finish in the background."""
     if guide is not None:                   # guide rows (G, P) from here on
         guide = (np.ascontiguousarray(np.asarray(guide[0], np.float64).T), guide[1])
+    stop = _Stop(cancel)
     pool = ThreadPoolExecutor(int(workers), thread_name_prefix="covblur-gather") if workers > 1 else None
-    submit = (lambda fn, *a: fn(*a)) if pool is None else pool.submit
-    get = (lambda x: x) if pool is None else (lambda x: x.result())
+    if pool is None:
+        def submit(fn, *a):
+            stop.check()
+            return fn(*a)
+        get = wait = (lambda x: x)
+    else:
+        submit = (lambda fn, *a: pool.submit(stop.guard, fn, *a))
+        get, wait = (lambda x: x.result()), stop.wait   # (in the workers; on the calling thread)
     k, j = data.shape[1], vs.shape[1]
 
     def setup(f, fine):
@@ -572,7 +588,7 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
         done = []
         for n in range(len(filters)):
             task = ahead.pop(0)
-            st, acc = get(task)
+            st, acc = wait(task)
             zero = int(np.count_nonzero(st.level == 0))
             jobs = [(chunk, a) for a in range(0, zero, LEVEL0_CHUNK)] + \
                    [(block, kk) for kk in range(1, int(st.level.max(initial=0)) + 1)]
@@ -582,10 +598,49 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
                 ahead.append(submit(setup, filters[n + 2], n + 2 < fine_subsampled))
             done.append(submit(moments, parts, task))
             del st, acc, task, parts   # (the moments task holds the last references: dropped once run)
-        return [get(d) for d in done]
+        return [wait(d) for d in done]
     finally:
-        if pool is not None:
-            pool.shutdown()
+        if pool is not None:   # once cancelled, the parts not started are dropped and the running
+            gone = stop.stopped.is_set()   # ones left to finish on their own (none longer than a part)
+            pool.shutdown(wait=not gone, cancel_futures=gone)
+
+
+class Cancelled(Exception):
+    """A reconstruction stopped by its ``cancel`` callback."""
+
+
+class _Stop:
+    """A cancel callback ``cancel`` (() -> bool or None) asked on the calling thread (check,
+    wait); ``_gather_levels``' workers see only the flag it sets (guard)."""
+
+    def __init__(self, cancel):
+        self.cancel = cancel
+        self.stopped = threading.Event()
+
+    def check(self) -> None:
+        """Raise Cancelled once ``cancel()`` is True (or was)."""
+        if not self.stopped.is_set() and self.cancel is not None and self.cancel():
+            self.stopped.set()
+        if self.stopped.is_set():
+            raise Cancelled
+
+    def wait(self, future):
+        """``future.result()``, checking every CANCEL_POLL seconds until it is done."""
+        while True:
+            self.check()
+            try:
+                return future.result(timeout=CANCEL_POLL)
+            except TimeoutError:
+                pass
+
+    def guard(self, fn, *args):
+        """``fn(*args)`` on a worker, unless the reconstruction was cancelled (then Cancelled)."""
+        if self.stopped.is_set():
+            raise Cancelled
+        return fn(*args)
+
+
+CANCEL_POLL = 0.05  # s: how often a waiting gather asks its cancel callback
 
 
 class _OrderedSums:
@@ -1055,11 +1110,13 @@ def _pair_weights(p, q, e, guide_p, guide_q):
 def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
                 albedo: np.ndarray | None = None, normal: np.ndarray | None = None,
                 albedo_var: np.ndarray | None = None, radiance_guide: bool = True,
-                workers: int = 1) -> np.ndarray:
+                workers: int = 1, cancel=None) -> np.ndarray:
     """The adaptive renderer's image (H, W, C) float64 from its samples ``grid`` and filters ``cov``
     (H, W, 2, 2) px^2 (``window``: the filter_window std cap, px). The variances come from the
     samples (with ``albedo``, from the demodulated samples). ``workers``: threads the filter
-    levels are gathered on (the image does not depend on it).
+    levels are gathered on (the image does not depend on it). ``cancel`` (() -> bool, asked on
+    the calling thread): once True during the gathers, Cancelled is raised within about a part's
+    time (the level choice that follows them is not interrupted).
 
     1. Albedo demodulation (``albedo`` (H, W, C), the Albedo pass: each pixel's mean reflectance
        over its own samples): every sample is divided by its pixel's albedo m_p (floored at
@@ -1103,20 +1160,20 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
        test scene 0.527 -> 0.517; narrower levels at (0.6, 0.4) instead of (0.55, 0.3) then:
        0.459 / 0.306 / 0.516). See docs/math.md for the measurements behind each step."""
     if albedo is not None:
-        E, A = reconstruct_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers)
+        E, A = reconstruct_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel)
         return E * A
     w, h, counts, n1, sums, filters, nguide = _inputs(grid, cov, window, normal)
     var = grid.sample_variance()
     guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
     levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, filters, guide,
-                            workers, fine_subsampled=1)
+                            workers, fine_subsampled=1, cancel=cancel)
     levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))
     return _least_error([a for a, _ in levels], [b[:, 0] for _, b in levels], w, h).reshape(h, w, -1)
 
 
 def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndarray,
                       normal: np.ndarray | None = None, albedo_var: np.ndarray | None = None,
-                      radiance_guide: bool = True, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
+                      radiance_guide: bool = True, workers: int = 1, cancel=None) -> tuple[np.ndarray, np.ndarray]:
     """The two factors of ``reconstruct``'s image with ``albedo`` (same arguments): the
     reconstructed demodulated radiance E and albedo A, each (H, W, C) float64, each from its own
     level choice; the image is E * A. (bench/bench_error_parts.py swaps either for an exact one
@@ -1138,7 +1195,7 @@ def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndar
     data = np.concatenate([sums / m, m * n1, n1], 1)
     guide = _guides(nguide, data[:, :nc], counts, counts * vd, w, h, radiance_guide)
     levels = _gather_levels(data, np.stack([counts * vd, counts * va], 1), w, h, filters, guide,
-                            workers, fine_subsampled=1)
+                            workers, fine_subsampled=1, cancel=cancel)
     pooled = np.stack([_pooled(vd, counts, w, h), _pooled(va, counts, w, h)], 1)
     levels.append(_box_level(data[:, :-1], counts, pooled))
     choices = [([a[:, cols] for a, _ in levels], [b[:, j] for _, b in levels], w, h)

@@ -301,9 +301,10 @@ def test_vector_pass_follows_the_uniform_renderers_convention():
     np.testing.assert_allclose(ada.sum(0)[[0, 2]], uni.sum(0)[[0, 2]], rtol=0.2)
 
 
-@pytest.mark.parametrize("stage", ["covariance", "sampling"])
+@pytest.mark.parametrize("stage", ["covariance", "density", "sampling"])
 def test_cancel_in_a_stage_returns_within_a_second(stage):
-    """Two chunks are in flight at a time: cancel still stops the render promptly."""
+    """Two chunks are in flight at a time: cancel still stops the render promptly; in the density
+    stage the max filter stops (the stage's time is never recorded)."""
     import time
 
     scene = defocus_motion_scene(48, 32)
@@ -318,6 +319,7 @@ def test_cancel_in_a_stage_returns_within_a_second(stage):
     r = core.render(scene, RenderSettings(spp=64, covariance_paths=64), progress=lambda s, f: seen.append((s, f)),
                     cancel=cancel)
     assert r.cancelled and stamps and time.perf_counter() - stamps[0] < 1.0
+    assert ("density" in r.stats) == (stage == "sampling")
     assert r.stats.get("samples", 0) < 64 * 48 * 32
     assert np.all(np.isfinite(r.image))
 
@@ -374,3 +376,34 @@ def test_automatic_covariance_tile_grows_with_the_image_and_for_small_budgets():
         RenderSettings(covariance_tile=-1)
     scene = defocus_motion_scene(w=15, h=9)
     assert core.render(scene, RenderSettings(spp=2, covariance_paths=1)).stats["covariance_tile"] == 3
+
+
+def test_cancel_during_the_reconstruction_returns_the_box_filtered_samples():
+    """A cancel that fires inside the reconstruction's gathers (its second question after the
+    stage starts: the first is asked before them) stops it promptly, with every sample kept and
+    the same box-filtered image as a cancel just before it."""
+    import time
+
+    scene = defocus_motion_scene(48, 32)
+    settings = RenderSettings(spp=16, covariance_paths=8, seed=3, threads=2)
+
+    def render(fire_at):
+        seen, asked, stamps = [], [], []
+
+        def cancel():
+            if any(s == "reconstruction" for s, _ in seen):
+                asked.append(1)
+                if len(asked) >= fire_at:
+                    stamps.append(time.perf_counter())
+                    return True
+            return False
+        r = core.render(scene, settings, progress=lambda s, f: seen.append((s, f)), cancel=cancel)
+        return r, time.perf_counter() - stamps[0], len(asked)
+
+    before, _, _ = render(1)
+    during, late, asked = render(2)
+    assert before.cancelled and during.cancelled and asked == 2 and late < 1.0
+    assert during.stats["samples"] == before.stats["samples"] == 16 * 48 * 32
+    np.testing.assert_array_equal(during.image, before.image)
+    full = core.render(scene, settings)
+    assert not np.array_equal(full.image, during.image) and not full.cancelled

@@ -712,3 +712,36 @@ def test_channel_mean_is_numpys_mean_bit_for_bit():
             a = rng.normal(size=shape) * scale
             np.testing.assert_array_equal(_channel_mean(a), np.mean(a, axis=-1))
             np.testing.assert_array_equal(_channel_mean(a[..., ::2]), np.mean(a[..., ::2], axis=-1))
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_cancel_stops_the_gathers_and_an_unused_cancel_changes_nothing(monkeypatch, workers):
+    """``cancel`` is asked on the calling thread only, between the gather's parts (and while it
+    waits for them): once it says so, Cancelled is raised; a cancel that never fires leaves the
+    image bit for bit."""
+    import threading
+
+    import core.reconstruct as R
+    monkeypatch.setattr(R, "LEVEL0_CHUNK", 16)      # many parts
+    rng = np.random.default_rng(23)
+    h, w = 30, 26
+    grid, *_ = _random_grid(rng, h, w, max_count=6)
+    F = _random_filters(rng, h, w, smax=6.0)
+    albedo, normal = rng.uniform(0.2, 0.9, (h, w, 3)), rng.normal(size=(h, w, 3))
+    caller = threading.get_ident()
+    asked = []
+
+    def never():
+        asked.append(threading.get_ident())
+        return False
+    image = reconstruct(grid, F, 8.0, albedo=albedo, normal=normal, workers=workers, cancel=never)
+    np.testing.assert_array_equal(image, reconstruct(grid, F, 8.0, albedo=albedo, normal=normal, workers=workers))
+    assert len(asked) >= 3 and set(asked) == {caller}
+
+    def second_time():
+        asked.append(threading.get_ident())
+        return len(asked) > 1
+    asked.clear()
+    with pytest.raises(R.Cancelled):
+        reconstruct(grid, F, 8.0, albedo=albedo, normal=normal, workers=workers, cancel=second_time)
+    assert len(asked) == 2 and set(asked) == {caller}
