@@ -148,7 +148,8 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
             try:
                 with switch_interval():
                     rgb = reconstruct(sgrid, F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal,
-                                      workers=workers, cancel=cancel)
+                                      workers=workers, cancel=cancel,
+                                      progress=lambda f: report("reconstruction", f))
             except Cancelled:          # (during the gathers: the samples box-filtered, as above)
                 cancelled = True
                 rgb = sgrid.box()

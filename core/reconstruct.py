@@ -531,7 +531,7 @@ def gather_moments(grid: SampleGrid, cov: np.ndarray, sample_var: np.ndarray | N
 
 
 def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_subsampled: int = 0,
-                   cancel=None):
+                   cancel=None, progress=None):
     """The gather of ``gather_moments`` for each filter image of ``filters`` (list of filter rows
     (3, P), ``_filter_rows``) on per-pixel columns ``data`` (P, K) (sums of K - 1 quantities over
     each pixel's samples, then the sample count) and variance sums ``vs`` (P, J) (n_q v_q of J
@@ -553,7 +553,8 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
     subsample their level-0 footprints wider than SUBSAMPLE_RADIUS (``_subsampled``). ``cancel``
     (() -> bool, asked on the calling thread only, between parts and every CANCEL_POLL seconds
     while it waits): once True, Cancelled is raised at once (on one worker: after the running
-    part), the parts not started are dropped and the running ones finish in the background."""
+    part), the parts not started are dropped and the running ones finish in the background.
+    ``progress`` (fraction in [0, 1]), on the calling thread: after each filter image."""
     if guide is not None:                   # guide rows (G, P) from here on
         guide = (np.ascontiguousarray(np.asarray(guide[0], np.float64).T), guide[1])
     stop = _Stop(cancel)
@@ -598,7 +599,12 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
                 ahead.append(submit(setup, filters[n + 2], n + 2 < fine_subsampled))
             done.append(submit(moments, parts, task))
             del st, acc, task, parts   # (the moments task holds the last references: dropped once run)
-        return [wait(d) for d in done]
+        out = []
+        for n, d in enumerate(done):
+            out.append(wait(d))
+            if progress is not None:
+                progress((n + 1) / len(done))
+        return out
     finally:
         if pool is not None:   # once cancelled, the parts not started are dropped and the running
             gone = stop.stopped.is_set()   # ones left to finish on their own (none longer than a part)
@@ -1110,13 +1116,14 @@ def _pair_weights(p, q, e, guide_p, guide_q):
 def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
                 albedo: np.ndarray | None = None, normal: np.ndarray | None = None,
                 albedo_var: np.ndarray | None = None, radiance_guide: bool = True,
-                workers: int = 1, cancel=None) -> np.ndarray:
+                workers: int = 1, cancel=None, progress=None) -> np.ndarray:
     """The adaptive renderer's image (H, W, C) float64 from its samples ``grid`` and filters ``cov``
     (H, W, 2, 2) px^2 (``window``: the filter_window std cap, px). The variances come from the
     samples (with ``albedo``, from the demodulated samples). ``workers``: threads the filter
     levels are gathered on (the image does not depend on it). ``cancel`` (() -> bool, asked on
     the calling thread): once True during the gathers, Cancelled is raised within about a part's
-    time (the level choice that follows them is not interrupted).
+    time (the level choice that follows them is not interrupted). ``progress`` (fraction in [0,
+    1], on the calling thread): after each filter image's gather, up to GATHER_SHARE.
 
     1. Albedo demodulation (``albedo`` (H, W, C), the Albedo pass: each pixel's mean reflectance
        over its own samples): every sample is divided by its pixel's albedo m_p (floored at
@@ -1160,20 +1167,22 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
        test scene 0.527 -> 0.517; narrower levels at (0.6, 0.4) instead of (0.55, 0.3) then:
        0.459 / 0.306 / 0.516). See docs/math.md for the measurements behind each step."""
     if albedo is not None:
-        E, A = reconstruct_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel)
+        E, A = reconstruct_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel,
+                                 progress)
         return E * A
     w, h, counts, n1, sums, filters, nguide = _inputs(grid, cov, window, normal)
     var = grid.sample_variance()
     guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
     levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, filters, guide,
-                            workers, fine_subsampled=1, cancel=cancel)
+                            workers, fine_subsampled=1, cancel=cancel, progress=_share(progress))
     levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))
     return _least_error([a for a, _ in levels], [b[:, 0] for _, b in levels], w, h).reshape(h, w, -1)
 
 
 def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndarray,
                       normal: np.ndarray | None = None, albedo_var: np.ndarray | None = None,
-                      radiance_guide: bool = True, workers: int = 1, cancel=None) -> tuple[np.ndarray, np.ndarray]:
+                      radiance_guide: bool = True, workers: int = 1, cancel=None,
+                      progress=None) -> tuple[np.ndarray, np.ndarray]:
     """The two factors of ``reconstruct``'s image with ``albedo`` (same arguments): the
     reconstructed demodulated radiance E and albedo A, each (H, W, C) float64, each from its own
     level choice; the image is E * A. (bench/bench_error_parts.py swaps either for an exact one
@@ -1195,7 +1204,7 @@ def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndar
     data = np.concatenate([sums / m, m * n1, n1], 1)
     guide = _guides(nguide, data[:, :nc], counts, counts * vd, w, h, radiance_guide)
     levels = _gather_levels(data, np.stack([counts * vd, counts * va], 1), w, h, filters, guide,
-                            workers, fine_subsampled=1, cancel=cancel)
+                            workers, fine_subsampled=1, cancel=cancel, progress=_share(progress))
     pooled = np.stack([_pooled(vd, counts, w, h), _pooled(va, counts, w, h)], 1)
     levels.append(_box_level(data[:, :-1], counts, pooled))
     choices = [([a[:, cols] for a, _ in levels], [b[:, j] for _, b in levels], w, h)
@@ -1206,6 +1215,14 @@ def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndar
     else:
         E, A = (_least_error(*c) for c in choices)
     return E.reshape(h, w, -1), A.reshape(h, w, -1)
+
+
+def _share(progress):
+    """``progress`` (fraction -> None) scaled to the gathers' share of a reconstruction, or None."""
+    return None if progress is None else (lambda f: progress(GATHER_SHARE * f))
+
+
+GATHER_SHARE = 0.9  # of reconstruct's progress: the gathers (the level choice after them: the rest)
 
 
 def _inputs(grid, cov, window, normal):

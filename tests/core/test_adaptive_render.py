@@ -129,6 +129,7 @@ def test_stages_progress_cancel_and_region():
         assert stage in stages
     fr = [f for _, f in seen]
     assert fr == sorted(fr) and fr[-1] == pytest.approx(1.0) and not r.cancelled
+    assert len({f for s, f in seen if s == "reconstruction"}) >= 4   # its start, the gathers, its end
     for k in ("setup", "covariance", "density", "sampling", "reconstruction"):
         assert r.stats[k] >= 0
     # cancel during sampling: partial image, flagged, quick

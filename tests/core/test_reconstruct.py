@@ -718,7 +718,7 @@ def test_channel_mean_is_numpys_mean_bit_for_bit():
 def test_cancel_stops_the_gathers_and_an_unused_cancel_changes_nothing(monkeypatch, workers):
     """``cancel`` is asked on the calling thread only, between the gather's parts (and while it
     waits for them): once it says so, Cancelled is raised; a cancel that never fires leaves the
-    image bit for bit."""
+    image bit for bit. ``progress`` follows the filter images' gathers, on that thread too."""
     import threading
 
     import core.reconstruct as R
@@ -734,9 +734,14 @@ def test_cancel_stops_the_gathers_and_an_unused_cancel_changes_nothing(monkeypat
     def never():
         asked.append(threading.get_ident())
         return False
-    image = reconstruct(grid, F, 8.0, albedo=albedo, normal=normal, workers=workers, cancel=never)
+    told = []
+    image = reconstruct(grid, F, 8.0, albedo=albedo, normal=normal, workers=workers, cancel=never,
+                        progress=lambda f: told.append((threading.get_ident(), f)))
     np.testing.assert_array_equal(image, reconstruct(grid, F, 8.0, albedo=albedo, normal=normal, workers=workers))
     assert len(asked) >= 3 and set(asked) == {caller}
+    # progress after each of the three filter images' gathers, on the calling thread
+    np.testing.assert_allclose([f for _, f in told], np.array([1, 2, 3]) / 3 * R.GATHER_SHARE)
+    assert {t for t, _ in told} == {caller}
 
     def second_time():
         asked.append(threading.get_ident())
