@@ -1121,8 +1121,9 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
     (H, W, 2, 2) px^2 (``window``: the filter_window std cap, px). The variances come from the
     samples (with ``albedo``, from the demodulated samples). ``workers``: threads the filter
     levels are gathered on (the image does not depend on it). ``cancel`` (() -> bool, asked on
-    the calling thread): once True during the gathers, Cancelled is raised within about a part's
-    time (the level choice that follows them is not interrupted). ``progress`` (fraction in [0,
+    the calling thread): once True during the gathers, Cancelled is raised (at once on two
+    workers, after the running part on one; the level choice that follows the gathers is not
+    interrupted). ``progress`` (fraction in [0,
     1], on the calling thread): after each filter image's gather, up to GATHER_SHARE.
 
     1. Albedo demodulation (``albedo`` (H, W, C), the Albedo pass: each pixel's mean reflectance
