@@ -55,7 +55,7 @@ from .occlusion_grid import OcclusionGrid
 from .prediction import plan
 from .reconstruct import Cancelled, SampleGrid, clamp_filter, filter_params, reconstruct
 from .result import Result
-from .uniform import FINITE32_CHUNK, PassSums, TraceContext, ascending_runs, finite32, trace_chunk
+from .uniform import PassSums, TraceContext, ascending_runs, finite32, trace_chunk
 from .workers import in_order, switch_interval
 
 SAMPLES_PER_CHUNK = 65536      # radiance samples per chunk at 1 light sample, scaled by 2 / (1 + k)
@@ -124,6 +124,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     except Cancelled:
         ctx.accel.close()
         return _cancelled_empty(w, h, stats, warnings)
+    del field             # (its per-pixel S, 200 bytes a pixel: the plan keeps the Covariance pass)
     stats["density"] = _time.perf_counter() - t
 
     # ---- 3. adaptive sampling -----------------------------------------------------------------
@@ -165,7 +166,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         out = passes.result(w, h, done)
         out["SampleDensity"] = _predicted_counts(pl, pixels, int(spent.sum()), settings, npx).reshape(h, w, 1)
         out["Filter"] = filter_params(F).reshape(h, w, 3)
-        out["Covariance"] = _upper_triangles(pl.S, pl.source).reshape(h, w, 15)
+        out["Covariance"] = pl.covariance.reshape(h, w, 15)
         out["Confluence"] = pl.confluence.reshape(h, w, 1).astype(np.float32)
         stats["total"] = _time.perf_counter() - t0
         stats["confluence_pixels"] = int(pl.confluence.sum())
@@ -267,19 +268,6 @@ def _sample(ctx, settings, pixels, pl, size, cancel, deadline, tick, workers, st
         total = min(nxt, float(hi * p))
     stats["rounds"] = rounds
     return acc, passes, spent, cancelled
-
-
-def _upper_triangles(S, source) -> np.ndarray:
-    """(P, 15) float32 (``finite32``): the upper triangles, row by row, of the 5 x 5 covariances
-    S[source] (S (Q, 5, 5), source (P,) int), gathered FINITE32_CHUNK // 15 matrices at a time
-    (no whole-image float64 copy)."""
-    iu = np.ravel_multi_index(np.triu_indices(5), (5, 5))
-    rows = S.reshape(-1, 25)
-    out = np.empty((source.size, 15), np.float32)
-    step = max(1, FINITE32_CHUNK // 15)
-    for a in range(0, source.size, step):
-        out[a:a + step] = finite32(np.take(rows, source[a:a + step], axis=0)[:, iu])
-    return out
 
 
 def _predicted_counts(pl, pixels, total, settings, npx) -> np.ndarray:

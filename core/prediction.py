@@ -54,6 +54,7 @@ import numpy as np
 
 from . import density as dn
 from .reconstruct import clamp_filter, max_filter
+from .uniform import FINITE32_CHUNK, finite32
 
 CONFLUENCE_PIXELS = 1.0        # px: defocus radius and motion length that count as "present"
 CONFLUENCE_OCCLUDED = 0.25     # fraction of a pixel's covariance paths that met an occluder
@@ -71,13 +72,14 @@ DENSITY_CEIL = 1e12
 @dataclass
 class Plan:
     """Per-pixel plan over the whole image (row-major pixel index y * W + x; outside the region:
-    zero covariance). S (NPX, 5, 5) the covariance field's; source (NPX,) int64 the pixel whose
-    covariance the max filter gives each pixel (S[source]: not gathered here, a 184 MB copy at
-    1280x720 that only the Covariance pass reads); density (NPX,) eq. 23 samples per pixel
-    (unclamped); weight (NPX,) budget shares for allocate; F (NPX, 2, 2) px^2 filters;
+    zero covariance). covariance (NPX, 15) float32 the Covariance pass: the upper triangles, row
+    by row, of the field's 5 x 5 covariance S[source] (``_upper_triangles``; the plan keeps it
+    instead of S, 200 bytes a pixel, through sampling and reconstruction); source (NPX,) int64
+    the pixel whose covariance the max filter gives each pixel; density (NPX,) eq. 23 samples per
+    pixel (unclamped); weight (NPX,) budget shares for allocate; F (NPX, 2, 2) px^2 filters;
     confluence (NPX,) bool: filtered with SHARP_FILTER_STD; sharp (NPX,) bool: mirror pixels,
     sampled at the mean budget."""
-    S: np.ndarray
+    covariance: np.ndarray
     source: np.ndarray
     density: np.ndarray
     weight: np.ndarray
@@ -142,4 +144,18 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float,
     sharp[pixels] = field.mirror >= MIRROR_SHARE
     weight = dens ** DENSITY_EXPONENT * np.where(edge, SILHOUETTE_WEIGHT, 1.0)
     weight = np.maximum(weight, WEIGHT_FLOOR * np.mean(weight[pixels]))
-    return Plan(S=S, source=src, density=dens, weight=weight, F=F, confluence=conf, sharp=sharp)
+    return Plan(covariance=_upper_triangles(S, src), source=src, density=dens, weight=weight, F=F,
+                confluence=conf, sharp=sharp)
+
+
+def _upper_triangles(S, source) -> np.ndarray:
+    """(P, 15) float32 (``finite32``): the upper triangles, row by row, of the 5 x 5 covariances
+    S[source] (S (Q, 5, 5), source (P,) int), gathered FINITE32_CHUNK // 15 matrices at a time
+    (no whole-image float64 copy)."""
+    iu = np.ravel_multi_index(np.triu_indices(5), (5, 5))
+    rows = S.reshape(-1, 25)
+    out = np.empty((source.size, 15), np.float32)
+    step = max(1, FINITE32_CHUNK // 15)
+    for a in range(0, source.size, step):
+        out[a:a + step] = finite32(np.take(rows, source[a:a + step], axis=0)[:, iu])
+    return out

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import core
-from core import adaptive
+from core import adaptive, prediction
 from core.build import SceneBuilder, box_mesh, look_at, plane_mesh, rotate, sphere_mesh, translate
 from core.settings import RenderSettings
 from core.uniform import MISS_DEPTH
@@ -195,8 +195,8 @@ def test_covariance_pass_is_the_max_filters_pick_in_float32_pieces(monkeypatch):
     iu = np.triu_indices(5)
     expected = np.nan_to_num(np.clip(S[source][:, iu[0], iu[1]], -3.0e38, 3.0e38), nan=0.0).astype(np.float32)
     for chunk in (1 << 16, 45, 15):          # pieces of 4369, 3 and 1 matrices
-        monkeypatch.setattr(adaptive, "FINITE32_CHUNK", chunk)
-        np.testing.assert_array_equal(adaptive._upper_triangles(S, source), expected)
+        monkeypatch.setattr(prediction, "FINITE32_CHUNK", chunk)
+        np.testing.assert_array_equal(prediction._upper_triangles(S, source), expected)
 
 
 def test_bias_check_keeps_edges_sharp_and_flat_regions_smooth():

@@ -82,7 +82,7 @@ def test_a_region_plan_is_the_whole_image_plan_with_zero_covariance_outside(monk
     full.block = None
     mask = np.array([True, True, True, True, True])
     a, b = plan(full, np.arange(npx), mask, (w, h), 8.0), plan(part, region, mask, (w, h), 8.0)
-    for name in ("S", "source", "density", "weight", "F", "confluence", "sharp"):
+    for name in ("covariance", "source", "density", "weight", "F", "confluence", "sharp"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert np.unique(a.density).size > 3 and a.weight.max() > a.weight.min()
 
@@ -111,6 +111,6 @@ def test_a_tiled_field_is_analysed_once_per_tile_with_the_same_plan(monkeypatch)
     tiled.defocus = per_pixel.defocus
     a, b = plan(per_pixel, np.arange(npx), mask, (w, h), 8.0), plan(tiled, np.arange(npx), mask, (w, h), 8.0)
     assert rows == [npx, block.max() + 1]
-    for name in ("S", "source", "density", "weight", "F", "confluence", "sharp"):
+    for name in ("covariance", "source", "density", "weight", "F", "confluence", "sharp"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert np.unique(a.density).size > 3
