@@ -111,13 +111,14 @@ def _clamped_rows(f: np.ndarray, window) -> np.ndarray:
 
 def filter_params(cov: np.ndarray) -> np.ndarray:
     """(..., 3) float32: major std (px), minor std (px), angle of the major axis (rad, from +x
-    towards +y = down, in (-pi/2, pi/2]) of filter covariances (..., 2, 2)."""
-    w, v = np.linalg.eigh(np.asarray(cov, np.float64))
-    major = v[..., :, 1]
-    angle = np.arctan2(major[..., 1], major[..., 0])
-    angle = np.where(angle <= -np.pi / 2, angle + np.pi, np.where(angle > np.pi / 2, angle - np.pi, angle))
-    out = np.stack([np.sqrt(np.maximum(w[..., 1], 0)), np.sqrt(np.maximum(w[..., 0], 0)), angle], -1)
-    return out.astype(np.float32)
+    towards +y = down, in (-pi/2, pi/2]; 0 for an isotropic filter) of filter covariances
+    (..., 2, 2), in closed form (eigenvalues m +- sqrt(((a - d) / 2)^2 + b^2), m = (a + d) / 2;
+    angle atan2(2 b, a - d) / 2): 1280x720, 0.34 s with np.linalg.eigh."""
+    a, b, d = _filter_rows(cov)
+    m, r = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
+    out = np.stack([np.sqrt(np.maximum(m + r, 0.0)), np.sqrt(np.maximum(m - r, 0.0)),
+                    0.5 * np.arctan2(2.0 * b, a - d)], -1)
+    return out.astype(np.float32).reshape(np.shape(cov)[:-2] + (3,))
 
 
 def footprint_radius(cov: np.ndarray) -> np.ndarray:

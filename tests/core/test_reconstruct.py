@@ -199,6 +199,19 @@ def test_filter_clamps_and_parameters():
     r = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
     p = filter_params(r @ np.diag([16.0, 1.0]) @ r.T)
     np.testing.assert_allclose(p, [4.0, 1.0, a], rtol=1e-6)
+    # the closed form against np.linalg.eigh: the same stds and major axes (angles modulo pi),
+    # angles in (-pi/2, pi/2], 0 for an isotropic filter
+    rng = np.random.default_rng(4)
+    x, y = rng.uniform(0.2, 9, 500), rng.uniform(0.2, 9, 500)
+    off = rng.uniform(-0.99, 0.99, 500) * np.sqrt(x * y)
+    F = np.stack([x, off, off, y], -1).reshape(5, 100, 2, 2)
+    p = filter_params(F)
+    w, v = np.linalg.eigh(F)
+    assert p.shape == (5, 100, 3) and p.dtype == np.float32
+    np.testing.assert_allclose(p[..., :2], np.sqrt(w[..., ::-1]), rtol=1e-6)
+    turn = np.angle(np.exp(2j * (p[..., 2] - np.arctan2(v[..., 1, 1], v[..., 0, 1])))) / 2
+    assert np.abs(turn).max() < 1e-6 and np.all(np.abs(p[..., 2]) <= np.pi / 2)
+    np.testing.assert_array_equal(filter_params(np.eye(2) * 2.0), np.array([np.sqrt(2.0), np.sqrt(2.0), 0.0], np.float32))
 
 
 def test_max_filter_takes_the_largest_key_in_each_mutual_footprint():
