@@ -38,8 +38,8 @@ covariance, density and reconstruction stages and the image's and passes' assemb
 transparent huge pages (heap.small_pages: their short-lived arrays stalled on the kernel's
 compaction at 640x360; the passes' 0.4 s there). A cancel
 request is honoured before each chunk is started (well under a second each), between the max
-filter's offsets and between the reconstruction's parts (reconstruct's ``cancel``); the partial
-image then uses box-filtered samples (none before the first sample).
+filter's offsets and between the reconstruction's parts and bands (reconstruct's ``cancel``); the
+partial image then uses box-filtered samples (none before the first sample).
 """
 from __future__ import annotations
 
@@ -151,7 +151,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
                     rgb = reconstruct(sgrid, F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal,
                                       workers=workers, cancel=cancel,
                                       progress=lambda f: report("reconstruction", f))
-            except Cancelled:          # (during the gathers: the samples box-filtered, as above)
+            except Cancelled:          # (the samples box-filtered, as above)
                 cancelled = True
                 rgb = sgrid.box()
         stats["reconstruction"] = _time.perf_counter() - t

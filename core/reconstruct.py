@@ -532,7 +532,7 @@ def gather_moments(grid: SampleGrid, cov: np.ndarray, sample_var: np.ndarray | N
 
 
 def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_subsampled: int = 0,
-                   cancel=None, progress=None):
+                   stop=None, progress=None):
     """The gather of ``gather_moments`` for each filter image of ``filters`` (list of filter rows
     (3, P), ``_filter_rows``) on per-pixel columns ``data`` (P, K) (sums of K - 1 quantities over
     each pixel's samples, then the sample count) and variance sums ``vs`` (P, J) (n_q v_q of J
@@ -551,14 +551,15 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
     once its moments are taken: 1280x720, traced peak 1.31 -> 0.82 GB with the buffers below, one
     setup ahead 0.75 GB but 6% slower at 640x360); the sums are added in the same order, so the
     results do not depend on the thread count. The first ``fine_subsampled`` filter images also
-    subsample their level-0 footprints wider than SUBSAMPLE_RADIUS (``_subsampled``). ``cancel``
-    (() -> bool, asked on the calling thread only, between parts and every CANCEL_POLL seconds
-    while it waits): once True, Cancelled is raised at once (on one worker: after the running
-    part), the parts not started are dropped and the running ones finish in the background.
-    ``progress`` (fraction in [0, 1]), on the calling thread: after each filter image."""
+    subsample their level-0 footprints wider than SUBSAMPLE_RADIUS (``_subsampled``). ``stop``
+    (a _Stop or None): its cancel is asked on the calling thread only, between parts and every
+    CANCEL_POLL seconds while it waits; once True, Cancelled is raised at once (on one worker:
+    after the running part), the parts not started are dropped and the running ones finish in
+    the background. ``progress`` (fraction in [0, 1]), on the calling thread: after each filter
+    image."""
     if guide is not None:                   # guide rows (G, P) from here on
         guide = (np.ascontiguousarray(np.asarray(guide[0], np.float64).T), guide[1])
-    stop = _Stop(cancel)
+    stop = stop if stop is not None else _Stop(None)
     pool = ThreadPoolExecutor(int(workers), thread_name_prefix="covblur-gather") if workers > 1 else None
     if pool is None:
         def submit(fn, *a):
@@ -640,10 +641,14 @@ class _Stop:
             except TimeoutError:
                 pass
 
-    def guard(self, fn, *args):
-        """``fn(*args)`` on a worker, unless the reconstruction was cancelled (then Cancelled)."""
+    def seen(self) -> None:
+        """On a worker: raise Cancelled if the calling thread has seen a cancel."""
         if self.stopped.is_set():
             raise Cancelled
+
+    def guard(self, fn, *args):
+        """``fn(*args)`` on a worker, unless the reconstruction was cancelled (then Cancelled)."""
+        self.seen()
         return fn(*args)
 
 
@@ -1122,10 +1127,10 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
     (H, W, 2, 2) px^2 (``window``: the filter_window std cap, px). The variances come from the
     samples (with ``albedo``, from the demodulated samples). ``workers``: threads the filter
     levels are gathered on (the image does not depend on it). ``cancel`` (() -> bool, asked on
-    the calling thread): once True during the gathers, Cancelled is raised (at once on two
-    workers, after the running part on one; the level choice that follows the gathers is not
-    interrupted). ``progress`` (fraction in [0,
-    1], on the calling thread): after each filter image's gather, up to GATHER_SHARE.
+    the calling thread): once True, Cancelled is raised (at once on two workers while the
+    gathers run, otherwise after the running part or band of the level choice). ``progress``
+    (fraction in [0, 1], on the calling thread): after each filter image's gather, up to
+    GATHER_SHARE.
 
     1. Albedo demodulation (``albedo`` (H, W, C), the Albedo pass: each pixel's mean reflectance
        over its own samples): every sample is divided by its pixel's albedo m_p (floored at
@@ -1175,10 +1180,11 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
     w, h, counts, n1, sums, filters, nguide = _inputs(grid, cov, window, normal)
     var = grid.sample_variance()
     guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
+    stop = _Stop(cancel)
     levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, filters, guide,
-                            workers, fine_subsampled=1, cancel=cancel, progress=_share(progress))
+                            workers, fine_subsampled=1, stop=stop, progress=_share(progress))
     levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))
-    return _least_error([a for a, _ in levels], [b[:, 0] for _, b in levels], w, h).reshape(h, w, -1)
+    return _least_error([a for a, _ in levels], [b[:, 0] for _, b in levels], w, h, stop.check).reshape(h, w, -1)
 
 
 def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndarray,
@@ -1205,17 +1211,21 @@ def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndar
         va = np.where(np.isfinite(va), np.maximum(va, 0.0), 0.0)
     data = np.concatenate([sums / m, m * n1, n1], 1)
     guide = _guides(nguide, data[:, :nc], counts, counts * vd, w, h, radiance_guide)
+    stop = _Stop(cancel)
     levels = _gather_levels(data, np.stack([counts * vd, counts * va], 1), w, h, filters, guide,
-                            workers, fine_subsampled=1, cancel=cancel, progress=_share(progress))
+                            workers, fine_subsampled=1, stop=stop, progress=_share(progress))
     pooled = np.stack([_pooled(vd, counts, w, h), _pooled(va, counts, w, h)], 1)
     levels.append(_box_level(data[:, :-1], counts, pooled))
     choices = [([a[:, cols] for a, _ in levels], [b[:, j] for _, b in levels], w, h)
                for j, cols in enumerate((slice(0, nc), slice(nc, None)))]
     if workers > 1:   # the two level choices at once (box means and ufuncs: helicopter 28 -> 18 ms)
-        with ThreadPoolExecutor(2, thread_name_prefix="covblur-levels") as pool:
-            E, A = [f.result() for f in [pool.submit(_least_error, *c) for c in choices]]
+        pool = ThreadPoolExecutor(2, thread_name_prefix="covblur-levels")
+        try:
+            E, A = [stop.wait(f) for f in [pool.submit(_least_error, *c, stop.seen) for c in choices]]
+        finally:          # (cancelled: the bands running finish on their own, as the gather's parts)
+            pool.shutdown(wait=not stop.stopped.is_set())
     else:
-        E, A = (_least_error(*c) for c in choices)
+        E, A = (_least_error(*c, stop.check) for c in choices)
     return E.reshape(h, w, -1), A.reshape(h, w, -1)
 
 
@@ -1289,18 +1299,21 @@ def _box_level(sums, counts, var):
     return sums / n, var / n
 
 
-def _least_error(L, V, w: int, h: int) -> np.ndarray:
+def _least_error(L, V, w: int, h: int, checkpoint=None) -> np.ndarray:
     """The levels L (n + 1 arrays (P, C), widest first, views allowed) with variances V (n + 1
     arrays (P,)) combined per pixel by their estimated squared errors e_i (``reconstruct``, step
     3): the widest level alone where it has the least, else the mix weighted by
     (min e / e_i)^LEVEL_WEIGHT_POWER, weights under LEVEL_WEIGHT_CUT left out. Returns (P, C).
     Computed in bands of about LEVEL_BAND_PIXELS pixels with the rows around each that its box
     means read (the same numbers as on the whole image): whole-image temporaries were fresh
-    pages from the kernel each time (docs/math.md, tenth session)."""
+    pages from the kernel each time (docs/math.md, tenth session). ``checkpoint()`` (or None)
+    before each band: a cancel's (``_Stop``), which raises Cancelled."""
     rows = max(1, LEVEL_BAND_PIXELS // max(w, 1))
     halo = 1 + BIAS_SMOOTH        # rows read around a band: the 3 x 3 low-pass of L[n], then the bias box
     out = np.empty((h * w, L[0].shape[1]))
     for y0 in range(0, h, rows):
+        if checkpoint is not None:
+            checkpoint()
         y1 = min(h, y0 + rows)
         a, b = max(0, y0 - halo), min(h, y1 + halo)
         band = _least_error_rows([np.ascontiguousarray(x[a * w:b * w]) for x in L], [v[a * w:b * w] for v in V],

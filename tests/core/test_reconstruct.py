@@ -731,7 +731,8 @@ def test_channel_mean_is_numpys_mean_bit_for_bit():
 def test_cancel_stops_the_gathers_and_an_unused_cancel_changes_nothing(monkeypatch, workers):
     """``cancel`` is asked on the calling thread only, between the gather's parts (and while it
     waits for them): once it says so, Cancelled is raised; a cancel that never fires leaves the
-    image bit for bit. ``progress`` follows the filter images' gathers, on that thread too."""
+    image bit for bit. ``progress`` follows the filter images' gathers, on that thread too; the
+    level choice after them asks the cancel as well."""
     import threading
 
     import core.reconstruct as R
@@ -763,3 +764,9 @@ def test_cancel_stops_the_gathers_and_an_unused_cancel_changes_nothing(monkeypat
     with pytest.raises(R.Cancelled):
         reconstruct(grid, F, 8.0, albedo=albedo, normal=normal, workers=workers, cancel=second_time)
     assert len(asked) == 2 and set(asked) == {caller}
+    # a cancel once the gathers are done: the level choice asks it too
+    told.clear()
+    with pytest.raises(R.Cancelled):
+        reconstruct(grid, F, 8.0, albedo=albedo, normal=normal, workers=workers,
+                    cancel=lambda: len(told) == 3, progress=lambda f: told.append(f))
+    assert len(told) == 3
