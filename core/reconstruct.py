@@ -608,9 +608,8 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
                 progress((n + 1) / len(done))
         return out
     finally:
-        if pool is not None:   # once cancelled, the parts not started are dropped and the running
-            gone = stop.stopped.is_set()   # ones left to finish on their own (none longer than a part)
-            pool.shutdown(wait=not gone, cancel_futures=gone)
+        if pool is not None:
+            stop.shutdown(pool)
 
 
 class Cancelled(Exception):
@@ -619,7 +618,8 @@ class Cancelled(Exception):
 
 class _Stop:
     """A cancel callback ``cancel`` (() -> bool or None) asked on the calling thread (check,
-    wait); ``_gather_levels``' workers see only the flag it sets (guard)."""
+    wait); the workers of the gather and of the level choice see only the flag it sets (seen,
+    guard)."""
 
     def __init__(self, cancel):
         self.cancel = cancel
@@ -651,8 +651,14 @@ class _Stop:
         self.seen()
         return fn(*args)
 
+    def shutdown(self, pool) -> None:
+        """Shut the workers' ``pool`` down: waiting for its tasks, or once cancelled dropping those
+        not started and leaving the running ones (a part, a band) to finish on their own."""
+        gone = self.stopped.is_set()
+        pool.shutdown(wait=not gone, cancel_futures=gone)
 
-CANCEL_POLL = 0.05  # s: how often a waiting gather asks its cancel callback
+
+CANCEL_POLL = 0.05  # s: how often a waiting calling thread asks its cancel callback
 
 
 class _OrderedSums:
@@ -1222,8 +1228,8 @@ def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndar
         pool = ThreadPoolExecutor(2, thread_name_prefix="covblur-levels")
         try:
             E, A = [stop.wait(f) for f in [pool.submit(_least_error, *c, stop.seen) for c in choices]]
-        finally:          # (cancelled: the bands running finish on their own, as the gather's parts)
-            pool.shutdown(wait=not stop.stopped.is_set())
+        finally:
+            stop.shutdown(pool)
     else:
         E, A = (_least_error(*c, stop.check) for c in choices)
     return E.reshape(h, w, -1), A.reshape(h, w, -1)
