@@ -493,6 +493,11 @@ class SampleGrid:
             var = np.where(ok, var, num / np.maximum(den, 1e-12))
         return var
 
+    def rows(self, a: int, b: int) -> "SampleGrid":
+        """The moments-only grid (``from_moments``) of image rows a .. b - 1."""
+        c = slice(a * self.width, b * self.width)
+        return SampleGrid.from_moments(self.counts[c], self.sums()[c], self.square_sums()[c], self.width, b - a)
+
     def box(self) -> np.ndarray:
         """(H, W, C) plain per-pixel means (zero where a pixel has no sample)."""
         n = np.maximum(self.counts, 1)[:, None]
@@ -532,7 +537,7 @@ def gather_moments(grid: SampleGrid, cov: np.ndarray, sample_var: np.ndarray | N
 
 
 def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_subsampled: int = 0,
-                   stop=None, progress=None):
+                   stop=None, progress=None, blocks=None):
     """The gather of ``gather_moments`` for each filter image of ``filters`` (list of filter rows
     (3, P), ``_filter_rows``) on per-pixel columns ``data`` (P, K) (sums of K - 1 quantities over
     each pixel's samples, then the sample count) and variance sums ``vs`` (P, J) (n_q v_q of J
@@ -556,7 +561,8 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
     CANCEL_POLL seconds while it waits; once True, Cancelled is raised at once (on one worker:
     after the running part), the parts not started are dropped and the running ones finish in
     the background. ``progress`` (fraction in [0, 1]), on the calling thread: after each filter
-    image."""
+    image. ``blocks`` (one bool per filter image, or None: decided on this image): whether its
+    wide footprints gather blocks (``_level_setup``)."""
     if guide is not None:                   # guide rows (G, P) from here on
         guide = (np.ascontiguousarray(np.asarray(guide[0], np.float64).T), guide[1])
     stop = stop if stop is not None else _Stop(None)
@@ -571,12 +577,14 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
         get, wait = (lambda x: x.result()), stop.wait   # (in the workers; on the calling thread)
     k, j = data.shape[1], vs.shape[1]
 
-    def setup(f, fine):
-        st = _level_setup(w, h, f, guide, fine)
+    blocks = [None] * len(filters) if blocks is None else blocks
+
+    def setup(n):
+        st = _level_setup(w, h, filters[n], guide, n < fine_subsampled, blocks[n])
         return st, _OrderedSums(data, vs, st.own)
 
     try:
-        ahead = [submit(setup, f, i < fine_subsampled) for i, f in enumerate(filters[:2])]
+        ahead = [submit(setup, n) for n in range(min(2, len(filters)))]
         cols = [data.T, vs.T] if guide is None else [data.T, vs.T, guide[0] * data[:, -1]]
         cols = np.concatenate(cols, 0)          # (K + J (+ G), P): what the blocks sum
         # each image's level-0 chunks and block levels, queued once its setup is done (the chunks
@@ -598,7 +606,7 @@ def _gather_levels(data, vs, w, h, filters, guide=None, workers: int = 1, fine_s
             parts = [submit(lambda i, fn, x, st=st, acc=acc: acc.add(i, fn(st, x)), i, fn, x)
                      for i, (fn, x) in enumerate(jobs)]
             if n + 2 < len(filters):
-                ahead.append(submit(setup, filters[n + 2], n + 2 < fine_subsampled))
+                ahead.append(submit(setup, n + 2))
             done.append(submit(moments, parts, task))
             del st, acc, task, parts   # (the moments task holds the last references: dropped once run)
         out = []
@@ -702,15 +710,15 @@ class _LevelSetup:
     gathered: np.ndarray     # (P,) bool: not interpolated
 
 
-def _level_setup(w, h, f, guide, fine: bool) -> _LevelSetup:
+def _level_setup(w, h, f, guide, fine: bool, blocks=None) -> _LevelSetup:
     """The ``_LevelSetup`` of the filter rows f (3, P) with the gather's ``guide`` (rows (G, P), t)
-    or None: its pyramid levels (all 0 if fewer than BLOCK_MIN_SHARE of the footprints are wide:
-    cheaper pixel by pixel than in blocks), its ``_subsampled`` pixels (``fine``: the wide level-0
-    ones too) and their interpolation. The level-0 pixels that interpolate are not own: no pair
-    targets them."""
+    or None: its pyramid levels (all 0 unless ``blocks``; None: if fewer than BLOCK_MIN_SHARE of
+    the footprints are wide, cheaper pixel by pixel than in blocks), its ``_subsampled`` pixels
+    (``fine``: the wide level-0 ones too) and their interpolation. The level-0 pixels that
+    interpolate are not own: no pair targets them."""
     reach, inv, radius = _footprints(f)
     level = _level_of(reach)
-    if np.count_nonzero(level) < BLOCK_MIN_SHARE * level.size:
+    if not (_uses_blocks(np.count_nonzero(level), level.size) if blocks is None else blocks):
         level[:] = 0
     interp = _interpolated(_subsampled(reach, level, fine), w, h, guide)
     gathered = np.ones(level.size, bool) if interp is None else ~interp[0]
@@ -718,6 +726,12 @@ def _level_setup(w, h, f, guide, fine: bool) -> _LevelSetup:
     mine = np.flatnonzero(own)
     dist = None if own.all() or mine.size == 0 else _distance_to(~own, w, h, int(np.ceil(radius[mine].max())))
     return _LevelSetup(inv, radius, level, own, mine, dist, interp, gathered)
+
+
+def _uses_blocks(wide: int, pixels: int) -> bool:
+    """Whether a filter image with ``wide`` of its ``pixels`` footprints at a block level gathers
+    them over blocks (BLOCK_MIN_SHARE)."""
+    return wide >= BLOCK_MIN_SHARE * pixels
 
 
 def _footprints(f):
@@ -1136,7 +1150,8 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
     the calling thread): once True, Cancelled is raised (at once on two workers while the
     gathers run, otherwise after the running part or band of the level choice). ``progress``
     (fraction in [0, 1], on the calling thread): after each filter image's gather, up to
-    GATHER_SHARE.
+    GATHER_SHARE. Images of more than BAND_PIXELS pixels are reconstructed band by band of rows
+    (``_banded``: the same numbers to round-off, in the memory of a band).
 
     1. Albedo demodulation (``albedo`` (H, W, C), the Albedo pass: each pixel's mean reflectance
        over its own samples): every sample is divided by its pixel's albedo m_p (floored at
@@ -1179,18 +1194,8 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
        left out (equal-spp ratio, seeds 1-6: helicopter 0.484 -> 0.476, snooker 0.313 -> 0.308,
        test scene 0.527 -> 0.517; narrower levels at (0.6, 0.4) instead of (0.55, 0.3) then:
        0.459 / 0.306 / 0.516). See docs/math.md for the measurements behind each step."""
-    if albedo is not None:
-        E, A = reconstruct_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel,
-                                 progress)
-        return E * A
-    w, h, counts, n1, sums, filters, nguide = _inputs(grid, cov, window, normal)
-    var = grid.sample_variance()
-    guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
-    stop = _Stop(cancel)
-    levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, filters, guide,
-                            workers, fine_subsampled=1, stop=stop, progress=_share(progress))
-    levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))
-    return _least_error([a for a, _ in levels], [b[:, 0] for _, b in levels], w, h, stop.check).reshape(h, w, -1)
+    parts = _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel, progress)
+    return parts[0] * parts[1] if albedo is not None else parts[0]
 
 
 def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndarray,
@@ -1201,7 +1206,90 @@ def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndar
     reconstructed demodulated radiance E and albedo A, each (H, W, C) float64, each from its own
     level choice; the image is E * A. (bench/bench_error_parts.py swaps either for an exact one
     to tell their errors apart.)"""
+    E, A = _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel, progress)
+    return E, A
+
+
+def _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel, progress) -> list:
+    """``reconstruct``'s parts (``_image_parts``, same arguments) as [(H, W, C)] float64, band by
+    band of rows when the image is larger than BAND_PIXELS (``_band_plan``): each band is
+    reconstructed as an image of its own rows and HALO rows on either side, which hold all that
+    its pixels read (footprints, blocks, interpolation corners, guides and the level choice's
+    boxes), with the whole image's choice of block levels, so that the bands' rows are the whole
+    image's numbers but for the order of additions; the reconstruction's memory is then that of a
+    band. A cancel is asked between bands too; progress runs over the bands."""
+    w, h = grid.width, grid.height
+    cov = np.asarray(cov)
+    blocks, rows, halo = _band_plan(cov, window, w, h)
+    stop = _Stop(cancel)
+    if rows >= h:
+        return _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, stop,
+                            _share(progress), blocks)
+    take = (lambda x, a, b: None if x is None else np.asarray(x)[a:b])
+    n = -(-h // rows)
+    out = None
+    for i, y0 in enumerate(range(0, h, rows)):
+        stop.check()
+        y1 = min(h, y0 + rows)
+        a, b = max(0, y0 - halo), min(h, y1 + halo)
+        tick = None if progress is None else (lambda f, i=i: progress((i + GATHER_SHARE * f) / n))
+        band = _image_parts(grid.rows(a, b), cov[a:b], window, take(albedo, a, b), take(normal, a, b),
+                            take(albedo_var, a, b), radiance_guide, workers, stop, tick, blocks)
+        if out is None:
+            out = [np.empty((h, w, x.shape[-1])) for x in band]
+        for o, x in zip(out, band):
+            o[y0:y1] = x[y0 - a:y1 - a]
+        del band
+        if progress is not None:
+            progress((i + 1) / n)
+    return out
+
+
+BAND_PIXELS = 1 << 20   # reconstruct: images of more pixels are reconstructed in bands of about this many
+
+
+def _band_plan(cov, window, w, h):
+    """(whether each of ``_inputs``' filter images of ``cov`` (H, W, 2, 2) gathers over blocks,
+    as on the whole image (``_uses_blocks``), rows per band (>= h: one band), halo rows): bands
+    of about BAND_PIXELS pixels, their first rows and the halo multiples of the largest block
+    size in use (and of 2: the subsampled pixels' grid), so that each band's blocks and
+    subsampled pixels are the whole image's; the halo is the widest footprint radius, plus the
+    block size, plus 8 rows (interpolation corners, guides, the level choice's boxes).
+    SETUP_CHUNK filters at a time."""
+    flat = cov.reshape(-1, 2, 2)
+    scales = (1.0,) + NARROW_SCALES
+    wide = [0] * len(scales)
+    reach = 0.0
+    for a in range(0, flat.shape[0], SETUP_CHUNK):
+        f = _filter_rows(flat[a:a + SETUP_CHUNK])
+        for i, s in enumerate(scales):
+            fs = f if i == 0 else _clamped_rows(f * s ** 2, window)   # (as _inputs)
+            r = _effective_radius(fs)
+            wide[i] += int(np.count_nonzero(_level_of(r)))
+            reach = max(reach, float(np.max(r, initial=0.0)), float(np.max(_radius(fs), initial=0.0)))
+    blocks = [_uses_blocks(k, flat.shape[0]) for k in wide]
+    if not np.isfinite(reach) or w * h <= BAND_PIXELS:
+        return blocks, h, 0
+    step = max(2, 2 ** int(_level_of(np.array([reach]))[0])) if any(blocks) else 2
+    up = (lambda x: -(-int(x) // step) * step)
+    halo = up(np.ceil(reach) + step + 8)
+    return blocks, up(max(BAND_PIXELS // w, 2 * halo)), halo
+
+
+def _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, stop, progress,
+                 blocks) -> list:
+    """``reconstruct`` of one image (its steps) as a list of (H, W, C) float64: [image] without
+    ``albedo``, [E, A] with it; ``stop`` a _Stop, ``progress`` the gathers' (or None), ``blocks``
+    the filter images' block choice (``_gather_levels``)."""
     w, h, counts, n1, sums, filters, nguide = _inputs(grid, cov, window, normal)
+    if albedo is None:
+        var = grid.sample_variance()
+        guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
+        levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, filters, guide,
+                                workers, fine_subsampled=1, stop=stop, progress=progress, blocks=blocks)
+        levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))
+        return [_least_error([a for a, _ in levels], [b[:, 0] for _, b in levels], w, h,
+                             stop.check).reshape(h, w, -1)]
     npx = w * h
     m = np.maximum(np.asarray(albedo, np.float64).reshape(npx, -1), ALBEDO_FLOOR)
     if m.shape[1] != sums.shape[1]:
@@ -1217,9 +1305,8 @@ def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndar
         va = np.where(np.isfinite(va), np.maximum(va, 0.0), 0.0)
     data = np.concatenate([sums / m, m * n1, n1], 1)
     guide = _guides(nguide, data[:, :nc], counts, counts * vd, w, h, radiance_guide)
-    stop = _Stop(cancel)
     levels = _gather_levels(data, np.stack([counts * vd, counts * va], 1), w, h, filters, guide,
-                            workers, fine_subsampled=1, stop=stop, progress=_share(progress))
+                            workers, fine_subsampled=1, stop=stop, progress=progress, blocks=blocks)
     pooled = np.stack([_pooled(vd, counts, w, h), _pooled(va, counts, w, h)], 1)
     levels.append(_box_level(data[:, :-1], counts, pooled))
     choices = [([a[:, cols] for a, _ in levels], [b[:, j] for _, b in levels], w, h)
@@ -1232,7 +1319,7 @@ def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndar
             stop.shutdown(pool)
     else:
         E, A = (_least_error(*c, stop.check) for c in choices)
-    return E.reshape(h, w, -1), A.reshape(h, w, -1)
+    return [E.reshape(h, w, -1), A.reshape(h, w, -1)]
 
 
 def _share(progress):

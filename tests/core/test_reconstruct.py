@@ -695,6 +695,45 @@ def test_pieces_and_bands_give_the_same_image_bit_for_bit(monkeypatch):
         np.testing.assert_array_equal(reconstruct(grid, F, 8.0, albedo=albedo, normal=normal, workers=workers), whole)
 
 
+def test_a_large_image_in_bands_gives_the_whole_images_numbers(monkeypatch):
+    """Above BAND_PIXELS the image is reconstructed band by band with halo rows: the same numbers
+    as in one piece (to round-off: the level-0 chunks start elsewhere, so additions come in
+    another order), also where a band alone would not have chosen blocks (wide filters in the top
+    rows, a few below), on one worker and on two; progress rises to 1 over the bands, and a
+    cancel is asked between them."""
+    import core.reconstruct as R
+    rng = np.random.default_rng(23)
+    h, w = 150, 24
+    grid, *_ = _random_grid(rng, h, w, max_count=6)
+    F = _random_filters(rng, h, w, smax=1.0)
+    F[:60] = _random_filters(rng, 60, w, smax=8.0)      # block levels up to 2 (4 x 4 blocks)
+    F[130:140:5, 5:20:6] = np.diag([40.0, 30.0])         # a few wide ones among the narrow
+    albedo = rng.uniform(0.2, 0.9, (h, w, 3))
+    normal = rng.normal(size=(h, w, 3))
+    whole = reconstruct(grid, F, 8.0, albedo=albedo, normal=normal)
+    plain = reconstruct(grid, F, 8.0)
+    monkeypatch.setattr(R, "BAND_PIXELS", 20 * w)
+    blocks, rows, halo = R._band_plan(F, 8.0, w, h)
+    assert blocks[0] and rows < h and halo % 4 == 0 and rows % 4 == 0
+    low = _filter_rows(F[(h - 1) // rows * rows - halo:])     # the last band's filters, halo rows too
+    assert 0 < np.count_nonzero(_levels(low)) and not R._uses_blocks(np.count_nonzero(_levels(low)), low.shape[1])
+    calls = []
+    spy = R._image_parts
+    monkeypatch.setattr(R, "_image_parts", lambda *a: calls.append(a[0].height) or spy(*a))
+    for workers in (1, 2):
+        seen = []
+        banded = reconstruct(grid, F, 8.0, albedo=albedo, normal=normal, workers=workers, progress=seen.append)
+        np.testing.assert_allclose(banded, whole, rtol=1e-12, atol=1e-15)
+        assert seen == sorted(seen) and seen[-1] == 1.0
+    np.testing.assert_allclose(reconstruct(grid, F, 8.0), plain, rtol=1e-12, atol=1e-15)
+    assert len(calls) == 3 * -(-h // rows) and max(calls) < h
+    calls.clear()
+    seen = []
+    with pytest.raises(R.Cancelled):      # a cancel once the first band is in: no further band
+        reconstruct(grid, F, 8.0, albedo=albedo, cancel=lambda: 1.0 / 3 in seen, progress=seen.append)
+    assert len(calls) == 1
+
+
 def test_ordered_sums_add_parts_in_their_order_whatever_their_arrival():
     from core.reconstruct import _OrderedSums
     rng = np.random.default_rng(22)
