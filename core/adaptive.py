@@ -149,7 +149,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
             try:
                 with switch_interval():
                     rgb = reconstruct(sgrid, F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal,
-                                      workers=workers, cancel=cancel,
+                                      workers=workers, cancel=cancel, first=acc.first(),
                                       progress=lambda f: report("reconstruction", f))
             except Cancelled:          # (the samples box-filtered, as above)
                 cancelled = True
@@ -322,7 +322,7 @@ def _sample_round(ctx, settings, pixels, extra, acc, passes, cancel, deadline, r
             for ci, sel in enumerate(todo[bounds[i]:bounds[i + 1]] for i in range(n_chunks)))
     consumed = 0
     for sel, c in in_order(jobs, workers, stop, "covblur-adaptive"):
-        acc.add(c.est, c.pixel)
+        acc.add(c.est, c.pixel, first=rnd == 0)
         passes.add(c)
         got[sel] = extra[sel]
         consumed += 1
@@ -331,38 +331,47 @@ def _sample_round(ctx, settings, pixels, extra, acc, passes, cancel, deadline, r
 
 
 class _SampleStore:
-    """Per-pixel sums of the radiance samples of all rounds (rgb, rgb^2, count): all the
-    reconstruction and the error estimate read, so the samples themselves are not kept."""
+    """Per-pixel sums of the radiance samples of all rounds (rgb, rgb^2, count) and of the first
+    round's (rgb, count): all the reconstruction and the error estimate read, so the samples
+    themselves are not kept."""
 
     def __init__(self, npx):
         self.npx = npx
         self.sum = np.zeros((npx, 3))
         self.sq = np.zeros((npx, 3))
         self.n = np.zeros(npx, np.int64)
+        self.first_sum = np.zeros((npx, 3))
+        self.first_n = np.zeros(npx, np.int64)
 
-    def add(self, rgb, pixel):
-        """Add samples ``rgb`` (N, 3) of pixels ``pixel`` (N,). Samples grouped by pixel in
-        ascending order (a chunk of ``stratified_samples``) are summed run by run, others binned
-        over the chunk's span of pixels: the same sums, in sample order. (cProfile, helicopter
-        320x180, 64 spp, on the thread that also feeds the tracing workers: bins over the whole
-        image per chunk 0.38 s, over the span 0.22 s, by runs 0.15 s.)"""
+    def add(self, rgb, pixel, first: bool = False):
+        """Add samples ``rgb`` (N, 3) of pixels ``pixel`` (N,), of the first round if ``first``.
+        Samples grouped by pixel in ascending order (a chunk of ``stratified_samples``) are summed
+        run by run, others binned over the chunk's span of pixels: the same sums, in sample order.
+        (cProfile, helicopter 320x180, 64 spp, on the thread that also feeds the tracing workers:
+        bins over the whole image per chunk 0.38 s, over the span 0.22 s, by runs 0.15 s.)"""
         n = pixel.size
         if n == 0:
             return
         runs = ascending_runs(pixel)
         if runs is not None:
             px, starts = runs
-            self.sum[px] += np.add.reduceat(rgb, starts, axis=0)
+            s = np.add.reduceat(rgb, starts, axis=0)
+            c = np.diff(np.append(starts, n))
+            self.sum[px] += s
             self.sq[px] += np.add.reduceat(rgb * rgb, starts, axis=0)
-            self.n[px] += np.diff(np.append(starts, n))
-            return
-        lo = int(pixel.min())
-        size = int(pixel.max()) + 1 - lo
-        span, p = slice(lo, lo + size), pixel - lo
-        for c in range(3):
-            self.sum[span, c] += np.bincount(p, rgb[:, c], size)
-            self.sq[span, c] += np.bincount(p, rgb[:, c] ** 2, size)
-        self.n[span] += np.bincount(p, None, size).astype(np.int64)
+            self.n[px] += c
+        else:
+            lo = int(pixel.min())
+            size = int(pixel.max()) + 1 - lo
+            px, p = slice(lo, lo + size), pixel - lo
+            s = np.stack([np.bincount(p, rgb[:, c], size) for c in range(3)], 1)
+            c = np.bincount(p, None, size).astype(np.int64)
+            self.sum[px] += s
+            self.sq[px] += np.stack([np.bincount(p, rgb[:, c] ** 2, size) for c in range(3)], 1)
+            self.n[px] += c
+        if first:
+            self.first_sum[px] += s
+            self.first_n[px] += c
 
     def moments(self, pixels):
         """Per-pixel mean and per-sample variance (P, 3) of the listed pixels."""
@@ -373,6 +382,10 @@ class _SampleStore:
 
     def grid(self, w, h) -> SampleGrid:
         return SampleGrid.from_moments(self.n, self.sum, self.sq, w, h)
+
+    def first(self):
+        """The first round's (counts (NPX,), sums (NPX, 3)): reconstruct's ``first``."""
+        return self.first_n, self.first_sum
 
 
 def _region_pixels(scene, region) -> np.ndarray:

@@ -1142,7 +1142,7 @@ def _pair_weights(p, q, e, guide_p, guide_q):
 def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
                 albedo: np.ndarray | None = None, normal: np.ndarray | None = None,
                 albedo_var: np.ndarray | None = None, radiance_guide: bool = True,
-                workers: int = 1, cancel=None, progress=None) -> np.ndarray:
+                workers: int = 1, cancel=None, progress=None, first=None) -> np.ndarray:
     """The adaptive renderer's image (H, W, C) float64 from its samples ``grid`` and filters ``cov``
     (H, W, 2, 2) px^2 (``window``: the filter_window std cap, px). The variances come from the
     samples (with ``albedo``, from the demodulated samples). ``workers``: threads the filter
@@ -1151,7 +1151,10 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
     gathers run, otherwise after the running part or band of the level choice). ``progress``
     (fraction in [0, 1], on the calling thread): after each filter image's gather, up to
     GATHER_SHARE. Images of more than BAND_PIXELS pixels are reconstructed band by band of rows
-    (``_banded``: the same numbers to round-off, in the memory of a band).
+    (``_banded``: the same numbers to round-off, in the memory of a band). ``first`` (counts (P,),
+    sums (P, C)): each pixel's first stratified set of samples (a subset of ``grid``'s, the
+    renderer's first round), which scales the (demodulated) variances of step 2 to the noise the
+    samples measure (``stratified_noise``); None: the samples' variance / n.
 
     1. Albedo demodulation (``albedo`` (H, W, C), the Albedo pass: each pixel's mean reflectance
        over its own samples): every sample is divided by its pixel's albedo m_p (floored at
@@ -1194,23 +1197,25 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
        left out (equal-spp ratio, seeds 1-6: helicopter 0.484 -> 0.476, snooker 0.313 -> 0.308,
        test scene 0.527 -> 0.517; narrower levels at (0.6, 0.4) instead of (0.55, 0.3) then:
        0.459 / 0.306 / 0.516). See docs/math.md for the measurements behind each step."""
-    parts = _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel, progress)
+    parts = _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel, progress, first)
     return parts[0] * parts[1] if albedo is not None else parts[0]
 
 
 def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndarray,
                       normal: np.ndarray | None = None, albedo_var: np.ndarray | None = None,
                       radiance_guide: bool = True, workers: int = 1, cancel=None,
-                      progress=None) -> tuple[np.ndarray, np.ndarray]:
+                      progress=None, first=None) -> tuple[np.ndarray, np.ndarray]:
     """The two factors of ``reconstruct``'s image with ``albedo`` (same arguments): the
     reconstructed demodulated radiance E and albedo A, each (H, W, C) float64, each from its own
     level choice; the image is E * A. (bench/bench_error_parts.py swaps either for an exact one
     to tell their errors apart.)"""
-    E, A = _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel, progress)
+    E, A = _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel, progress,
+                   first)
     return E, A
 
 
-def _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel, progress) -> list:
+def _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel, progress,
+            first) -> list:
     """``reconstruct``'s parts (``_image_parts``, same arguments) as [(H, W, C)] float64, band by
     band of rows when the image is larger than BAND_PIXELS (``_band_plan``): each band is
     reconstructed as an image of its own rows and HALO rows on either side, which hold all that
@@ -1224,8 +1229,9 @@ def _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, worke
     stop = _Stop(cancel)
     if rows >= h:
         return _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, stop,
-                            _share(progress), blocks)
+                            _share(progress), blocks, first)
     take = (lambda x, a, b: None if x is None else np.asarray(x)[a:b])
+    rows_of = (lambda x, a, b: None if x is None else tuple(np.asarray(y)[a * w:b * w] for y in x))
     n = -(-h // rows)
     out = None
     for i, y0 in enumerate(range(0, h, rows)):
@@ -1234,7 +1240,8 @@ def _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, worke
         a, b = max(0, y0 - halo), min(h, y1 + halo)
         tick = None if progress is None else (lambda f, i=i: progress((i + GATHER_SHARE * f) / n))
         band = _image_parts(grid.rows(a, b), cov[a:b], window, take(albedo, a, b), take(normal, a, b),
-                            take(albedo_var, a, b), radiance_guide, workers, stop, tick, blocks)
+                            take(albedo_var, a, b), radiance_guide, workers, stop, tick, blocks,
+                            rows_of(first, a, b))
         if out is None:
             out = [np.empty((h, w, x.shape[-1])) for x in band]
         for o, x in zip(out, band):
@@ -1277,13 +1284,15 @@ def _band_plan(cov, window, w, h):
 
 
 def _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, stop, progress,
-                 blocks) -> list:
+                 blocks, first) -> list:
     """``reconstruct`` of one image (its steps) as a list of (H, W, C) float64: [image] without
     ``albedo``, [E, A] with it; ``stop`` a _Stop, ``progress`` the gathers' (or None), ``blocks``
     the filter images' block choice (``_gather_levels``)."""
     w, h, counts, n1, sums, filters, nguide = _inputs(grid, cov, window, normal)
     if albedo is None:
         var = grid.sample_variance()
+        if first is not None:
+            var *= stratified_noise(counts, sums, first, var, None, w, h)
         guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
         levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, filters, guide,
                                 workers, fine_subsampled=1, stop=stop, progress=progress, blocks=blocks)
@@ -1297,7 +1306,9 @@ def _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, 
     m = np.where(np.isfinite(m), m, 1.0)
     nc = m.shape[1]
     vd = grid.sample_variance(m)         # the gather sees only per-pixel sums: dividing them
-    own = _channel_mean(sums / m / np.maximum(n1, 1.0))            # divides every sample
+    if first is not None:                # divides every sample
+        vd *= stratified_noise(counts, sums, first, vd, m, w, h)
+    own = _channel_mean(sums / m / np.maximum(n1, 1.0))
     if albedo_var is None:
         va = ALBEDO_NOISE_SHARE * _channel_mean(m * m) * vd / np.maximum(own * own, ALBEDO_FLOOR ** 2)
     else:
@@ -1320,6 +1331,40 @@ def _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, 
     else:
         E, A = (_least_error(*c, stop.check) for c in choices)
     return [E.reshape(h, w, -1), A.reshape(h, w, -1)]
+
+
+def stratified_noise(counts, sums, first, var, scale, w, h) -> np.ndarray:
+    """(P,) factor in [0, 1] on the per-sample variances ``var`` (P,) (``SampleGrid.sample_variance``
+    of the values divided by ``scale`` (P, C), or None) that gives the noise of the pixels' means
+    as their samples measure it, from two independent stratified sets in each pixel: ``first`` =
+    (counts (P,), sums (P, C)) of the first one (a subset of the ``counts``, ``sums`` (P, C)), the
+    rest the second. var / n treats the samples as independent; a stratified mean is better (a
+    pixel's smooth or edged integrand: n^-1.5 against n^-1), and the difference of the two sets'
+    means measures how much: with n1 + n2 = n samples, (m1 - m2)^2 n1 n2 / n^2 estimates the
+    mean's variance (exactly for either scaling as n^-1, within 4% for n^-1.5 at 38 + 26). The
+    factor is the ratio of these estimates to var / n, each summed over the
+    (2 STRATIFIED_NOISE_RADIUS + 1)^2 box of pixels with samples in both sets (1 where none),
+    clipped to [0, 1]. (Equal-spp ratio against uniform, 64 spp, 4096-spp references, seeds 1-3:
+    snooker 320x180 0.1567 -> 0.1477, 640x360 (seeds 1-2) 0.1151 -> 0.1079, helicopter 0.2525 ->
+    0.2523, 640x360 0.1663 -> 0.1633; radii 1 / 4: 0.1485 / 0.1478 and 0.2524 / 0.2523.)"""
+    f_counts, f_sums = first
+    n1 = np.asarray(f_counts, np.float64).ravel()
+    n = np.asarray(counts, np.float64)
+    n2 = n - n1
+    both = (n1 >= 1) & (n2 >= 1)
+    d = np.asarray(f_sums, np.float64) / np.maximum(n1, 1.0)[:, None] - \
+        (sums - f_sums) / np.maximum(n2, 1.0)[:, None]
+    if scale is not None:
+        d /= scale
+    two = np.where(both, _channel_mean(d * d) * n1 * n2 / np.maximum(n * n, 1.0), 0.0)
+    iid = np.where(both, var / np.maximum(n, 1.0), 0.0)
+    box = (lambda a: _box_mean(a.reshape(h, w), STRATIFIED_NOISE_RADIUS, "constant").ravel())
+    den = box(iid)
+    ratio = np.clip(box(two) / np.maximum(den, 1e-300), 0.0, 1.0)
+    return np.where((box(both.astype(np.float64)) > 0) & (den > 0), ratio, 1.0)
+
+
+STRATIFIED_NOISE_RADIUS = 2   # px: half-width of the box ``stratified_noise`` pools over
 
 
 def _share(progress):

@@ -197,3 +197,12 @@ def test_sample_store_sums_runs_and_scattered_samples_alike():
         np.testing.assert_allclose(store.sum[:30], np.stack([np.bincount(pixel, rgb[:, c], 30) for c in range(3)], 1))
         np.testing.assert_allclose(store.sq[:30], np.stack([np.bincount(pixel, rgb[:, c] ** 2, 30) for c in range(3)], 1))
     assert not runs.sum[30:].any() and not mixed.sum[30:].any()
+    for store, order in ((runs, np.arange(pixel.size)), (mixed, rng.permutation(pixel.size))):
+        # a later round's samples count in the totals, not in the first round's sums
+        assert not store.first()[0].any()
+        store.add(rgb[order] * 2.0, pixel[order], first=True)
+        store.add(rgb[order], pixel[order])
+        n1, s1 = store.first()
+        np.testing.assert_array_equal(n1[:30], counts)
+        np.testing.assert_allclose(s1[:30], store.sum[:30] / 2.0)      # 2 rgb of rgb + 2 rgb + rgb
+        np.testing.assert_array_equal(store.n[:30], 3 * counts)

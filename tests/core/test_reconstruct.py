@@ -727,11 +727,68 @@ def test_a_large_image_in_bands_gives_the_whole_images_numbers(monkeypatch):
         assert seen == sorted(seen) and seen[-1] == 1.0
     np.testing.assert_allclose(reconstruct(grid, F, 8.0), plain, rtol=1e-12, atol=1e-15)
     assert len(calls) == 3 * -(-h // rows) and max(calls) < h
+    first = (grid.counts // 2, grid.sums() * 0.4)
+    with monkeypatch.context() as m:
+        m.setattr(R, "BAND_PIXELS", h * w)
+        one = reconstruct(grid, F, 8.0, albedo=albedo, normal=normal, first=first)
+    np.testing.assert_allclose(reconstruct(grid, F, 8.0, albedo=albedo, normal=normal, first=first), one,
+                               rtol=1e-12, atol=1e-15)
     calls.clear()
     seen = []
     with pytest.raises(R.Cancelled):      # a cancel once the first band is in: no further band
         reconstruct(grid, F, 8.0, albedo=albedo, cancel=lambda: 1.0 / 3 in seen, progress=seen.append)
     assert len(calls) == 1
+
+
+def _split_sets(rng, n_px, n, stratified):
+    """Counts, sums and per-sample variances of n_px pixels, each with two sets of n samples of
+    an edge at a random place across the pixel (value 1 left of it): jittered (``stratified``)
+    or independent uniform positions; and the first set's (counts, sums)."""
+    edge = rng.uniform(0.2, 0.8, n_px)
+    def one_set():
+        x = (np.arange(n) + rng.random((n_px, n))) / n if stratified else rng.random((n_px, n))
+        return (x < edge[:, None]).astype(np.float64)
+    a, b = one_set(), one_set()
+    both = np.concatenate([a, b], 1)
+    counts = np.full(n_px, 2 * n)
+    sums = np.repeat(both.sum(1)[:, None], 3, 1)
+    sq = np.repeat((both * both).sum(1)[:, None], 3, 1)
+    var = SampleGrid.from_moments(counts, sums, sq, n_px, 1).sample_variance()
+    return counts, sums, var, (np.full(n_px, n), np.repeat(a.sum(1)[:, None], 3, 1))
+
+
+def test_stratified_noise_sees_what_stratification_gains():
+    """The factor on the variances is about 1 for independent samples and far below it for
+    stratified ones of an edge (the mean's error falls as n^-1.5): the difference of the two sets'
+    means measures the noise of a pixel's mean as it is."""
+    from core.reconstruct import stratified_noise
+    rng = np.random.default_rng(31)
+    w, h, n = 30, 20, 16
+    for stratified, lo, hi in ((False, 0.7, 1.0), (True, 0.0, 0.35)):
+        counts, sums, var, first = _split_sets(rng, w * h, n, stratified)
+        k = stratified_noise(counts, sums, first, var, None, w, h)
+        assert lo <= np.median(k) <= hi, (stratified, np.median(k))
+    only_first = (counts, sums)                         # no second set anywhere: no measure, 1
+    np.testing.assert_array_equal(stratified_noise(counts, sums, only_first, var, None, w, h), 1.0)
+
+
+def test_two_sets_that_agree_keep_the_pixels_own_means():
+    """Two sets of samples with the same mean in every pixel measure no noise in the pixels'
+    means: the reconstruction keeps each pixel's own mean (the box level), with or without the
+    Albedo pass; without ``first`` the same samples' variance has it filter."""
+    rng = np.random.default_rng(32)
+    h, w = 16, 18
+    grid, *_ = _random_grid(rng, h, w, max_count=6)
+    counts, sums = grid.counts, grid.sums()
+    twice = SampleGrid.from_moments(2 * counts, 2 * sums, 2 * grid.square_sums(), w, h)
+    F = _random_filters(rng, h, w, smax=4.0)
+    albedo = rng.uniform(0.2, 0.9, (h, w, 3))
+    box = twice.box()
+    seen = counts > 0
+    for kw in ({}, {"albedo": albedo}):
+        out = reconstruct(twice, F, 8.0, first=(counts, sums), **kw)
+        np.testing.assert_allclose(out[seen.reshape(h, w)], box[seen.reshape(h, w)], rtol=1e-9)
+        assert np.abs(reconstruct(twice, F, 8.0, **kw) - box).max() > 0.05
 
 
 def test_ordered_sums_add_parts_in_their_order_whatever_their_arrival():
