@@ -1153,8 +1153,8 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
     GATHER_SHARE. Images of more than BAND_PIXELS pixels are reconstructed band by band of rows
     (``_banded``: the same numbers to round-off, in the memory of a band). ``first`` (counts (P,),
     sums (P, C)): each pixel's first stratified set of samples (a subset of ``grid``'s, the
-    renderer's first round), which scales the (demodulated) variances of step 2 to the noise the
-    samples measure (``stratified_noise``); None: the samples' variance / n.
+    renderer's first round), which scales the (demodulated) variances of the levels (step 2) to
+    the noise the samples measure (``stratified_noise``); None: the samples' variance / n.
 
     1. Albedo demodulation (``albedo`` (H, W, C), the Albedo pass: each pixel's mean reflectance
        over its own samples): every sample is divided by its pixel's albedo m_p (floored at
@@ -1291,9 +1291,9 @@ def _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, 
     w, h, counts, n1, sums, filters, nguide = _inputs(grid, cov, window, normal)
     if albedo is None:
         var = grid.sample_variance()
-        if first is not None:
-            var *= stratified_noise(counts, sums, first, var, None, w, h)
         guide = _guides(nguide, sums, counts, counts * var, w, h, radiance_guide)
+        if first is not None:            # (after the guide's tolerance)
+            var = var * stratified_noise(counts, sums, first, var, None, w, h)
         levels = _gather_levels(np.concatenate([sums, n1], 1), (counts * var)[:, None], w, h, filters, guide,
                                 workers, fine_subsampled=1, stop=stop, progress=progress, blocks=blocks)
         levels.append(_box_level(sums, counts, _pooled(var, counts, w, h)[:, None]))
@@ -1306,9 +1306,7 @@ def _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, 
     m = np.where(np.isfinite(m), m, 1.0)
     nc = m.shape[1]
     vd = grid.sample_variance(m)         # the gather sees only per-pixel sums: dividing them
-    if first is not None:                # divides every sample
-        vd *= stratified_noise(counts, sums, first, vd, m, w, h)
-    own = _channel_mean(sums / m / np.maximum(n1, 1.0))
+    own = _channel_mean(sums / m / np.maximum(n1, 1.0))            # divides every sample
     if albedo_var is None:
         va = ALBEDO_NOISE_SHARE * _channel_mean(m * m) * vd / np.maximum(own * own, ALBEDO_FLOOR ** 2)
     else:
@@ -1316,6 +1314,8 @@ def _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, 
         va = np.where(np.isfinite(va), np.maximum(va, 0.0), 0.0)
     data = np.concatenate([sums / m, m * n1, n1], 1)
     guide = _guides(nguide, data[:, :nc], counts, counts * vd, w, h, radiance_guide)
+    if first is not None:                # (after the guide's tolerance and the albedo's share)
+        vd = vd * stratified_noise(counts, sums, first, vd, m, w, h)
     levels = _gather_levels(data, np.stack([counts * vd, counts * va], 1), w, h, filters, guide,
                             workers, fine_subsampled=1, stop=stop, progress=progress, blocks=blocks)
     pooled = np.stack([_pooled(vd, counts, w, h), _pooled(va, counts, w, h)], 1)
@@ -1344,9 +1344,15 @@ def stratified_noise(counts, sums, first, var, scale, w, h) -> np.ndarray:
     mean's variance (exactly for either scaling as n^-1, within 4% for n^-1.5 at 38 + 26). The
     factor is the ratio of these estimates to var / n, each summed over the
     (2 STRATIFIED_NOISE_RADIUS + 1)^2 box of pixels with samples in both sets (1 where none),
-    clipped to [0, 1]. (Equal-spp ratio against uniform, 64 spp, 4096-spp references, seeds 1-3:
-    snooker 320x180 0.1567 -> 0.1477, 640x360 (seeds 1-2) 0.1151 -> 0.1079, helicopter 0.2525 ->
-    0.2523, 640x360 0.1663 -> 0.1633; radii 1 / 4: 0.1485 / 0.1478 and 0.2524 / 0.2523.)"""
+    clipped to [0, 1]. ``reconstruct`` scales the variances of its gathers and box level by it, not
+    those its edge-stopping tolerance and the Albedo pass's noise share are taken from (their
+    constants were set on var / n). Equal-spp ratio against uniform (64 spp, 4096-spp references,
+    seeds 1-3; 160x90: bench_quality.py's default, 32 spp, seeds 1-6), without -> with:
+    snooker 320x180 0.1567 -> 0.1511, 640x360 (seeds 1-2) 0.1151 -> 0.1085, 160x90 0.229 -> 0.226;
+    helicopter 0.2525 -> 0.2477, 0.1662 -> 0.1633, 0.412 -> 0.404; the defocus-and-motion test
+    scene (48x32, 16 spp) 0.572 -> 0.573. All
+    the variances scaled: 0.1477, 0.225, 0.2523, 0.426 and 0.627 (the guide's tolerance tighter
+    where the samples agree); radii 1 / 4 / 6 alike."""
     f_counts, f_sums = first
     n1 = np.asarray(f_counts, np.float64).ravel()
     n = np.asarray(counts, np.float64)

@@ -774,8 +774,9 @@ def test_stratified_noise_sees_what_stratification_gains():
 
 def test_two_sets_that_agree_keep_the_pixels_own_means():
     """Two sets of samples with the same mean in every pixel measure no noise in the pixels'
-    means: the reconstruction keeps each pixel's own mean (the box level), with or without the
-    Albedo pass; without ``first`` the same samples' variance has it filter."""
+    means: the reconstruction keeps each pixel's own mean (the box level), and so does the
+    demodulated radiance E with the Albedo pass; without ``first`` the same samples' variance has
+    it filter."""
     rng = np.random.default_rng(32)
     h, w = 16, 18
     grid, *_ = _random_grid(rng, h, w, max_count=6)
@@ -783,12 +784,14 @@ def test_two_sets_that_agree_keep_the_pixels_own_means():
     twice = SampleGrid.from_moments(2 * counts, 2 * sums, 2 * grid.square_sums(), w, h)
     F = _random_filters(rng, h, w, smax=4.0)
     albedo = rng.uniform(0.2, 0.9, (h, w, 3))
+    seen = (counts > 0).reshape(h, w)
     box = twice.box()
-    seen = counts > 0
-    for kw in ({}, {"albedo": albedo}):
-        out = reconstruct(twice, F, 8.0, first=(counts, sums), **kw)
-        np.testing.assert_allclose(out[seen.reshape(h, w)], box[seen.reshape(h, w)], rtol=1e-9)
-        assert np.abs(reconstruct(twice, F, 8.0, **kw) - box).max() > 0.05
+    out = reconstruct(twice, F, 8.0, first=(counts, sums))
+    np.testing.assert_allclose(out[seen], box[seen], rtol=1e-9)
+    assert np.abs(reconstruct(twice, F, 8.0) - box).max() > 0.05
+    E, _ = reconstruct_parts(twice, F, 8.0, albedo, first=(counts, sums))
+    np.testing.assert_allclose(E[seen], (box / albedo)[seen], rtol=1e-9)
+    assert np.abs(reconstruct_parts(twice, F, 8.0, albedo)[0] - box / albedo).max() > 0.05
 
 
 def test_ordered_sums_add_parts_in_their_order_whatever_their_arrival():
