@@ -81,14 +81,16 @@ SKIP_KEEP_MAX = 0.8              # paths(group=): trace every hit when more than
 class CovarianceField:
     """Per-pixel result of the pass over P pixels (flat y * W + x of the listed pixels).
 
-    S (P, 5, 5) float64 eq. 21 average over (px, py, u, v, t) (cycles per pixel, per aperture radius,
-    per shutter unit); weight (P,) summed path luminance; occluded (P,) fraction of paths that met an
+    S (Q, 5, 5) float64 eq. 21 averages over (px, py, u, v, t) (cycles per pixel, per aperture
+    radius, per shutter unit): one per pixel (Q = P) or, with ``block``, one per tile (``pixel_S``
+    gives every pixel's); weight (P,) summed path luminance; occluded (P,) fraction of paths that met an
     occluder; defocus (P,) mean circle-of-confusion radius (px); motion (P,) mean projected motion over
     the shutter (px); mirror (P,) fraction of paths that hit a perfect mirror (whose single-bounce
     prediction misses what the mirror reflects); silhouette (P,) bool: the pixel's paths hit more
     than one object (a miss counts as one); paths (int) traced;
     done (P,) bool pixels whose paths were all traced; block (P,) int64 or None: with tiles, the
-    tile each pixel took its field from (0 .. tiles - 1, pixels of one tile share every field)."""
+    tile each pixel took its field from, its row of S (0 .. Q - 1; pixels of one tile share every
+    field)."""
 
     S: np.ndarray
     weight: np.ndarray
@@ -100,6 +102,10 @@ class CovarianceField:
     paths: int
     done: np.ndarray
     block: np.ndarray | None = None
+
+    def pixel_S(self) -> np.ndarray:
+        """(P, 5, 5) every listed pixel's S (with tiles, a copy of its tile's)."""
+        return self.S if self.block is None else np.take(self.S, self.block, axis=0)
 
 
 @dataclass
@@ -187,8 +193,8 @@ class CovarianceTracer:
         block = (pixels // w // tile) * ntx + (pixels % w) // tile
         blocks, inv = np.unique(block, return_inverse=True)
         f = self._trace_blocks(blocks, k, rng, progress, cancel, tile, workers)
-        # (np.take: fancy indexing of the (n, 5, 5) rows was 30x slower, 35 ms at 320x180)
-        return CovarianceField(S=np.take(f.S, inv, axis=0), weight=f.weight[inv], occluded=f.occluded[inv],
+        # (S stays per tile: 200 bytes a pixel expanded, 1.7 GB at 3840x2160)
+        return CovarianceField(S=f.S, weight=f.weight[inv], occluded=f.occluded[inv],
                                defocus=f.defocus[inv], motion=f.motion[inv], mirror=f.mirror[inv],
                                silhouette=f.silhouette[inv], paths=f.paths, done=f.done[inv],
                                block=inv.astype(np.int64, copy=False))

@@ -88,29 +88,17 @@ class Plan:
     sharp: np.ndarray
 
 
-def _density_and_filter(field, pixels, npx, whole, mask, window):
-    """eq. 23's density (npx,) and the clamped eq. 24 filter (npx, 2, 2) of every pixel (those
-    of a zero covariance outside ``pixels`` unless ``whole``: they are every pixel in order),
-    analysed once per tile of the field (both are per-row functions of S; snooker 320x180 at
-    tile 4, with density._input_block's faster gather, the whole plan 0.43 -> 0.055 s under
-    cProfile)."""
-    S = np.asarray(field.S, np.float64).reshape(-1, 5, 5)
-    back = None
-    if field.block is not None:
-        _, rows, back = np.unique(field.block, return_index=True, return_inverse=True)
-        S = np.take(S, rows, axis=0)
-    if not whole:
-        S = np.concatenate([S, np.zeros((1, 5, 5))])              # the last row: outside pixels
+def _density_and_filter(S, row, mask, window):
+    """eq. 23's density (npx,) and the clamped eq. 24 filter (npx, 2, 2) of every pixel: those of
+    the rows of S (Q, 5, 5) that ``row`` (npx,) gives the pixels (None: row p for pixel p), each
+    row analysed once (a tiled field's tiles, a region's zero row outside it; both are per-row
+    functions of S; snooker 320x180 at tile 4, with density._input_block's faster gather, the
+    whole plan 0.43 -> 0.055 s under cProfile)."""
     key, F = dn.density_and_filter(S, mask, DENSITY_FLOOR, DENSITY_CEIL, window)
     F = clamp_filter(F, window)
-    if whole and back is None:
+    if row is None:
         return key, F
-    src = np.arange(pixels.size) if back is None else back
-    if not whole:
-        full = np.full(npx, key.shape[0] - 1)
-        full[pixels] = src
-        src = full
-    return key[src], np.take(F, src, axis=0)
+    return key[row], np.take(F, row, axis=0)
 
 
 def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float, cancel=None) -> Plan:
@@ -120,12 +108,14 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float,
     w, h = (int(v) for v in resolution)
     npx = w * h
     whole = pixels.size == npx and np.array_equal(pixels, np.arange(npx))
-    if whole:
-        S = np.asarray(field.S, np.float64).reshape(npx, 5, 5)   # the whole image: no copy
-    else:
-        S = np.zeros((npx, 5, 5))
-        S[pixels] = field.S
-    key, F = _density_and_filter(field, pixels, npx, whole, mask, window)
+    S = np.asarray(field.S, np.float64).reshape(-1, 5, 5)         # (no copy)
+    row = None if field.block is None else np.asarray(field.block)   # each pixel's row of S (None: its own)
+    if not whole:                 # the pixels outside the region: a zero row
+        inside = np.arange(pixels.size) if row is None else row
+        S = np.concatenate([S, np.zeros((1, 5, 5))])
+        row = np.full(npx, S.shape[0] - 1)
+        row[pixels] = inside
+    key, F = _density_and_filter(S, row, mask, window)
     # each pixel takes the covariance of the max filter's pick; density and filter are per-row
     # functions of it, so they are gathered rather than analysed again
     src = max_filter(key.reshape(h, w), F.reshape(h, w, 2, 2), cancel)
@@ -144,7 +134,7 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float,
     sharp[pixels] = field.mirror >= MIRROR_SHARE
     weight = dens ** DENSITY_EXPONENT * np.where(edge, SILHOUETTE_WEIGHT, 1.0)
     weight = np.maximum(weight, WEIGHT_FLOOR * np.mean(weight[pixels]))
-    return Plan(covariance=_upper_triangles(S, src), source=src, density=dens, weight=weight, F=F,
+    return Plan(covariance=_upper_triangles(S, src if row is None else row[src]), source=src, density=dens, weight=weight, F=F,
                 confluence=conf, sharp=sharp)
 
 

@@ -235,8 +235,8 @@ def test_covariance_tiles_share_one_field_per_tile_and_cost_a_quarter():
     f1 = tracer.trace(pixels, 4, np.random.default_rng(1))
     f2 = tracer.trace(pixels, 4, np.random.default_rng(1), tile=2)
     assert f1.paths == 4 * 15 * 9 and f2.paths == 4 * 8 * 5
-    assert f2.done.all() and np.all(np.isfinite(f2.S))
-    S = f2.S.reshape(9, 15, 25)
+    assert f2.done.all() and np.all(np.isfinite(f2.S)) and f2.S.shape == (8 * 5, 5, 5)   # one per tile
+    S = f2.pixel_S().reshape(9, 15, 25)
     for dy, dx in ((0, 1), (1, 0), (1, 1)):           # the four pixels of a full tile agree
         np.testing.assert_array_equal(S[0:8:2, 0:14:2], S[dy:8:2, dx:14:2])
     assert not np.array_equal(S[0, 0], S[0, 2])        # neighbouring tiles do not

@@ -88,9 +88,9 @@ def test_a_region_plan_is_the_whole_image_plan_with_zero_covariance_outside(monk
 
 
 def test_a_tiled_field_is_analysed_once_per_tile_with_the_same_plan(monkeypatch):
-    # a field whose tiles share their rows (CovarianceField.block) gives the plan of the same
-    # field expanded to pixels, bit for bit, and density_and_filter sees one row per tile (plus
-    # the zero row of the pixels outside a region)
+    # a field with one row per tile (CovarianceField.block: each pixel's row) gives the plan of
+    # the same field expanded to pixels, bit for bit, for the whole image and for a region, and
+    # density_and_filter sees one row per tile (plus the zero row of the pixels outside a region)
     import core.density as dn
     rng = np.random.default_rng(5)
     w, h, t = 8, 6, 2
@@ -98,11 +98,12 @@ def test_a_tiled_field_is_analysed_once_per_tile_with_the_same_plan(monkeypatch)
     y, x = np.divmod(np.arange(npx), w)
     block = (y // t) * (w // t) + x // t
     A = rng.normal(size=(block.max() + 1, 5, 5)) * 0.05
-    S = (A @ np.swapaxes(A, 1, 2))[block]
+    tiles = A @ np.swapaxes(A, 1, 2)
     zeros = np.zeros(npx)
-    def field(b):
-        return SimpleNamespace(S=S, occluded=zeros, defocus=rng.uniform(0, 3, npx), motion=zeros,
-                               mirror=zeros, silhouette=np.zeros(npx, bool), block=b)
+    def field(b):             # S: one row per pixel, or per tile with the pixels' rows ``block``
+        return SimpleNamespace(S=tiles[block] if b is None else tiles, occluded=zeros,
+                               defocus=rng.uniform(0, 3, npx), motion=zeros, mirror=zeros,
+                               silhouette=np.zeros(npx, bool), block=b)
     mask = np.array([True, True, True, True, True])
     rows = []
     orig = dn.density_and_filter
@@ -114,3 +115,12 @@ def test_a_tiled_field_is_analysed_once_per_tile_with_the_same_plan(monkeypatch)
     for name in ("covariance", "source", "density", "weight", "F", "confluence", "sharp"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert np.unique(a.density).size > 3
+    region = np.flatnonzero(np.arange(npx) % w >= 3)        # a region of a tiled field, and expanded
+    rows.clear()
+    part = SimpleNamespace(**{k: (v if k == "S" else v[region]) for k, v in vars(tiled).items()})
+    part_pixels = SimpleNamespace(**vars(part))
+    part_pixels.S, part_pixels.block = tiles[block][region], None
+    c, d = plan(part, region, mask, (w, h), 8.0), plan(part_pixels, region, mask, (w, h), 8.0)
+    assert rows == [block.max() + 2, region.size + 1]        # (each with the zero row outside)
+    for name in ("covariance", "source", "density", "weight", "F", "confluence", "sharp"):
+        np.testing.assert_array_equal(getattr(c, name), getattr(d, name))
