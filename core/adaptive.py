@@ -355,23 +355,21 @@ class _SampleStore:
         runs = ascending_runs(pixel)
         if runs is not None:
             px, starts = runs
-            s = np.add.reduceat(rgb, starts, axis=0)
-            c = np.diff(np.append(starts, n))
-            self.sum[px] += s
+            sums = np.add.reduceat(rgb, starts, axis=0)
+            count = np.diff(np.append(starts, n))
             self.sq[px] += np.add.reduceat(rgb * rgb, starts, axis=0)
-            self.n[px] += c
         else:
             lo = int(pixel.min())
             size = int(pixel.max()) + 1 - lo
             px, p = slice(lo, lo + size), pixel - lo
-            s = np.stack([np.bincount(p, rgb[:, c], size) for c in range(3)], 1)
-            c = np.bincount(p, None, size).astype(np.int64)
-            self.sum[px] += s
+            sums = np.stack([np.bincount(p, rgb[:, c], size) for c in range(3)], 1)
+            count = np.bincount(p, None, size).astype(np.int64)
             self.sq[px] += np.stack([np.bincount(p, rgb[:, c] ** 2, size) for c in range(3)], 1)
-            self.n[px] += c
+        self.sum[px] += sums
+        self.n[px] += count
         if first:
-            self.first_sum[px] += s
-            self.first_n[px] += c
+            self.first_sum[px] += sums
+            self.first_n[px] += count
 
     def moments(self, pixels):
         """Per-pixel mean and per-sample variance (P, 3) of the listed pixels."""

@@ -134,8 +134,8 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float,
     sharp[pixels] = field.mirror >= MIRROR_SHARE
     weight = dens ** DENSITY_EXPONENT * np.where(edge, SILHOUETTE_WEIGHT, 1.0)
     weight = np.maximum(weight, WEIGHT_FLOOR * np.mean(weight[pixels]))
-    return Plan(covariance=_upper_triangles(S, src if row is None else row[src]), source=src, density=dens, weight=weight, F=F,
-                confluence=conf, sharp=sharp)
+    return Plan(covariance=_upper_triangles(S, src if row is None else row[src]), source=src, density=dens,
+                weight=weight, F=F, confluence=conf, sharp=sharp)
 
 
 def _upper_triangles(S, source) -> np.ndarray:

@@ -1218,19 +1218,19 @@ def _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, worke
             first) -> list:
     """``reconstruct``'s parts (``_image_parts``, same arguments) as [(H, W, C)] float64, band by
     band of rows when the image is larger than BAND_PIXELS (``_band_plan``): each band is
-    reconstructed as an image of its own rows and HALO rows on either side, which hold all that
+    reconstructed as an image of its own rows and halo rows on either side, which hold all that
     its pixels read (footprints, blocks, interpolation corners, guides and the level choice's
     boxes), with the whole image's choice of block levels, so that the bands' rows are the whole
     image's numbers but for the order of additions; the reconstruction's memory is then that of a
     band. A cancel is asked between bands too; progress runs over the bands."""
     w, h = grid.width, grid.height
-    cov = np.asarray(cov)
+    cov = np.asarray(cov).reshape(h, w, 2, 2)
     blocks, rows, halo = _band_plan(cov, window, w, h)
     stop = _Stop(cancel)
     if rows >= h:
         return _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, stop,
                             _share(progress), blocks, first)
-    take = (lambda x, a, b: None if x is None else np.asarray(x)[a:b])
+    take = (lambda x, a, b: None if x is None else np.asarray(x).reshape(h, w, -1)[a:b])
     rows_of = (lambda x, a, b: None if x is None else tuple(np.asarray(y)[a * w:b * w] for y in x))
     n = -(-h // rows)
     out = None
@@ -1264,13 +1264,10 @@ def _band_plan(cov, window, w, h):
     block size, plus 8 rows (interpolation corners, guides, the level choice's boxes).
     SETUP_CHUNK filters at a time."""
     flat = cov.reshape(-1, 2, 2)
-    scales = (1.0,) + NARROW_SCALES
-    wide = [0] * len(scales)
+    wide = [0] * (1 + len(NARROW_SCALES))
     reach = 0.0
     for a in range(0, flat.shape[0], SETUP_CHUNK):
-        f = _filter_rows(flat[a:a + SETUP_CHUNK])
-        for i, s in enumerate(scales):
-            fs = f if i == 0 else _clamped_rows(f * s ** 2, window)   # (as _inputs)
+        for i, fs in enumerate(_level_filters(_filter_rows(flat[a:a + SETUP_CHUNK]), window)):
             r = _effective_radius(fs)
             wide[i] += int(np.count_nonzero(_level_of(r)))
             reach = max(reach, float(np.max(r, initial=0.0)), float(np.max(_radius(fs), initial=0.0)))
@@ -1387,8 +1384,7 @@ def _inputs(grid, cov, window, normal):
     as a (P, 3) guide or None)."""
     w, h = grid.width, grid.height
     counts = grid.counts
-    f = _filter_rows(cov)
-    filters = [f] + [_clamped_rows(f * s ** 2, window) for s in NARROW_SCALES]
+    filters = _level_filters(_filter_rows(cov), window)
     nguide = None
     if normal is not None:
         nguide = np.asarray(normal, np.float64).reshape(w * h, -1)
@@ -1396,6 +1392,12 @@ def _inputs(grid, cov, window, normal):
             raise ValueError(f"normal must be (H, W, 3), got {np.shape(normal)}")
         nguide = np.where(np.isfinite(nguide), nguide, 0.0)
     return w, h, counts, counts[:, None].astype(np.float64), grid.sums(), filters, nguide
+
+
+def _level_filters(f, window) -> list:
+    """The filter images of ``reconstruct``'s gathered levels, as rows (3, P): the filter rows
+    ``f`` and NARROW_SCALES times as wide (std), clamped (``window``)."""
+    return [f] + [_clamped_rows(f * s ** 2, window) for s in NARROW_SCALES]
 
 
 def _guides(normal, sums, counts, vsum, w, h, radiance=True):
