@@ -1271,9 +1271,8 @@ def _band_plan(cov, window, w, h):
     reach = 0.0
     for a in range(0, flat.shape[0], SETUP_CHUNK):
         for i, fs in enumerate(_level_filters(_filter_rows(flat[a:a + SETUP_CHUNK]), window)):
-            r = _effective_radius(fs)
-            wide[i] += int(np.count_nonzero(_level_of(r)))
-            reach = max(reach, float(np.max(r, initial=0.0)), float(np.max(_radius(fs), initial=0.0)))
+            wide[i] += int(np.count_nonzero(_level_of(_effective_radius(fs))))
+            reach = max(reach, float(np.max(_radius(fs), initial=0.0)))   # (>= the effective radius)
     blocks = [_uses_blocks(k, flat.shape[0]) for k in wide]
     if not np.isfinite(reach):
         return blocks, h, 0
@@ -1350,9 +1349,8 @@ def stratified_noise(counts, sums, first, var, scale, w, h) -> np.ndarray:
     seeds 1-3; 160x90: bench_quality.py's default, 32 spp, seeds 1-6), without -> with:
     snooker 320x180 0.1567 -> 0.1511, 640x360 (seeds 1-2) 0.1151 -> 0.1085, 160x90 0.229 -> 0.226;
     helicopter 0.2525 -> 0.2477, 0.1662 -> 0.1633, 0.412 -> 0.404; the defocus-and-motion test
-    scene (48x32, 16 spp) 0.572 -> 0.573. All
-    the variances scaled: 0.1477, 0.225, 0.2523, 0.426 and 0.627 (the guide's tolerance tighter
-    where the samples agree); radii 1 / 4 / 6 alike."""
+    scene (48x32, 16 spp) 0.572 -> 0.573. All the variances scaled: 0.1477, 0.225, 0.2523, 0.426
+    and 0.627 (the guide's tolerance tighter where the samples agree); radii 1 / 4 / 6 alike."""
     f_counts, f_sums = first
     n1 = np.asarray(f_counts, np.float64).ravel()
     n = np.asarray(counts, np.float64)
@@ -1365,9 +1363,9 @@ def stratified_noise(counts, sums, first, var, scale, w, h) -> np.ndarray:
     two = np.where(both, _channel_mean(d * d) * n1 * n2 / np.maximum(n * n, 1.0), 0.0)
     iid = np.where(both, var / np.maximum(n, 1.0), 0.0)
     box = (lambda a: _box_mean(a.reshape(h, w), STRATIFIED_NOISE_RADIUS, "constant").ravel())
-    den = box(iid)
+    den = box(iid)                       # (0 where no pixel of the box has both sets)
     ratio = np.clip(box(two) / np.maximum(den, 1e-300), 0.0, 1.0)
-    return np.where((box(both.astype(np.float64)) > 0) & (den > 0), ratio, 1.0)
+    return np.where(den > 0, ratio, 1.0)
 
 
 STRATIFIED_NOISE_RADIUS = 2   # px: half-width of the box ``stratified_noise`` pools over
