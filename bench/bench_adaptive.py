@@ -6,13 +6,15 @@ Usage:
         [--out /tmp/covblur_bench_adaptive]
 
 Per scene: export the sample .blend through the extension (cached as <out>/<scene>.npz), render a
-converged uniform reference (``--ref-spp``, its own seed; cached in <out>), one adaptive render at ``--spp`` mean
+converged uniform reference (two renders at ``--ref-spp`` with their own seeds, cached in <out>;
+``reference.Reference``: every relMSE below has the reference's own noise taken out), one adaptive render at ``--spp`` mean
 samples per pixel and ``--paths`` covariance paths per pixel (per ``--tile`` tile) (stage times from Result.stats), then
 uniform renders at budgets found by secant steps on their time until one takes within 3% of the
 adaptive render's wall time; the uniform relMSE at equal time is interpolated log-log between the
 two renders bracketing that time (``equal_time_uniform``, ``at_equal_time``). Also renders the
 same scene as a pinhole still (aperture 0, first motion key only) to show the cost falling with
-the active dims. relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels.
+the active dims. relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels, less the
+reference's own (its "floor", in the table).
 ``--repeat N`` renders every timed configuration N times and keeps the fastest run (renders are
 deterministic for a seed, so only the times differ: use it on a shared machine); then the
 adaptive render and the uniform ones the result reads (and the equal-spp one) are timed again, N
@@ -33,18 +35,16 @@ import time
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="covblur-blender-user-"))
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
 import numpy as np  # noqa: E402
 
 import core  # noqa: E402
 from core.scene import Scene  # noqa: E402
 from core.settings import RenderSettings  # noqa: E402
+from reference import reference  # noqa: E402
 
 STAGES = ("setup", "covariance", "density", "sampling", "reconstruction")
-
-
-def relmse(x, ref):
-    return float(np.mean((x - ref) ** 2 / (ref ** 2 + 1e-2)))
 
 
 def exported(name: str, scale: float, out: pathlib.Path) -> Scene:
@@ -102,7 +102,7 @@ def equal_time_uniform(scene, ref, t_ada, spp, repeat, seeds=(1,), tol=0.03, tri
     def run(n):
         r, t = timed(scene, mode="uniform", spp=n, seed=seeds[0], repeat=repeat)
         results[n] = r
-        runs.append((n, t, relmse(r.image[..., :3], ref)))
+        runs.append((n, t, ref.relmse(r.image[..., :3])))
 
     for n in sorted({max(1, spp // 8), max(2, spp // 2)}):
         run(n)
@@ -170,8 +170,8 @@ def _around(runs, t):
 def mean_relmse(scene, ref, seeds, first, **kw):
     """Mean relMSE over ``seeds`` of renders with RenderSettings(**kw): ``first`` is the Result of
     seeds[0], the others are rendered here."""
-    errs = [relmse(first.image[..., :3], ref)]
-    errs += [relmse(core.render(scene, RenderSettings(seed=s, **kw)).image[..., :3], ref) for s in seeds[1:]]
+    errs = [ref.relmse(first.image[..., :3])]
+    errs += [ref.relmse(core.render(scene, RenderSettings(seed=s, **kw)).image[..., :3]) for s in seeds[1:]]
     return float(np.mean(errs))
 
 
@@ -179,14 +179,10 @@ def bench(name, args, out):
     scene = exported(name, args.scale, out)
     w, h = (int(v) for v in scene.resolution)
     print(f"[{name}] {w}x{h}, active dims {scene.active_dims().astype(int).tolist()}", file=sys.stderr)
-    ref_path = out / f"{name}_{args.scale:g}_ref{args.ref_spp}.npy"
-    if ref_path.exists():
-        ref = np.load(ref_path)
-    else:
-        r, t_ref = timed(scene, mode="uniform", spp=args.ref_spp, seed=12345)
-        ref = r.image[..., :3].astype(np.float64)
-        np.save(ref_path, ref)
-        print(f"  reference {args.ref_spp} spp: {t_ref:.1f} s", file=sys.stderr)
+    t_ref = time.perf_counter()
+    ref = reference(scene, args.ref_spp, out / f"{name}_{args.scale:g}_ref{args.ref_spp}")
+    print(f"  reference 2 x {args.ref_spp} spp: {time.perf_counter() - t_ref:.1f} s (or cached), "
+          f"its own relMSE {ref.floor:.3g}", file=sys.stderr)
     tile = {} if args.tile is None else dict(covariance_tile=args.tile)
     rep = dict(repeat=args.repeat)
     seeds = tuple(range(1, max(1, args.seeds) + 1))
@@ -217,7 +213,7 @@ def bench(name, args, out):
                **{k: st[k] for k in STAGES}, cov_share=st["covariance"] / total,
                rec_share=st["reconstruction"] / total, e_ada=e_ada, spp_eq=spp_eq, t_uni=t_uni,
                e_uni=e_uni, ratio=e_ada / e_uni, ratio_best=e_ada / e_best, e_same=e_same,
-               ratio_same=e_ada / e_same,
+               ratio_same=e_ada / e_same, floor=ref.floor,
                still_cov=ada_still.stats["covariance"], still_samp=ada_still.stats["sampling"],
                still_total=ada_still.stats["total"], confluence=st["confluence_pixels"])
     for k, v in row.items():
@@ -241,7 +237,7 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     rows = [bench(n, args, out) for n in args.scenes]
     head = ("scene | res | spp | K / tile | total s | setup | covariance | density | sampling | reconstruction "
-            "| cov % | rec % | relMSE adaptive | uniform spp nearest equal time (s) | relMSE uniform at equal time | ratio "
+            "| cov % | rec % | reference's own relMSE | relMSE adaptive | uniform spp nearest equal time (s) | relMSE uniform at equal time | ratio "
             "| ratio to the best uniform within that time | ratio at equal spp "
             f"| pinhole-still cov s / sampling s / total s (errors: mean of {args.seeds} seed(s))")
     lines = ["| " + head + " |", "|" + "---|" * (head.count("|") + 1)]
@@ -249,7 +245,7 @@ def main(argv=None):
         lines.append(
             f"| {r['scene']} | {r['res']} | {r['spp']} | {r['paths']} | {r['total']:.2f} | {r['setup']:.2f} "
             f"| {r['covariance']:.2f} | {r['density']:.2f} | {r['sampling']:.2f} | {r['reconstruction']:.2f} "
-            f"| {100 * r['cov_share']:.1f} | {100 * r['rec_share']:.1f} | {r['e_ada']:.4g} "
+            f"| {100 * r['cov_share']:.1f} | {100 * r['rec_share']:.1f} | {r['floor']:.3g} | {r['e_ada']:.4g} "
             f"| {r['spp_eq']} ({r['t_uni']:.2f}) | {r['e_uni']:.4g} | {r['ratio']:.3f} | {r['ratio_best']:.3f} "
             f"| {r['ratio_same']:.3f} "
             f"| {r['still_cov']:.2f} / {r['still_samp']:.2f} / {r['still_total']:.2f} |")

@@ -8,7 +8,8 @@ Usage:
 The adaptive image is E x A, the reconstructed demodulated radiance times the reconstructed albedo
 (``core.reconstruct.reconstruct_parts``). Per scene and seed: one adaptive render, whose
 reconstruction is done by ``reconstruct_parts`` to keep E and A, and one uniform render at the
-same spp and seed (scenes and references as bench_quality.py's ``scene_setup``). Exact factors:
+same spp and seed (scenes and references as bench_quality.py's ``scene_setup``: error maps with
+the reference's own noise taken out, ``reference.Reference.error_map``). Exact factors:
 A* is the Albedo pass of a uniform render at ``--albedo-spp`` (seed 4321, cached in ``--out``),
 floored as the reconstruction floors it, and E* = reference / A*. Printed per scene: relMSE ratios
 to uniform's (summed over the seeds, then divided) of the image, of E x A* (what is left with an
@@ -40,11 +41,6 @@ from core.settings import RenderSettings  # noqa: E402
 
 NARROW_PX = 1.0        # px: a filter whose major std is below this counts as narrow
 ALBEDO_SEED = 4321
-
-
-def error_map(x, ref) -> np.ndarray:
-    """(H, W) per-pixel relMSE of image ``x`` (H, W, 3) against ``ref``, the channels' mean."""
-    return np.mean((x - ref) ** 2 / (ref ** 2 + 1e-2), axis=-1)
 
 
 def adaptive_parts(scene, settings):
@@ -84,14 +80,14 @@ def parts(name, args, out) -> dict:
     the pixel masks ("confluence", "narrow", "rest": (H, W) bool) of scene ``name``."""
     scene, ref, spp, kw = scene_setup(name, args, out)
     a_exact = exact_albedo(scene, name, args, out)
-    e_exact = ref / a_exact
+    e_exact = ref.image / a_exact
     sums = dict.fromkeys(("image", "exact A", "exact E", "uniform"), 0.0)
     for seed in args.seeds:
         r, E, A = adaptive_parts(scene, RenderSettings(spp=spp, seed=seed, **kw))
         uni = core.render(scene, RenderSettings(mode="uniform", spp=spp, seed=seed)).image[..., :3]
         for key, x in (("image", r.image[..., :3]), ("exact A", E * a_exact), ("exact E", e_exact * A),
                        ("uniform", uni)):
-            sums[key] = sums[key] + error_map(x.astype(np.float64), ref)
+            sums[key] = sums[key] + ref.error_map(x.astype(np.float64))
     confluence = r.passes["Confluence"][..., 0] > 0
     narrow = ~confluence & (r.passes["Filter"][..., 0] < NARROW_PX)
     return dict(sums, confluence=confluence, narrow=narrow, rest=~confluence & ~narrow)

@@ -10,13 +10,14 @@ Per scene and seed: one adaptive and one uniform render at ``--spp`` with that s
 exported as bench_adaptive does, threads=1, ``--paths`` covariance paths per tile; ``test``: the defocus-and-motion
 scene of tests/core/test_adaptive_render.py at 48x32, 16 spp, covariance_paths 8, as its
 equal-budget test), relMSE against a converged uniform reference (``--ref-spp``, seed 12345 for the
-sample scenes as bench_adaptive (cached in ``--out``), 256 spp seed 7 for ``test``). Prints the
+sample scenes as bench_adaptive, a pair of renders with their own seeds whose noise is taken out
+of every relMSE (``reference.Reference``; cached in ``--out``), a pair at 256 spp for ``test``). Prints the
 ratio relMSE(adaptive) / relMSE(uniform) per seed and its mean: one seed's ratio varies by tens of
 percent (a few highlight pixels), so only means over several seeds decide. ``--set module.NAME=value``
 overrides a module constant before rendering (float or int), to compare variants back to back;
 ``--settings NAME=value`` sets a RenderSettings field of the adaptive renders. At budgets of 128
-spp and up, use a reference of 4096 spp: the reference's own noise (1/8 of uniform's error
-against a 1024-spp one at 128 spp) adds to both errors and pulls the ratio towards 1.
+spp and up, use a reference of 4096 spp: the estimate of the reference's own noise that is taken
+out is itself noisy, the less so the smaller that noise is.
 """
 from __future__ import annotations
 
@@ -35,26 +36,20 @@ sys.path.insert(0, str(ROOT / "tests" / "core"))
 import numpy as np  # noqa: E402
 
 import core  # noqa: E402
-from bench_adaptive import exported, relmse  # noqa: E402
+from bench_adaptive import exported  # noqa: E402
 from core.settings import RenderSettings  # noqa: E402
+from reference import reference  # noqa: E402
 
 
 def scene_setup(name, args, out):
-    """(scene, reference (H, W, 3), spp, extra RenderSettings) of a bench scene."""
+    """(scene, reference.Reference, spp, extra RenderSettings) of a bench scene."""
     if name == "test":
         from test_adaptive_render import defocus_motion_scene
 
         scene = defocus_motion_scene()
-        ref = core.render(scene, RenderSettings(mode="uniform", spp=256, seed=7)).image[..., :3]
-        return scene, ref.astype(np.float64), 16, dict(covariance_paths=8)
+        return scene, reference(scene, 256, seeds=(7, 8)), 16, dict(covariance_paths=8)
     scene = exported(name, args.scale, out)
-    ref_path = out / f"{name}_{args.scale:g}_ref{args.ref_spp}.npy"
-    if ref_path.exists():
-        ref = np.load(ref_path)
-    else:
-        ref = core.render(scene, RenderSettings(mode="uniform", spp=args.ref_spp, seed=12345)).image[..., :3]
-        ref = ref.astype(np.float64)
-        np.save(ref_path, ref)
+    ref = reference(scene, args.ref_spp, out / f"{name}_{args.scale:g}_ref{args.ref_spp}")
     return scene, ref, args.spp, dict(threads=1, covariance_paths=args.paths)
 
 
@@ -110,7 +105,7 @@ def main(argv=None):
             ada = core.render(scene, RenderSettings(spp=spp, seed=seed, **kw)).image[..., :3]
             uni = core.render(scene, RenderSettings(mode="uniform", spp=spp, seed=seed,
                                                     threads=kw.get("threads", 0))).image[..., :3]
-            ratios.append(relmse(ada, ref) / relmse(uni, ref))
+            ratios.append(ref.relmse(ada) / ref.relmse(uni))
         print(f"{name:10s} {' '.join(f'{r:.3f}' for r in ratios)}  mean {np.mean(ratios):.3f}", flush=True)
 
 

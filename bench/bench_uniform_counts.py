@@ -29,7 +29,6 @@ sys.path.insert(0, str(ROOT / "bench"))
 import numpy as np  # noqa: E402
 
 import core  # noqa: E402
-from bench_adaptive import relmse  # noqa: E402
 from bench_quality import scene_setup  # noqa: E402
 from core.sampling import grid_shape  # noqa: E402
 from core.settings import RenderSettings  # noqa: E402
@@ -39,8 +38,8 @@ COUNTS = (64, 68, 72, 75, 77, 78, 80, 81, 84, 88, 90, 96, 100)
 
 def per_sample_errors(scene, ref, counts, seeds) -> dict:
     """{count: (S,) relMSE x count of uniform renders of ``scene`` at that count, one per seed}."""
-    return {n: np.array([relmse(core.render(scene, RenderSettings(mode="uniform", spp=n, seed=s))
-                                .image[..., :3].astype(np.float64), ref) * n for s in seeds])
+    return {n: np.array([ref.relmse(core.render(scene, RenderSettings(mode="uniform", spp=n, seed=s))
+                                    .image[..., :3].astype(np.float64)) * n for s in seeds])
             for n in counts}
 
 

@@ -152,3 +152,26 @@ def test_uniform_counts_measures_the_error_per_sample_of_each_count(tmp_path):
     assert sorted(errors) == [2, 9] and all(e.shape == (2,) and np.all(e > 0) for e in errors.values())
     assert min(e.mean() for e in errors.values()) <= got["median"] <= max(e.mean() for e in errors.values())
     assert errors[9].mean() / 9 < errors[2].mean() / 2
+
+
+def test_reference_pair_takes_its_own_noise_out_of_relmse():
+    """An image and a reference pair, each the truth plus independent noise: relMSE against the
+    pair's mean overstates the image's error by the reference's own; ``Reference.relmse`` takes
+    it out (within the estimate's noise, far below the reference's share)."""
+    sys.path.insert(0, str(ROOT))
+    spec = importlib.util.spec_from_file_location("bench_reference", ROOT / "bench" / "reference.py")
+    reference = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(reference)
+    rng = np.random.default_rng(11)
+    truth = rng.random((180, 320, 3))
+    x = truth + rng.normal(0, 0.05, truth.shape)
+    r1, r2 = (truth + rng.normal(0, 0.04, truth.shape) for _ in range(2))
+    ref = reference.Reference.from_pair(r1, r2)
+    exact = reference.relmse(x, truth)
+    raw = reference.relmse(x, ref.image)
+    own = reference.relmse(ref.image, truth)
+    assert raw - exact == pytest.approx(own, rel=0.05)            # the bias the pair's mean leaves
+    assert ref.floor == pytest.approx(own, rel=0.05)
+    assert abs(ref.relmse(x) - exact) < 0.05 * (raw - exact)
+    assert ref.error_map(x).shape == (180, 320)
+    assert ref.error_map(x).mean() == pytest.approx(ref.relmse(x))
