@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 BISECTION_STEPS = 64      # iterations of the bisection on the density scale (log domain)
+SETTLE_WIDTH = 1.0        # bracket width (log) from which each bisection step settles entries
 RELMSE_EPSILON = 1e-2     # the relMSE denominator's offset (DESIGN.md: (x-ref)^2 / (ref^2 + 1e-2))
 
 
@@ -43,6 +44,8 @@ def allocate(density: np.ndarray, budget: float, min_samples: int, max_samples: 
         free = fx < 0
         out[~free] = np.clip(fx[~free], lo, hi)
         total = int(np.clip(total - out[~free].sum(), free.sum() * lo, free.sum() * hi))
+    if free.all():            # (no copies of whole-image arrays where no pixel is fixed)
+        return _round_to_total(_water_fill(d, float(total), lo, hi), total, lo, hi)
     if free.any():
         x = _water_fill(d[free], float(total), lo, hi)
         out[free] = _round_to_total(x, total, lo, hi)
@@ -60,37 +63,82 @@ def _water_fill(d: np.ndarray, total: float, lo: int, hi: int) -> np.ndarray:
     rest_min = lo * (d.size - n_inf)
     x[inf] = np.clip((total - rest_min) / max(n_inf, 1), lo, hi)
     remaining = total - x[inf].sum()
-    df = d[finite]
+    every = n_inf == 0
+    df = d if every else d[finite]
     if df.size == 0:
         return x
-    positive = df[df > 0]
+    n_pos = int(np.count_nonzero(df > 0))
     if remaining <= lo * df.size:
         return x
-    if positive.size == 0:  # no information: spread evenly
+    if n_pos == 0:  # no information: spread evenly
         x[finite] = np.clip(remaining / df.size, lo, hi)
         return x
-    n_pos, n_zero = positive.size, df.size - positive.size
+    n_zero = df.size - n_pos
     if remaining >= hi * n_pos + lo * n_zero:  # all that want samples are full: spread the rest
         spare = (remaining - hi * n_pos) / max(n_zero, 1)
         x[finite] = np.where(df > 0, hi, np.clip(spare, lo, hi))
         return x
-    x[finite] = _scaled_to_total(df, positive, lo, hi, remaining)
+    span = (float(np.min(df, where=df > 0, initial=np.inf)), float(df.max()))
+    scaled = _scaled_to_total(df, span, lo, hi, remaining)
+    if every:
+        return scaled
+    x[finite] = scaled
     return x
 
 
-def _scaled_to_total(d, positive, lo, hi, total) -> np.ndarray:
+def _scaled_to_total(d, span, lo, hi, total) -> np.ndarray:
     """clip(s d, lo, hi) (lo, hi scalars or like d) for the scale s whose sum reaches ``total``:
     f(s) = sum clip(s d, lo, hi) is continuous and non-decreasing, so bisection on log s between
-    bounds from the ``positive`` entries of d (non-empty); the upper end, so the sum is >= total."""
-    a = np.log(max(float(np.min(lo)), 1e-3) / positive.max()) - 1.0
-    b = np.log(float(np.max(hi)) / positive.min()) + 1.0
+    bounds from the ``span`` (smallest, largest) of d's positive entries (there are some); the
+    upper end, so the sum is >= total.
+    Each step also settles the entries whose clip no longer depends on s within the bracket
+    [e^a, e^b] (at lo for every s in it, at hi, or s d throughout): their sums and the sum of
+    d over the linear ones stand in for them, and the later steps evaluate the others only
+    (``_Undecided``). 1280x720, the adaptive render's three allocations: 0.3-0.4 s each with
+    every entry at each of the 64 steps."""
+    a = np.log(max(float(np.min(lo)), 1e-3) / span[1]) - 1.0
+    b = np.log(float(np.max(hi)) / span[0]) + 1.0
+    rest = _Undecided(d, lo, hi)
     for _ in range(BISECTION_STEPS):
         m = 0.5 * (a + b)
-        if np.clip(np.exp(m) * d, lo, hi).sum() < total:
+        if rest.sum(np.exp(m)) < total:
             a = m
         else:
             b = m
+        if b - a <= SETTLE_WIDTH:
+            rest.settle(np.exp(a), np.exp(b))
     return np.clip(np.exp(b) * d, lo, hi)
+
+
+class _Undecided:
+    """The entries of ``_scaled_to_total``'s sum not yet settled: d, lo, hi of those (1-D), and
+    the settled ones' sum (``fixed``, their lo or hi) and sum of d (``slope``, the linear ones)."""
+
+    def __init__(self, d, lo, hi):
+        self.d = d
+        self.lo = np.broadcast_to(lo, d.shape)
+        self.hi = np.broadcast_to(hi, d.shape)
+        self.fixed = 0.0
+        self.slope = 0.0
+        self._buf = np.empty(d.shape)   # (one buffer for every step: fresh pages cost, see heap)
+
+    def sum(self, s) -> float:
+        """f(s) = sum clip(s d, lo, hi) over every entry."""
+        x = np.multiply(self.d, s, out=self._buf[:self.d.size])
+        return self.fixed + s * self.slope + float(np.clip(x, self.lo, self.hi, out=x).sum())
+
+    def settle(self, s0, s1) -> None:
+        """Settle the entries whose clip is the same function of s for every s in [s0, s1]."""
+        low = s1 * self.d <= self.lo            # at lo throughout (d >= 0: s d grows with s)
+        high = s0 * self.d >= self.hi           # at hi throughout
+        lin = (s0 * self.d >= self.lo) & (s1 * self.d <= self.hi) & ~low & ~high
+        done = low | high | lin
+        if not done.any():
+            return
+        self.fixed += float(self.lo[low].sum()) + float(self.hi[high].sum())
+        self.slope += float(self.d[lin].sum())
+        keep = ~done
+        self.d, self.lo, self.hi = self.d[keep], self.lo[keep], self.hi[keep]
 
 
 def _round_to_total(x: np.ndarray, total: int, lo: int, hi: int) -> np.ndarray:
@@ -149,7 +197,7 @@ def top_up(weight: np.ndarray, spent: np.ndarray, total: float, max_samples: int
     if np.where(pos, hi, have).sum() <= goal:                 # every weighted pixel full
         x = np.where(pos, hi, have).astype(np.float64)
     else:
-        x = _scaled_to_total(w, w[pos], have, hi, goal)
+        x = _scaled_to_total(w, (float(np.min(w, where=pos, initial=np.inf)), float(w.max())), have, hi, goal)
     return _round_to_total(x, min(goal, int(np.floor(x.sum()))), have, hi) - have
 
 

@@ -99,3 +99,36 @@ def test_variance_weights_follow_relative_noise_over_filter_area():
     assert np.isclose(variance_weights(mean, var1, c1, area, w, h).reshape(h, w)[6, 6], wt[6, 6])
     # a quiet pixel beside noisy ones counts as noisy as its neighbourhood; noisier alone stays
     assert wt[4, 0] > wt[5, 0] and np.all(np.isfinite(wt))
+
+
+def _plain_bisection(d, lo, hi, total):
+    """_scaled_to_total's scale found by evaluating every entry at each step."""
+    pos = d[d > 0]
+    a = np.log(max(float(np.min(lo)), 1e-3) / pos.max()) - 1.0
+    b = np.log(float(np.max(hi)) / pos.min()) + 1.0
+    for _ in range(200):
+        m = 0.5 * (a + b)
+        if np.clip(np.exp(m) * d, lo, hi).sum() < total:
+            a = m
+        else:
+            b = m
+    return np.exp(b)
+
+
+@pytest.mark.parametrize("per_entry_lo", [False, True])
+def test_settled_bisection_finds_the_scale_of_a_plain_one(per_entry_lo):
+    # the entries settled step by step (at lo, at hi or linear within the bracket) leave the
+    # same scale as evaluating all of them: clamps binding at both ends, zeros, per-entry lo
+    from core.allocate import _scaled_to_total
+    rng = np.random.default_rng(5)
+    d = np.exp(rng.normal(0, 2, 200_000))
+    d[rng.random(d.size) < 0.05] = 0.0
+    lo = rng.integers(0, 30, d.size).astype(np.float64) if per_entry_lo else 1.0
+    hi = 256.0
+    base = float(np.sum(np.broadcast_to(lo, d.shape)))
+    for total in (base + 2.0 * d.size, base + 20.0 * d.size, base + 120.0 * d.size):
+        x = _scaled_to_total(d, (float(d[d > 0].min()), float(d.max())), lo, hi, total)
+        s = _plain_bisection(d, lo, hi, total)
+        np.testing.assert_allclose(x, np.clip(s * d, lo, hi), rtol=1e-12, atol=1e-12)
+        assert x.sum() >= total * (1 - 1e-12)
+        assert np.any(x == hi) and np.any(x == np.broadcast_to(lo, d.shape))
