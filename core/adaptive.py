@@ -142,7 +142,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         F = budget_filters(pl.F, spent.sum() / max(pixels.size, 1), window)
         if cancelled or cancel():
             cancelled = True
-            rgb = sgrid.box()
+            rgb = None
         else:
             albedo = (passes.albedo / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
             normal = (passes.normal / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
@@ -153,7 +153,7 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
                                       progress=lambda f: report("reconstruction", f))
             except Cancelled:          # (the samples box-filtered, as above)
                 cancelled = True
-                rgb = sgrid.box()
+                rgb = None
         stats["reconstruction"] = _time.perf_counter() - t
         report("reconstruction", 1.0)
         ctx.accel.close()
@@ -161,7 +161,10 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
         done = np.zeros(npx, bool)
         done[pixels] = spent > 0
         image = np.zeros((h, w, 4), np.float32)
-        image[..., :3] = np.where(done.reshape(h, w, 1), finite32(rgb), 0.0)
+        if rgb is None:                # cancelled: each pixel's own mean
+            image[..., :3] = finite32(acc.sum, np.where(done, 1.0 / np.maximum(acc.n, 1), 0.0)).reshape(h, w, 3)
+        else:
+            image[..., :3] = finite32(rgb, done).reshape(h, w, 3)
         image[..., 3] = done.reshape(h, w)
         out = passes.result(w, h, done)
         out["SampleDensity"] = _predicted_counts(pl, pixels, int(spent.sum()), settings, npx).reshape(h, w, 1)

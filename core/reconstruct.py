@@ -113,12 +113,19 @@ def filter_params(cov: np.ndarray) -> np.ndarray:
     """(..., 3) float32: major std (px), minor std (px), angle of the major axis (rad, from +x
     towards +y = down, in (-pi/2, pi/2]; 0 for an isotropic filter) of filter covariances
     (..., 2, 2), in closed form (eigenvalues m +- sqrt(((a - d) / 2)^2 + b^2), m = (a + d) / 2;
-    angle atan2(2 b, a - d) / 2): 1280x720, 0.34 s with np.linalg.eigh."""
-    a, b, d = _filter_rows(cov)
-    m, r = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
-    out = np.stack([np.sqrt(np.maximum(m + r, 0.0)), np.sqrt(np.maximum(m - r, 0.0)),
-                    0.5 * np.arctan2(2.0 * b, a - d)], -1)
-    return out.astype(np.float32).reshape(np.shape(cov)[:-2] + (3,))
+    angle atan2(2 b, a - d) / 2): 1280x720, 0.34 s with np.linalg.eigh. SETUP_CHUNK filters at
+    a time, into the float32 output (2560x1440: 0.64 -> 0.14 s, the kernel's page faults for
+    whole-image temporaries most of it)."""
+    c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
+    out = np.empty((c.shape[0], 3), np.float32)
+    for s in range(0, c.shape[0], SETUP_CHUNK):
+        a, b, d = _filter_rows(c[s:s + SETUP_CHUNK])
+        m, r = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
+        o = out[s:s + SETUP_CHUNK]
+        o[:, 0] = np.sqrt(np.maximum(m + r, 0.0))
+        o[:, 1] = np.sqrt(np.maximum(m - r, 0.0))
+        o[:, 2] = 0.5 * np.arctan2(2.0 * b, a - d)
+    return out.reshape(np.shape(cov)[:-2] + (3,))
 
 
 def footprint_radius(cov: np.ndarray) -> np.ndarray:

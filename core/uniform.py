@@ -384,12 +384,12 @@ class PassSums:
 
     def result(self, w, h, done) -> dict:
         """The passes (H, W, C) float32; Depth 0 outside the ``done`` (NPX,) pixels."""
-        inv = np.where(self.count > 0, 1.0 / np.maximum(self.count, 1), 0.0)[:, None]
+        inv = np.where(self.count > 0, 1.0 / np.maximum(self.count, 1), 0.0)
         return {
-            "Depth": np.where(done, self.depth, 0.0).reshape(h, w, 1).astype(np.float32),
-            "Vector": finite32(self.vector * inv).reshape(h, w, 4),
-            "Albedo": finite32(self.albedo * inv).reshape(h, w, 3),
-            "Normal": finite32(self.normal * inv).reshape(h, w, 3),
+            "Depth": finite32(self.depth, done).reshape(h, w, 1),
+            "Vector": finite32(self.vector, inv).reshape(h, w, 4),
+            "Albedo": finite32(self.albedo, inv).reshape(h, w, 3),
+            "Normal": finite32(self.normal, inv).reshape(h, w, 3),
         }
 
 
@@ -423,18 +423,30 @@ def _bin_rows(pixel, x, size, bins) -> np.ndarray:
     return np.bincount(at, x.T.reshape(-1), k * size).reshape(k, size).T
 
 
-def finite32(x) -> np.ndarray:
-    """float32 copy of ``x`` with NaN -> 0 and magnitudes clipped to the float32 range, in pieces
-    of FINITE32_CHUNK values (whole-image float64 temporaries were fresh pages from the kernel:
-    docs/math.md, tenth session)."""
+def finite32(x, scale=None) -> np.ndarray:
+    """float32 copy of ``x`` with NaN -> 0 and magnitudes clipped to the float32 range; with
+    ``scale`` (R,), of ``x`` as R rows each times its scale (a NaN or inf times 0 is then 0). In
+    pieces of about FINITE32_CHUNK values: whole-image float64 temporaries are fresh pages from
+    the kernel (docs/math.md, tenth session; at 2560x1440 most of the passes' assembly was the
+    kernel's page faults, thirteenth session)."""
     x = np.asarray(x)
     out = np.empty(x.shape, np.float32)
-    flat, dst = x.reshape(-1), out.reshape(-1)
-    for a in range(0, flat.size, FINITE32_CHUNK):
-        c = np.minimum(flat[a:a + FINITE32_CHUNK], FLOAT32_MAX, dtype=np.float64)  # (NaN stays NaN)
+    if scale is None:
+        src, dst, sc = x.reshape(-1, 1), out.reshape(-1, 1), None
+    else:
+        sc = np.asarray(scale, np.float64).reshape(-1, 1)
+        src, dst = x.reshape(sc.shape[0], -1), out.reshape(sc.shape[0], -1)
+    rows = max(1, FINITE32_CHUNK // max(src.shape[1], 1))
+    for a in range(0, src.shape[0], rows):
+        if sc is None:
+            c = src[a:a + rows].astype(np.float64)
+        else:
+            with np.errstate(invalid="ignore"):     # (inf x 0: NaN, set to 0 below)
+                c = np.multiply(src[a:a + rows], sc[a:a + rows])
+        np.minimum(c, FLOAT32_MAX, out=c)           # (NaN stays NaN)
         np.maximum(c, -FLOAT32_MAX, out=c)
         np.copyto(c, 0.0, where=np.isnan(c))
-        dst[a:a + FINITE32_CHUNK] = c
+        dst[a:a + rows] = c
     return out
 
 

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from core.reconstruct import (FOOTPRINT_SIGMAS, LEVEL_WEIGHT_CUT, LEVEL_WEIGHT_POWER, MIN_FILTER_STD, NORMAL_STD, SampleGrid, _block_pairs, _blocks,
+from core.reconstruct import (FOOTPRINT_SIGMAS, LEVEL_WEIGHT_CUT, LEVEL_WEIGHT_POWER, MIN_FILTER_STD, NORMAL_STD, SETUP_CHUNK,
+                              SampleGrid, _block_pairs, _blocks,
                               _filter_rows, _gather_levels, _interpolated, _inverse2, _least_error, _level0_pairs, _levels,
                               _stable_order, clamp_filter, filter_params, footprint_radius, gather, gather_moments,
                               max_filter, reconstruct, reconstruct_parts)
@@ -200,14 +201,15 @@ def test_filter_clamps_and_parameters():
     p = filter_params(r @ np.diag([16.0, 1.0]) @ r.T)
     np.testing.assert_allclose(p, [4.0, 1.0, a], rtol=1e-6)
     # the closed form against np.linalg.eigh: the same stds and major axes (angles modulo pi),
-    # angles in (-pi/2, pi/2], 0 for an isotropic filter
+    # angles in (-pi/2, pi/2], 0 for an isotropic filter; over several of its chunks of filters
     rng = np.random.default_rng(4)
-    x, y = rng.uniform(0.2, 9, 500), rng.uniform(0.2, 9, 500)
-    off = rng.uniform(-0.99, 0.99, 500) * np.sqrt(x * y)
-    F = np.stack([x, off, off, y], -1).reshape(5, 100, 2, 2)
+    n = 3 * SETUP_CHUNK + 100
+    x, y = rng.uniform(0.2, 9, n), rng.uniform(0.2, 9, n)
+    off = rng.uniform(-0.99, 0.99, n) * np.sqrt(x * y)
+    F = np.stack([x, off, off, y], -1).reshape(2, n // 2, 2, 2)
     p = filter_params(F)
     w, v = np.linalg.eigh(F)
-    assert p.shape == (5, 100, 3) and p.dtype == np.float32
+    assert p.shape == (2, n // 2, 3) and p.dtype == np.float32
     np.testing.assert_allclose(p[..., :2], np.sqrt(w[..., ::-1]), rtol=1e-6)
     turn = np.angle(np.exp(2j * (p[..., 2] - np.arctan2(v[..., 1, 1], v[..., 0, 1])))) / 2
     assert np.abs(turn).max() < 1e-6 and np.all(np.abs(p[..., 2]) <= np.pi / 2)

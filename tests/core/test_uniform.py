@@ -369,3 +369,23 @@ def test_pass_sums_of_an_ascending_chunk_by_runs_equal_the_binned_sums():
     for name, x in want.items():
         np.testing.assert_allclose(getattr(runs, name), x, rtol=1e-12, atol=1e-12, err_msg=name)
     assert np.count_nonzero(runs.vector.any(axis=1)) > 0
+
+
+def test_finite32_scales_rows_and_keeps_values_finite():
+    # over several of its pieces: NaN -> 0, magnitudes clipped to float32's range, each row
+    # times its scale, and a non-finite value times 0 is 0 (a pixel that is not shown)
+    rng = np.random.default_rng(2)
+    rows = uniform.FINITE32_CHUNK + 77
+    x = rng.normal(0, 10, (rows, 3))
+    x[5, 1], x[6, 0], x[7, 2], x[8, :] = np.nan, np.inf, -1e300, np.inf
+    scale = rng.uniform(0, 2, rows)
+    scale[8] = 0.0
+    got = uniform.finite32(x, scale)
+    with np.errstate(invalid="ignore"):
+        want = x * scale[:, None]
+    want[8] = 0.0
+    want = np.clip(np.nan_to_num(want, nan=0.0), -uniform.FLOAT32_MAX, uniform.FLOAT32_MAX).astype(np.float32)
+    assert got.dtype == np.float32 and got.shape == x.shape
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(uniform.finite32(x.reshape(-1, 1, 3)), uniform.finite32(x, np.ones(rows)).reshape(-1, 1, 3))
+    assert np.isfinite(uniform.finite32(x)).all()
