@@ -24,9 +24,9 @@ def render(scene: Scene, settings: RenderSettings | None = None, progress: Progr
     validate(scene)
     progress = progress or (lambda stage, fraction: None)
     cancel = cancel or (lambda: False)
-    heap.settle_thresholds()
-    if settings.mode == "uniform":
-        from .uniform import render_uniform
-        return render_uniform(scene, settings, progress, cancel)
-    from .adaptive import render_adaptive
-    return render_adaptive(scene, settings, progress, cancel)
+    with heap.kept_freed():
+        if settings.mode == "uniform":
+            from .uniform import render_uniform
+            return render_uniform(scene, settings, progress, cancel)
+        from .adaptive import render_adaptive
+        return render_adaptive(scene, settings, progress, cancel)

@@ -28,6 +28,33 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """
 
 
+# In a fresh interpreter, with the thresholds settled: allocate, touch and free ten 20 MiB arrays
+# (200 MiB, beyond the settled trim threshold) twice, inside ``kept_freed`` or not (small pages: one
+# fault a 4 KiB page); the faults of the second round, the resident memory then and after a free
+# once the body has exited.
+KEPT_PROBE = r"""
+import contextlib, resource, sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from core import heap
+heap.settle_thresholds()
+def round_():
+    arrays = [np.ones(20 << 20, np.uint8) for _ in range(10)]
+    del arrays
+def rss():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize()
+with heap.small_pages(), heap.kept_freed() if sys.argv[2] == "kept" else contextlib.nullcontext():
+    round_()
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    round_()
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+    inside = rss()
+np.ones(1 << 20, np.uint8)
+print(faults, inside, rss())
+"""
+
+
 def _faults(mode):
     out = subprocess.run([sys.executable, "-c", PROBE, str(ROOT), mode], capture_output=True, text=True,
                          check=True)
@@ -66,3 +93,18 @@ def test_small_pages_disable_huge_pages_inside_and_restore_the_setting():
         with heap.small_pages():
             raise RuntimeError
     assert state() == 0
+
+
+@pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc",
+                    reason="the thresholds are glibc's")
+def test_kept_freed_reuses_a_renders_freed_memory_and_gives_it_back_after():
+    def probe(mode):
+        out = subprocess.run([sys.executable, "-c", KEPT_PROBE, str(ROOT), mode], capture_output=True,
+                             text=True, check=True)
+        return [int(v) for v in out.stdout.split()[-3:]]
+    plain, _, _ = probe("plain")
+    kept, inside, after = probe("kept")
+    assert plain > 20000                   # the settled heap trims and faults ~50k pages in again
+    assert kept < 0.02 * plain
+    assert inside > 150 << 20              # kept during the body ...
+    assert after < inside - (100 << 20)    # ... and given back at the next free after it
