@@ -36,7 +36,8 @@ def _clear(scene):
         bpy.data.objects.remove(ob)
     world = scene.world or bpy.data.worlds.new("World")
     scene.world = world
-    world.use_nodes = True
+    if world.node_tree is None:     # Blender < 5.0 (5.0 always gives a node tree)
+        world.use_nodes = True
     bg = world.node_tree.nodes["Background"]
     bg.inputs["Color"].default_value = (0, 0, 0, 1)
     bg.inputs["Strength"].default_value = 1.0
@@ -55,7 +56,8 @@ def _image(name, pixels_top_row_first):
 def _material(name, kind="diffuse", color=(0.8, 0.8, 0.8), rough=0.3, weight=0.5, strength=1.0,
               image=None):
     m = bpy.data.materials.new(name)
-    m.use_nodes = True
+    if m.node_tree is None:         # Blender < 5.0
+        m.use_nodes = True
     nt = m.node_tree
     nt.nodes.clear()
     out = nt.nodes.new("ShaderNodeOutputMaterial")
