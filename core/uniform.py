@@ -439,11 +439,11 @@ def finite32(x, scale=None) -> np.ndarray:
     rows = max(1, FINITE32_CHUNK // max(src.shape[1], 1))
     for a in range(0, src.shape[0], rows):
         if sc is None:
-            c = src[a:a + rows].astype(np.float64)
+            c = np.minimum(src[a:a + rows], FLOAT32_MAX, dtype=np.float64)   # (NaN stays NaN)
         else:
             with np.errstate(invalid="ignore"):     # (inf x 0: NaN, set to 0 below)
                 c = np.multiply(src[a:a + rows], sc[a:a + rows])
-        np.minimum(c, FLOAT32_MAX, out=c)           # (NaN stays NaN)
+            np.minimum(c, FLOAT32_MAX, out=c)
         np.maximum(c, -FLOAT32_MAX, out=c)
         np.copyto(c, 0.0, where=np.isnan(c))
         dst[a:a + rows] = c
