@@ -75,7 +75,10 @@ def kept_freed():
 
 @functools.cache
 def _glibc():
-    """The C library if it is glibc (its mallopt), else None (looked up once)."""
+    """The C library if it is glibc (its mallopt), else None (looked up once; Linux only, as
+    ``_prctl``: elsewhere ctypes.CDLL(None) is not the C library, or raises)."""
+    if not sys.platform.startswith("linux"):
+        return None
     try:
         lib = ctypes.CDLL(None)
         lib.mallopt.argtypes, lib.mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int

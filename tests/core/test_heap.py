@@ -108,3 +108,18 @@ def test_kept_freed_reuses_a_renders_freed_memory_and_gives_it_back_after():
     assert kept < 0.02 * plain
     assert inside > 150 << 20              # kept during the body ...
     assert after < inside - (100 << 20)    # ... and given back at the next free after it
+
+
+@pytest.mark.parametrize("system", ["win32", "darwin"])
+def test_kept_freed_leaves_other_c_libraries_alone(monkeypatch, system):
+    # the extension ships for Windows and macOS too: no glibc there, the body just runs
+    from core import heap
+    heap._glibc.cache_clear()
+    monkeypatch.setattr(sys, "platform", system)
+    try:
+        assert heap._glibc() is None
+        with heap.kept_freed():
+            ran = True
+        assert ran
+    finally:
+        heap._glibc.cache_clear()
