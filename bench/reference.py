@@ -12,7 +12,8 @@ whatever the renderer's convergence rate (stratified sampling converges faster t
 edges, so scaling a render's error by spp would overstate it). ``Reference.relmse`` subtracts
 that estimate's mean: an unbiased estimate of the error against the truth.
 
-relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels (``relmse``).
+relMSE = mean((x - ref)^2 / (ref^2 + 1e-2)) over pixels and channels (``relmse``, per pixel
+``relmse_map``).
 """
 from __future__ import annotations
 
@@ -27,9 +28,15 @@ from core.settings import RenderSettings
 REFERENCE_SEEDS = (12345, 54321)   # the first is the single reference's of earlier sessions (cached as before)
 
 
+def relmse_map(x, ref) -> np.ndarray:
+    """(...) per-pixel relMSE of image ``x`` against ``ref`` (..., 3), the channels' mean of
+    (x - ref)^2 / (ref^2 + 1e-2)."""
+    return np.mean((x - ref) ** 2 / (ref ** 2 + 1e-2), axis=-1)
+
+
 def relmse(x, ref) -> float:
-    """relMSE of image ``x`` against ``ref`` (..., 3): mean((x - ref)^2 / (ref^2 + 1e-2))."""
-    return float(np.mean((x - ref) ** 2 / (ref ** 2 + 1e-2)))
+    """relMSE of image ``x`` against ``ref`` (..., 3): ``relmse_map``'s mean."""
+    return float(relmse_map(x, ref).mean())
 
 
 @dataclass
@@ -55,11 +62,11 @@ class Reference:
     def error_map(self, x) -> np.ndarray:
         """(H, W) per-pixel relMSE of ``x`` (H, W, 3) against the truth: against ``image``, less
         ``floor_map`` (unbiased; sums over many pixels are what it is for)."""
-        return np.mean((x - self.image) ** 2 / (self.image ** 2 + 1e-2), axis=-1) - self.floor_map
+        return relmse_map(x, self.image) - self.floor_map
 
     def relmse(self, x) -> float:
-        """relMSE of ``x`` against the truth: against ``image``, less ``floor`` (unbiased)."""
-        return relmse(x, self.image) - self.floor
+        """relMSE of ``x`` against the truth: ``error_map``'s mean (unbiased)."""
+        return float(self.error_map(x).mean())
 
 
 def reference(scene, spp: int, cache: pathlib.Path | None = None, seeds=REFERENCE_SEEDS, **settings) -> Reference:

@@ -138,12 +138,12 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
     with small_pages():
         t = _time.perf_counter()
         report("reconstruction", 0.0)
-        sgrid = acc.grid(w, h)
         F = budget_filters(pl.F, spent.sum() / max(pixels.size, 1), window)
         if cancelled or cancel():
             cancelled = True
             rgb = None
         else:
+            sgrid = acc.grid(w, h)
             albedo = (passes.albedo / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
             normal = (passes.normal / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
             try:
