@@ -149,7 +149,9 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
             try:
                 with switch_interval():
                     rgb = reconstruct(sgrid, F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal,
+                                      albedo_var=passes.albedo_variance().reshape(h, w, 3),
                                       workers=workers, cancel=cancel, first=acc.first(),
+                                      albedo_first=acc.first_albedo,
                                       progress=lambda f: report("reconstruction", f))
             except Cancelled:          # (the samples box-filtered, as above)
                 cancelled = True
@@ -221,7 +223,7 @@ def _sample(ctx, settings, pixels, pl, size, cancel, deadline, tick, workers, st
     # (which cannot see what a mirror reflects); the samples' variance decides for them too
     fixed = np.full(p, -1, np.int64)
     acc = _SampleStore(npx)
-    passes = PassSums(npx)
+    passes = PassSums(npx, albedo_squares=True)
     spent = np.zeros(p, np.int64)
     rounds = 0
     cancelled = False
@@ -249,6 +251,8 @@ def _sample(ctx, settings, pixels, pl, size, cancel, deadline, tick, workers, st
                                        lambda f: tick(frac(f)), workers)
         spent += got
         rounds += 1
+        if rounds == 1:
+            acc.first_albedo = passes.albedo.copy()
         if cancelled or got.sum() < extra.sum():
             break
         nxt = budget_spp if plain and rounds == 1 else None      # the variance round, if left
@@ -335,8 +339,9 @@ def _sample_round(ctx, settings, pixels, extra, acc, passes, cancel, deadline, r
 
 class _SampleStore:
     """Per-pixel sums of the radiance samples of all rounds (rgb, rgb^2, count) and of the first
-    round's (rgb, count): all the reconstruction and the error estimate read, so the samples
-    themselves are not kept."""
+    round's (rgb, count), and the Albedo pass's sums after the first round (``first_albedo``,
+    (NPX, 3), set by ``_sample``; None before): all the reconstruction and the error estimate
+    read, so the samples themselves are not kept."""
 
     def __init__(self, npx):
         self.npx = npx
@@ -345,6 +350,7 @@ class _SampleStore:
         self.n = np.zeros(npx, np.int64)
         self.first_sum = np.zeros((npx, 3))
         self.first_n = np.zeros(npx, np.int64)
+        self.first_albedo = None
 
     def add(self, rgb, pixel, first: bool = False):
         """Add samples ``rgb`` (N, 3) of pixels ``pixel`` (N,), of the first round if ``first``.

@@ -1149,7 +1149,8 @@ def _pair_weights(p, q, e, guide_p, guide_q):
 def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
                 albedo: np.ndarray | None = None, normal: np.ndarray | None = None,
                 albedo_var: np.ndarray | None = None, radiance_guide: bool = True,
-                workers: int = 1, cancel=None, progress=None, first=None) -> np.ndarray:
+                workers: int = 1, cancel=None, progress=None, first=None,
+                albedo_first: np.ndarray | None = None) -> np.ndarray:
     """The adaptive renderer's image (H, W, C) float64 from its samples ``grid`` and filters ``cov``
     (H, W, 2, 2) px^2 (``window``: the filter_window std cap, px). The variances come from the
     samples (with ``albedo``, from the demodulated samples). ``workers``: threads the filter
@@ -1162,6 +1163,8 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
     sums (P, C)): each pixel's first stratified set of samples (a subset of ``grid``'s, the
     renderer's first round), which scales the (demodulated) variances of the levels (step 2) to
     the noise the samples measure (``stratified_noise``); None: the samples' variance / n.
+    ``albedo_first`` (P, C): the Albedo pass's sums over that first set, which scales
+    ``albedo_var`` likewise (``albedo_stratification``).
 
     1. Albedo demodulation (``albedo`` (H, W, C), the Albedo pass: each pixel's mean reflectance
        over its own samples): every sample is divided by its pixel's albedo m_p (floored at
@@ -1171,9 +1174,10 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
        the within-pixel texture variation, which m_p shares sample for sample, leaves E's noise;
        where the texture is blurred (defocus, motion) and the pass noisy, the albedo's own level
        choice filters it. That choice needs the albedo's per-sample variance within each pixel,
-       ``albedo_var`` (H, W, C); without it, it is taken as ALBEDO_NOISE_SHARE of the
-       demodulated radiance's relative variance, times m_p^2 (too low where the albedo's
-       variation dominates the samples' variance).
+       ``albedo_var`` (H, W, C), scaled by ``albedo_stratification`` given ``first`` and
+       ``albedo_first``; without it, it is taken as ALBEDO_NOISE_SHARE of the demodulated
+       radiance's relative variance, times m_p^2 (too low where the albedo's variation
+       dominates the samples' variance).
     2. Levels: gathers with ``cov`` and with NARROW_SCALES times as wide filters (std), each with
        the variance of its mean (``gather_moments``, from the pixels' sample variances; the widest
        one interpolates between even pixels from SUBSAMPLE_RADIUS on, as ``gather`` does at its
@@ -1204,25 +1208,26 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
        left out (equal-spp ratio, seeds 1-6: helicopter 0.484 -> 0.476, snooker 0.313 -> 0.308,
        test scene 0.527 -> 0.517; narrower levels at (0.6, 0.4) instead of (0.55, 0.3) then:
        0.459 / 0.306 / 0.516). See docs/math.md for the measurements behind each step."""
-    parts = _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel, progress, first)
+    parts = _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel, progress, first,
+                    albedo_first)
     return parts[0] * parts[1] if albedo is not None else parts[0]
 
 
 def reconstruct_parts(grid: SampleGrid, cov: np.ndarray, window, albedo: np.ndarray,
                       normal: np.ndarray | None = None, albedo_var: np.ndarray | None = None,
                       radiance_guide: bool = True, workers: int = 1, cancel=None,
-                      progress=None, first=None) -> tuple[np.ndarray, np.ndarray]:
+                      progress=None, first=None, albedo_first=None) -> tuple[np.ndarray, np.ndarray]:
     """The two factors of ``reconstruct``'s image with ``albedo`` (same arguments): the
     reconstructed demodulated radiance E and albedo A, each (H, W, C) float64, each from its own
     level choice; the image is E * A. (bench/bench_error_parts.py swaps either for an exact one
     to tell their errors apart.)"""
     E, A = _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel, progress,
-                   first)
+                   first, albedo_first)
     return E, A
 
 
 def _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, cancel, progress,
-            first) -> list:
+            first, albedo_first) -> list:
     """``reconstruct``'s parts (``_image_parts``, same arguments) as [(H, W, C)] float64, band by
     band of rows when the image is larger than BAND_PIXELS (``_band_plan``): each band is
     reconstructed as an image of its own rows and halo rows on either side, which hold all that
@@ -1236,7 +1241,7 @@ def _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, worke
     stop = _Stop(cancel)
     if rows >= h:
         return _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, stop,
-                            _share(progress), blocks, first)
+                            _share(progress), blocks, first, albedo_first)
     take = (lambda x, a, b: None if x is None else np.asarray(x).reshape(h, w, -1)[a:b])
     rows_of = (lambda x, a, b: None if x is None else tuple(np.asarray(y)[a * w:b * w] for y in x))
     n = -(-h // rows)
@@ -1248,7 +1253,7 @@ def _banded(grid, cov, window, albedo, normal, albedo_var, radiance_guide, worke
         tick = None if progress is None else (lambda f, i=i: progress((i + GATHER_SHARE * f) / n))
         band = _image_parts(grid.rows(a, b), cov[a:b], window, take(albedo, a, b), take(normal, a, b),
                             take(albedo_var, a, b), radiance_guide, workers, stop, tick, blocks,
-                            rows_of(first, a, b))
+                            rows_of(first, a, b), take(albedo_first, a, b))
         if out is None:
             out = [np.empty((h, w, x.shape[-1])) for x in band]
         for o, x in zip(out, band):
@@ -1290,7 +1295,7 @@ def _band_plan(cov, window, w, h):
 
 
 def _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, workers, stop, progress,
-                 blocks, first) -> list:
+                 blocks, first, albedo_first) -> list:
     """``reconstruct`` of one image (its steps) as a list of (H, W, C) float64: [image] without
     ``albedo``, [E, A] with it; ``stop`` a _Stop, ``progress`` the gathers' (or None), ``blocks``
     the filter images' block choice (``_gather_levels``)."""
@@ -1318,6 +1323,11 @@ def _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, 
     else:
         va = np.mean(np.asarray(albedo_var, np.float64).reshape(npx, -1), axis=1)
         va = np.where(np.isfinite(va), np.maximum(va, 0.0), 0.0)
+        if first is not None and albedo_first is not None:
+            raw = np.asarray(albedo, np.float64).reshape(npx, -1)
+            raw = np.where(np.isfinite(raw), raw, 0.0)
+            va = va * albedo_stratification(counts, raw * n1, (first[0], np.asarray(albedo_first).reshape(npx, -1)),
+                                            va, w, h)
     data = np.concatenate([sums / m, m * n1, n1], 1)
     guide = _guides(nguide, data[:, :nc], counts, counts * vd, w, h, radiance_guide)
     if first is not None:                # (after the guide's tolerance and the albedo's share)
@@ -1339,7 +1349,7 @@ def _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, 
     return [E.reshape(h, w, -1), A.reshape(h, w, -1)]
 
 
-def stratified_noise(counts, sums, first, var, scale, w, h) -> np.ndarray:
+def stratified_noise(counts, sums, first, var, scale, w, h, radius=None, unknown=1.0) -> np.ndarray:
     """(P,) factor in [0, 1] on the per-sample variances ``var`` (P,) (``SampleGrid.sample_variance``
     of the values divided by ``scale`` (P, C), or None) that gives the noise of the pixels' means
     as their samples measure it, from two independent stratified sets in each pixel: ``first`` =
@@ -1349,7 +1359,7 @@ def stratified_noise(counts, sums, first, var, scale, w, h) -> np.ndarray:
     means measures how much: with n1 + n2 = n samples, (m1 - m2)^2 n1 n2 / n^2 estimates the
     mean's variance (exactly for either scaling as n^-1, within 4% for n^-1.5 at 38 + 26). The
     factor is the ratio of these estimates to var / n, each summed over the
-    (2 STRATIFIED_NOISE_RADIUS + 1)^2 box of pixels with samples in both sets (1 where none),
+    (2 ``radius`` + 1)^2 box (default STRATIFIED_NOISE_RADIUS) of pixels with samples in both sets (``unknown`` where none),
     clipped to [0, 1]. ``reconstruct`` scales the variances of its gathers and box level by it, not
     those its edge-stopping tolerance and the Albedo pass's noise share are taken from (their
     constants were set on var / n). Equal-spp ratio against uniform (64 spp, 4096-spp references,
@@ -1369,13 +1379,44 @@ def stratified_noise(counts, sums, first, var, scale, w, h) -> np.ndarray:
         d /= scale
     two = np.where(both, _channel_mean(d * d) * n1 * n2 / np.maximum(n * n, 1.0), 0.0)
     iid = np.where(both, var / np.maximum(n, 1.0), 0.0)
-    box = (lambda a: _box_mean(a.reshape(h, w), STRATIFIED_NOISE_RADIUS, "constant").ravel())
+    r = STRATIFIED_NOISE_RADIUS if radius is None else radius
+    box = (lambda a: _box_mean(a.reshape(h, w), r, "constant").ravel())
     den = box(iid)                       # (0 where no pixel of the box has both sets)
     ratio = np.clip(box(two) / np.maximum(den, 1e-300), 0.0, 1.0)
-    return np.where(den > 0, ratio, 1.0)
+    return np.where(den > 0, ratio, unknown)
 
 
 STRATIFIED_NOISE_RADIUS = 2   # px: half-width of the box ``stratified_noise`` pools over
+
+
+def albedo_stratification(counts, sums, first, var, w, h) -> np.ndarray:
+    """(P,) factor on the Albedo pass's per-sample variances ``var`` (P,) for the albedo's level
+    choice, from its ``sums`` (P, C) over all samples and ``first`` = (counts (P,), sums (P, C))
+    over the first set: f = ``stratified_noise`` pooled over ALBEDO_NOISE_RADIUS, mapped to
+    ALBEDO_STRATIFIED + (1 - ALBEDO_STRATIFIED) clip((f - ALBEDO_IID_FROM) / (1 - ALBEDO_IID_FROM),
+    0, 1). Where the two sets disagree about as much as independent samples would (f near 1: an
+    albedo varying below the strata, a fine noise texture), the whole per-sample variance; where
+    they agree far better (edges, which stratified means resolve at n^-1.5), ALBEDO_STRATIFIED of
+    it; so too where no pixel of the box has both sets (most pixels of a 64-spp render get no
+    samples in the variance round: 63% on the helicopter). The measured f itself (pooled, median
+    0.23 on the helicopter, 0.18 on the snooker, 0.62 on the test scene) lets the albedo's level
+    choice filter the sample scenes' defocused checker walls wider than their blur, a bias its
+    increments miss. Equal-spp ratios adaptive / uniform with the reference pair, helicopter /
+    snooker at 320x180, 64 spp, seeds 1-3 (the test scene of bench_quality.py at 48x32, 16 spp,
+    seeds 1-6): ALBEDO_NOISE_SHARE instead, 0.240 / 0.140 (0.551); the per-sample variance
+    (captured inputs), 0.346 / 0.144; f, 0.264 / 0.133; 0.1 of it everywhere, 0.226 / 0.131
+    (0.575; a fine noise texture keeps its noise: 0.49 of its box error against 0.03); this
+    mapping, 0.235 / 0.131 (0.488), from 0.3 / 0.5 / 0.7: 0.237 / 0.232 / 0.229 on the
+    helicopter (captured), 0.480 / 0.511 / - on the test scene (docs/math.md section 3,
+    fourteenth session)."""
+    f = stratified_noise(counts, sums, first, var, None, w, h, ALBEDO_NOISE_RADIUS, unknown=0.0)
+    ramp = np.clip((f - ALBEDO_IID_FROM) / (1.0 - ALBEDO_IID_FROM), 0.0, 1.0)
+    return ALBEDO_STRATIFIED + (1.0 - ALBEDO_STRATIFIED) * ramp
+
+
+ALBEDO_NOISE_RADIUS = 4   # px: half-width of the box ``albedo_stratification`` pools over
+ALBEDO_STRATIFIED = 0.1   # share of the albedo's per-sample variance / n taken as its mean's noise ...
+ALBEDO_IID_FROM = 0.4     # ... rising to all of it as the two sets' factor goes from this to 1
 
 
 def _share(progress):

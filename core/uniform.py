@@ -326,12 +326,14 @@ def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
 
 class PassSums:
     """Per-pixel sums of the Depth, Vector, Albedo and Normal passes and sample counts over
-    SampleChunks, for ``npx`` pixels (the module docstring's conventions: box filter per pixel)."""
+    SampleChunks, for ``npx`` pixels (the module docstring's conventions: box filter per pixel);
+    with ``albedo_squares``, also the albedo's squares (``albedo_sq``, for ``albedo_variance``)."""
 
-    def __init__(self, npx):
+    def __init__(self, npx, albedo_squares: bool = False):
         self.count = np.zeros(npx)
         self.depth = np.full(npx, MISS_DEPTH)
         self.albedo = np.zeros((npx, 3))
+        self.albedo_sq = np.zeros((npx, 3)) if albedo_squares else None
         self.normal = np.zeros((npx, 3))
         self.vector = np.zeros((npx, 4))
 
@@ -359,6 +361,8 @@ class PassSums:
             np.minimum.at(self.depth, c.hit_pixel, c.depth)
             bins = {}
             self.albedo[span] += _bin_rows(c.hit_pixel - lo, c.albedo, size, bins)
+            if self.albedo_sq is not None:
+                self.albedo_sq[span] += _bin_rows(c.hit_pixel - lo, c.albedo * c.albedo, size, bins)
             self.normal[span] += _bin_rows(c.hit_pixel - lo, c.normal, size, bins)
         if c.vec_pixel is not None:
             self.vector[span] += _bin_rows(c.vec_pixel - lo, c.vector, size, {})
@@ -370,6 +374,8 @@ class PassSums:
             px, starts = hits
             self.depth[px] = np.minimum(self.depth[px], np.minimum.reduceat(c.depth, starts))
             geometry.add_rows(self.albedo, px, np.add.reduceat(c.albedo, starts, axis=0))
+            if self.albedo_sq is not None:
+                geometry.add_rows(self.albedo_sq, px, np.add.reduceat(c.albedo * c.albedo, starts, axis=0))
             geometry.add_rows(self.normal, px, np.add.reduceat(c.normal, starts, axis=0))
         if vec is not None:
             geometry.add_rows(self.vector, vec[0], np.add.reduceat(c.vector, vec[1], axis=0))
@@ -381,6 +387,14 @@ class PassSums:
             got = None if rows is None else ascending_runs(rows // spp)
             return None if got is None else (pixels[got[0]], got[1])
         self._add_runs(c, runs(c.hit_rows), runs(c.vec_rows))
+
+    def albedo_variance(self) -> np.ndarray:
+        """(NPX, 3) per-sample variance of the albedo within each pixel, over all its samples
+        (misses count as albedo 0, as in the pass; unbiased, 0 below two samples); needs
+        ``albedo_squares``."""
+        n = np.maximum(self.count, 1.0)[:, None]
+        mean = self.albedo / n
+        return np.maximum(self.albedo_sq / n - mean * mean, 0.0) * (n / np.maximum(n - 1.0, 1.0))
 
     def result(self, w, h, done) -> dict:
         """The passes (H, W, C) float32; Depth 0 outside the ``done`` (NPX,) pixels."""

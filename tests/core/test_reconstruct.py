@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from core.reconstruct import (FOOTPRINT_SIGMAS, LEVEL_WEIGHT_CUT, LEVEL_WEIGHT_POWER, MIN_FILTER_STD, NORMAL_STD, SETUP_CHUNK,
+from core.reconstruct import (ALBEDO_STRATIFIED, FOOTPRINT_SIGMAS, LEVEL_WEIGHT_CUT, LEVEL_WEIGHT_POWER, MIN_FILTER_STD, NORMAL_STD, SETUP_CHUNK,
                               SampleGrid, _block_pairs, _blocks,
                               _filter_rows, _gather_levels, _interpolated, _inverse2, _least_error, _level0_pairs, _levels,
-                              _stable_order, clamp_filter, filter_params, footprint_radius, gather, gather_moments,
+                              _stable_order, albedo_stratification, clamp_filter, filter_params, footprint_radius, gather, gather_moments,
                               max_filter, reconstruct, reconstruct_parts)
 
 
@@ -537,6 +537,31 @@ def test_albedo_of_a_blurred_texture_is_filtered_too():
     err = lambda a: np.mean((a - 0.55) ** 2)
     assert err(out) < 0.2 * err(grid.box())
     assert err(out) < 2.0 * err(reconstruct(grid, F, 8.0))
+
+
+def test_albedo_stratification_keeps_independent_noise_and_discounts_resolved_edges():
+    """Two sets of 24 samples in each pixel. Albedo drawn independently per sample (0.2 or 0.9:
+    a texture finer than the strata): the sets' means differ as independent samples' would, and
+    the factor keeps most of the per-sample variance. An edge at a random place in each pixel,
+    the samples stratified across it: the means agree far better than var / n says, and the
+    factor is ALBEDO_STRATIFIED."""
+    rng = np.random.default_rng(3)
+    w, h, n1, n2 = 24, 16, 24, 24
+    p = w * h
+
+    def factor(albedo_of):
+        a1, a2 = albedo_of(n1), albedo_of(n2)
+        var = np.concatenate([a1, a2], 1).var(1, ddof=1)
+        sums = (a1.sum(1) + a2.sum(1))[:, None] * np.ones(3)
+        first = (np.full(p, n1), a1.sum(1)[:, None] * np.ones(3))
+        return albedo_stratification(np.full(p, n1 + n2), sums, first, var, w, h)
+
+    iid = factor(lambda n: np.where(rng.random((p, n)) < 0.5, 0.2, 0.9))
+    edge = rng.random(p)[:, None]
+    resolved = factor(lambda n: np.where((np.arange(n) + rng.random((p, n))) / n < edge, 0.9, 0.2))
+    assert iid.mean() > 0.8 and np.median(iid) > 0.95
+    assert np.all((iid >= ALBEDO_STRATIFIED) & (iid <= 1.0))
+    np.testing.assert_allclose(resolved, ALBEDO_STRATIFIED, rtol=1e-12)
 
 
 def test_elongated_wide_filters_keep_their_short_axis():

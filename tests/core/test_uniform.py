@@ -329,11 +329,11 @@ def test_pass_sums_over_a_chunks_own_pixels_equal_the_span_sums(spp):
     pixels = np.random.default_rng(3).permutation(120)[:90]
     c = uniform.trace_chunk(ctx, (2, 0), np.full(pixels.size, spp), pixels)
     assert 0 < c.hit_pixel.size < c.pixel.size and 0 < c.vec_pixel.size < c.hit_pixel.size
-    own, span = uniform.PassSums(120), uniform.PassSums(120)
+    own, span = uniform.PassSums(120, albedo_squares=True), uniform.PassSums(120, albedo_squares=True)
     for sums in (own, span):  # twice: sums added to sums already there
         sums.add(c, pixels, spp) if sums is own else sums.add(c)
         sums.add(c, pixels, spp) if sums is own else sums.add(c)
-    for name in ("count", "depth", "albedo", "normal", "vector"):
+    for name in ("count", "depth", "albedo", "albedo_sq", "normal", "vector"):
         np.testing.assert_array_equal(getattr(own, name), getattr(span, name), err_msg=name)
     assert np.count_nonzero(own.vector.any(axis=1)) > 0 and np.all(own.count[pixels] == 2 * spp)
 
@@ -356,19 +356,26 @@ def test_pass_sums_of_an_ascending_chunk_by_runs_equal_the_binned_sums():
     counts = rng.integers(1, 41, pixels.size)
     c = uniform.trace_chunk(ctx, (2, 1), counts, pixels)
     assert 0 < c.hit_pixel.size < c.pixel.size and 0 < c.vec_pixel.size < c.hit_pixel.size
-    runs = uniform.PassSums(120)
+    runs = uniform.PassSums(120, albedo_squares=True)
     runs.add(c)
     runs.add(c)
     want = {"count": np.bincount(c.pixel, None, 120) * 2.0}
     for name, px in (("albedo", c.hit_pixel), ("normal", c.hit_pixel), ("vector", c.vec_pixel)):
         x = getattr(c, name)
         want[name] = 2 * np.stack([np.bincount(px, x[:, j], 120) for j in range(x.shape[1])], 1)
+    want["albedo_sq"] = 2 * np.stack([np.bincount(c.hit_pixel, c.albedo[:, j] ** 2, 120) for j in range(3)], 1)
     depth = np.full(120, uniform.MISS_DEPTH)
     np.minimum.at(depth, c.hit_pixel, c.depth)
     want["depth"] = depth
     for name, x in want.items():
         np.testing.assert_allclose(getattr(runs, name), x, rtol=1e-12, atol=1e-12, err_msg=name)
     assert np.count_nonzero(runs.vector.any(axis=1)) > 0
+    # the per-sample variance within each pixel, misses as albedo 0 (the chunk added twice)
+    for p in pixels[counts >= 2]:
+        a = np.zeros((2 * counts[pixels == p][0], 3))
+        own = c.albedo[c.hit_pixel == p]
+        a[:2 * own.shape[0]] = np.concatenate([own, own])
+        np.testing.assert_allclose(runs.albedo_variance()[p], a.var(0, ddof=1), rtol=1e-9, atol=1e-12)
 
 
 def test_finite32_scales_rows_and_keeps_values_finite():
