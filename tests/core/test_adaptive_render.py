@@ -51,7 +51,7 @@ def test_adaptive_beats_uniform_at_equal_sample_budget():
         assert ada.stats["samples"] == uni.stats["samples"] == 16 * 48 * 32
         e_uni.append(relmse(uni.image[..., :3], ref))
         e_ada.append(relmse(ada.image[..., :3], ref))
-    assert np.mean(e_ada) < 0.65 * np.mean(e_uni)   # measured 0.52 (seeds 1-3); other triples 0.50-0.59
+    assert np.mean(e_ada) < 0.65 * np.mean(e_uni)   # measured 0.49 (seeds 1-3; 0.55 before the albedo's own variance)
     # the defocused wall and the moving box got wider filters than the in-focus sphere
     F = ada.passes["Filter"][..., 0]
     depth = ada.passes["Depth"][..., 0]
@@ -408,3 +408,32 @@ def test_cancel_during_the_reconstruction_returns_the_box_filtered_samples():
     np.testing.assert_array_equal(during.image, before.image)
     full = core.render(scene, settings)
     assert not np.array_equal(full.image, during.image) and not full.cancelled
+
+
+def test_reconstruction_gets_the_albedos_variance_and_first_round_sums(monkeypatch):
+    """The render hands the reconstruction the Albedo pass's per-sample variance and its sums
+    over the first round (reconstruct.albedo_stratification): the first round's sums are part
+    of all the samples', all of them where a pixel got no later samples, and the textured wall's
+    pixels vary."""
+    scene = defocus_motion_scene()
+    got = {}
+    original = adaptive.reconstruct
+
+    def spy(grid, cov, window, **kw):
+        got.update(kw, counts=grid.counts.copy())
+        return original(grid, cov, window, **kw)
+
+    monkeypatch.setattr(adaptive, "reconstruct", spy)
+    r = core.render(scene, RenderSettings(spp=16, covariance_paths=8, seed=2))
+    assert r.stats["rounds"] == 2
+    n, (n1, _) = got["counts"], got["first"]
+    sums = got["albedo"].reshape(-1, 3) * n[:, None]
+    first = got["albedo_first"]
+    assert first.shape == sums.shape and np.all(first <= sums + 1e-9)
+    only = n1 == n
+    assert 0 < only.sum() < n.size
+    np.testing.assert_allclose(first[only], sums[only], rtol=1e-12, atol=1e-12)
+    assert np.mean(first[~only].sum(1) < sums[~only].sum(1) - 1e-9) > 0.9     # (not the final sums)
+    var = got["albedo_var"].reshape(-1, 3)
+    wall = r.passes["Depth"][..., 0].ravel() > 6.5
+    assert np.all(np.isfinite(var) & (var >= 0)) and np.median(var[wall & (n >= 4)]) > 1e-3
