@@ -1324,10 +1324,9 @@ def _image_parts(grid, cov, window, albedo, normal, albedo_var, radiance_guide, 
         va = np.mean(np.asarray(albedo_var, np.float64).reshape(npx, -1), axis=1)
         va = np.where(np.isfinite(va), np.maximum(va, 0.0), 0.0)
         if first is not None and albedo_first is not None:
-            raw = np.asarray(albedo, np.float64).reshape(npx, -1)
-            raw = np.where(np.isfinite(raw), raw, 0.0)
-            va = va * albedo_stratification(counts, raw * n1, (first[0], np.asarray(albedo_first).reshape(npx, -1)),
-                                            va, w, h)
+            raw, af = (np.asarray(x, np.float64).reshape(npx, -1) for x in (albedo, albedo_first))
+            raw, af = (np.where(np.isfinite(x), x, 0.0) for x in (raw, af))
+            va = va * albedo_stratification(counts, raw * n1, (first[0], af), va, w, h)
     data = np.concatenate([sums / m, m * n1, n1], 1)
     guide = _guides(nguide, data[:, :nc], counts, counts * vd, w, h, radiance_guide)
     if first is not None:                # (after the guide's tolerance and the albedo's share)

@@ -564,6 +564,24 @@ def test_albedo_stratification_keeps_independent_noise_and_discounts_resolved_ed
     np.testing.assert_allclose(resolved, ALBEDO_STRATIFIED, rtol=1e-12)
 
 
+def test_non_finite_albedo_inputs_leave_the_image_finite():
+    """NaN and inf in the Albedo pass, its per-sample variance and its first-round sums (a broken
+    texture): the reconstruction with the albedo's stratification stays finite everywhere."""
+    rng = np.random.default_rng(4)
+    w, h, spp = 16, 12, 8
+    pix, px = _edge_samples(rng, w, h, spp, 0.0)
+    grid = SampleGrid.from_samples(px, rng.random((pix.size, 3)), pix, w, h)
+    albedo = rng.random((h, w, 3))
+    albedo[2, 3] = np.nan
+    var = 0.1 * rng.random((h, w, 3))
+    var[4, 5, 1], var[5, 5] = np.nan, np.inf
+    first_albedo = albedo.reshape(-1, 3) * 4
+    first_albedo[7], first_albedo[8, 0] = np.nan, np.inf
+    out = reconstruct(grid, np.broadcast_to(np.eye(2) * 2.0, (h, w, 2, 2)), 8.0, albedo=albedo, albedo_var=var,
+                      first=(np.full(w * h, 4), 0.5 * grid.sums()), albedo_first=first_albedo)
+    assert np.isfinite(out).all()
+
+
 def test_elongated_wide_filters_keep_their_short_axis():
     """An 8 x 1 px filter (motion blur along x) over a vertical gradient: the block levels must
     resolve the 1 px axis (blocks sized by the long axis alone gave steps of about a row)."""
