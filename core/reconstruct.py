@@ -1357,9 +1357,9 @@ def stratified_noise(counts, sums, first, var, scale, w, h, radius=None, unknown
     pixel's smooth or edged integrand: n^-1.5 against n^-1), and the difference of the two sets'
     means measures how much: with n1 + n2 = n samples, (m1 - m2)^2 n1 n2 / n^2 estimates the
     mean's variance (exactly for either scaling as n^-1, within 4% for n^-1.5 at 38 + 26). The
-    factor is the ratio of these estimates to var / n, each summed over the
-    (2 ``radius`` + 1)^2 box (default STRATIFIED_NOISE_RADIUS) of pixels with samples in both sets (``unknown`` where none),
-    clipped to [0, 1]. ``reconstruct`` scales the variances of its gathers and box level by it, not
+    factor is the ratio of these estimates to var / n, each summed over the (2 ``radius`` + 1)^2
+    box (default STRATIFIED_NOISE_RADIUS) of pixels with samples in both sets (``unknown`` where
+    none), clipped to [0, 1]. ``reconstruct`` scales the variances of its gathers and box level by it, not
     those its edge-stopping tolerance and the Albedo pass's noise share are taken from (their
     constants were set on var / n). Equal-spp ratio against uniform (64 spp, 4096-spp references,
     seeds 1-3; 160x90: bench_quality.py's default, 32 spp, seeds 1-6), without -> with:
