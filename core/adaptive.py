@@ -55,7 +55,7 @@ from .occlusion_grid import OcclusionGrid
 from .prediction import plan
 from .reconstruct import Cancelled, SampleGrid, clamp_filter, filter_params, reconstruct
 from .result import Result
-from .uniform import PassSums, TraceContext, ascending_runs, finite32, trace_chunk
+from .uniform import PassSums, TraceContext, ascending_runs, finite32, sample_moments, trace_chunk
 from .workers import in_order, switch_interval
 
 SAMPLES_PER_CHUNK = 65536      # radiance samples per chunk at 1 light sample, scaled by 2 / (1 + k)
@@ -382,10 +382,7 @@ class _SampleStore:
 
     def moments(self, pixels):
         """Per-pixel mean and per-sample variance (P, 3) of the listed pixels."""
-        n = np.maximum(self.n[pixels], 1.0)[:, None]
-        mean = self.sum[pixels] / n
-        var = np.maximum(self.sq[pixels] / n - mean ** 2, 0.0) * (n / np.maximum(n - 1.0, 1.0))
-        return mean, var
+        return sample_moments(self.sum[pixels], self.sq[pixels], self.n[pixels])
 
     def grid(self, w, h) -> SampleGrid:
         return SampleGrid.from_moments(self.n, self.sum, self.sq, w, h)

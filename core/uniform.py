@@ -390,11 +390,8 @@ class PassSums:
 
     def albedo_variance(self) -> np.ndarray:
         """(NPX, 3) per-sample variance of the albedo within each pixel, over all its samples
-        (misses count as albedo 0, as in the pass; unbiased, 0 below two samples); needs
-        ``albedo_squares``."""
-        n = np.maximum(self.count, 1.0)[:, None]
-        mean = self.albedo / n
-        return np.maximum(self.albedo_sq / n - mean * mean, 0.0) * (n / np.maximum(n - 1.0, 1.0))
+        (misses count as albedo 0, as in the pass; ``sample_moments``); needs ``albedo_squares``."""
+        return sample_moments(self.albedo, self.albedo_sq, self.count)[1]
 
     def result(self, w, h, done) -> dict:
         """The passes (H, W, C) float32; Depth 0 outside the ``done`` (NPX,) pixels."""
@@ -405,6 +402,14 @@ class PassSums:
             "Albedo": finite32(self.albedo, inv).reshape(h, w, 3),
             "Normal": finite32(self.normal, inv).reshape(h, w, 3),
         }
+
+
+def sample_moments(sums, squares, counts):
+    """Per-pixel mean and unbiased per-sample variance (P, C) from the sums and the sums of
+    squares (P, C) of ``counts`` (P,) samples each (variance 0 below two samples)."""
+    n = np.maximum(counts, 1.0)[:, None]
+    mean = sums / n
+    return mean, np.maximum(squares / n - mean * mean, 0.0) * (n / np.maximum(n - 1.0, 1.0))
 
 
 def ascending_runs(key):
