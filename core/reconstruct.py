@@ -1202,8 +1202,14 @@ def reconstruct(grid: SampleGrid, cov: np.ndarray, window=8.0,
        variance only. Without the significance margin 6% of a flat region's pixels leave the
        wide level on noise alone (blotches). Adjacent levels differ by little noise, so the
        increments are estimated far better than a wide level's difference from the noisy
-       narrowest one. Where the widest level has the least estimated error it is kept alone;
-       elsewhere the estimates are uncertain between neighbouring widths, and the levels are
+       narrowest one. Each level's estimated error is then averaged over the
+       (2 LEVEL_ERROR_SMOOTH + 1)^2 box, relative to l^2 + BIAS_RELATIVE_EPS as the increments
+       (equal-spp ratio with the reference pair, 320x180, 64 spp, seeds 1-3: helicopter 0.235 ->
+       0.230, snooker 0.131 both; 160x90, 32 spp, seeds 1-6: 0.377 -> 0.370, 0.195 -> 0.196;
+       the test scene 0.488 -> 0.477; in absolute terms the same on the sample scenes, but a
+       dark pixel beside a bright biased one took its noisy box level; the variances alone
+       averaged: helicopter 0.232). Where the widest level has the least estimated error it is
+       kept alone; elsewhere the estimates are uncertain between neighbouring widths, and the levels are
        mixed with weights (min_j err_j / err_i)^LEVEL_WEIGHT_POWER, those under LEVEL_WEIGHT_CUT
        left out (equal-spp ratio, seeds 1-6: helicopter 0.484 -> 0.476, snooker 0.313 -> 0.308,
        test scene 0.527 -> 0.517; narrower levels at (0.6, 0.4) instead of (0.55, 0.3) then:
@@ -1503,7 +1509,8 @@ def _least_error(L, V, w: int, h: int, checkpoint=None) -> np.ndarray:
     pages from the kernel each time (docs/math.md, tenth session). ``checkpoint()`` (or None)
     before each band: a cancel's (``_Stop``), which raises Cancelled."""
     rows = max(1, LEVEL_BAND_PIXELS // max(w, 1))
-    halo = 1 + BIAS_SMOOTH        # rows read around a band: the 3 x 3 low-pass of L[n], then the bias box
+    halo = 1 + BIAS_SMOOTH + LEVEL_ERROR_SMOOTH   # rows read around a band: the 3 x 3 low-pass of L[n],
+    #                                               then the bias box, then the error box
     out = np.empty((h * w, L[0].shape[1]))
     for y0 in range(0, h, rows):
         if checkpoint is not None:
@@ -1517,6 +1524,7 @@ def _least_error(L, V, w: int, h: int, checkpoint=None) -> np.ndarray:
 
 
 LEVEL_BAND_PIXELS = 1 << 16   # _least_error: pixels per band
+LEVEL_ERROR_SMOOTH = 1        # px: half-width of the box averaging each level's estimated error
 
 
 def _least_error_rows(L, V, w: int, h: int) -> np.ndarray:
@@ -1536,6 +1544,8 @@ def _least_error_rows(L, V, w: int, h: int) -> np.ndarray:
         bias2 += np.maximum(inc, 0.0) / rel
         np.add(V[i], bias2.ravel(), out=err[i])
     np.maximum(err, 1e-300, out=err)
+    for e in err:                                        # (in relative terms, as the bias)
+        e[...] = (_box_mean((e.reshape(h, w) * rel), LEVEL_ERROR_SMOOTH) / rel).ravel()
     least = err.min(axis=0)
     ratio = least / err                                  # 1 for the least, (0, 1) for the others
     # x^1.25 as x x^(1/4) (within 2 ulp, 5 x faster than the power)

@@ -623,8 +623,8 @@ def test_radiance_guide_survives_a_huge_firefly():
 
 def test_level_choice_keeps_a_winning_wide_level_and_mixes_narrower_winners():
     # three levels (widest first) agreeing to 0.1 (no bias beyond the noise margin at the wide
-    # level, 0.01 of squared bias at the two wider ones); per pixel variances decide (rows next
-    # to the change of variances see both in their 3 x 3 boxes: not checked)
+    # level, 0.01 of squared bias at the two wider ones); per pixel variances decide (rows within
+    # two of the change of variances see both in their 3 x 3 bias and error boxes: not checked)
     h, w = 8, 7
     L = np.ones((3, h * w, 1))
     L[2] += 0.1
@@ -637,7 +637,7 @@ def test_level_choice_keeps_a_winning_wide_level_and_mixes_narrower_winners():
     wt = (err.min() / err) ** LEVEL_WEIGHT_POWER
     assert wt[1] < LEVEL_WEIGHT_CUT < wt[0] < 1.0        # one level mixed in, one left out
     wt[1] = 0.0
-    np.testing.assert_allclose(out[5:], (wt @ np.array([1.0, 1.0, 1.1])) / wt.sum(), rtol=1e-12)
+    np.testing.assert_allclose(out[6:], (wt @ np.array([1.0, 1.0, 1.1])) / wt.sum(), rtol=1e-12)
     assert 1.0 < out[7, 0] < 1.1
 
 
@@ -695,8 +695,9 @@ def test_wide_level0_footprints_of_the_widest_filters_interpolate_between_even_p
 
 def test_bias_of_a_bright_neighbour_weighs_by_its_relative_size():
     # levels widest first; a dark unbiased region (columns 0-3) next to a bright region whose
-    # levels disagree (bias): the dark pixels beside it still take a low-variance level (its
+    # levels disagree (bias): the dark pixels beside it still take low-variance levels (its
     # bias counted relative to the bright level, not in absolute terms), not their noisy box
+    # (0.099, which would pull them below 0.1)
     h, w = 6, 8
     L = np.empty((3, h, w, 1))
     V = np.empty((3, h, w))
@@ -705,8 +706,10 @@ def test_bias_of_a_bright_neighbour_weighs_by_its_relative_size():
     V[:, :, :4] = np.array([1e-6, 1e-5, 1e-2])[:, None, None]
     V[:, :, 4:] = np.array([1e-4, 1e-3, 1e-2])[:, None, None]
     out = _least_error(L.reshape(3, -1, 1), V.reshape(3, -1), w, h).reshape(h, w)
-    np.testing.assert_array_equal(out[:, :3], 0.1)                 # away from it: the wide level
-    np.testing.assert_allclose(out[:, 3], 0.101, rtol=1e-12)       # beside it: the middle level
+    np.testing.assert_array_equal(out[:, :2], 0.1)                 # away from it: the wide level
+    beside = out[:, 2:4]                                           # the wide and the middle level
+    assert np.all((beside > 0.1) & (beside <= 0.101 * (1 + 1e-12)))
+    assert np.all(out[:, 3] > 0.1005)                              # right beside it: mostly the middle
     assert np.all(out[:, 4:] > 10.5)                               # the biased side: narrower
 
 
