@@ -1525,10 +1525,13 @@ def _least_error(L, V, w: int, h: int, checkpoint=None) -> np.ndarray:
 
 LEVEL_BAND_PIXELS = 1 << 16   # _least_error: pixels per band
 LEVEL_ERROR_SMOOTH = 1        # px: half-width of the box averaging each level's estimated error
+VARIANCE_MAX = 1e300          # _least_error_rows: the variance of a level whose estimate is not finite
 
 
 def _least_error_rows(L, V, w: int, h: int) -> np.ndarray:
-    """``_least_error`` of an image of h rows (the box means padded by its edge rows)."""
+    """``_least_error`` of an image of h rows (the box means padded by its edge rows). Non-finite
+    variances count as VARIANCE_MAX (the error box would spread them to the neighbours)."""
+    V = [np.fmin(v, VARIANCE_MAX) for v in V]
     n = len(L) - 1
     sd = np.sqrt(2.0) / (2 * BIAS_SMOOTH + 1)            # std of a box mean of noise^2 / noise
     lum = _box_mean(_channel_mean(L[n]).reshape(h, w), 1)     # local level of the narrowest level

@@ -641,6 +641,18 @@ def test_level_choice_keeps_a_winning_wide_level_and_mixes_narrower_winners():
     assert 1.0 < out[7, 0] < 1.1
 
 
+def test_level_choice_stays_finite_around_a_pixel_with_non_finite_variances():
+    # a pixel whose level variances are all inf or NaN (an overflowed sum): the error box must not
+    # carry them into its neighbours' choice (it would give NaN weights there), nor into its own
+    h, w = 6, 7
+    L = 1.0 + 0.01 * np.random.default_rng(1).random((3, h * w, 1))
+    V = np.full((3, h * w), 1e-3)
+    V[:, 3 * w + 3] = np.inf
+    V[1, 2 * w + 5] = np.nan
+    out = _least_error(L, V, w, h)
+    assert np.all(np.isfinite(out)) and np.all((out >= 1.0) & (out <= 1.01))
+
+
 def test_wide_filters_interpolated_between_gathered_pixels_stop_at_a_guide_edge():
     # std 8 px filters (block level 2): odd pixels take the gathered even-even pixels around them,
     # and the normal guide keeps those on the pixel's side of a silhouette between x = 15 and 16
