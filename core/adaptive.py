@@ -144,12 +144,12 @@ def render_adaptive(scene, settings, progress, cancel) -> Result:
             rgb = None
         else:
             sgrid = acc.grid(w, h)
-            albedo = (passes.albedo / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
+            albedo, albedo_var = (x.reshape(h, w, 3) for x in passes.albedo_moments())
             normal = (passes.normal / np.maximum(passes.count, 1.0)[:, None]).reshape(h, w, 3)
             try:
                 with switch_interval():
                     rgb = reconstruct(sgrid, F.reshape(h, w, 2, 2), window, albedo=albedo, normal=normal,
-                                      albedo_var=passes.albedo_variance().reshape(h, w, 3),
+                                      albedo_var=albedo_var,
                                       workers=workers, cancel=cancel, first=acc.first(),
                                       albedo_first=acc.first_albedo,
                                       progress=lambda f: report("reconstruction", f))

@@ -327,7 +327,7 @@ def trace_chunk(ctx, key, counts, pixels) -> SampleChunk:
 class PassSums:
     """Per-pixel sums of the Depth, Vector, Albedo and Normal passes and sample counts over
     SampleChunks, for ``npx`` pixels (the module docstring's conventions: box filter per pixel);
-    with ``albedo_squares``, also the albedo's squares (``albedo_sq``, for ``albedo_variance``)."""
+    with ``albedo_squares``, also the albedo's squares (``albedo_sq``, for ``albedo_moments``)."""
 
     def __init__(self, npx, albedo_squares: bool = False):
         self.count = np.zeros(npx)
@@ -388,10 +388,11 @@ class PassSums:
             return None if got is None else (pixels[got[0]], got[1])
         self._add_runs(c, runs(c.hit_rows), runs(c.vec_rows))
 
-    def albedo_variance(self) -> np.ndarray:
-        """(NPX, 3) per-sample variance of the albedo within each pixel, over all its samples
-        (misses count as albedo 0, as in the pass; ``sample_moments``); needs ``albedo_squares``."""
-        return sample_moments(self.albedo, self.albedo_sq, self.count)[1]
+    def albedo_moments(self) -> tuple[np.ndarray, np.ndarray]:
+        """(NPX, 3) mean and per-sample variance of the albedo within each pixel, over all its
+        samples (misses count as albedo 0, as in the pass; ``sample_moments``); needs
+        ``albedo_squares``."""
+        return sample_moments(self.albedo, self.albedo_sq, self.count)
 
     def result(self, w, h, done) -> dict:
         """The passes (H, W, C) float32; Depth 0 outside the ``done`` (NPX,) pixels."""

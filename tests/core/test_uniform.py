@@ -375,7 +375,7 @@ def test_pass_sums_of_an_ascending_chunk_by_runs_equal_the_binned_sums():
         a = np.zeros((2 * counts[pixels == p][0], 3))
         own = c.albedo[c.hit_pixel == p]
         a[:2 * own.shape[0]] = np.concatenate([own, own])
-        np.testing.assert_allclose(runs.albedo_variance()[p], a.var(0, ddof=1), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(runs.albedo_moments()[1][p], a.var(0, ddof=1), rtol=1e-9, atol=1e-12)
 
 
 def test_finite32_scales_rows_and_keeps_values_finite():
