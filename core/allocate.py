@@ -194,11 +194,12 @@ def top_up(weight: np.ndarray, spent: np.ndarray, total: float, max_samples: int
     if goal <= have.sum() or not np.any(w > 0):
         return np.zeros(have.size, np.int64)
     pos = w > 0
-    if np.where(pos, hi, have).sum() <= goal:                 # every weighted pixel full
-        x = np.where(pos, hi, have).astype(np.float64)
-    else:
-        x = _scaled_to_total(w, (float(np.min(w, where=pos, initial=np.inf)), float(w.max())), have, hi, goal)
-    return _round_to_total(x, min(goal, int(np.floor(x.sum()))), have, hi) - have
+    full = np.where(pos, hi, have)
+    if full.sum() <= goal:                                    # every weighted pixel full
+        return full - have
+    # (x sums to the goal up to round-off, either side: rounded to the goal itself)
+    x = _scaled_to_total(w, (float(np.min(w, where=pos, initial=np.inf)), float(w.max())), have, hi, goal)
+    return _round_to_total(x, goal, have, hi) - have
 
 
 VARIANCE_POOL = 1          # px: half-width of the box the relative variance is pooled over

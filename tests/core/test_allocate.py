@@ -79,6 +79,23 @@ def test_top_up_fills_above_what_each_pixel_has():
     assert top_up(np.array([np.nan, 1.0, np.inf, -1.0, 1.0]), spent, spent.sum() + 10, 64)[[0, 2, 3]].sum() == 0
 
 
+def test_top_up_meets_its_total_exactly_whatever_the_round_off():
+    """The water level's float sum can fall a hair below the goal (24575.999999999996 for a
+    24576-sample render of the test scene, which then came out one sample short); the rounding
+    still meets the goal, or every weighted pixel's cap."""
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        p = int(rng.integers(10, 3000))
+        w = rng.random(p) ** 3
+        w[rng.random(p) < 0.05] = 0.0
+        spent = rng.integers(0, 20, p)
+        goal = int(spent.sum() + rng.integers(1, 30 * p))
+        extra = top_up(w, spent, goal, 512)
+        room = (np.maximum(spent, 512) - spent)[w > 0].sum()
+        assert extra.min() >= 0 and np.all(spent + extra <= np.maximum(spent, 512))
+        assert spent.sum() + extra.sum() == min(goal, spent.sum() + room)
+
+
 def test_variance_weights_follow_relative_noise_over_filter_area():
     h, w = 8, 8
     mean = np.full((h * w, 3), 0.5)
