@@ -86,7 +86,8 @@ class CovarianceField:
     gives every pixel's); weight (P,) summed path luminance; occluded (P,) fraction of paths that met an
     occluder; defocus (P,) mean circle-of-confusion radius (px); motion (P,) mean projected motion over
     the shutter (px); mirror (P,) fraction of paths that hit a perfect mirror (whose single-bounce
-    prediction misses what the mirror reflects); silhouette (P,) bool: the pixel's paths hit more
+    prediction misses what the mirror reflects); textured (P,) fraction of paths that hit a
+    material with a diffuse texture; silhouette (P,) bool: the pixel's paths hit more
     than one object (a miss counts as one); paths (int) traced;
     done (P,) bool pixels whose paths were all traced; block (P,) int64 or None: with tiles, the
     tile each pixel took its field from, its row of S (0 .. Q - 1; pixels of one tile share every
@@ -98,6 +99,7 @@ class CovarianceField:
     defocus: np.ndarray
     motion: np.ndarray
     mirror: np.ndarray
+    textured: np.ndarray
     silhouette: np.ndarray
     paths: int
     done: np.ndarray
@@ -111,7 +113,7 @@ class CovarianceField:
 @dataclass
 class _ChunkSums:
     """Per-block sums over the K paths of one chunk of n blocks: acc_w, acc_1 (n, 25) weighted and
-    plain covariance sums; tot_w, tot_1 (n,) their weights; occ, coc, mot, mir (n,) as in
+    plain covariance sums; tot_w, tot_1 (n,) their weights; occ, coc, mot, mir, tex (n,) as in
     CovarianceField before the mean; omin, omax (n,) smallest and largest object hit."""
 
     acc_w: np.ndarray
@@ -122,6 +124,7 @@ class _ChunkSums:
     coc: np.ndarray
     mot: np.ndarray
     mir: np.ndarray
+    tex: np.ndarray
     omin: np.ndarray
     omax: np.ndarray
 
@@ -196,7 +199,7 @@ class CovarianceTracer:
         # (S stays per tile: 200 bytes a pixel expanded, 1.7 GB at 3840x2160)
         return CovarianceField(S=f.S, weight=f.weight[inv], occluded=f.occluded[inv],
                                defocus=f.defocus[inv], motion=f.motion[inv], mirror=f.mirror[inv],
-                               silhouette=f.silhouette[inv], paths=f.paths, done=f.done[inv],
+                               textured=f.textured[inv], silhouette=f.silhouette[inv], paths=f.paths, done=f.done[inv],
                                block=inv.astype(np.int64, copy=False))
 
     def _trace_blocks(self, pixels, k, rng, progress, cancel, tile, workers) -> CovarianceField:
@@ -213,6 +216,7 @@ class CovarianceTracer:
         coc = np.zeros(p)
         mot = np.zeros(p)
         mir = np.zeros(p)
+        tex = np.zeros(p)
         omin = np.full(p, np.iinfo(np.int64).max)
         omax = np.full(p, np.iinfo(np.int64).min)
         done = np.zeros(p, bool)
@@ -233,6 +237,7 @@ class CovarianceTracer:
             coc[rows] += s.coc
             mot[rows] += s.mot
             mir[rows] += s.mir
+            tex[rows] += s.tex
             omin[rows] = np.minimum(omin[rows], s.omin)
             omax[rows] = np.maximum(omax[rows], s.omax)
             done[rows] = True
@@ -247,7 +252,7 @@ class CovarianceTracer:
         S = 0.5 * (S + np.swapaxes(S, 1, 2))
         n = np.maximum(np.where(done, float(k), 1.0), 1.0)
         return CovarianceField(S=S, weight=tot_w, occluded=occ / n, defocus=coc / n, motion=mot / n,
-                               mirror=mir / n, silhouette=done & (omax > omin), paths=paths, done=done)
+                               mirror=mir / n, textured=tex / n, silhouette=done & (omax > omin), paths=paths, done=done)
 
     def _chunk(self, blocks, k, tile, seed) -> "_ChunkSums":
         """K paths for each of the flat block indices ``blocks`` (n,), drawn from a generator
@@ -263,7 +268,7 @@ class CovarianceTracer:
             lo = b * tile
             ext = np.minimum(lo + tile, np.array([W, H], np.float64)) - lo
             spx = lo + (spx - b) * ext
-        X, e, o, d, m, r, ob = self.paths(spx, smp.lens, smp.time, rng, k)
+        X, e, o, d, m, r, tx, ob = self.paths(spx, smp.lens, smp.time, rng, k)
         flat = X.reshape(25, -1)   # paths come grouped by block, k each: sum by reshaping
         ok = np.isfinite(flat).all(axis=0)
         e = np.where(ok & np.isfinite(e), np.maximum(e, 0.0), 0.0)
@@ -273,13 +278,13 @@ class CovarianceTracer:
         return _ChunkSums(acc_w=_block_sums(flat * e, k), acc_1=_block_sums(flat, k),
                           tot_w=e.reshape(-1, k).sum(1), tot_1=ok.reshape(-1, k).sum(1),
                           occ=o.reshape(-1, k).sum(1), coc=d.reshape(-1, k).sum(1), mot=m.reshape(-1, k).sum(1),
-                          mir=r.reshape(-1, k).sum(1), omin=ob.min(1), omax=ob.max(1))
+                          mir=r.reshape(-1, k).sum(1), tex=tx.reshape(-1, k).sum(1), omin=ob.min(1), omax=ob.max(1))
 
     def paths(self, px, lens, time, rng, group: int = 0):
         """Covariances of N camera samples: px (N, 2), lens (N, 2), time (N,). Returns (X (5, 5, N)
         over (px, py, u, v, t) in core.covariance's matrix-first layout, weight (N,) luminance,
-        occluded (N,) 0/1, coc (N,) px, motion (N,) px, mirror (N,) 0/1, object hit (N,) int, -1
-        on misses). Misses carry a zero covariance weighted by the world's luminance.
+        occluded (N,) 0/1, coc (N,) px, motion (N,) px, mirror (N,) 0/1, textured (N,) 0/1 (a
+        material with a diffuse texture), object hit (N,) int, -1 on misses). Misses carry a zero covariance weighted by the world's luminance.
         group > 0: the rows come in consecutive groups of ``group`` paths that only enter eq. 21
         averages (weighted by ``weight``, or plain where no row of a group with a finite
         covariance has weight): rows without weight in groups that have some get X = 0 instead
@@ -296,12 +301,13 @@ class CovarianceTracer:
         coc = np.zeros(n)
         motion = np.zeros(n)
         mirror = np.zeros(n)
+        textured = np.zeros(n)
         miss = ~surf.valid
         if ctx.lights.world_lit and np.any(miss):
             weight[miss] = _luma(ctx.lights.world_radiance(d[miss]))
         h = np.flatnonzero(surf.valid)
         if h.size == 0:
-            return X, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
+            return X, weight, occluded, coc, motion, mirror, textured, surf.obj.astype(np.int64)
         t = time[h]
         rows = surf.rows(h)
         wo = -d[h]
@@ -358,7 +364,8 @@ class CovarianceTracer:
         coc[h] = self._coc(depth)
         motion[h] = self._screen_motion(rows.p, surf.velocity[h], t)
         mirror[h] = (sh.mirror & (_luma(sh.ks) > GLOSSY_SHARE_MIN * _luma(sh.kd + sh.ks))).astype(np.float64)
-        return X, weight, occluded, coc, motion, mirror, surf.obj.astype(np.int64)
+        textured[h] = scene.mat_diffuse_tex[rows.material] >= 0
+        return X, weight, occluded, coc, motion, mirror, textured, surf.obj.astype(np.int64)
 
     def _trace_into(self, X, h, q, rows, t, sh, ls, seg, dim):
         """X[..., h[q]] = the chain of the hits q (k,) (indices into the hit rows: their surface

@@ -45,6 +45,20 @@ helicopter 0.439 / 0.418 / 0.414 / 0.429; 128 spp seeds 1-3, 0 / 0.8: 0.265 / 0.
 0.411; at 320x180, 64 spp, seeds 1-3, 0 / 0.5 / 0.8: snooker 0.172 / 0.176 / 0.180 (worse: its
 low-density pixels are smooth table, where the wide filters already do the work), helicopter
 0.315 / 0.325 / 0.291.
+The floor rises to TEXTURED_WEIGHT_FLOOR with the share of the pixel's covariance paths that hit a
+textured material (CovarianceField.textured): the demodulated albedo is reconstructed by its own
+level choice, which keeps pixel-scale texture detail at narrow levels, so those pixels' error
+depends on their own samples more than eq. 23's density (which assumes the eq. 24 filter) says;
+an untextured surface's smooth radiance is the wide filters' to average (the snooker's table).
+On the helicopter at 320x180, 64 spp, the pixels of uniform's least error (60% of them, the
+textured floor and back wall) got 30-39 samples, and there the albedo's error alone was 1.0-1.2
+x uniform's whole error (docs/math.md section 3, fifteenth session). Equal-spp ratio adaptive /
+uniform (bench/bench_quality.py, the reference pair), textured floor 0.8 (= WEIGHT_FLOOR) / 1.0
+/ 1.2 / 1.4 at 320x180, 64 spp, seeds 1-6: helicopter 0.232 / 0.231 / 0.221 / 0.221; at 640x360
+(seeds 1-2) 0.137 -> 0.134 at 1.2; at 160x90 (1024-spp references, seeds 1-12) 32 spp 0.365
+-> 0.373, 64 spp (seeds 1-6) 0.379 -> 0.375; the defocus-and-motion test scene (48x32, 16 spp,
+seeds 1-12) 0.500 -> 0.495; the snooker has no texture (unchanged). A threshold on the share
+instead (0.25 / 0.5 / 0.75, floor 1.2): 0.222 / 0.225 / 0.220.
 """
 from __future__ import annotations
 
@@ -63,7 +77,8 @@ EDGE_MOTION_STD = 0.29         # ... per px of motion length (std of a box: 1 / 
 SHARP_FILTER_STD = 0.7        # px: the filter of the confluence pixels
 MIRROR_SHARE = 0.5             # fraction of paths on perfect mirrors above which a pixel is not filtered
 DENSITY_EXPONENT = 0.42        # budget shares follow density^0.42 (module docstring)
-WEIGHT_FLOOR = 0.8             # budget shares at least this times the mean share (module docstring)
+WEIGHT_FLOOR = 0.8             # budget shares at least this times the mean share (module docstring), ...
+TEXTURED_WEIGHT_FLOOR = 1.2    # ... rising to this with the share of the pixel's paths on a texture
 SILHOUETTE_WEIGHT = 2.0        # budget share multiplier of silhouette pixels (module docstring)
 DENSITY_FLOOR = 1e-6           # unclamped density floor (relative allocation needs positives)
 DENSITY_CEIL = 1e12
@@ -133,7 +148,9 @@ def plan(field, pixels: np.ndarray, mask: np.ndarray, resolution, window: float,
     sharp = np.zeros(npx, bool)
     sharp[pixels] = field.mirror >= MIRROR_SHARE
     weight = dens ** DENSITY_EXPONENT * np.where(edge, SILHOUETTE_WEIGHT, 1.0)
-    weight = np.maximum(weight, WEIGHT_FLOOR * np.mean(weight[pixels]))
+    floor = np.full(npx, WEIGHT_FLOOR)
+    floor[pixels] += (TEXTURED_WEIGHT_FLOOR - WEIGHT_FLOOR) * field.textured
+    weight = np.maximum(weight, floor * np.mean(weight[pixels]))
     return Plan(covariance=_upper_triangles(S, src if row is None else row[src]), source=src, density=dens,
                 weight=weight, F=F, confluence=conf, sharp=sharp)
 

@@ -39,8 +39,8 @@ def test_zero_weight_paths_of_weighted_groups_are_not_traced(spot_lit):
     tracer, px, lens, time = spot_lit
     full = tracer.paths(px, lens, time, np.random.default_rng(7))
     grouped = tracer.paths(px, lens, time, np.random.default_rng(7), K)
-    need = _needed(full[1], full[6] >= 0)
-    skipped = (full[6] >= 0) & ~need
+    need = _needed(full[1], full[-1] >= 0)
+    skipped = (full[-1] >= 0) & ~need
     assert skipped.sum() > 0.2 * px.shape[0] and need.sum() > 50
     np.testing.assert_array_equal(grouped[0][..., need], full[0][..., need])
     assert np.all(grouped[0][..., skipped] == 0) and np.any(full[0][..., skipped] != 0)
@@ -61,7 +61,7 @@ def test_zero_weight_paths_of_weighted_groups_are_not_traced(spot_lit):
 def test_groups_whose_weighted_paths_fail_trace_the_skipped_ones(spot_lit, monkeypatch):
     tracer, px, lens, time = spot_lit
     full = tracer.paths(px, lens, time, np.random.default_rng(7))
-    hit = full[6] >= 0
+    hit = full[-1] >= 0
     pos = full[1] > 0
     mixed = np.flatnonzero((pos & hit).reshape(-1, K).any(1) & (~pos & hit).reshape(-1, K).any(1))
     g = mixed[0]
@@ -150,3 +150,27 @@ def test_the_image_and_lens_block_does_not_need_the_time_row(moving_box, monkeyp
     hit = np.flatnonzero(np.isfinite(X).all(axis=(0, 1)) & np.any(X != 0, axis=(0, 1)))
     assert len(chains) == 2 and hit.size > 0.5 * n            # the moving ones traced again in full
     assert np.any(X[4, 4] != 0)
+
+
+def test_the_textured_fraction_counts_the_paths_on_textured_materials():
+    """CovarianceField.textured: 1 where a pixel's paths all hit a material with a diffuse
+    texture, 0 on an untextured one and where they miss; per tile, as the other fractions."""
+    b = SceneBuilder(16, 8)
+    checker = (np.indices((8, 8)).sum(0) % 2)[..., None] * np.ones(3) * 0.6 + 0.2
+    v, f, uv = plane_mesh(2, 2)
+    b.mesh(v, f, b.material(diffuse_tex=b.texture(checker)), uvs=uv, xform=translate(-1, 0, 0))
+    b.mesh(v, f, b.material(diffuse=(0.5, 0.5, 0.5)), uvs=uv, xform=translate(1, 0, 0))
+    b.point_light((10, 10, 10), (0, 0, 2))
+    b.set_camera(look_at((0, 0, 7.5), (0, 0, 0), up=(0, 1, 0)), sensor_mm=(36.0, 18.0))   # 0.34 m a pixel
+    scene = b.build()
+    ctx = TraceContext(scene, RenderSettings())
+    try:
+        tracer = CovarianceTracer(ctx, OcclusionGrid.build(scene, 16, np.random.default_rng(0)))
+        field = tracer.trace(np.arange(16 * 8), 4, np.random.default_rng(1), tile=2)
+    finally:
+        ctx.accel.close()
+    t = field.textured.reshape(8, 16)
+    assert np.all((t >= 0) & (t <= 1))
+    assert np.all(t[2:6, 4:8] == 1.0) and np.all(t[2:6, 8:12] == 0.0)    # the two planes' middles
+    assert np.all(t[:, :2] == 0.0) and np.all(t[:, 14:] == 0.0)        # misses count 0
+    assert np.all((t[:2, 2:8] > 0.0) & (t[:2, 2:8] < 1.0))            # tiles on the plane's edge

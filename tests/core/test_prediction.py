@@ -14,7 +14,7 @@ def test_confluence_pixels_get_the_small_isotropic_filter_and_others_eq24():
     S = np.zeros((npx, 5, 5))
     S[:, 0, 0] = S[:, 1, 1] = 1e-4                      # smooth image content: wide eq. 24 filters
     field = SimpleNamespace(S=S, occluded=np.zeros(npx), defocus=np.zeros(npx), motion=np.zeros(npx),
-                            mirror=np.zeros(npx), silhouette=np.zeros(npx, bool), block=None)
+                            mirror=np.zeros(npx), textured=np.zeros(npx), silhouette=np.zeros(npx, bool), block=None)
     field.occluded[0], field.defocus[0], field.motion[0] = 0.5, 2.0, 2.0   # confluence
     field.mirror[5] = 0.9                                                  # a mirror pixel
     mask = np.array([True, True, True, True, True])
@@ -35,7 +35,7 @@ def test_silhouette_pixels_get_a_larger_budget_share():
     S = np.zeros((npx, 5, 5))
     S[:, 0, 0] = S[:, 1, 1] = 1e-2
     field = SimpleNamespace(S=S, occluded=np.zeros(npx), defocus=np.zeros(npx), motion=np.zeros(npx),
-                            mirror=np.zeros(npx), silhouette=np.zeros(npx, bool), block=None)
+                            mirror=np.zeros(npx), textured=np.zeros(npx), silhouette=np.zeros(npx, bool), block=None)
     field.silhouette[7] = True
     pl = plan(field, np.arange(npx), np.array([True, True, False, False, False]), (w, h), 8.0)
     assert SILHOUETTE_WEIGHT > 1
@@ -53,13 +53,38 @@ def test_budget_shares_stay_above_the_floor_of_the_mean_share():
     S[4:, 0, 0] = S[4:, 1, 1] = 0.3                       # four pixels with nothing to sample first
     S[-4:, 0, 0] = S[-4:, 1, 1] = 3.0                     # four with much more
     field = SimpleNamespace(S=S, occluded=np.zeros(npx), defocus=np.zeros(npx), motion=np.zeros(npx),
-                            mirror=np.zeros(npx), silhouette=np.zeros(npx, bool), block=None)
+                            mirror=np.zeros(npx), textured=np.zeros(npx), silhouette=np.zeros(npx, bool), block=None)
     pl = plan(field, np.arange(npx), np.array([True, True, False, False, False]), (w, h), 8.0)
     share = pl.density ** DENSITY_EXPONENT
     floor = WEIGHT_FLOOR * share.mean()
     assert 0 < WEIGHT_FLOOR < 1 and share[0] < floor < share[4] < share[-1]
     np.testing.assert_allclose(pl.weight[:4], floor)                   # raised to the floor
     np.testing.assert_allclose(pl.weight[4:], share[4:])               # the others as they were
+
+
+def test_textured_pixels_get_the_higher_floor_in_proportion_to_their_textured_paths():
+    """Where a pixel's paths hit a texture, its share floor rises from WEIGHT_FLOOR towards
+    TEXTURED_WEIGHT_FLOOR times the mean share (by the textured fraction); a share above the
+    floor keeps its density's."""
+    from core.prediction import DENSITY_EXPONENT, TEXTURED_WEIGHT_FLOOR, WEIGHT_FLOOR
+    w, h = 8, 4
+    npx = w * h
+    S = np.zeros((npx, 5, 5))
+    S[:, 0, 0] = S[:, 1, 1] = 0.3                        # the same sparse content everywhere ...
+    S[-4:, 0, 0] = S[-4:, 1, 1] = 300.0                  # ... but for four dense pixels
+    textured = np.zeros(npx)
+    textured[:4], textured[4:8], textured[-1] = 1.0, 0.5, 1.0
+    field = SimpleNamespace(S=S, occluded=np.zeros(npx), defocus=np.zeros(npx), motion=np.zeros(npx),
+                            mirror=np.zeros(npx), textured=textured, silhouette=np.zeros(npx, bool), block=None)
+    pl = plan(field, np.arange(npx), np.array([True, True, False, False, False]), (w, h), 8.0)
+    share = pl.density ** DENSITY_EXPONENT
+    mean = share.mean()
+    assert WEIGHT_FLOOR < TEXTURED_WEIGHT_FLOOR and share[0] < WEIGHT_FLOOR * mean
+    np.testing.assert_allclose(pl.weight[:4], TEXTURED_WEIGHT_FLOOR * mean)
+    np.testing.assert_allclose(pl.weight[4:8], 0.5 * (WEIGHT_FLOOR + TEXTURED_WEIGHT_FLOOR) * mean)
+    np.testing.assert_allclose(pl.weight[8:-4], WEIGHT_FLOOR * mean)
+    assert share[-1] > TEXTURED_WEIGHT_FLOOR * mean
+    np.testing.assert_allclose(pl.weight[-4:], share[-4:])              # above every floor
 
 
 def test_a_region_plan_is_the_whole_image_plan_with_zero_covariance_outside(monkeypatch):
@@ -77,7 +102,7 @@ def test_a_region_plan_is_the_whole_image_plan_with_zero_covariance_outside(monk
     inside[region] = True
     full = SimpleNamespace(S=np.where(inside[:, None, None], S, 0.0), occluded=zeros(),
                            defocus=rng.uniform(0, 3, npx) * inside, motion=rng.uniform(0, 3, npx) * inside,
-                           mirror=zeros(), silhouette=(rng.random(npx) < 0.2) & inside)
+                           mirror=zeros(), textured=zeros(), silhouette=(rng.random(npx) < 0.2) & inside)
     part = SimpleNamespace(**{k: v[region] for k, v in vars(full).items()}, block=None)
     full.block = None
     mask = np.array([True, True, True, True, True])
@@ -102,7 +127,7 @@ def test_a_tiled_field_is_analysed_once_per_tile_with_the_same_plan(monkeypatch)
     zeros = np.zeros(npx)
     def field(b):             # S: one row per pixel, or per tile with the pixels' rows ``block``
         return SimpleNamespace(S=tiles[block] if b is None else tiles, occluded=zeros,
-                               defocus=rng.uniform(0, 3, npx), motion=zeros, mirror=zeros,
+                               defocus=rng.uniform(0, 3, npx), motion=zeros, mirror=zeros, textured=zeros,
                                silhouette=np.zeros(npx, bool), block=b)
     mask = np.array([True, True, True, True, True])
     rows = []
