@@ -51,7 +51,7 @@ def test_adaptive_beats_uniform_at_equal_sample_budget():
         assert ada.stats["samples"] == uni.stats["samples"] == 16 * 48 * 32
         e_uni.append(relmse(uni.image[..., :3], ref))
         e_ada.append(relmse(ada.image[..., :3], ref))
-    assert np.mean(e_ada) < 0.65 * np.mean(e_uni)   # measured 0.49 (seeds 1-3; 0.55 before the albedo's own variance)
+    assert np.mean(e_ada) < 0.65 * np.mean(e_uni)   # measured 0.51 (seeds 1-3; 0.49 before the textured floor, 0.55 before the albedo's own variance)
     # the defocused wall and the moving box got wider filters than the in-focus sphere
     F = ada.passes["Filter"][..., 0]
     depth = ada.passes["Depth"][..., 0]
