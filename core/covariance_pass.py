@@ -199,8 +199,8 @@ class CovarianceTracer:
         # (S stays per tile: 200 bytes a pixel expanded, 1.7 GB at 3840x2160)
         return CovarianceField(S=f.S, weight=f.weight[inv], occluded=f.occluded[inv],
                                defocus=f.defocus[inv], motion=f.motion[inv], mirror=f.mirror[inv],
-                               textured=f.textured[inv], silhouette=f.silhouette[inv], paths=f.paths, done=f.done[inv],
-                               block=inv.astype(np.int64, copy=False))
+                               textured=f.textured[inv], silhouette=f.silhouette[inv], paths=f.paths,
+                               done=f.done[inv], block=inv.astype(np.int64, copy=False))
 
     def _trace_blocks(self, pixels, k, rng, progress, cancel, tile, workers) -> CovarianceField:
         """The pass over flat indices (P,) of tile x tile blocks of the image (tile = 1: pixels),
@@ -252,7 +252,8 @@ class CovarianceTracer:
         S = 0.5 * (S + np.swapaxes(S, 1, 2))
         n = np.maximum(np.where(done, float(k), 1.0), 1.0)
         return CovarianceField(S=S, weight=tot_w, occluded=occ / n, defocus=coc / n, motion=mot / n,
-                               mirror=mir / n, textured=tex / n, silhouette=done & (omax > omin), paths=paths, done=done)
+                               mirror=mir / n, textured=tex / n, silhouette=done & (omax > omin), paths=paths,
+                               done=done)
 
     def _chunk(self, blocks, k, tile, seed) -> "_ChunkSums":
         """K paths for each of the flat block indices ``blocks`` (n,), drawn from a generator
@@ -278,13 +279,15 @@ class CovarianceTracer:
         return _ChunkSums(acc_w=_block_sums(flat * e, k), acc_1=_block_sums(flat, k),
                           tot_w=e.reshape(-1, k).sum(1), tot_1=ok.reshape(-1, k).sum(1),
                           occ=o.reshape(-1, k).sum(1), coc=d.reshape(-1, k).sum(1), mot=m.reshape(-1, k).sum(1),
-                          mir=r.reshape(-1, k).sum(1), tex=tx.reshape(-1, k).sum(1), omin=ob.min(1), omax=ob.max(1))
+                          mir=r.reshape(-1, k).sum(1), tex=tx.reshape(-1, k).sum(1),
+                          omin=ob.min(1), omax=ob.max(1))
 
     def paths(self, px, lens, time, rng, group: int = 0):
         """Covariances of N camera samples: px (N, 2), lens (N, 2), time (N,). Returns (X (5, 5, N)
         over (px, py, u, v, t) in core.covariance's matrix-first layout, weight (N,) luminance,
         occluded (N,) 0/1, coc (N,) px, motion (N,) px, mirror (N,) 0/1, textured (N,) 0/1 (a
-        material with a diffuse texture), object hit (N,) int, -1 on misses). Misses carry a zero covariance weighted by the world's luminance.
+        material with a diffuse texture), object hit (N,) int, -1 on misses). Misses carry a zero
+        covariance weighted by the world's luminance.
         group > 0: the rows come in consecutive groups of ``group`` paths that only enter eq. 21
         averages (weighted by ``weight``, or plain where no row of a group with a finite
         covariance has weight): rows without weight in groups that have some get X = 0 instead
