@@ -56,10 +56,10 @@ x uniform's whole error (docs/math.md section 3, fifteenth session). Equal-spp r
 uniform (bench/bench_quality.py, the reference pair), textured floor 0.8 (= WEIGHT_FLOOR) / 1.0
 / 1.2 / 1.4 at 320x180, 64 spp, seeds 1-6: helicopter 0.232 / 0.231 / 0.221 / 0.221 (0.8 / 1.2
 at 16 / 96 / 128 spp: 0.201 / 0.194, 0.234 / 0.229, 0.249 / 0.254, the last worse on 5 seeds of
-6); at 640x360 (seeds 1-2) 0.137 -> 0.134 at 1.2; at 160x90 (1024-spp references, seeds 1-12) 32 spp 0.365
--> 0.373, 64 spp (seeds 1-6) 0.379 -> 0.375; the defocus-and-motion test scene (48x32, 16 spp,
-seeds 1-12) 0.500 -> 0.495; the snooker has no texture (unchanged). A threshold on the share
-instead (0.25 / 0.5 / 0.75, floor 1.2): 0.222 / 0.225 / 0.220.
+6); at 640x360 (seeds 1-2) 0.137 -> 0.134 at 1.2; at 160x90 (1024-spp references, seeds 1-12)
+32 spp 0.365 -> 0.373, 64 spp (seeds 1-6) 0.379 -> 0.375; the defocus-and-motion test scene
+(48x32, 16 spp, seeds 1-12) 0.500 -> 0.495; the snooker has no texture (unchanged). A threshold
+on the share instead (0.25 / 0.5 / 0.75, floor 1.2): 0.222 / 0.225 / 0.220.
 """
 from __future__ import annotations
 
